@@ -1,0 +1,367 @@
+"""Scenario files (TOML) -> validated, immutable `Scenario` configuration.
+
+The schema is the dataclasses below. `load_scenario` checks every key against them and reports the
+first problem as an `InputError` naming the file, the key path (e.g. ``render.resolution``) and what
+was expected. Command-line overrides (`--count`, `--resolution`, ...) go through the same checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from simbench.errors import InputError
+
+Vec3 = tuple[float, float, float]
+
+
+def _bounded(lo: float | None = None, hi: float | None = None, **kw: Any) -> Any:
+    """A dataclass field whose number (or every number of a tuple) must lie in [lo, hi]."""
+    return field(metadata={"range": (lo, hi)}, **kw)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    position: Vec3
+    target: Vec3
+    fov: float = _bounded(1.0, 179.0, default=45.0)  # vertical field of view, degrees
+    up: Vec3 = (0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class LightConfig:
+    kind: Literal["point", "directional"]
+    position: Vec3 = (0.0, 0.0, 5.0)  # point lights
+    direction: Vec3 = (0.0, 0.0, -1.0)  # directional lights: the direction the light travels
+    color: Vec3 = _bounded(0.0, None, default=(1.0, 1.0, 1.0))
+    intensity: float = _bounded(0.0, None, default=1.0)
+
+
+@dataclass(frozen=True)
+class MaterialConfig:
+    albedo: Vec3 = _bounded(0.0, 1.0, default=(0.8, 0.8, 0.8))
+    checker_albedo: Vec3 | None = _bounded(0.0, 1.0, default=None)  # second checker colour, if any
+    checker_size: float = _bounded(1e-6, None, default=0.5)  # metres per checker square
+    reflectivity: float = _bounded(0.0, 1.0, default=0.0)  # 1 = perfect mirror
+
+
+StaticKind = Literal["floor", "sphere", "wall", "curved_wall", "bunny", "teapot"]
+
+
+@dataclass(frozen=True)
+class StaticConfig:
+    kind: StaticKind
+    material: str
+    position: Vec3 = (0.0, 0.0, 0.0)  # floor: centre; sphere: centre; wall: bottom centre
+    size: tuple[float, float] = _bounded(1e-6, None, default=(10.0, 10.0))  # floor x*y, wall width*height
+    radius: float = _bounded(1e-6, None, default=0.5)  # sphere radius; curved wall's radius of curvature
+    yaw: float = 0.0  # degrees about +Z; a wall at yaw 0 faces -Y
+    slices: int = _bounded(3, 4096, default=32)  # sphere/curved wall segments around Z
+    stacks: int = _bounded(2, 4096, default=12)  # sphere segments from pole to pole
+    arc: float = _bounded(1.0, 359.0, default=90.0)  # curved wall's opening angle, degrees
+    scale: float = _bounded(1e-6, None, default=1.0)  # bunny / teapot
+    segments: int = _bounded(1, 64, default=3)  # teapot: segments per Bezier patch side
+
+
+@dataclass(frozen=True)
+class DynamicConfig:
+    kind: Literal["bunny", "teapot"]
+    count: int = _bounded(0, 1_000_000)
+    material: str
+    spawn_min: Vec3 = (-1.0, -1.0, 0.5)  # spawn region, an axis-aligned box
+    spawn_max: Vec3 = (1.0, 1.0, 1.5)
+    seed: int = _bounded(0, 2**31 - 1, default=0)
+    scale: float = _bounded(1e-6, None, default=1.0)
+    segments: int = _bounded(1, 64, default=3)
+
+
+@dataclass(frozen=True)
+class SSRConfig:
+    max_steps: int = _bounded(1, 100_000, default=256)
+    stride: float = _bounded(1.0, 1024.0, default=1.0)  # pixels per march step
+    thickness: float = _bounded(0.0, None, default=0.05)  # metres of assumed depth behind each pixel
+    max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray
+
+
+@dataclass(frozen=True)
+class BlurConfig:
+    radius: int = _bounded(0, 32, default=2)  # pixels; 0 disables the blur
+    sigma: float = _bounded(1e-3, None, default=1.0)  # pixels
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))
+    max_bounces: int = _bounded(0, 16, default=2)
+    shadow: Literal["map", "raytrace"] = "map"
+    shadow_map_resolution: int = _bounded(16, 16384, default=2048)
+    background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))
+    ambient: float = _bounded(0.0, 1.0, default=0.1)
+    ssr: SSRConfig = field(default_factory=SSRConfig)
+    blur: BlurConfig = field(default_factory=BlurConfig)
+
+
+@dataclass(frozen=True)
+class RigidConfig:
+    density: float = _bounded(1e-6, None, default=1000.0)  # kg/m^3
+    friction: float = _bounded(0.0, None, default=0.8)
+
+
+@dataclass(frozen=True)
+class DeformableConfig:
+    youngs_modulus: float = _bounded(1e-3, None, default=2.0e5)  # Pa
+    poisson_ratio: float = _bounded(0.0, 0.49, default=0.3)
+    density: float = _bounded(1e-6, None, default=500.0)  # kg/m^3
+    damping: float = _bounded(0.0, None, default=0.01)
+    cell_size: float = _bounded(1e-4, None, default=0.04)  # embedding lattice spacing, metres
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    timestep: float = _bounded(1e-6, 1.0, default=1.0 / 600.0)  # seconds
+    substeps: int = _bounded(1, 10_000, default=10)  # physics steps per rendered frame
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+    rigid: RigidConfig = field(default_factory=RigidConfig)
+    deformable: DeformableConfig = field(default_factory=DeformableConfig)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    camera: CameraConfig
+    lights: list[LightConfig]
+    materials: dict[str, MaterialConfig]
+    static: list[StaticConfig]
+    dynamic: DynamicConfig
+    description: str = ""
+    frames: int = _bounded(1, 10_000_000, default=300)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    source: str = field(default="", metadata={"internal": True})  # the file it came from; not a key
+
+
+@dataclass(frozen=True)
+class Overrides:
+    """Command-line values that replace the file's (None: keep the file's)."""
+
+    count: int | None = None
+    resolution: tuple[int, int] | None = None
+    frames: int | None = None
+    seed: int | None = None
+
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def resolve_scenario_path(name_or_path: str) -> Path:
+    """A path to a TOML file, or a bare name looked up in ./scenarios and the project's scenarios/."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise InputError(str(path), "", "no such scenario file")
+        return path
+    for folder in (Path.cwd() / "scenarios", SCENARIO_DIR):
+        candidate = folder / f"{name_or_path}.toml"
+        if candidate.is_file():
+            return candidate
+    known = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    raise InputError(name_or_path, "", f"no such scenario (expected a .toml path or one of: {', '.join(known)})")
+
+
+def load_scenario(name_or_path: str, overrides: Overrides | None = None) -> Scenario:
+    """Read, override and validate a scenario; raises InputError on any bad input."""
+    path = resolve_scenario_path(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(path), "", f"malformed TOML ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), "", f"cannot be read ({exc})") from None
+    return scenario_from_dict(raw, str(path), overrides)
+
+
+def scenario_from_dict(raw: dict[str, Any], source: str, overrides: Overrides | None = None) -> Scenario:
+    """Validate a parsed TOML document (plus overrides) into a Scenario."""
+    raw = _apply_overrides(raw, overrides or Overrides())
+    scenario = dataclasses.replace(_convert(Scenario, raw, "", source), source=source)
+    _check_references(scenario, source)
+    return scenario
+
+
+def _apply_overrides(raw: dict[str, Any], ov: Overrides) -> dict[str, Any]:
+    raw = dict(raw)
+    if ov.frames is not None:
+        raw["frames"] = ov.frames
+    if ov.resolution is not None:
+        raw["render"] = {**_table(raw.get("render")), "resolution": list(ov.resolution)}
+    if ov.count is not None or ov.seed is not None:
+        dynamic = _table(raw.get("dynamic"))
+        if ov.count is not None:
+            dynamic["count"] = ov.count
+        if ov.seed is not None:
+            dynamic["seed"] = ov.seed
+        raw["dynamic"] = dynamic
+    return raw
+
+
+def _table(value: Any) -> dict[str, Any]:
+    return dict(value) if isinstance(value, dict) else {}
+
+
+def _check_references(scenario: Scenario, source: str) -> None:
+    for i, obj in enumerate(scenario.static):
+        if obj.material not in scenario.materials:
+            raise InputError(source, f"static[{i}].material", _unknown_material(obj.material, scenario))
+    if scenario.dynamic.material not in scenario.materials:
+        raise InputError(source, "dynamic.material", _unknown_material(scenario.dynamic.material, scenario))
+    lo, hi = scenario.dynamic.spawn_min, scenario.dynamic.spawn_max
+    if any(a > b for a, b in zip(lo, hi)):
+        raise InputError(source, "dynamic.spawn_max", f"expected every component >= spawn_min {list(lo)}")
+    if not scenario.lights:
+        raise InputError(source, "lights", "expected at least one light")
+    for i, light in enumerate(scenario.lights):
+        if light.kind == "directional" and math.hypot(*light.direction) < 1e-9:
+            raise InputError(source, f"lights[{i}].direction", "expected a non-zero vector")
+    cam = scenario.camera
+    if math.dist(cam.position, cam.target) < 1e-9:
+        raise InputError(source, "camera.target", "expected a point different from camera.position")
+
+
+def _unknown_material(name: str, scenario: Scenario) -> str:
+    return f"unknown material {name!r} (expected one of: {', '.join(sorted(scenario.materials))})"
+
+
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        return f"an array of {len(args)} {'integers' if args[0] is int else 'numbers'}"
+    if origin is list:
+        return "an array of tables"
+    if origin is dict or dataclasses.is_dataclass(tp):
+        return "a table"
+    return str(tp)
+
+
+def _convert(tp: Any, value: Any, path: str, source: str, bounds: tuple | None = None) -> Any:
+    """Check `value` against type `tp`, recursively; `path` is the key path used in errors."""
+
+    def fail(expected: str) -> typing.NoReturn:
+        raise InputError(source, path or "(top level)", f"expected {expected}, got {_show(value)}")
+
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # Optional[X]: TOML has no null, so X alone
+        tp = next(a for a in typing.get_args(tp) if a is not type(None))
+        origin = typing.get_origin(tp)
+
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            fail("a table")
+        hints = typing.get_type_hints(tp)
+        fields = {f.name: f for f in dataclasses.fields(tp) if not f.metadata.get("internal")}
+        for key in value:
+            if key not in fields:
+                raise InputError(
+                    source, _join(path, key), f"unknown key (expected one of: {', '.join(fields)})"
+                )
+        kwargs = {}
+        for name, f in fields.items():
+            if name in value:
+                kwargs[name] = _convert(hints[name], value[name], _join(path, name), source,
+                                        f.metadata.get("range"))
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise InputError(source, _join(path, name), f"missing (expected {_describe(hints[name])})")
+        return tp(**kwargs)
+    if origin is list:
+        (item_tp,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            fail(_describe(tp))
+        return [_convert(item_tp, v, f"{path}[{i}]", source, bounds) for i, v in enumerate(value)]
+    if origin is dict:
+        _, item_tp = typing.get_args(tp)
+        if not isinstance(value, dict):
+            fail("a table")
+        return {k: _convert(item_tp, v, _join(path, k), source, bounds) for k, v in value.items()}
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list) or len(value) != len(args):
+            fail(_describe(tp) + _range_text(bounds))
+        return tuple(_convert(a, v, path, source, bounds) for a, v in zip(args, value))
+    if origin is Literal:
+        if value not in typing.get_args(tp) or isinstance(value, bool):
+            fail(_describe(tp))
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            fail("true or false")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            fail("a string")
+        return value
+    if tp is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            fail("an integer" + _range_text(bounds))
+        _check_range(value, bounds, fail, "an integer")
+        return value
+    if tp is float:
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            fail("a finite number" + _range_text(bounds))
+        _check_range(value, bounds, fail, "a number")
+        return float(value)
+    raise TypeError(f"unsupported schema type {tp!r}")  # a bug in the schema, not bad input
+
+
+def _check_range(value: float, bounds: tuple | None, fail: Any, what: str) -> None:
+    if bounds is None:
+        return
+    lo, hi = bounds
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        fail(what + _range_text(bounds))
+
+
+def _range_text(bounds: tuple | None) -> str:
+    if bounds is None:
+        return ""
+    lo, hi = (_number(b) for b in bounds)
+    if hi is None:
+        return f" >= {lo}"
+    if lo is None:
+        return f" <= {hi}"
+    return f" in [{lo}, {hi}]"
+
+
+def _number(x: float | None) -> str | None:
+    if x is None:
+        return None
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."

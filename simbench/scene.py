@@ -1,0 +1,290 @@
+"""Scenario -> Scene: camera, lights, materials and the two triangle lists as Warp device arrays.
+
+The *static list* (floor, sphere, walls, mirrors, static meshes) is built once. The *dynamic list*
+holds every instance of the scenario's dynamic template; its topology (index buffer) is fixed at
+creation and only its vertex buffer is rewritten each frame, by the physics.
+
+Object ids are global: static objects take 0..S-1 in file order, dynamic instances S..S+N-1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from simbench import meshes
+from simbench.errors import InputError
+from simbench.meshes import Mesh
+from simbench.scenario import MaterialConfig, Scenario, StaticConfig
+
+
+@dataclass(frozen=True)
+class Camera:
+    position: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+    fov_deg: float  # vertical
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit (right, up, forward) vectors of the view, right-handed, forward towards the target."""
+        forward = self.target - self.position
+        forward = forward / np.linalg.norm(forward)
+        right = np.cross(forward, self.up)
+        if np.linalg.norm(right) < 1e-9:  # looking along `up`: pick any perpendicular
+            right = np.cross(forward, [1.0, 0.0, 0.0] if abs(forward[0]) < 0.9 else [0.0, 1.0, 0.0])
+        right = right / np.linalg.norm(right)
+        return right, np.cross(right, forward), forward
+
+
+@dataclass(frozen=True)
+class Light:
+    kind: str  # "point" | "directional"
+    position: np.ndarray
+    direction: np.ndarray  # unit, the direction light travels
+    radiance: np.ndarray  # color * intensity
+
+
+@dataclass
+class Materials:
+    """One row per material, as device arrays indexed by a triangle's material id."""
+
+    names: list[str]
+    albedo: wp.array  # vec3
+    checker_albedo: wp.array  # vec3; equal to albedo where the material has no checker
+    checker_size: wp.array  # float32, metres
+    reflectivity: wp.array  # float32 in [0, 1]
+
+
+@dataclass
+class TriangleList:
+    """One vertex buffer and one index buffer, plus per-triangle material and object ids."""
+
+    points: wp.array  # vec3, world space
+    indices: wp.array  # int32, 3 per triangle
+    triangle_material: wp.array  # int32
+    triangle_object: wp.array  # int32, global object id
+
+    @property
+    def num_triangles(self) -> int:
+        return self.indices.shape[0] // 3
+
+    @property
+    def num_vertices(self) -> int:
+        return self.points.shape[0]
+
+
+@dataclass
+class DynamicList(TriangleList):
+    """Instances of one template. Vertex v belongs to instance `vertex_instance[v]` and is template
+    vertex `vertex_local[v]`; instance i owns vertices [i * V, (i + 1) * V) of the buffer."""
+
+    template: Mesh
+    kind: str
+    template_points: wp.array  # vec3, the template's rest vertices (scaled), body frame
+    vertex_instance: wp.array  # int32
+    vertex_local: wp.array  # int32
+    spawn_positions: np.ndarray  # (N, 3)
+    spawn_quaternions: np.ndarray  # (N, 4), w x y z (MuJoCo's order)
+    first_object_id: int
+
+    @property
+    def count(self) -> int:
+        return len(self.spawn_positions)
+
+
+@dataclass
+class Scene:
+    scenario: Scenario
+    device: wp.Device
+    camera: Camera
+    lights: list[Light]
+    materials: Materials
+    static: TriangleList
+    dynamic: DynamicList
+    static_names: list[str]
+
+    @property
+    def num_triangles(self) -> int:
+        return self.static.num_triangles + self.dynamic.num_triangles
+
+    def summary(self) -> dict:
+        lo, hi = self.static_bounds()
+        return {
+            "scenario": self.scenario.name,
+            "count": self.dynamic.count,
+            "kind": self.dynamic.kind,
+            "triangles": {
+                "total": self.num_triangles,
+                "static": self.static.num_triangles,
+                "dynamic": self.dynamic.num_triangles,
+                "per_instance": self.dynamic.template.num_triangles,
+            },
+            "vertices": {"static": self.static.num_vertices, "dynamic": self.dynamic.num_vertices},
+            "static_objects": self.static_names,
+            "materials": self.materials.names,
+            "lights": [light.kind for light in self.lights],
+            "resolution": list(self.scenario.render.resolution),
+            "frames": self.scenario.frames,
+            "device": str(self.device),
+            "static_bounds": [lo.tolist(), hi.tolist()],
+        }
+
+    def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self.static.points.numpy()
+        return p.min(axis=0), p.max(axis=0)
+
+
+def template_mesh(kind: str, scale: float, segments: int) -> Mesh:
+    base = meshes.load_bunny() if kind == "bunny" else meshes.teapot(segments)
+    return Mesh(base.vertices * scale, base.faces)
+
+
+def _static_mesh(obj: StaticConfig) -> Mesh:
+    if obj.kind == "floor":
+        return meshes.floor(obj.size, obj.position)
+    if obj.kind == "sphere":
+        return meshes.uv_sphere(obj.position, obj.radius, obj.slices, obj.stacks)
+    if obj.kind == "wall":
+        return meshes.wall(obj.size, obj.position, obj.yaw)
+    if obj.kind == "curved_wall":
+        return meshes.curved_wall(obj.radius, obj.size[1], obj.arc, obj.slices, obj.position, obj.yaw)
+    template = template_mesh(obj.kind, obj.scale, obj.segments)
+    return template.transformed(meshes.yaw_matrix(obj.yaw), np.asarray(obj.position))
+
+
+def _materials(configs: dict[str, MaterialConfig], device: wp.Device) -> Materials:
+    names = list(configs)
+    rows = [configs[n] for n in names]
+    albedo = np.array([m.albedo for m in rows], np.float32).reshape(-1, 3)
+    checker = np.array([m.checker_albedo or m.albedo for m in rows], np.float32).reshape(-1, 3)
+    return Materials(
+        names=names,
+        albedo=wp.array(albedo, dtype=wp.vec3, device=device),
+        checker_albedo=wp.array(checker, dtype=wp.vec3, device=device),
+        checker_size=wp.array([m.checker_size for m in rows], dtype=wp.float32, device=device),
+        reflectivity=wp.array([m.reflectivity for m in rows], dtype=wp.float32, device=device),
+    )
+
+
+def spawn_poses(
+    count: int,
+    radius: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    seed: int,
+    keep_out: list[tuple[np.ndarray, float]] = (),
+    source: str = "scenario",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded, non-overlapping spawn of bounding spheres of `radius`.
+
+    Centres are distinct random cells of a lattice of spacing 2.1 * radius filling the box [lo, hi]
+    (an axis with one cell uses the box's middle), moved by at most 0.05 * radius, so no two spheres
+    overlap; cells whose sphere would touch a `keep_out` sphere (centre, radius) are skipped. Each
+    object gets a random turn about Z (quaternions w x y z).
+    """
+    rng = np.random.default_rng(seed)
+    spacing = 2.1 * radius
+    cells = np.floor((hi - lo) / spacing).astype(np.int64) + 1
+    axes = [lo[a] + np.arange(cells[a]) * spacing if cells[a] > 1 else np.array([(lo[a] + hi[a]) / 2])
+            for a in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    for centre, r in keep_out:
+        centres = centres[np.linalg.norm(centres - centre, axis=1) > r + 1.1 * radius]
+    if count > len(centres):
+        raise InputError(
+            source, "dynamic.count",
+            f"expected at most {len(centres)} objects for this spawn region (each needs a "
+            f"{spacing:.3g} m cell), got {count}",
+        )
+    positions = centres[rng.choice(len(centres), size=count, replace=False)]
+    positions = positions + rng.uniform(-0.05 * radius, 0.05 * radius, size=(count, 3))
+    yaw = rng.uniform(0.0, 2 * math.pi, size=count)
+    quats = np.stack([np.cos(yaw / 2), np.zeros(count), np.zeros(count), np.sin(yaw / 2)], axis=1)
+    return positions, quats
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions w x y z -> (N, 3, 3) rotation matrices."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def posed_vertices(template: np.ndarray, positions: np.ndarray, quats: np.ndarray) -> np.ndarray:
+    """World vertices of every instance, (N * V, 3): R_i x + p_i (host reference for the device kernel)."""
+    rot = quat_to_matrix(quats)
+    return (np.einsum("nij,vj->nvi", rot, template) + positions[:, None, :]).reshape(-1, 3)
+
+
+def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Scene:
+    """Lay out both triangle lists on `device` (default: Warp's preferred device)."""
+    device = wp.get_device(device)
+    material_id = {name: i for i, name in enumerate(scenario.materials)}
+
+    static_meshes = [_static_mesh(obj) for obj in scenario.static]
+    static_points, static_faces, static_mat, static_obj = [], [], [], []
+    offset = 0
+    for obj_id, (obj, mesh) in enumerate(zip(scenario.static, static_meshes)):
+        static_points.append(mesh.vertices)
+        static_faces.append(mesh.faces + offset)
+        static_mat.append(np.full(mesh.num_triangles, material_id[obj.material], np.int32))
+        static_obj.append(np.full(mesh.num_triangles, obj_id, np.int32))
+        offset += len(mesh.vertices)
+    static = TriangleList(
+        points=wp.array(np.concatenate(static_points).astype(np.float32), dtype=wp.vec3, device=device),
+        indices=wp.array(np.concatenate(static_faces).reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
+        triangle_material=wp.array(np.concatenate(static_mat), dtype=wp.int32, device=device),
+        triangle_object=wp.array(np.concatenate(static_obj), dtype=wp.int32, device=device),
+    )
+
+    dyn = scenario.dynamic
+    template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
+    nv, nt = len(template.vertices), template.num_triangles
+    radius = float(np.linalg.norm(template.vertices - template.vertices.mean(axis=0), axis=1).max())
+    keep_out = [(np.asarray(o.position), o.radius) for o in scenario.static if o.kind == "sphere"]
+    positions, quats = spawn_poses(
+        dyn.count, radius, np.asarray(dyn.spawn_min), np.asarray(dyn.spawn_max), dyn.seed, keep_out,
+        scenario.source,
+    )
+    # Spawn positions are the template's bounding-sphere centre; bodies are posed at their origin.
+    positions = positions - np.einsum("nij,j->ni", quat_to_matrix(quats), template.vertices.mean(axis=0))
+    first_object = len(scenario.static)
+    n = dyn.count
+    faces = (template.faces[None] + (np.arange(n) * nv)[:, None, None]).reshape(-1)
+    dynamic = DynamicList(
+        points=wp.array(posed_vertices(template.vertices, positions, quats).astype(np.float32),
+                        dtype=wp.vec3, device=device),
+        indices=wp.array(faces.astype(np.int32), dtype=wp.int32, device=device),
+        triangle_material=wp.full(n * nt, material_id[dyn.material], dtype=wp.int32, device=device),
+        triangle_object=wp.array(np.repeat(np.arange(n, dtype=np.int32) + first_object, nt),
+                                 dtype=wp.int32, device=device),
+        template=template,
+        kind=dyn.kind,
+        template_points=wp.array(template.vertices.astype(np.float32), dtype=wp.vec3, device=device),
+        vertex_instance=wp.array(np.repeat(np.arange(n, dtype=np.int32), nv), dtype=wp.int32, device=device),
+        vertex_local=wp.array(np.tile(np.arange(nv, dtype=np.int32), n), dtype=wp.int32, device=device),
+        spawn_positions=positions,
+        spawn_quaternions=quats,
+        first_object_id=first_object,
+    )
+
+    cam = scenario.camera
+    camera = Camera(np.asarray(cam.position, float), np.asarray(cam.target, float), np.asarray(cam.up, float),
+                    cam.fov)
+    lights = []
+    for lc in scenario.lights:
+        direction = np.asarray(lc.direction, float)
+        lights.append(Light(lc.kind, np.asarray(lc.position, float),
+                            direction / max(np.linalg.norm(direction), 1e-12),
+                            np.asarray(lc.color, float) * lc.intensity))
+    names = [f"{obj.kind}:{obj.material}" for obj in scenario.static]
+    return Scene(scenario, device, camera, lights, _materials(scenario.materials, device), static, dynamic, names)

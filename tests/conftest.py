@@ -1,0 +1,10 @@
+import pytest
+import warp as wp
+
+from simbench.device import init_device
+
+
+@pytest.fixture(scope="session")
+def device() -> wp.Device:
+    """Tests run on Warp's CPU device: CI has no GPU, and results must not depend on one."""
+    return init_device("cpu")
