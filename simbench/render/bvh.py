@@ -1,0 +1,700 @@
+"""Linear BVH over triangles, in Warp: parallel build (Karras 2012), in-place refit, ray traversal.
+
+Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
+node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
+(right): `child[slot]` is an internal node index, or ~leaf for a leaf, and `child_lower/upper[slot]`
+is that child's box, so one visit reads both children's boxes side by side. Leaf k holds the triangle
+`leaf_triangle[k]` (k is its Morton order) and a copy of its three vertices for the ray test.
+
+Keys are 63-bit Morton codes of triangle centroids (21 bits per axis) within the centroid bounds;
+equal codes are made unique by appending the leaf's sorted position (Karras' augmented keys). The
+common-prefix length of a node's key range therefore lies in [1, 96] and grows strictly from parent
+to child, so no root-to-leaf path has more than 96 internal nodes: the traversal stack of
+STACK_SIZE = 96 entries can never overflow, whatever the input.
+
+Refit recomputes every box from a vertex buffer of the same topology bottom-up (one thread per
+leaf; the second child to arrive at a node computes its box), in place: no allocation, no host
+synchronisation, a fixed sequence of launches, so it can be captured into a CUDA graph.
+
+Secondary-ray offset policy (`offset_ray_origin`): a ray leaving a surface starts at the hit point
+moved along the geometric normal, towards the side the ray goes to, by
+RAY_OFFSET * max(1, |p|_inf); callers then trace with t_min = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+STACK_SIZE = 96
+RAY_OFFSET = 1e-4
+_BOUNDS_CHUNK = 256  # triangles per thread in the bounds reduction: few atomics on one address
+_BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
+
+_Stack = wp.types.vector(length=STACK_SIZE, dtype=wp.int32)
+
+
+@wp.struct
+class BVHView:
+    """What a kernel needs to traverse one LBVH."""
+
+    child: wp.array(dtype=wp.int32)  # 2 per internal node: internal index, or ~leaf
+    child_lower: wp.array(dtype=wp.vec3)
+    child_upper: wp.array(dtype=wp.vec3)
+    leaf_triangle: wp.array(dtype=wp.int32)
+    leaf_v0: wp.array(dtype=wp.vec3)
+    leaf_v1: wp.array(dtype=wp.vec3)
+    leaf_v2: wp.array(dtype=wp.vec3)
+    num_leaves: int
+
+
+@wp.struct
+class Hit:
+    t: float
+    triangle: int  # -1: no hit
+    u: float  # hit point = (1 - u - v) v0 + u v1 + v v2
+    v: float
+
+
+@wp.struct
+class Ray:
+    """A ray with what the watertight test (Woop, Benthin, Wald 2013) precomputes per ray."""
+
+    origin: wp.vec3
+    direction: wp.vec3
+    inv_direction: wp.vec3
+    kx: int
+    ky: int
+    kz: int
+    sx: float
+    sy: float
+    sz: float
+
+
+# --- device functions -----------------------------------------------------------------------------
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+__threadfence();
+#endif
+""")
+def _threadfence(): ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __clzll((long long)x);
+#else
+return x == 0ull ? 64 : __builtin_clzll(x);
+#endif
+""")
+def _clz64(x: wp.uint64) -> int: ...
+
+
+@wp.func
+def _safe_inverse(d: float):
+    if wp.abs(d) < 1.0e-30:
+        return wp.where(d < 0.0, -1.0e30, 1.0e30)
+    return 1.0 / d
+
+
+@wp.func
+def make_ray(origin: wp.vec3, direction: wp.vec3) -> Ray:
+    r = Ray()
+    r.origin = origin
+    r.direction = direction
+    r.inv_direction = wp.vec3(_safe_inverse(direction[0]), _safe_inverse(direction[1]), _safe_inverse(direction[2]))
+    ax, ay, az = wp.abs(direction[0]), wp.abs(direction[1]), wp.abs(direction[2])
+    kz = 0
+    if ay > ax and ay >= az:
+        kz = 1
+    elif az > ax and az > ay:
+        kz = 2
+    kx = (kz + 1) % 3
+    ky = (kx + 1) % 3
+    if direction[kz] < 0.0:  # keep the winding of the projected triangle
+        swap = kx
+        kx = ky
+        ky = swap
+    r.kx = kx
+    r.ky = ky
+    r.kz = kz
+    r.sx = direction[kx] / direction[kz]
+    r.sy = direction[ky] / direction[kz]
+    r.sz = 1.0 / direction[kz]
+    return r
+
+
+@wp.func
+def intersect_triangle(ray: Ray, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, t_max: float):
+    """Watertight ray-triangle test, both faces. Returns (hit, t, u, v) with t in (0, t_max)."""
+    a = v0 - ray.origin
+    b = v1 - ray.origin
+    c = v2 - ray.origin
+    ax = a[ray.kx] - ray.sx * a[ray.kz]
+    ay = a[ray.ky] - ray.sy * a[ray.kz]
+    bx = b[ray.kx] - ray.sx * b[ray.kz]
+    by = b[ray.ky] - ray.sy * b[ray.kz]
+    cx = c[ray.kx] - ray.sx * c[ray.kz]
+    cy = c[ray.ky] - ray.sy * c[ray.kz]
+    e0 = cx * by - cy * bx  # weight of v0
+    e1 = ax * cy - ay * cx  # weight of v1
+    e2 = bx * ay - by * ax  # weight of v2
+    if (e0 < 0.0 or e1 < 0.0 or e2 < 0.0) and (e0 > 0.0 or e1 > 0.0 or e2 > 0.0):
+        return False, 0.0, 0.0, 0.0
+    det = e0 + e1 + e2
+    if det == 0.0:
+        return False, 0.0, 0.0, 0.0
+    t_scaled = ray.sz * (e0 * a[ray.kz] + e1 * b[ray.kz] + e2 * c[ray.kz])
+    inv_det = 1.0 / det
+    t = t_scaled * inv_det
+    if t <= 0.0 or t >= t_max:
+        return False, 0.0, 0.0, 0.0
+    return True, t, e1 * inv_det, e2 * inv_det
+
+
+@wp.func
+def _box_entry(ray: Ray, lower: wp.vec3, upper: wp.vec3, t_max: float) -> float:
+    """Entry distance of the ray into the box, or t_max when it misses within [0, t_max)."""
+    t0 = wp.cw_mul(lower - ray.origin, ray.inv_direction)
+    t1 = wp.cw_mul(upper - ray.origin, ray.inv_direction)
+    tn = wp.max(wp.max(wp.min(t0[0], t1[0]), wp.min(t0[1], t1[1])), wp.max(wp.min(t0[2], t1[2]), 0.0))
+    tf = wp.min(wp.min(wp.max(t0[0], t1[0]), wp.max(t0[1], t1[1])), wp.min(wp.max(t0[2], t1[2]), t_max))
+    if tn <= tf * _BOX_SLACK:
+        return tn
+    return t_max
+
+
+@wp.func
+def _test_leaf(bvh: BVHView, ray: Ray, leaf: int, hit: Hit) -> Hit:
+    found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[leaf], bvh.leaf_v1[leaf], bvh.leaf_v2[leaf], hit.t)
+    if found:
+        hit.t = t
+        hit.triangle = bvh.leaf_triangle[leaf]
+        hit.u = u
+        hit.v = v
+    return hit
+
+
+@wp.func
+def closest_hit(bvh: BVHView, ray: Ray, t_max: float) -> Hit:
+    """Nearest hit with t in (0, t_max): nearer child first, leaves tested as soon as they are met."""
+    hit = Hit()
+    hit.t = t_max
+    hit.triangle = -1
+    if bvh.num_leaves == 1:
+        return _test_leaf(bvh, ray, 0, hit)
+    if bvh.num_leaves == 0:
+        return hit
+    stack = _Stack()
+    depth = int(0)
+    node = int(0)
+    while node >= 0:
+        s = 2 * node
+        left = bvh.child[s]
+        right = bvh.child[s + 1]
+        tl = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], hit.t)
+        tr = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], hit.t)
+        if left < 0 and tl < hit.t:
+            hit = _test_leaf(bvh, ray, ~left, hit)
+            tl = hit.t
+        if right < 0 and tr < hit.t:
+            hit = _test_leaf(bvh, ray, ~right, hit)
+            tr = hit.t
+        go_left = tl < hit.t
+        go_right = tr < hit.t
+        if go_left and go_right:
+            if tl <= tr:
+                stack[depth] = right
+                node = left
+            else:
+                stack[depth] = left
+                node = right
+            depth += 1
+        elif go_left:
+            node = left
+        elif go_right:
+            node = right
+        elif depth > 0:
+            depth -= 1
+            node = stack[depth]
+        else:
+            node = -1
+    return hit
+
+
+@wp.func
+def any_hit(bvh: BVHView, ray: Ray, t_max: float) -> bool:
+    """Whether anything is hit with t in (0, t_max) (shadow rays): stops at the first hit."""
+    if bvh.num_leaves == 0:
+        return False
+    if bvh.num_leaves == 1:
+        found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[0], bvh.leaf_v1[0], bvh.leaf_v2[0], t_max)
+        return found
+    stack = _Stack()
+    depth = int(0)
+    node = int(0)
+    while node >= 0:
+        s = 2 * node
+        left = bvh.child[s]
+        right = bvh.child[s + 1]
+        go_left = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], t_max) < t_max
+        go_right = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], t_max) < t_max
+        if left < 0 and go_left:
+            found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[~left], bvh.leaf_v1[~left], bvh.leaf_v2[~left], t_max)
+            if found:
+                return True
+            go_left = False
+        if right < 0 and go_right:
+            found, t, u, v = intersect_triangle(
+                ray, bvh.leaf_v0[~right], bvh.leaf_v1[~right], bvh.leaf_v2[~right], t_max
+            )
+            if found:
+                return True
+            go_right = False
+        if go_left and go_right:
+            stack[depth] = right
+            depth += 1
+            node = left
+        elif go_left:
+            node = left
+        elif go_right:
+            node = right
+        elif depth > 0:
+            depth -= 1
+            node = stack[depth]
+        else:
+            node = -1
+    return False
+
+
+@wp.func
+def closest_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max: float):
+    """Static and dynamic lists traversed separately, nearest hit wins. Returns (hit, list) with
+    list 0 (static) or 1 (dynamic); hit.triangle indexes that list."""
+    hit = closest_hit(static_bvh, ray, t_max)
+    dyn = closest_hit(dynamic_bvh, ray, hit.t)
+    if dyn.triangle >= 0:
+        return dyn, 1
+    return hit, 0
+
+
+@wp.func
+def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max: float) -> bool:
+    if any_hit(dynamic_bvh, ray, t_max):
+        return True
+    return any_hit(static_bvh, ray, t_max)
+
+
+@wp.func
+def offset_ray_origin(p: wp.vec3, geometric_normal: wp.vec3, direction: wp.vec3) -> wp.vec3:
+    """Move a surface point off its surface, to the side `direction` leaves towards (module policy)."""
+    scale = RAY_OFFSET * wp.max(1.0, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
+    n = wp.normalize(geometric_normal)
+    if wp.dot(n, direction) < 0.0:
+        n = -n
+    return p + n * scale
+
+
+# --- build and refit kernels ----------------------------------------------------------------------
+
+
+@wp.kernel
+def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
+    for a in range(3):
+        bounds[a] = 1.0e30
+        bounds[3 + a] = -1.0e30
+
+
+@wp.kernel
+def _centroid_bounds_kernel(
+    points: wp.array(dtype=wp.vec3),
+    indices: wp.array(dtype=wp.int32),
+    num_triangles: int,
+    bounds: wp.array(dtype=wp.float32),
+):
+    chunk = wp.tid()
+    lo = wp.vec3(1.0e30)
+    hi = wp.vec3(-1.0e30)
+    for tri in range(chunk * _BOUNDS_CHUNK, wp.min((chunk + 1) * _BOUNDS_CHUNK, num_triangles)):
+        c = (points[indices[3 * tri]] + points[indices[3 * tri + 1]] + points[indices[3 * tri + 2]]) / 3.0
+        lo = wp.min(lo, c)
+        hi = wp.max(hi, c)
+    for a in range(3):
+        wp.atomic_min(bounds, a, lo[a])
+        wp.atomic_max(bounds, 3 + a, hi[a])
+
+
+@wp.func
+def _spread_bits(x: wp.uint64) -> wp.uint64:
+    """Insert two zero bits between each of the low 21 bits of x."""
+    x = x & wp.uint64(0x1FFFFF)
+    x = (x | (x << wp.uint64(32))) & wp.uint64(0x1F00000000FFFF)
+    x = (x | (x << wp.uint64(16))) & wp.uint64(0x1F0000FF0000FF)
+    x = (x | (x << wp.uint64(8))) & wp.uint64(0x100F00F00F00F00F)
+    x = (x | (x << wp.uint64(4))) & wp.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << wp.uint64(2))) & wp.uint64(0x1249249249249249)
+    return x
+
+
+@wp.func
+def _quantize(c: float, lo: float, hi: float) -> wp.uint64:
+    extent = hi - lo
+    q = float(0.0)
+    if extent > 0.0:
+        q = (c - lo) / extent * 2097152.0
+    return wp.uint64(wp.clamp(int(q), 0, 2097151))
+
+
+@wp.kernel
+def _morton_kernel(
+    points: wp.array(dtype=wp.vec3),
+    indices: wp.array(dtype=wp.int32),
+    bounds: wp.array(dtype=wp.float32),
+    keys: wp.array(dtype=wp.uint64),
+    values: wp.array(dtype=wp.int32),
+):
+    tri = wp.tid()
+    c = (points[indices[3 * tri]] + points[indices[3 * tri + 1]] + points[indices[3 * tri + 2]]) / 3.0
+    x = _spread_bits(_quantize(c[0], bounds[0], bounds[3]))
+    y = _spread_bits(_quantize(c[1], bounds[1], bounds[4]))
+    z = _spread_bits(_quantize(c[2], bounds[2], bounds[5]))
+    keys[tri] = (x << wp.uint64(2)) | (y << wp.uint64(1)) | z
+    values[tri] = tri
+
+
+@wp.func
+def _prefix_length(keys: wp.array(dtype=wp.uint64), n: int, i: int, j: int) -> int:
+    """Karras' delta: common prefix length of augmented keys i and j; -1 outside [0, n)."""
+    if j < 0 or j >= n:
+        return -1
+    ki = keys[i]
+    kj = keys[j]
+    if ki == kj:
+        return 64 + _clz64(wp.uint64(i ^ j)) - 32
+    return _clz64(ki ^ kj)
+
+
+@wp.kernel
+def _hierarchy_kernel(
+    keys: wp.array(dtype=wp.uint64),
+    n: int,
+    child: wp.array(dtype=wp.int32),
+    internal_slot: wp.array(dtype=wp.int32),
+    leaf_slot: wp.array(dtype=wp.int32),
+):
+    """Karras 2012: internal node i finds its key range and split; it writes its children and, for
+    each child, the slot (2 * i + side) where that child's box lives."""
+    i = wp.tid()
+    d = int(1)
+    if _prefix_length(keys, n, i, i + 1) < _prefix_length(keys, n, i, i - 1):
+        d = -1
+    delta_min = _prefix_length(keys, n, i, i - d)
+    length_max = int(2)
+    while _prefix_length(keys, n, i, i + length_max * d) > delta_min:
+        length_max *= 2
+    length = int(0)
+    step = length_max // 2
+    while step >= 1:
+        if _prefix_length(keys, n, i, i + (length + step) * d) > delta_min:
+            length += step
+        step //= 2
+    j = i + length * d
+    delta_node = _prefix_length(keys, n, i, j)
+    split = int(0)
+    step = length
+    while step > 1:
+        step = (step + 1) // 2
+        if _prefix_length(keys, n, i, i + (split + step) * d) > delta_node:
+            split += step
+    gamma = i + split * d + wp.min(d, 0)
+    first = wp.min(i, j)
+    last = wp.max(i, j)
+    if first == gamma:
+        child[2 * i] = ~gamma
+        leaf_slot[gamma] = 2 * i
+    else:
+        child[2 * i] = gamma
+        internal_slot[gamma] = 2 * i
+    if last == gamma + 1:
+        child[2 * i + 1] = ~(gamma + 1)
+        leaf_slot[gamma + 1] = 2 * i + 1
+    else:
+        child[2 * i + 1] = gamma + 1
+        internal_slot[gamma + 1] = 2 * i + 1
+    if i == 0:
+        internal_slot[0] = -1
+
+
+@wp.kernel
+def _refit_kernel(
+    points: wp.array(dtype=wp.vec3),
+    indices: wp.array(dtype=wp.int32),
+    leaf_triangle: wp.array(dtype=wp.int32),
+    leaf_slot: wp.array(dtype=wp.int32),
+    internal_slot: wp.array(dtype=wp.int32),
+    arrivals: wp.array(dtype=wp.int32),
+    child_lower: wp.array(dtype=wp.vec3),
+    child_upper: wp.array(dtype=wp.vec3),
+    leaf_v0: wp.array(dtype=wp.vec3),
+    leaf_v1: wp.array(dtype=wp.vec3),
+    leaf_v2: wp.array(dtype=wp.vec3),
+    root_bounds: wp.array(dtype=wp.vec3),
+):
+    leaf = wp.tid()
+    tri = leaf_triangle[leaf]
+    v0 = points[indices[3 * tri]]
+    v1 = points[indices[3 * tri + 1]]
+    v2 = points[indices[3 * tri + 2]]
+    leaf_v0[leaf] = v0
+    leaf_v1[leaf] = v1
+    leaf_v2[leaf] = v2
+    lo = wp.min(wp.min(v0, v1), v2)
+    hi = wp.max(wp.max(v0, v1), v2)
+    slot = leaf_slot[leaf]
+    if slot < 0:  # a single-triangle tree: its leaf is the root
+        root_bounds[0] = lo
+        root_bounds[1] = hi
+        return
+    child_lower[slot] = lo
+    child_upper[slot] = hi
+    while slot >= 0:
+        node = slot // 2
+        _threadfence()  # our box is visible before the sibling's thread can see our arrival
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return  # first child here: the sibling's thread finishes this node
+        _threadfence()
+        s = 2 * node
+        lo = wp.min(child_lower[s], child_lower[s + 1])
+        hi = wp.max(child_upper[s], child_upper[s + 1])
+        slot = internal_slot[node]
+        if slot >= 0:
+            child_lower[slot] = lo
+            child_upper[slot] = hi
+    root_bounds[0] = lo
+    root_bounds[1] = hi
+
+
+class LBVH:
+    """A Linear BVH over the triangles of a vertex buffer (vec3) and a flat int32 index buffer.
+
+    Buffers are allocated once per topology; `refit` and `rebuild` reuse them.
+    """
+
+    def __init__(self, points: wp.array, indices: wp.array):
+        if indices.dtype != wp.int32 or indices.ndim != 1 or indices.shape[0] % 3:
+            raise ValueError("indices must be a flat int32 array, 3 per triangle")
+        self.device = points.device
+        self.points = points
+        self.indices = indices
+        n = indices.shape[0] // 3
+        self.num_triangles = n
+        dev = self.device
+        slots = max(2 * (n - 1), 1)
+        self._keys = wp.empty(2 * max(n, 1), dtype=wp.uint64, device=dev)
+        self._values = wp.empty(2 * max(n, 1), dtype=wp.int32, device=dev)
+        self._bounds = wp.empty(6, dtype=wp.float32, device=dev)
+        self.child = wp.empty(slots, dtype=wp.int32, device=dev)
+        self.child_lower = wp.empty(slots, dtype=wp.vec3, device=dev)
+        self.child_upper = wp.empty(slots, dtype=wp.vec3, device=dev)
+        self.internal_slot = wp.empty(max(n - 1, 1), dtype=wp.int32, device=dev)
+        self.leaf_slot = wp.full(max(n, 1), -1, dtype=wp.int32, device=dev)
+        self._arrivals = wp.zeros(max(n - 1, 1), dtype=wp.int32, device=dev)
+        self.leaf_v0 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
+        self.leaf_v1 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
+        self.leaf_v2 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
+        self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
+        self.leaf_triangle = self._values[: max(n, 1)]
+        self.view = BVHView()
+        self.view.child = self.child
+        self.view.child_lower = self.child_lower
+        self.view.child_upper = self.child_upper
+        self.view.leaf_triangle = self.leaf_triangle
+        self.view.leaf_v0 = self.leaf_v0
+        self.view.leaf_v1 = self.leaf_v1
+        self.view.leaf_v2 = self.leaf_v2
+        self.view.num_leaves = n
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Full rebuild from the current vertex buffer, in place (new Morton order and hierarchy)."""
+        n = self.num_triangles
+        if n == 0:
+            return
+        dev = self.device
+        wp.launch(_reset_bounds_kernel, 1, inputs=[self._bounds], device=dev)
+        chunks = (n + _BOUNDS_CHUNK - 1) // _BOUNDS_CHUNK
+        wp.launch(_centroid_bounds_kernel, chunks, inputs=[self.points, self.indices, n, self._bounds], device=dev)
+        wp.launch(_morton_kernel, n, inputs=[self.points, self.indices, self._bounds, self._keys, self._values],
+                  device=dev)
+        wp.utils.radix_sort_pairs(self._keys, self._values, n, 0, 63)
+        if n > 1:
+            wp.launch(_hierarchy_kernel, n - 1, inputs=[self._keys, n],
+                      outputs=[self.child, self.internal_slot, self.leaf_slot], device=dev)
+        self.refit()
+
+    def refit(self, points: wp.array | None = None) -> None:
+        """Recompute every box from `points` (same topology; default: the current buffer), in place."""
+        if points is not None:
+            if points.shape != self.points.shape or points.device != self.device:
+                raise ValueError("refit needs a vertex buffer of the same size on the same device")
+            self.points = points
+        n = self.num_triangles
+        if n == 0:
+            return
+        self._arrivals.zero_()
+        wp.launch(
+            _refit_kernel, n,
+            inputs=[self.points, self.indices, self.leaf_triangle, self.leaf_slot, self.internal_slot, self._arrivals],
+            outputs=[self.child_lower, self.child_upper, self.leaf_v0, self.leaf_v1, self.leaf_v2, self.root_bounds],
+            device=self.device,
+        )
+
+    # --- host-side tools (tests, tables, diagnostics); not for the frame loop ---------------------
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.root_bounds.numpy()
+        return lo, hi
+
+    def sah_cost(self, traversal_cost: float = 1.0, intersection_cost: float = 1.0) -> float:
+        """Surface-area-heuristic cost of the tree: (C_t * sum of internal node areas + C_i * sum of
+        leaf areas) / root area. Grows as refit stretches boxes; compare with a fresh rebuild()."""
+        n = self.num_triangles
+        if n <= 1:
+            return intersection_cost * float(n)
+        lo, hi = self.child_lower.numpy(), self.child_upper.numpy()
+        ext = np.maximum(hi - lo, 0.0)
+        area = ext[:, 0] * ext[:, 1] + ext[:, 1] * ext[:, 2] + ext[:, 2] * ext[:, 0]
+        is_leaf = self.child.numpy() < 0
+        root_lo, root_hi = self.bounds()
+        e = np.maximum(root_hi - root_lo, 0.0)
+        root_area = max(float(e[0] * e[1] + e[1] * e[2] + e[2] * e[0]), 1e-30)
+        internal_area = root_area + area[~is_leaf].sum()
+        return float((traversal_cost * internal_area + intersection_cost * area[is_leaf].sum()) / root_area)
+
+    def depth(self) -> int:
+        """Internal nodes on the longest root-to-leaf path (at most STACK_SIZE by construction)."""
+        n = self.num_triangles
+        if n <= 1:
+            return 0
+        child = self.child.numpy().reshape(-1, 2)
+        depth = np.zeros(n - 1, np.int64)
+        order = [0]
+        best = 1
+        for node in order:  # breadth first: parents before children
+            for c in child[node]:
+                if c >= 0:
+                    depth[c] = depth[node] + 1
+                    best = max(best, depth[c] + 1)
+                    order.append(c)
+        return int(best)
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray = np.inf):
+        """Closest hits of rays given as numpy (R, 3) arrays: numpy (t, triangle, u, v); t = inf and
+        triangle = -1 on a miss."""
+        return _intersect_host(_closest_kernel, [self.view], self.device, origins, directions, max_t)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray) -> np.ndarray:
+        """Any-hit query: whether each ray hits something with t in (0, max_t)."""
+        return _occluded_host(_any_kernel, [self.view], self.device, origins, directions, max_t)
+
+
+class TwoListBVH:
+    """The renderer's scene structure: a static LBVH built once and a dynamic LBVH refit per frame."""
+
+    def __init__(self, static: LBVH, dynamic: LBVH):
+        if static.device != dynamic.device:
+            raise ValueError("both lists must live on one device")
+        self.static = static
+        self.dynamic = dynamic
+        self.device = static.device
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray = np.inf):
+        """Like LBVH.intersect; a triangle index is the static list's, or num_static + the dynamic one's."""
+        return _intersect_host(_closest_two_kernel, [self.static.view, self.dynamic.view, self.static.num_triangles],
+                               self.device, origins, directions, max_t)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray) -> np.ndarray:
+        return _occluded_host(_any_two_kernel, [self.static.view, self.dynamic.view], self.device,
+                              origins, directions, max_t)
+
+
+@wp.kernel
+def _closest_kernel(
+    bvh: BVHView,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    max_t: wp.array(dtype=wp.float32),
+    hits: wp.array(dtype=Hit),
+):
+    i = wp.tid()
+    hits[i] = closest_hit(bvh, make_ray(origins[i], directions[i]), max_t[i])
+
+
+@wp.kernel
+def _closest_two_kernel(
+    static_bvh: BVHView,
+    dynamic_bvh: BVHView,
+    num_static: int,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    max_t: wp.array(dtype=wp.float32),
+    hits: wp.array(dtype=Hit),
+):
+    i = wp.tid()
+    hit, which = closest_hit_two_lists(static_bvh, dynamic_bvh, make_ray(origins[i], directions[i]), max_t[i])
+    if which == 1:
+        hit.triangle = hit.triangle + num_static
+    hits[i] = hit
+
+
+@wp.kernel
+def _any_kernel(
+    bvh: BVHView,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    max_t: wp.array(dtype=wp.float32),
+    occluded: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    occluded[i] = wp.where(any_hit(bvh, make_ray(origins[i], directions[i]), max_t[i]), 1, 0)
+
+
+@wp.kernel
+def _any_two_kernel(
+    static_bvh: BVHView,
+    dynamic_bvh: BVHView,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    max_t: wp.array(dtype=wp.float32),
+    occluded: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    ray = make_ray(origins[i], directions[i])
+    occluded[i] = wp.where(any_hit_two_lists(static_bvh, dynamic_bvh, ray, max_t[i]), 1, 0)
+
+
+def _ray_arrays(device, origins, directions, max_t):
+    origins = np.ascontiguousarray(origins, np.float32).reshape(-1, 3)
+    directions = np.ascontiguousarray(directions, np.float32).reshape(-1, 3)
+    t = np.broadcast_to(np.asarray(max_t, np.float32), (len(origins),))
+    t = np.where(np.isinf(t), np.float32(3.0e38), t).astype(np.float32)
+    return (wp.array(origins, dtype=wp.vec3, device=device), wp.array(directions, dtype=wp.vec3, device=device),
+            wp.array(t, dtype=wp.float32, device=device))
+
+
+def _intersect_host(kernel, leading, device, origins, directions, max_t):
+    o, d, t = _ray_arrays(device, origins, directions, max_t)
+    hits = wp.empty(len(o), dtype=Hit, device=device)
+    wp.launch(kernel, len(o), inputs=[*leading, o, d, t], outputs=[hits], device=device)
+    h = hits.numpy()
+    tri = h["triangle"].astype(np.int64)
+    return (np.where(tri >= 0, h["t"], np.inf), tri, np.where(tri >= 0, h["u"], 0.0), np.where(tri >= 0, h["v"], 0.0))
+
+
+def _occluded_host(kernel, leading, device, origins, directions, max_t):
+    o, d, t = _ray_arrays(device, origins, directions, max_t)
+    out = wp.empty(len(o), dtype=wp.int32, device=device)
+    wp.launch(kernel, len(o), inputs=[*leading, o, d, t], outputs=[out], device=device)
+    return out.numpy().astype(bool)

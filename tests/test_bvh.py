@@ -1,0 +1,251 @@
+import numpy as np
+import pytest
+import warp as wp
+from reference import brute_force_closest
+
+from simbench import meshes
+from simbench.render.bvh import RAY_OFFSET, STACK_SIZE, LBVH, TwoListBVH
+
+
+def _bvh(vertices, faces, device):
+    pts = wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(np.asarray(faces, np.int32).reshape(-1), dtype=wp.int32, device=device)
+    return LBVH(pts, idx)
+
+
+def _soup(rng, n):
+    """Random triangles with slivers, exact degenerates (collinear, repeated points) and duplicates."""
+    centres = rng.uniform(-1, 1, (n, 1, 3))
+    tris = centres + rng.normal(scale=0.08, size=(n, 3, 3))
+    sliver = rng.random(n) < 0.2
+    tris[sliver, 2] = tris[sliver, 0] + 1e-4 * rng.normal(size=(sliver.sum(), 3))
+    collinear = rng.random(n) < 0.05
+    tris[collinear, 2] = 0.3 * tris[collinear, 0] + 0.7 * tris[collinear, 1]
+    point = rng.random(n) < 0.03
+    tris[point, 1] = tris[point, 0]
+    tris[-20:] = tris[:20]  # exact duplicates
+    return tris.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3)
+
+
+def _aimed_rays(rng, vertices, n):
+    """Rays from a sphere around the mesh towards random points of its bounding box."""
+    lo, hi = vertices.min(0), vertices.max(0)
+    centre, radius = (lo + hi) / 2, np.linalg.norm(hi - lo)
+    o = rng.normal(size=(n, 3))
+    o = centre + radius * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(lo, hi, (n, 3)) - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _axis_rays(rng, vertices, n):
+    lo, hi = vertices.min(0), vertices.max(0)
+    axis = rng.integers(0, 3, n)
+    sign = rng.choice([-1.0, 1.0], n)
+    d = np.zeros((n, 3))
+    d[np.arange(n), axis] = sign
+    o = rng.uniform(lo, hi, (n, 3))
+    o[np.arange(n), axis] = np.where(sign > 0, lo[axis] - 0.5, hi[axis] + 0.5)
+    return o, d
+
+
+def _assert_matches_brute_force(vertices, faces, bvh, o, d, max_t=np.inf):
+    # The reference sees exactly the float32 inputs the BVH sees.
+    vertices, o, d = (np.asarray(a, np.float32).astype(np.float64) for a in (vertices, o, d))
+    t, tri, _, _ = bvh.intersect(o, d, max_t)
+    bt, btri, bu, bv, margin = brute_force_closest(vertices, faces, o, d, max_t)
+    clear = margin > 1e-5  # rays grazing an edge may go either way in float32
+    assert clear.mean() > 0.99
+    both_miss = (tri < 0) & (btri < 0)
+    same = (tri == btri) | np.isclose(t, bt, rtol=1e-5)  # same triangle, or an equal-t tie
+    assert np.all((both_miss | same)[clear])
+    hit = clear & (btri >= 0)
+    # 1e-5 relative; very short hits also get the absolute error of float32 inputs (a few ulps of |o|)
+    floor = 8 * np.finfo(np.float32).eps * np.abs(o[hit]).max(axis=1)
+    assert np.all(np.abs(t[hit] - bt[hit]) <= np.maximum(1e-5 * bt[hit], floor))
+    return t, tri
+
+
+@pytest.fixture(scope="module")
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.mark.parametrize("mesh_name", ["bunny", "teapot", "soup"])
+def test_closest_hit_equals_brute_force(device, rng, mesh_name):
+    if mesh_name == "bunny":
+        m = meshes.load_bunny()
+        v, f = m.vertices, m.faces
+    elif mesh_name == "teapot":
+        m = meshes.teapot(3)
+        v, f = m.vertices, m.faces
+    else:
+        v, f = _soup(rng, 800)
+    bvh = _bvh(v, f, device)
+    o, d = _aimed_rays(rng, v, 25_000)
+    t, _ = _assert_matches_brute_force(v, f, bvh, o, d)
+    assert np.isfinite(t).mean() > 0.2  # the rays do reach the geometry
+    o, d = _axis_rays(rng, v, 10_000)
+    _assert_matches_brute_force(v, f, bvh, o, d)
+
+
+def test_rays_leaving_a_surface_with_the_offset_policy(device, rng):
+    m = meshes.teapot(4)
+    v, f = m.vertices, m.faces
+    bvh = _bvh(v, f, device)
+    n = 10_000
+    tri = rng.integers(0, len(f), n)
+    a, b = rng.random((2, n))
+    flip = a + b > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    p0, p1, p2 = v[f[tri, 0]], v[f[tri, 1]], v[f[tri, 2]]
+    p = p0 + a[:, None] * (p1 - p0) + b[:, None] * (p2 - p0)
+    normal = np.cross(p1 - p0, p2 - p0)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    side = np.sign(np.einsum("ij,ij->i", d, normal))[:, None]
+    scale = RAY_OFFSET * np.maximum(1.0, np.abs(p).max(axis=1))[:, None]
+    o = p + side * normal * scale
+    t, hit_tri = _assert_matches_brute_force(v, f, bvh, o, d)
+    assert not np.any(hit_tri == tri)  # never the surface the ray leaves
+
+
+def test_any_hit_agrees_with_closest_hit(device, rng):
+    v, f = _soup(rng, 600)
+    bvh = _bvh(v, f, device)
+    o, d = _aimed_rays(rng, v, 20_000)
+    max_t = rng.uniform(0.0, 4.0, len(o))
+    t, _, _, _ = bvh.intersect(o, d)
+    assert np.array_equal(bvh.occluded(o, d, max_t), t < max_t)
+
+
+def test_refit_answers_like_a_fresh_build(device, rng):
+    m = meshes.load_bunny()
+    f = m.faces
+    v0 = m.vertices
+    bvh = _bvh(v0, f, device)
+    sah_built = bvh.sah_cost()
+    # Move every vertex: a twist plus noise, so boxes change shape and order.
+    angle = 2.0 * v0[:, 2]
+    c, s = np.cos(angle), np.sin(angle)
+    v1 = np.stack([c * v0[:, 0] - s * v0[:, 1], s * v0[:, 0] + c * v0[:, 1], v0[:, 2]], 1)
+    v1 += rng.normal(scale=0.01, size=v1.shape)
+    moved = wp.array(v1.astype(np.float32), dtype=wp.vec3, device=device)
+    bvh.refit(moved)
+    fresh = _bvh(v1, f, device)
+    o, d = _aimed_rays(rng, v1, 20_000)
+    t_refit, tri_refit = _assert_matches_brute_force(v1, f, bvh, o, d)
+    t_fresh, tri_fresh, _, _ = fresh.intersect(o, d)
+    assert np.array_equal(tri_refit, tri_fresh)
+    assert np.array_equal(t_refit, t_fresh)
+    _check_invariants(bvh, v1, f)
+    assert bvh.sah_cost() > fresh.sah_cost()  # refit keeps the old order: a worse tree
+    bvh.rebuild()
+    assert bvh.sah_cost() == pytest.approx(fresh.sah_cost(), rel=1e-5)
+    assert sah_built > 0
+
+
+def _check_invariants(bvh, vertices, faces):
+    n = len(faces)
+    child = bvh.child.numpy()[: 2 * (n - 1)]
+    lower = bvh.child_lower.numpy()[: 2 * (n - 1)]
+    upper = bvh.child_upper.numpy()[: 2 * (n - 1)]
+    leaf_tri = bvh.leaf_triangle.numpy()[:n]
+    leaf_slot = bvh.leaf_slot.numpy()[:n]
+    internal_slot = bvh.internal_slot.numpy()[: n - 1]
+    # every triangle in exactly one leaf, every leaf referenced by exactly one slot
+    assert np.array_equal(np.sort(leaf_tri), np.arange(n))
+    leaves = ~child[child < 0]
+    assert np.array_equal(np.sort(leaves), np.arange(n))
+    internals = child[child >= 0]
+    assert np.array_equal(np.sort(internals), np.arange(1, n - 1))  # each but the root has one parent
+    # parent links consistent with child lists
+    for slot, c in enumerate(child):
+        if c < 0:
+            assert leaf_slot[~c] == slot
+        else:
+            assert internal_slot[c] == slot
+    assert internal_slot[0] == -1
+    # a leaf's box is its triangle's; an internal child's box contains both of its children
+    tri_v = vertices[faces[leaf_tri]].astype(np.float32)
+    for slot, c in enumerate(child):
+        if c < 0:
+            assert np.allclose(lower[slot], tri_v[~c].min(0)) and np.allclose(upper[slot], tri_v[~c].max(0))
+        else:
+            for s in (2 * c, 2 * c + 1):
+                assert np.all(lower[slot] <= lower[s]) and np.all(upper[slot] >= upper[s])
+    root_lo, root_hi = bvh.bounds()
+    assert np.allclose(root_lo, vertices.min(0), atol=1e-6) and np.allclose(root_hi, vertices.max(0), atol=1e-6)
+
+
+@pytest.mark.parametrize("mesh_name", ["bunny", "soup"])
+def test_structure_invariants(device, rng, mesh_name):
+    if mesh_name == "bunny":
+        m = meshes.load_bunny()
+        v, f = m.vertices, m.faces
+    else:
+        v, f = _soup(rng, 500)
+    bvh = _bvh(v, f, device)
+    _check_invariants(bvh, v, f)
+    assert bvh.depth() <= STACK_SIZE
+
+
+def test_coincident_centroids_stay_within_the_stack(device, rng):
+    """Every triangle with the same centroid: all Morton codes equal, order comes from the index bits."""
+    n = 3000
+    base = rng.normal(size=(n, 3, 3)) * 0.1
+    base -= base.mean(axis=1, keepdims=True)
+    v, f = base.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3)
+    bvh = _bvh(v, f, device)
+    _check_invariants(bvh, v, f)
+    assert bvh.depth() <= STACK_SIZE
+    o, d = _aimed_rays(rng, v, 3000)
+    _assert_matches_brute_force(v, f, bvh, o, d)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3])
+def test_tiny_trees(device, rng, n):
+    v, f = _soup(rng, 40)
+    v, f = v[: 3 * n], f[:n]
+    bvh = _bvh(v.reshape(-1, 3) if n else np.zeros((0, 3)), f if n else np.zeros((0, 3), np.int32), device)
+    o, d = _aimed_rays(rng, v if n else np.array([[0.0, 0, 0], [1, 1, 1]]), 2000)
+    t, tri, _, _ = bvh.intersect(o, d)
+    if n == 0:
+        assert np.all(tri == -1) and np.all(np.isinf(t))
+    else:
+        bt, btri, *_ = brute_force_closest(v, f, o, d)
+        assert np.array_equal(tri, btri)
+
+
+def test_two_list_query_equals_one_bvh_over_the_union(device, rng):
+    sv, sf = _soup(rng, 400)
+    bunny = meshes.load_bunny()
+    dv, df = bunny.vertices * 4.0, bunny.faces
+    scene = TwoListBVH(_bvh(sv, sf, device), _bvh(dv, df, device))
+    union_v = np.concatenate([sv, dv])
+    union_f = np.concatenate([sf, df + len(sv)])
+    union = _bvh(union_v, union_f, device)
+    o, d = _aimed_rays(rng, union_v, 20_000)
+    t2, tri2, u2, v2 = scene.intersect(o, d)
+    t1, tri1, u1, v1 = union.intersect(o, d)
+    assert np.array_equal(tri1 >= 0, tri2 >= 0)
+    assert np.all((tri1 == tri2) | (t1 == t2))
+    assert np.array_equal(t1, t2)
+    same = tri1 == tri2
+    assert np.allclose(u1[same], u2[same], atol=1e-6) and np.allclose(v1[same], v2[same], atol=1e-6)
+    max_t = rng.uniform(0, 6, len(o))
+    assert np.array_equal(scene.occluded(o, d, max_t), union.occluded(o, d, max_t))
+    assert np.isfinite(t2).mean() > 0.2 and (tri2 >= len(sf)).any() and ((tri2 >= 0) & (tri2 < len(sf))).any()
+
+
+def test_barycentrics_reconstruct_the_hit_point(device, rng):
+    m = meshes.teapot(3)
+    bvh = _bvh(m.vertices, m.faces, device)
+    o, d = _aimed_rays(rng, m.vertices, 5000)
+    t, tri, u, v = bvh.intersect(o, d)
+    hit = tri >= 0
+    p = o[hit] + t[hit, None] * d[hit]
+    f = m.faces[tri[hit]]
+    q = (1 - u[hit] - v[hit])[:, None] * m.vertices[f[:, 0]] + u[hit, None] * m.vertices[f[:, 1]]
+    q += v[hit, None] * m.vertices[f[:, 2]]
+    assert np.allclose(p, q, atol=1e-5)
