@@ -46,7 +46,8 @@ def brute_force_closest(vertices: np.ndarray, faces: np.ndarray, origins: np.nda
         uu, vv = u[rows, k], v[rows, k]
         best_u[sl] = np.where(hit, uu, 0)
         best_v[sl] = np.where(hit, vv, 0)
-        margin[sl] = np.where(hit, np.minimum(np.minimum(uu, vv), 1 - uu - vv), np.inf)
+        with np.errstate(invalid="ignore"):
+            margin[sl] = np.where(hit, np.fmin(np.fmin(uu, vv), 1 - uu - vv), np.inf)
         # A ray that passes within a hair of another triangle's edge nearer than its hit is ambiguous too.
         near_edge = (det != 0) & (t_plane > 0) & (t_plane < max_t) & ~ok
         near_edge &= np.fmin(np.fmin(u, v), w) > -1e-5

@@ -4,7 +4,7 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh import RAY_OFFSET, STACK_SIZE, LBVH, TwoListBVH
+from simbench.render.bvh import LBVH, RAY_OFFSET, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
 
 
 def _bvh(vertices, faces, device):
@@ -52,7 +52,7 @@ def _assert_matches_brute_force(vertices, faces, bvh, o, d, max_t=np.inf):
     # The reference sees exactly the float32 inputs the BVH sees.
     vertices, o, d = (np.asarray(a, np.float32).astype(np.float64) for a in (vertices, o, d))
     t, tri, _, _ = bvh.intersect(o, d, max_t)
-    bt, btri, bu, bv, margin = brute_force_closest(vertices, faces, o, d, max_t)
+    bt, btri, _bu, _bv, margin = brute_force_closest(vertices, faces, o, d, max_t)
     clear = margin > 1e-5  # rays grazing an edge may go either way in float32
     assert clear.mean() > 0.99
     both_miss = (tri < 0) & (btri < 0)
@@ -106,7 +106,7 @@ def test_rays_leaving_a_surface_with_the_offset_policy(device, rng):
     side = np.sign(np.einsum("ij,ij->i", d, normal))[:, None]
     scale = RAY_OFFSET * np.maximum(1.0, np.abs(p).max(axis=1))[:, None]
     o = p + side * normal * scale
-    t, hit_tri = _assert_matches_brute_force(v, f, bvh, o, d)
+    _t, hit_tri = _assert_matches_brute_force(v, f, bvh, o, d)
     assert not np.any(hit_tri == tri)  # never the surface the ray leaves
 
 
@@ -203,6 +203,27 @@ def test_coincident_centroids_stay_within_the_stack(device, rng):
     _assert_matches_brute_force(v, f, bvh, o, d)
 
 
+def test_deepest_trees_use_the_full_stack(device, rng):
+    """One centroid per Morton-code bit (keys 1, 2, 4, ... 2^62) plus coincident ones at key 0: a chain
+    deeper than the short stack, which the traversal must handle with the full one."""
+    d = 2.0**-10
+    centres = [np.zeros(3), np.ones(3)] + [np.zeros(3)] * 200
+    for bit in range(63):
+        c = np.zeros(3)
+        c[2 - bit % 3] = (2.0 ** (bit // 3) + 0.5) * 2.0**-21
+        centres.append(c)
+    centres = np.array(centres)
+    offsets = np.array([[d, 0, 0], [-d, d, 0], [0, -d, 0]])
+    v = (centres[:, None, :] + offsets[None]).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    bvh = _bvh(v, f, device)
+    assert SHORT_STACK_SIZE < bvh.depth() <= STACK_SIZE
+    _check_invariants(bvh, v, f)
+    o, dirs = _aimed_rays(rng, v, 5000)
+    o2, d2 = _axis_rays(rng, v, 5000)
+    _assert_matches_brute_force(v, f, bvh, np.concatenate([o, o2]), np.concatenate([dirs, d2]))
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 3])
 def test_tiny_trees(device, rng, n):
     v, f = _soup(rng, 40)
@@ -213,7 +234,7 @@ def test_tiny_trees(device, rng, n):
     if n == 0:
         assert np.all(tri == -1) and np.all(np.isinf(t))
     else:
-        bt, btri, *_ = brute_force_closest(v, f, o, d)
+        _bt, btri, *_ = brute_force_closest(v, f, o, d)
         assert np.array_equal(tri, btri)
 
 

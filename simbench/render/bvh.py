@@ -9,12 +9,15 @@ is that child's box, so one visit reads both children's boxes side by side. Leaf
 Keys are 63-bit Morton codes of triangle centroids (21 bits per axis) within the centroid bounds;
 equal codes are made unique by appending the leaf's sorted position (Karras' augmented keys). The
 common-prefix length of a node's key range therefore lies in [1, 96] and grows strictly from parent
-to child, so no root-to-leaf path has more than 96 internal nodes: the traversal stack of
-STACK_SIZE = 96 entries can never overflow, whatever the input.
+to child, so no root-to-leaf path has more than 96 internal nodes: a traversal stack of
+STACK_SIZE = 96 entries can never overflow, whatever the input. The build also records the tree's
+depth on the device; trees no deeper than SHORT_STACK_SIZE (the usual case) are traversed with a
+short stack, which is cheaper to set up per ray; the choice is made per ray from that device value,
+with no host synchronisation.
 
 Refit recomputes every box from a vertex buffer of the same topology bottom-up (one thread per
-leaf; the second child to arrive at a node computes its box), in place: no allocation, no host
-synchronisation, a fixed sequence of launches, so it can be captured into a CUDA graph.
+leaf; the second child to arrive at a node computes its box and resets the node's arrival counter),
+in place: one launch, no allocation, no host synchronisation, so it can be captured into a CUDA graph.
 
 Secondary-ray offset policy (`offset_ray_origin`): a ray leaving a surface starts at the hit point
 moved along the geometric normal, towards the side the ray goes to, by
@@ -27,12 +30,10 @@ import numpy as np
 import warp as wp
 
 STACK_SIZE = 96
+SHORT_STACK_SIZE = 32
 RAY_OFFSET = 1e-4
 _BOUNDS_CHUNK = 256  # triangles per thread in the bounds reduction: few atomics on one address
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
-
-_Stack = wp.types.vector(length=STACK_SIZE, dtype=wp.int32)
-
 
 @wp.struct
 class BVHView:
@@ -45,6 +46,7 @@ class BVHView:
     leaf_v0: wp.array(dtype=wp.vec3)
     leaf_v1: wp.array(dtype=wp.vec3)
     leaf_v2: wp.array(dtype=wp.vec3)
+    depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
     num_leaves: int
 
 
@@ -177,96 +179,128 @@ def _test_leaf(bvh: BVHView, ray: Ray, leaf: int, hit: Hit) -> Hit:
     return hit
 
 
+def _closest_hit_with_stack(stack_size: int):
+    stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
+
+    @wp.func
+    def traverse(bvh: BVHView, ray: Ray, t_max: float) -> Hit:
+        hit = Hit()
+        hit.t = t_max
+        hit.triangle = -1
+        if bvh.num_leaves == 1:
+            return _test_leaf(bvh, ray, 0, hit)
+        if bvh.num_leaves == 0:
+            return hit
+        stack = stack_type()
+        depth = int(0)
+        node = int(0)
+        while node >= 0:
+            s = 2 * node
+            left = bvh.child[s]
+            right = bvh.child[s + 1]
+            tl = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], hit.t)
+            tr = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], hit.t)
+            if left < 0 and tl < hit.t:
+                hit = _test_leaf(bvh, ray, ~left, hit)
+                tl = hit.t
+            if right < 0 and tr < hit.t:
+                hit = _test_leaf(bvh, ray, ~right, hit)
+                tr = hit.t
+            go_left = tl < hit.t
+            go_right = tr < hit.t
+            if go_left and go_right:
+                if tl <= tr:
+                    stack[depth] = right
+                    node = left
+                else:
+                    stack[depth] = left
+                    node = right
+                depth += 1
+            elif go_left:
+                node = left
+            elif go_right:
+                node = right
+            elif depth > 0:
+                depth -= 1
+                node = stack[depth]
+            else:
+                node = -1
+        return hit
+
+    return traverse
+
+
+_closest_hit_short = _closest_hit_with_stack(SHORT_STACK_SIZE)
+_closest_hit_full = _closest_hit_with_stack(STACK_SIZE)
+
+
 @wp.func
 def closest_hit(bvh: BVHView, ray: Ray, t_max: float) -> Hit:
     """Nearest hit with t in (0, t_max): nearer child first, leaves tested as soon as they are met."""
-    hit = Hit()
-    hit.t = t_max
-    hit.triangle = -1
-    if bvh.num_leaves == 1:
-        return _test_leaf(bvh, ray, 0, hit)
-    if bvh.num_leaves == 0:
-        return hit
-    stack = _Stack()
-    depth = int(0)
-    node = int(0)
-    while node >= 0:
-        s = 2 * node
-        left = bvh.child[s]
-        right = bvh.child[s + 1]
-        tl = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], hit.t)
-        tr = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], hit.t)
-        if left < 0 and tl < hit.t:
-            hit = _test_leaf(bvh, ray, ~left, hit)
-            tl = hit.t
-        if right < 0 and tr < hit.t:
-            hit = _test_leaf(bvh, ray, ~right, hit)
-            tr = hit.t
-        go_left = tl < hit.t
-        go_right = tr < hit.t
-        if go_left and go_right:
-            if tl <= tr:
+    if bvh.depth[0] <= SHORT_STACK_SIZE:
+        return _closest_hit_short(bvh, ray, t_max)
+    return _closest_hit_full(bvh, ray, t_max)
+
+
+def _any_hit_with_stack(stack_size: int):
+    stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
+
+    @wp.func
+    def traverse(bvh: BVHView, ray: Ray, t_max: float) -> bool:
+        if bvh.num_leaves == 0:
+            return False
+        if bvh.num_leaves == 1:
+            found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[0], bvh.leaf_v1[0], bvh.leaf_v2[0], t_max)
+            return found
+        stack = stack_type()
+        depth = int(0)
+        node = int(0)
+        while node >= 0:
+            s = 2 * node
+            left = bvh.child[s]
+            right = bvh.child[s + 1]
+            go_left = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], t_max) < t_max
+            go_right = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], t_max) < t_max
+            if left < 0 and go_left:
+                found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[~left], bvh.leaf_v1[~left], bvh.leaf_v2[~left], t_max)
+                if found:
+                    return True
+                go_left = False
+            if right < 0 and go_right:
+                found, _t, _u, _v = intersect_triangle(
+                    ray, bvh.leaf_v0[~right], bvh.leaf_v1[~right], bvh.leaf_v2[~right], t_max
+                )
+                if found:
+                    return True
+                go_right = False
+            if go_left and go_right:
                 stack[depth] = right
+                depth += 1
                 node = left
-            else:
-                stack[depth] = left
+            elif go_left:
+                node = left
+            elif go_right:
                 node = right
-            depth += 1
-        elif go_left:
-            node = left
-        elif go_right:
-            node = right
-        elif depth > 0:
-            depth -= 1
-            node = stack[depth]
-        else:
-            node = -1
-    return hit
+            elif depth > 0:
+                depth -= 1
+                node = stack[depth]
+            else:
+                node = -1
+        return False
+
+    return traverse
+
+
+_any_hit_short = _any_hit_with_stack(SHORT_STACK_SIZE)
+_any_hit_full = _any_hit_with_stack(STACK_SIZE)
 
 
 @wp.func
 def any_hit(bvh: BVHView, ray: Ray, t_max: float) -> bool:
     """Whether anything is hit with t in (0, t_max) (shadow rays): stops at the first hit."""
-    if bvh.num_leaves == 0:
-        return False
-    if bvh.num_leaves == 1:
-        found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[0], bvh.leaf_v1[0], bvh.leaf_v2[0], t_max)
-        return found
-    stack = _Stack()
-    depth = int(0)
-    node = int(0)
-    while node >= 0:
-        s = 2 * node
-        left = bvh.child[s]
-        right = bvh.child[s + 1]
-        go_left = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], t_max) < t_max
-        go_right = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], t_max) < t_max
-        if left < 0 and go_left:
-            found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[~left], bvh.leaf_v1[~left], bvh.leaf_v2[~left], t_max)
-            if found:
-                return True
-            go_left = False
-        if right < 0 and go_right:
-            found, t, u, v = intersect_triangle(
-                ray, bvh.leaf_v0[~right], bvh.leaf_v1[~right], bvh.leaf_v2[~right], t_max
-            )
-            if found:
-                return True
-            go_right = False
-        if go_left and go_right:
-            stack[depth] = right
-            depth += 1
-            node = left
-        elif go_left:
-            node = left
-        elif go_right:
-            node = right
-        elif depth > 0:
-            depth -= 1
-            node = stack[depth]
-        else:
-            node = -1
-    return False
+    if bvh.depth[0] <= SHORT_STACK_SIZE:
+        return _any_hit_short(bvh, ray, t_max)
+    return _any_hit_full(bvh, ray, t_max)
 
 
 @wp.func
@@ -464,6 +498,7 @@ def _refit_kernel(
         _threadfence()  # our box is visible before the sibling's thread can see our arrival
         if wp.atomic_add(arrivals, node, 1) == 0:
             return  # first child here: the sibling's thread finishes this node
+        arrivals[node] = 0  # second and last arrival: reset for the next refit, no memset needed
         _threadfence()
         s = 2 * node
         lo = wp.min(child_lower[s], child_lower[s + 1])
@@ -474,6 +509,20 @@ def _refit_kernel(
             child_upper[slot] = hi
     root_bounds[0] = lo
     root_bounds[1] = hi
+
+
+@wp.kernel
+def _depth_kernel(
+    leaf_slot: wp.array(dtype=wp.int32),
+    internal_slot: wp.array(dtype=wp.int32),
+    depth: wp.array(dtype=wp.int32),
+):
+    slot = leaf_slot[wp.tid()]
+    d = int(0)
+    while slot >= 0:
+        d += 1
+        slot = internal_slot[slot // 2]
+    wp.atomic_max(depth, 0, d)
 
 
 class LBVH:
@@ -505,6 +554,7 @@ class LBVH:
         self.leaf_v1 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
         self.leaf_v2 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
+        self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
         self.leaf_triangle = self._values[: max(n, 1)]
         self.view = BVHView()
         self.view.child = self.child
@@ -514,6 +564,7 @@ class LBVH:
         self.view.leaf_v0 = self.leaf_v0
         self.view.leaf_v1 = self.leaf_v1
         self.view.leaf_v2 = self.leaf_v2
+        self.view.depth = self._depth
         self.view.num_leaves = n
         self.rebuild()
 
@@ -532,6 +583,8 @@ class LBVH:
         if n > 1:
             wp.launch(_hierarchy_kernel, n - 1, inputs=[self._keys, n],
                       outputs=[self.child, self.internal_slot, self.leaf_slot], device=dev)
+        self._depth.zero_()
+        wp.launch(_depth_kernel, n, inputs=[self.leaf_slot, self.internal_slot], outputs=[self._depth], device=dev)
         self.refit()
 
     def refit(self, points: wp.array | None = None) -> None:
@@ -543,7 +596,6 @@ class LBVH:
         n = self.num_triangles
         if n == 0:
             return
-        self._arrivals.zero_()
         wp.launch(
             _refit_kernel, n,
             inputs=[self.points, self.indices, self.leaf_triangle, self.leaf_slot, self.internal_slot, self._arrivals],
@@ -575,20 +627,7 @@ class LBVH:
 
     def depth(self) -> int:
         """Internal nodes on the longest root-to-leaf path (at most STACK_SIZE by construction)."""
-        n = self.num_triangles
-        if n <= 1:
-            return 0
-        child = self.child.numpy().reshape(-1, 2)
-        depth = np.zeros(n - 1, np.int64)
-        order = [0]
-        best = 1
-        for node in order:  # breadth first: parents before children
-            for c in child[node]:
-                if c >= 0:
-                    depth[c] = depth[node] + 1
-                    best = max(best, depth[c] + 1)
-                    order.append(c)
-        return int(best)
+        return int(self._depth.numpy()[0])
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray = np.inf):
         """Closest hits of rays given as numpy (R, 3) arrays: numpy (t, triangle, u, v); t = inf and

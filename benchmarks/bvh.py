@@ -1,0 +1,246 @@
+"""Benchmark: our LBVH against Warp's own BVH (wp.Mesh) — build, refit and closest-hit throughput.
+
+Scenes are fields of 500-triangle bunnies (30 / 300 / 3000 of them: 15K / 150K / 1.5M triangles).
+Rays: coherent camera rays (one per pixel) and incoherent random rays inside the scene's box.
+Both structures run in the same process on the same device, on the same rays; their hit distances
+are compared as a sanity check.
+
+    python3 benchmarks/bvh.py --device cuda --out benchmarks/results/bvh_h100.json
+    python3 benchmarks/bvh.py --device cpu --sizes 30,300 --resolution 320x180 --random-rays 50000
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from simbench import meshes
+from simbench.device import init_device
+from simbench.render.bvh import LBVH, BVHView, closest_hit, make_ray
+
+
+def bunny_field(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """`count` bunnies on a square lattice, 0.35 m apart, each turned at random about Z."""
+    bunny = meshes.load_bunny()
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(count))
+    ij = np.stack(np.unravel_index(np.arange(count), (side, side)), axis=1)
+    offsets = np.concatenate([(ij - side / 2) * 0.35, np.zeros((count, 1))], axis=1)
+    yaw = rng.uniform(0, 2 * np.pi, count)
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros((count, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1
+    v = np.einsum("nij,vj->nvi", rot, bunny.vertices) + offsets[:, None]
+    f = bunny.faces[None] + (np.arange(count) * len(bunny.vertices))[:, None, None]
+    return v.reshape(-1, 3).astype(np.float32), f.reshape(-1).astype(np.int32)
+
+
+def camera_rays(points: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = points.min(0), points.max(0)
+    centre = (lo + hi) / 2
+    extent = float(np.linalg.norm(hi - lo))
+    eye = centre + np.array([0.0, -0.75, 0.55]) * extent
+    forward = centre - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan = math.tan(math.radians(45.0) / 2)
+    x = (np.arange(width) + 0.5) / width * 2 - 1
+    y = 1 - (np.arange(height) + 0.5) / height * 2
+    xx, yy = np.meshgrid(x * tan * width / height, y * tan)
+    d = forward + xx[..., None] * right + yy[..., None] * up
+    d = d.reshape(-1, 3)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(eye, d.shape).astype(np.float32), d.astype(np.float32)
+
+
+def random_rays(points: np.ndarray, count: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    lo, hi = points.min(0), points.max(0)
+    o = rng.uniform(lo, hi, (count, 3))
+    d = rng.normal(size=(count, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o.astype(np.float32), d.astype(np.float32)
+
+
+@wp.kernel
+def _trace_lbvh_kernel(
+    bvh: BVHView,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    t_out: wp.array(dtype=wp.float32),
+    tri_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    hit = closest_hit(bvh, make_ray(origins[i], directions[i]), 1.0e30)
+    t_out[i] = hit.t
+    tri_out[i] = hit.triangle
+
+
+@wp.kernel
+def _trace_wp_mesh_kernel(
+    mesh: wp.uint64,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    t_out: wp.array(dtype=wp.float32),
+    tri_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    q = wp.mesh_query_ray(mesh, origins[i], directions[i], 1.0e30)
+    t_out[i] = wp.where(q.result, q.t, 1.0e30)
+    tri_out[i] = wp.where(q.result, q.face, -1)
+
+
+def _median_ms(fn, device, repeats: int, warmup: int = 3) -> tuple[float, float]:
+    """Median and spread (max - min) of fn's wall time in ms, device synchronised around each call."""
+    for _ in range(warmup):
+        fn()
+    wp.synchronize_device(device)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize_device(device)
+        samples.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(samples), max(samples) - min(samples)
+
+
+def _event_ms(fn, device, repeats: int, warmup: int = 3) -> float:
+    """Median device time of fn in ms: CUDA events on a GPU, synchronised wall time on the CPU."""
+    if not device.is_cuda:
+        return _median_ms(fn, device, repeats, warmup)[0]
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+        wp.record_event(start)
+        fn()
+        wp.record_event(end)
+        wp.synchronize_event(end)
+        samples.append(wp.get_event_elapsed_time(start, end))
+    return statistics.median(samples)
+
+
+def _graph_ms(fn, device, repeats: int) -> float | None:
+    if not device.is_cuda:
+        return None
+    with wp.ScopedCapture(device) as capture:
+        fn()
+    return _event_ms(lambda: wp.capture_launch(capture.graph), device, repeats)
+
+
+def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, repeats: int) -> dict:
+    v, f = bunny_field(count)
+    points = wp.array(v, dtype=wp.vec3, device=device)
+    indices = wp.array(f, dtype=wp.int32, device=device)
+    ray_sets = {
+        "coherent": camera_rays(v, *resolution),
+        "incoherent": random_rays(v, n_random),
+    }
+    rays = {k: (wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device))
+            for k, (o, d) in ray_sets.items()}
+    out = {"bunnies": count, "triangles": len(f) // 3}
+
+    ours = LBVH(points, indices)
+    res = {"build_ms": _median_ms(ours.rebuild, device, repeats)[0],
+           "refit_ms": _event_ms(ours.refit, device, repeats),
+           "refit_graph_ms": _graph_ms(ours.refit, device, repeats),
+           "sah_cost": ours.sah_cost(), "depth": ours.depth()}
+    hits = {}
+    for name, (o, d) in rays.items():
+        t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
+        tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
+
+        def trace(o=o, d=d, t_out=t_out, tri_out=tri_out):
+            wp.launch(_trace_lbvh_kernel, o.shape[0], inputs=[ours.view, o, d], outputs=[t_out, tri_out],
+                      device=device)
+
+        ms = _event_ms(trace, device, repeats)
+        res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
+        hits[name] = t_out.numpy()
+    out["ours"] = res
+
+    constructors = ["lbvh", "sah"]
+    for constructor in constructors:
+        def construct(constructor=constructor):
+            return wp.Mesh(points=points, indices=indices, bvh_constructor=constructor)
+
+        mesh = construct()
+        res = {"build_ms": _median_ms(construct, device, repeats)[0],
+               "refit_ms": _event_ms(mesh.refit, device, repeats),
+               "refit_graph_ms": _graph_ms(mesh.refit, device, repeats)}
+        for name, (o, d) in rays.items():
+            t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
+            tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
+
+            def trace(o=o, d=d, t_out=t_out, tri_out=tri_out, mesh=mesh):
+                wp.launch(_trace_wp_mesh_kernel, o.shape[0], inputs=[mesh.id, o, d], outputs=[t_out, tri_out],
+                          device=device)
+
+            ms = _event_ms(trace, device, repeats)
+            res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
+            theirs = t_out.numpy()
+            mine = hits[name]
+            agree = np.isclose(np.minimum(mine, 1e30), np.minimum(theirs, 1e30), rtol=1e-4)
+            res[f"{name}_t_agreement"] = float(agree.mean())
+        out[f"wp_mesh_{constructor}"] = res
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default=None)
+    p.add_argument("--sizes", default="30,300,3000", help="bunny counts (500 triangles each)")
+    p.add_argument("--resolution", default="1920x1080")
+    p.add_argument("--random-rays", type=int, default=2_000_000)
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--out", type=Path, default=None, help="JSON file to write (atomically)")
+    args = p.parse_args()
+    device = init_device(args.device)
+    width, height = (int(x) for x in args.resolution.split("x"))
+    result = {
+        "benchmark": "bvh",
+        "device": device.name if device.is_cuda else "cpu",
+        "device_alias": device.alias,
+        "warp": wp.config.version,
+        "date": datetime.date.today().isoformat(),
+        "resolution": [width, height],
+        "random_rays": args.random_rays,
+        "timing": "build: synchronised wall time, median; refit and rays: CUDA events (CPU: wall), median",
+        "sizes": [],
+    }
+    for count in (int(c) for c in args.sizes.split(",")):
+        row = bench_size(count, device, (width, height), args.random_rays, args.repeats)
+        result["sizes"].append(row)
+        o, m = row["ours"], row["wp_mesh_lbvh"]
+        print(f"{row['triangles']:>9,} tris | build {o['build_ms']:.3f} ms (wp.Mesh lbvh {m['build_ms']:.3f}, "
+              f"sah {row['wp_mesh_sah']['build_ms']:.3f}) | refit {o['refit_ms']:.3f} ms "
+              f"(wp.Mesh {m['refit_ms']:.3f}) | coherent {o['coherent_mrays_per_s']:.0f} Mrays/s "
+              f"(wp.Mesh lbvh {m['coherent_mrays_per_s']:.0f}, sah {row['wp_mesh_sah']['coherent_mrays_per_s']:.0f})"
+              f" | incoherent {o['incoherent_mrays_per_s']:.0f} (lbvh {m['incoherent_mrays_per_s']:.0f}, "
+              f"sah {row['wp_mesh_sah']['incoherent_mrays_per_s']:.0f}) | agree {m['coherent_t_agreement']:.4f}",
+              flush=True)
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.out.with_suffix(".tmp")
+            tmp.write_text(json.dumps(result, indent=2))
+            os.replace(tmp, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
