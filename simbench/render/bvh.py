@@ -169,6 +169,12 @@ def _box_entry(ray: Ray, lower: wp.vec3, upper: wp.vec3, t_max: float) -> float:
 
 
 @wp.func
+def _hits_leaf(bvh: BVHView, ray: Ray, leaf: int, t_max: float) -> bool:
+    found, _t, _u, _v = intersect_triangle(ray, bvh.leaf_v0[leaf], bvh.leaf_v1[leaf], bvh.leaf_v2[leaf], t_max)
+    return found
+
+
+@wp.func
 def _test_leaf(bvh: BVHView, ray: Ray, leaf: int, hit: Hit) -> Hit:
     found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[leaf], bvh.leaf_v1[leaf], bvh.leaf_v2[leaf], hit.t)
     if found:
@@ -250,8 +256,7 @@ def _any_hit_with_stack(stack_size: int):
         if bvh.num_leaves == 0:
             return False
         if bvh.num_leaves == 1:
-            found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[0], bvh.leaf_v1[0], bvh.leaf_v2[0], t_max)
-            return found
+            return _hits_leaf(bvh, ray, 0, t_max)
         stack = stack_type()
         depth = int(0)
         node = int(0)
@@ -262,15 +267,11 @@ def _any_hit_with_stack(stack_size: int):
             go_left = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], t_max) < t_max
             go_right = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], t_max) < t_max
             if left < 0 and go_left:
-                found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[~left], bvh.leaf_v1[~left], bvh.leaf_v2[~left], t_max)
-                if found:
+                if _hits_leaf(bvh, ray, ~left, t_max):
                     return True
                 go_left = False
             if right < 0 and go_right:
-                found, _t, _u, _v = intersect_triangle(
-                    ray, bvh.leaf_v0[~right], bvh.leaf_v1[~right], bvh.leaf_v2[~right], t_max
-                )
-                if found:
+                if _hits_leaf(bvh, ray, ~right, t_max):
                     return True
                 go_right = False
             if go_left and go_right:
