@@ -1,0 +1,78 @@
+"""Benchmark: G-buffer rasterization time of a scenario's first frame (both lists).
+
+    python3 benchmarks/raster.py --device cuda --scenario bunnies --counts 5,30,150 --resolution 1920x1080
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from simbench.device import init_device
+from simbench.render.raster import Rasterizer, pinhole_view
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+
+
+def time_rasterize(scene, width: int, height: int, repeats: int) -> dict:
+    raster = Rasterizer(width, height, scene.static.num_triangles, scene.dynamic.num_triangles, scene.device)
+    view = pinhole_view(scene.camera, width, height)
+
+    def draw():
+        raster.rasterize(view, scene.static, scene.dynamic, scene.materials)
+
+    for _ in range(3):
+        draw()
+    samples = []
+    for _ in range(repeats):
+        start, end = wp.Event(scene.device, enable_timing=True), wp.Event(scene.device, enable_timing=True)
+        wp.record_event(start)
+        draw()
+        wp.record_event(end)
+        wp.synchronize_event(end)
+        samples.append(wp.get_event_elapsed_time(start, end))
+    covered = float((raster.gbuffer.triangle.numpy() >= 0).mean())
+    return {"triangles": scene.num_triangles, "median_ms": statistics.median(samples), "min_ms": min(samples),
+            "max_ms": max(samples), "covered_fraction": covered}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--scenario", default="bunnies")
+    p.add_argument("--counts", default="5,30")
+    p.add_argument("--resolution", default="1920x1080")
+    p.add_argument("--repeats", type=int, default=50)
+    p.add_argument("--out", type=Path)
+    args = p.parse_args()
+    device = init_device(args.device)
+    if not device.is_cuda:
+        raise SystemExit("benchmarks/raster.py times with CUDA events: run it with --device cuda")
+    width, height = (int(x) for x in args.resolution.split("x"))
+    rows = []
+    for count in (int(c) for c in args.counts.split(",")):
+        scene = build_scene(load_scenario(args.scenario, Overrides(count=count, resolution=(width, height))), device)
+        row = {"count": count, **time_rasterize(scene, width, height, args.repeats)}
+        rows.append(row)
+        print(f"{args.scenario} x{count}: {row['triangles']:,} triangles, rasterize {row['median_ms']:.3f} ms "
+              f"(min {row['min_ms']:.3f}, max {row['max_ms']:.3f})", flush=True)
+    result = {"benchmark": "raster", "device": device.name, "warp": wp.config.version, "scenario": args.scenario,
+              "resolution": [width, height], "date": datetime.date.today().isoformat(), "rows": rows}
+    if args.out:
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result, indent=2))
+        os.replace(tmp, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,373 @@
+"""Rasterizer: the triangles of both lists -> a G-buffer (depth, position, normal, material, ids).
+
+Method: homogeneous (2D-homogeneous, Olano & Greer 1997) edge functions. For the pinhole ray through
+pixel centre (x, y), d(x, y) = D0 + x Dx + y Dy, each edge (a_i, a_j) of a triangle (vertices relative
+to the eye) gives E = d . (a_i x a_j), affine in (x, y); a pixel is covered when all three agree in
+sign. This needs no near-plane clipping: a triangle reaching behind the camera gets a full-screen
+bounding box and the edge functions decide. Depth is exact and perspective-correct: the ray-plane
+distance along d, whose component along the view axis is 1, so `depth` is view-space z.
+
+Work is spread over (triangle, 8x8 tile) pairs: a per-triangle count of the tiles its screen box
+overlaps, an exclusive scan, then a fixed grid of threads strides over all pairs (the total is read
+on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus many
+threads' work, never one thread's. Fragments resolve by an atomic minimum on (depth bits, triangle
+id): deterministic whatever the order, nearer wins, ties go to the lower triangle id.
+
+Fill rule: top-left on edge functions oriented so that inside is positive; a pixel centre exactly on
+an edge shared by two triangles belongs to exactly one of them.
+
+Normal policy (double-sided surfaces, e.g. the open teapot): the G-buffer normal is the triangle's
+geometric normal flipped to face the camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from simbench.scene import Camera, Materials, TriangleList
+
+TILE = 8
+NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped
+_PAIR_THREADS = 1 << 16
+_EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+@wp.struct
+class PinholeView:
+    """Camera rays for pixel centres (x, y) = (i + 0.5, j + 0.5): d = d0 + x dx + y dy."""
+
+    eye: wp.vec3
+    forward: wp.vec3
+    right: wp.vec3  # scaled: tan(fov/2) * aspect
+    up: wp.vec3  # scaled: tan(fov/2)
+    d0: wp.vec3
+    dx: wp.vec3
+    dy: wp.vec3
+    width: int
+    height: int
+
+
+def pinhole_view(camera: Camera, width: int, height: int) -> PinholeView:
+    right, up, forward = camera.basis()
+    tan_half = np.tan(np.radians(camera.fov_deg) / 2)
+    r = right * tan_half * width / height
+    u = up * tan_half
+    view = PinholeView()
+    view.eye = wp.vec3(*camera.position)
+    view.forward = wp.vec3(*forward)
+    view.right = wp.vec3(*r)
+    view.up = wp.vec3(*u)
+    view.d0 = wp.vec3(*(forward - r + u))
+    view.dx = wp.vec3(*(2 * r / width))
+    view.dy = wp.vec3(*(-2 * u / height))
+    view.width = width
+    view.height = height
+    return view
+
+
+@wp.func
+def pixel_ray_direction(view: PinholeView, x: float, y: float) -> wp.vec3:
+    """Unnormalised direction through (x, y), with unit component along the view axis."""
+    return view.d0 + x * view.dx + y * view.dy
+
+
+@wp.func
+def _vertex(points: wp.array(dtype=wp.vec3), indices: wp.array(dtype=wp.int32), tri: int, k: int) -> wp.vec3:
+    return points[indices[3 * tri + k]]
+
+
+@wp.func
+def _triangle(
+    static_points: wp.array(dtype=wp.vec3),
+    static_indices: wp.array(dtype=wp.int32),
+    dynamic_points: wp.array(dtype=wp.vec3),
+    dynamic_indices: wp.array(dtype=wp.int32),
+    num_static: int,
+    tri: int,
+):
+    """Vertices of global triangle `tri` (static ones first, then dynamic)."""
+    if tri < num_static:
+        return (_vertex(static_points, static_indices, tri, 0), _vertex(static_points, static_indices, tri, 1),
+                _vertex(static_points, static_indices, tri, 2))
+    t = tri - num_static
+    return (_vertex(dynamic_points, dynamic_indices, t, 0), _vertex(dynamic_points, dynamic_indices, t, 1),
+            _vertex(dynamic_points, dynamic_indices, t, 2))
+
+
+@wp.func
+def _edge(view: PinholeView, a: wp.vec3, b: wp.vec3, sign: float) -> wp.vec3:
+    """Coefficients (A, B, C) of E(x, y) = A x + B y + C for the edge a -> b."""
+    m = wp.cross(a, b) * sign
+    return wp.vec3(wp.dot(view.dx, m), wp.dot(view.dy, m), wp.dot(view.d0, m))
+
+
+@wp.func
+def _inside(e: wp.vec3, x: float, y: float) -> bool:
+    value = e[0] * x + e[1] * y + e[2]
+    if value > 0.0:
+        return True
+    if value < 0.0:
+        return False
+    return e[0] > 0.0 or (e[0] == 0.0 and e[1] > 0.0)  # top-left rule
+
+
+@wp.kernel
+def _setup_kernel(
+    view: PinholeView,
+    static_points: wp.array(dtype=wp.vec3),
+    static_indices: wp.array(dtype=wp.int32),
+    dynamic_points: wp.array(dtype=wp.vec3),
+    dynamic_indices: wp.array(dtype=wp.int32),
+    num_static: int,
+    tiles_x: int,
+    tiles_y: int,
+    edges: wp.array2d(dtype=wp.vec3),
+    tile_box: wp.array(dtype=wp.vec4i),
+    tile_count: wp.array(dtype=wp.int32),
+):
+    """Per triangle: oriented edge functions and the tiles its screen box overlaps."""
+    tri = wp.tid()
+    v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+    a0 = v0 - view.eye
+    a1 = v1 - view.eye
+    a2 = v2 - view.eye
+    det = wp.dot(a0, wp.cross(a1, a2))
+    z0 = wp.dot(a0, view.forward)
+    z1 = wp.dot(a1, view.forward)
+    z2 = wp.dot(a2, view.forward)
+    tile_count[tri] = 0
+    if det == 0.0 or (z0 < NEAR and z1 < NEAR and z2 < NEAR):
+        return  # edge-on, or wholly behind the near plane: nothing to draw
+    sign = wp.where(det > 0.0, 1.0, -1.0)
+    edges[tri, 0] = _edge(view, a1, a2, sign)  # zero on edge v1-v2: weight of v0
+    edges[tri, 1] = _edge(view, a2, a0, sign)
+    edges[tri, 2] = _edge(view, a0, a1, sign)
+    x0 = float(0.0)
+    y0 = float(0.0)
+    x1 = float(view.width)
+    y1 = float(view.height)
+    if z0 > NEAR and z1 > NEAR and z2 > NEAR:  # else: the edge functions clip; keep the whole screen
+        rx = wp.length_sq(view.right)
+        uy = wp.length_sq(view.up)
+        p0 = wp.vec2((wp.dot(a0, view.right) / (z0 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a0, view.up) / (z0 * uy)) * 0.5)
+        p1 = wp.vec2((wp.dot(a1, view.right) / (z1 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a1, view.up) / (z1 * uy)) * 0.5)
+        p2 = wp.vec2((wp.dot(a2, view.right) / (z2 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a2, view.up) / (z2 * uy)) * 0.5)
+        lo = wp.min(wp.min(p0, p1), p2)
+        hi = wp.max(wp.max(p0, p1), p2)
+        x0 = wp.max(lo[0] * float(view.width), 0.0)
+        y0 = wp.max(lo[1] * float(view.height), 0.0)
+        x1 = wp.min(hi[0] * float(view.width), float(view.width))
+        y1 = wp.min(hi[1] * float(view.height), float(view.height))
+    if x0 >= x1 or y0 >= y1:
+        return
+    tx0 = int(x0) // TILE
+    ty0 = int(y0) // TILE
+    tx1 = wp.min((int(x1) + TILE) // TILE, tiles_x)  # exclusive
+    ty1 = wp.min((int(y1) + TILE) // TILE, tiles_y)
+    tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
+    tile_count[tri] = (tx1 - tx0) * (ty1 - ty0)
+
+
+@wp.func_native("""
+union { wp::float32 f; wp::uint32 u; } bits;
+bits.f = x;
+return bits.u;
+""")
+def _float_bits(x: wp.float32) -> wp.uint32: ...
+
+
+@wp.func
+def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> int:
+    """The triangle whose range of pairs holds `pair` (last offset <= pair), by binary search."""
+    lo = int(0)
+    hi = n - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if tile_offset[mid] <= pair:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@wp.kernel
+def _fragment_kernel(
+    view: PinholeView,
+    static_points: wp.array(dtype=wp.vec3),
+    static_indices: wp.array(dtype=wp.int32),
+    dynamic_points: wp.array(dtype=wp.vec3),
+    dynamic_indices: wp.array(dtype=wp.int32),
+    num_static: int,
+    num_triangles: int,
+    edges: wp.array2d(dtype=wp.vec3),
+    tile_box: wp.array(dtype=wp.vec4i),
+    tile_count: wp.array(dtype=wp.int32),
+    tile_offset: wp.array(dtype=wp.int32),
+    fragments: wp.array(dtype=wp.uint64),
+):
+    """Each thread strides over (triangle, tile) pairs and tests the tile's pixels."""
+    total = tile_offset[num_triangles - 1] + tile_count[num_triangles - 1]
+    for pair in range(wp.tid(), total, _PAIR_THREADS):
+        tri = _owner_of_pair(tile_offset, num_triangles, pair)
+        box = tile_box[tri]
+        k = pair - tile_offset[tri]
+        w = box[2] - box[0]
+        tx = box[0] + k % w
+        ty = box[1] + k // w
+        e0 = edges[tri, 0]
+        e1 = edges[tri, 1]
+        e2 = edges[tri, 2]
+        v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+        n = wp.cross(v1 - v0, v2 - v0)
+        plane = wp.dot(n, v0 - view.eye)
+        for j in range(TILE):
+            py = ty * TILE + j
+            if py < view.height:
+                y = float(py) + 0.5
+                for i in range(TILE):
+                    px = tx * TILE + i
+                    x = float(px) + 0.5
+                    if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
+                        depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
+                        if depth > NEAR:
+                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
+                            wp.atomic_min(fragments, py * view.width + px, key)
+
+
+@wp.struct
+class GBuffer:
+    """Per pixel (row-major, H x W). `triangle` is global: static ids first, then num_static + dynamic."""
+
+    depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn
+    position: wp.array(dtype=wp.vec3)
+    normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera
+    albedo: wp.array(dtype=wp.vec3)
+    reflectivity: wp.array(dtype=wp.float32)
+    material: wp.array(dtype=wp.int32)  # -1: background
+    object: wp.array(dtype=wp.int32)  # -1: background
+    triangle: wp.array(dtype=wp.int32)  # -1: background
+
+
+@wp.func
+def material_albedo(materials_albedo: wp.array(dtype=wp.vec3), checker_albedo: wp.array(dtype=wp.vec3),
+                    checker_size: wp.array(dtype=wp.float32), material: int, p: wp.vec3) -> wp.vec3:
+    """Albedo at world point p: plain, or a checkerboard in world X-Y (squares of checker_size)."""
+    s = checker_size[material]
+    cell = int(wp.floor(p[0] / s)) + int(wp.floor(p[1] / s))
+    if cell % 2 == 0:
+        return materials_albedo[material]
+    return checker_albedo[material]
+
+
+@wp.kernel
+def _resolve_kernel(
+    view: PinholeView,
+    fragments: wp.array(dtype=wp.uint64),
+    static_points: wp.array(dtype=wp.vec3),
+    static_indices: wp.array(dtype=wp.int32),
+    dynamic_points: wp.array(dtype=wp.vec3),
+    dynamic_indices: wp.array(dtype=wp.int32),
+    num_static: int,
+    static_material: wp.array(dtype=wp.int32),
+    dynamic_material: wp.array(dtype=wp.int32),
+    static_object: wp.array(dtype=wp.int32),
+    dynamic_object: wp.array(dtype=wp.int32),
+    albedo: wp.array(dtype=wp.vec3),
+    checker_albedo: wp.array(dtype=wp.vec3),
+    checker_size: wp.array(dtype=wp.float32),
+    reflectivity: wp.array(dtype=wp.float32),
+    gbuffer: GBuffer,
+):
+    pixel = wp.tid()
+    key = fragments[pixel]
+    fragments[pixel] = _EMPTY  # ready for the next frame
+    if key == _EMPTY:
+        gbuffer.depth[pixel] = wp.inf
+        gbuffer.material[pixel] = -1
+        gbuffer.object[pixel] = -1
+        gbuffer.triangle[pixel] = -1
+        gbuffer.reflectivity[pixel] = 0.0
+        return
+    tri = int(key & wp.uint64(0xFFFFFFFF))
+    v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+    x = float(pixel % view.width) + 0.5
+    y = float(pixel // view.width) + 0.5
+    d = pixel_ray_direction(view, x, y)
+    n = wp.cross(v1 - v0, v2 - v0)
+    depth = wp.dot(n, v0 - view.eye) / wp.dot(n, d)
+    n = wp.normalize(n)
+    if wp.dot(n, d) > 0.0:
+        n = -n
+    mat = int(0)
+    obj = int(0)
+    if tri < num_static:
+        mat = static_material[tri]
+        obj = static_object[tri]
+    else:
+        mat = dynamic_material[tri - num_static]
+        obj = dynamic_object[tri - num_static]
+    p = view.eye + depth * d
+    gbuffer.depth[pixel] = depth
+    gbuffer.position[pixel] = p
+    gbuffer.normal[pixel] = n
+    gbuffer.albedo[pixel] = material_albedo(albedo, checker_albedo, checker_size, mat, p)
+    gbuffer.reflectivity[pixel] = reflectivity[mat]
+    gbuffer.material[pixel] = mat
+    gbuffer.object[pixel] = obj
+    gbuffer.triangle[pixel] = tri
+
+
+@dataclass
+class Rasterizer:
+    """Owns the G-buffer and the per-triangle scratch for one resolution and triangle count."""
+
+    width: int
+    height: int
+    num_static: int
+    num_dynamic: int
+    device: wp.Device
+
+    def __post_init__(self) -> None:
+        n = max(self.num_static + self.num_dynamic, 1)
+        pixels = self.width * self.height
+        dev = self.device
+        self.tiles_x = (self.width + TILE - 1) // TILE
+        self.tiles_y = (self.height + TILE - 1) // TILE
+        self._edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
+        self._tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
+        self._tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self._tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
+        self._fragments = wp.full(pixels, _EMPTY, dtype=wp.uint64, device=dev)
+        self.gbuffer = GBuffer()
+        self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
+        self.gbuffer.position = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
+        self.gbuffer.material = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
+
+    def rasterize(self, view: PinholeView, static: TriangleList, dynamic: TriangleList, materials: Materials) -> GBuffer:
+        """Draw both lists into the G-buffer: four launches, no allocation, no host synchronisation."""
+        n = self.num_static + self.num_dynamic
+        geometry = [static.points, static.indices, dynamic.points, dynamic.indices, self.num_static]
+        dev = self.device
+        if n > 0:
+            wp.launch(_setup_kernel, n, inputs=[view, *geometry, self.tiles_x, self.tiles_y],
+                      outputs=[self._edges, self._tile_box, self._tile_count], device=dev)
+            wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
+            wp.launch(_fragment_kernel, _PAIR_THREADS,
+                      inputs=[view, *geometry, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
+                      outputs=[self._fragments], device=dev)
+        wp.launch(
+            _resolve_kernel, self.width * self.height,
+            inputs=[view, self._fragments, *geometry, static.triangle_material, dynamic.triangle_material,
+                    static.triangle_object, dynamic.triangle_object, materials.albedo, materials.checker_albedo,
+                    materials.checker_size, materials.reflectivity],
+            outputs=[self.gbuffer], device=dev,
+        )
+        return self.gbuffer

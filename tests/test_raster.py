@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+import warp as wp
+from reference import brute_force_closest
+
+from simbench.render.raster import Rasterizer, pinhole_view
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import Camera, build_scene
+
+W, H = 160, 90
+
+
+def _pixel_rays(camera: Camera, width: int, height: int):
+    right, up, forward = camera.basis()
+    tan_half = np.tan(np.radians(camera.fov_deg) / 2)
+    xs = (np.arange(width) + 0.5) / width * 2 - 1
+    ys = 1 - (np.arange(height) + 0.5) / height * 2
+    xx, yy = np.meshgrid(xs, ys)
+    d = forward + xx[..., None] * right * tan_half * width / height + yy[..., None] * up * tan_half
+    return np.broadcast_to(camera.position, (width * height, 3)), d.reshape(-1, 3)
+
+
+def _render(scene, width=W, height=H):
+    r = Rasterizer(width, height, scene.static.num_triangles, scene.dynamic.num_triangles, scene.device)
+    return r, r.rasterize(pinhole_view(scene.camera, width, height), scene.static, scene.dynamic, scene.materials)
+
+
+@pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
+def test_visibility_equals_brute_force_ray_casting(device, name):
+    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
+    _, g = _render(scene)
+    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
+    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
+                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
+    o, d = _pixel_rays(scene.camera, W, H)
+    t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
+                                               d.astype(np.float32).astype(np.float64))
+    clear = margin > 1e-4
+    assert clear.mean() > 0.97
+    got = g.triangle.numpy()
+    same = (got == tri) | np.isclose(g.depth.numpy(), t, rtol=1e-5)  # equal-depth ties may go either way
+    assert np.all(same[clear])
+    hit = clear & (tri >= 0)
+    assert np.allclose(g.depth.numpy()[hit], t[hit], rtol=2e-5)
+    assert np.all(np.isinf(g.depth.numpy()[clear & (tri < 0)]))
+    # every drawn pixel: normal faces the camera; position lies on the pixel's ray at its depth
+    drawn = got >= 0
+    n = g.normal.numpy()[drawn]
+    assert np.all(np.einsum("ij,ij->i", n, d[drawn]) < 0)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1, atol=1e-5)
+    p = g.position.numpy()[drawn]
+    assert np.allclose(p, o[drawn] + g.depth.numpy()[drawn, None] * d[drawn], atol=1e-4)
+    # ids agree with the triangle's lists
+    tri_obj = np.concatenate([scene.static.triangle_object.numpy(), scene.dynamic.triangle_object.numpy()])
+    tri_mat = np.concatenate([scene.static.triangle_material.numpy(), scene.dynamic.triangle_material.numpy()])
+    assert np.array_equal(g.object.numpy()[drawn], tri_obj[got[drawn]])
+    assert np.array_equal(g.material.numpy()[drawn], tri_mat[got[drawn]])
+
+
+def test_checker_albedo_follows_world_position(device):
+    scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=0)), device)
+    _, g = _render(scene)
+    mat = g.material.numpy()
+    floor = np.nonzero(mat == scene.materials.names.index("floor"))[0]
+    cfg = scene.scenario.materials["floor"]
+    p = g.position.numpy()[floor]
+    even = (np.floor(p[:, 0] / cfg.checker_size) + np.floor(p[:, 1] / cfg.checker_size)) % 2 == 0
+    expected = np.where(even[:, None], cfg.albedo, cfg.checker_albedo)
+    # pixels a hair from a checker line may round either way
+    frac = np.abs(np.stack([p[:, 0], p[:, 1]], 1) / cfg.checker_size - np.round(np.stack([p[:, 0], p[:, 1]], 1)
+                                                                              / cfg.checker_size))
+    away = frac.min(axis=1) > 1e-3
+    assert away.mean() > 0.95
+    assert np.allclose(g.albedo.numpy()[floor][away], expected[away], atol=1e-6)
+    assert len(set(map(tuple, np.round(g.albedo.numpy()[floor], 4)))) == 2
+
+
+def test_shared_edges_leave_no_holes_and_frames_repeat(device):
+    """A floor seen from straight above fills the screen; its diagonal passes through pixel centres."""
+    from simbench.scene import TriangleList
+
+    def as_list(v, f):
+        n = len(f)
+        return TriangleList(wp.array(v.astype(np.float32), dtype=wp.vec3, device=device),
+                            wp.array(f.reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
+                            wp.zeros(n, dtype=wp.int32, device=device), wp.zeros(n, dtype=wp.int32, device=device))
+
+    # A fan of 16 triangles around the screen centre, which is a pixel corner (shared vertex).
+    ang = np.linspace(0, 2 * np.pi, 17)[:-1]
+    rim = np.stack([4 * np.cos(ang), 4 * np.sin(ang), np.zeros(16)], 1)
+    v = np.concatenate([[[0.0, 0.0, 0.0]], rim])
+    f = np.array([[0, 1 + i, 1 + (i + 1) % 16] for i in range(16)])
+    static = as_list(v, f)
+    empty = as_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+    scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
+    camera = Camera(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 60.0)
+    r = Rasterizer(64, 64, len(f), 0, device)
+    g = r.rasterize(pinhole_view(camera, 64, 64), static, empty, scene.materials)
+    first = g.triangle.numpy().copy()
+    assert np.all(first >= 0)  # the fan covers the whole view: no pixel falls between two triangles
+    assert len(np.unique(first)) == 16
+    again = r.rasterize(pinhole_view(camera, 64, 64), static, empty, scene.materials).triangle.numpy()
+    assert np.array_equal(first, again)
