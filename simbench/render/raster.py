@@ -351,7 +351,9 @@ class Rasterizer:
         self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
         self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
-    def rasterize(self, view: PinholeView, static: TriangleList, dynamic: TriangleList, materials: Materials) -> GBuffer:
+    def rasterize(
+        self, view: PinholeView, static: TriangleList, dynamic: TriangleList, materials: Materials
+    ) -> GBuffer:
         """Draw both lists into the G-buffer: four launches, no allocation, no host synchronisation."""
         n = self.num_static + self.num_dynamic
         geometry = [static.points, static.indices, dynamic.points, dynamic.indices, self.num_static]
