@@ -8,7 +8,9 @@ was expected. Command-line overrides (`--count`, `--resolution`, ...) go through
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import re
 import sys
 import types
 import typing
@@ -359,6 +361,9 @@ def _number(x: float | None) -> str | None:
 
 
 def _join(path: str, key: str) -> str:
+    """Key path as TOML writes it: bare keys as they are, others quoted (so a message stays one line)."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", key):
+        key = json.dumps(key)
     return f"{path}.{key}" if path else key
 
 
