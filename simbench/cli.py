@@ -81,6 +81,85 @@ def _cmd_assets(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_json(path, data: dict) -> None:
+    import os
+
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from simbench import metrics
+    from simbench.device import init_device
+    from simbench.render import images
+    from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
+    from simbench.scene import build_scene
+
+    scenario = _load(args)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(str(out), "--out", f"expected a writable folder ({exc.strerror})") from None
+    scene = build_scene(scenario, init_device(args.device))
+    renderer = HybridRenderer(scene)
+    renderer.render(HYBRID)  # warm-up: the first launch of each kernel compiles or loads it
+    renderer.render(HYBRID)
+    hybrid_stats = renderer.stats()
+    hybrid = renderer.to_numpy(renderer.image)
+    status = renderer.ssr_mask()
+    g = renderer.gbuffer
+    shape = (renderer.height, renderer.width)
+    drawn = g.triangle.numpy().reshape(shape) >= 0
+    views = {
+        "depth.png": images.depth_view(g.depth.numpy().reshape(shape)),
+        "normal.png": images.normal_view(g.normal.numpy().reshape(*shape, 3), drawn),
+        "albedo.png": np.where(drawn[..., None], g.albedo.numpy().reshape(*shape, 3), 0.0),
+        "object.png": images.id_view(g.object.numpy().reshape(shape)),
+    }
+    renderer.render(SSR_ONLY)
+    ssr_stats = renderer.stats()
+    ssr_only = renderer.to_numpy(renderer.image)
+    reference = renderer.to_numpy(renderer.render_reference())
+    images.write_png(out / "hybrid.png", hybrid)
+    images.write_png(out / "ssr_only.png", ssr_only)
+    images.write_png(out / "reference.png", reference)
+    images.write_png(out / "raydist.png", images.ray_distribution(hybrid, status))
+    for name, rgb in views.items():
+        images.write_png(out / name, rgb)
+    info = scene.summary()
+    report = {
+        "scenario": scenario.name,
+        "count": scene.dynamic.count,
+        "device": info["device"],
+        "resolution": [renderer.width, renderer.height],
+        "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
+        "shadow": scenario.render.shadow,
+        "max_bounces": scenario.render.max_bounces,
+        "hybrid": hybrid_stats.as_dict(),
+        "ssr_only": ssr_stats.as_dict(),
+        "ssim": {"hybrid": metrics.ssim(hybrid, reference), "ssr_only": metrics.ssim(ssr_only, reference)},
+        "rmse": {"hybrid": metrics.rmse(hybrid, reference), "ssr_only": metrics.rmse(ssr_only, reference)},
+    }
+    _write_json(out / "render.json", report)
+    ms = hybrid_stats.ms
+    print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {info['triangles']['total']} triangles, "
+          f"{renderer.width}x{renderer.height} on {info['device']}")
+    print(f"hybrid frame {ms['frame']:.3f} ms (" + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame")
+          + ")")
+    print(f"pixels: SSR {hybrid_stats.ssr_pixels}, ray traced {hybrid_stats.raytraced_pixels}; "
+          f"rays per bounce {hybrid_stats.rays_per_bounce}; shadow rays {hybrid_stats.shadow_rays}")
+    print(f"SSIM hybrid {report['ssim']['hybrid']:.4f}, SSR alone {report['ssim']['ssr_only']:.4f}; "
+          f"RMSE hybrid {report['rmse']['hybrid']:.4f}, SSR alone {report['rmse']['ssr_only']:.4f}")
+    print(f"wrote {out}/hybrid.png, reference.png, ssr_only.png, raydist.png, G-buffer views, render.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simbench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -89,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_scene)
+
+    p = sub.add_parser("render", help="render the first frame: hybrid, SSR alone, reference; images and metrics")
+    _add_scenario_args(p)
+    p.add_argument("--out", required=True, help="folder for the PNGs and render.json")
+    p.set_defaults(run=_cmd_render)
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")

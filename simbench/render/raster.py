@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from simbench.render.material import MaterialTable, albedo_at, material_table
 from simbench.scene import Camera, Materials, TriangleList
 
 TILE = 8
@@ -251,17 +252,6 @@ class GBuffer:
     triangle: wp.array(dtype=wp.int32)  # -1: background
 
 
-@wp.func
-def material_albedo(materials_albedo: wp.array(dtype=wp.vec3), checker_albedo: wp.array(dtype=wp.vec3),
-                    checker_size: wp.array(dtype=wp.float32), material: int, p: wp.vec3) -> wp.vec3:
-    """Albedo at world point p: plain, or a checkerboard in world X-Y (squares of checker_size)."""
-    s = checker_size[material]
-    cell = int(wp.floor(p[0] / s)) + int(wp.floor(p[1] / s))
-    if cell % 2 == 0:
-        return materials_albedo[material]
-    return checker_albedo[material]
-
-
 @wp.kernel
 def _resolve_kernel(
     view: PinholeView,
@@ -275,10 +265,7 @@ def _resolve_kernel(
     dynamic_material: wp.array(dtype=wp.int32),
     static_object: wp.array(dtype=wp.int32),
     dynamic_object: wp.array(dtype=wp.int32),
-    albedo: wp.array(dtype=wp.vec3),
-    checker_albedo: wp.array(dtype=wp.vec3),
-    checker_size: wp.array(dtype=wp.float32),
-    reflectivity: wp.array(dtype=wp.float32),
+    materials: MaterialTable,
     gbuffer: GBuffer,
 ):
     pixel = wp.tid()
@@ -313,8 +300,8 @@ def _resolve_kernel(
     gbuffer.depth[pixel] = depth
     gbuffer.position[pixel] = p
     gbuffer.normal[pixel] = n
-    gbuffer.albedo[pixel] = material_albedo(albedo, checker_albedo, checker_size, mat, p)
-    gbuffer.reflectivity[pixel] = reflectivity[mat]
+    gbuffer.albedo[pixel] = albedo_at(materials, mat, p)
+    gbuffer.reflectivity[pixel] = materials.reflectivity[mat]
     gbuffer.material[pixel] = mat
     gbuffer.object[pixel] = obj
     gbuffer.triangle[pixel] = tri
@@ -368,8 +355,7 @@ class Rasterizer:
         wp.launch(
             _resolve_kernel, self.width * self.height,
             inputs=[view, self._fragments, *geometry, static.triangle_material, dynamic.triangle_material,
-                    static.triangle_object, dynamic.triangle_object, materials.albedo, materials.checker_albedo,
-                    materials.checker_size, materials.reflectivity],
+                    static.triangle_object, dynamic.triangle_object, material_table(materials)],
             outputs=[self.gbuffer], device=dev,
         )
         return self.gbuffer

@@ -1,0 +1,124 @@
+"""Benchmark: the hybrid renderer's quality against the ray-traced reference, and its frame time.
+
+Quality (SSIM, RMSE of the hybrid and of SSR alone against the reference) at --quality-resolution;
+frame time (refit + every pass, CUDA events; and the whole frame replayed as a CUDA graph) at
+--timing-resolution, median of --frames frames after warm-up.
+
+    python3 benchmarks/render.py --device cuda --out benchmarks/results/render_h100.json --images DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from simbench import metrics
+from simbench.device import init_device
+from simbench.render import images
+from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+
+CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5), ("teapots", 30), ("reflective_bunnies", 12),
+         ("mirrors", 4)]
+
+
+def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None) -> dict:
+    scene = build_scene(load_scenario(name, Overrides(count=count, resolution=resolution)), device)
+    r = HybridRenderer(scene)
+    r.render(HYBRID)
+    hybrid = r.to_numpy(r.render(HYBRID))
+    stats = r.stats()
+    status = r.ssr_mask()
+    ssr = r.to_numpy(r.render(SSR_ONLY))
+    ref = r.to_numpy(r.render_reference())
+    if image_dir is not None and (name, count) in (("bunnies", 30), ("mirrors", 4)):
+        images.write_png(image_dir / f"{name}{count}_hybrid.png", hybrid)
+        images.write_png(image_dir / f"{name}{count}_raydist.png", images.ray_distribution(hybrid, status))
+    return {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
+            "ssim": {"hybrid": metrics.ssim(hybrid, ref), "ssr_only": metrics.ssim(ssr, ref)},
+            "rmse": {"hybrid": metrics.rmse(hybrid, ref), "ssr_only": metrics.rmse(ssr, ref)},
+            "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
+            "rays_per_bounce": stats.rays_per_bounce, "ssr_failures": stats.failures}
+
+
+def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int) -> dict:
+    scene = build_scene(load_scenario(name, Overrides(count=count, resolution=resolution)), device)
+    r = HybridRenderer(scene)
+    for _ in range(3):
+        r.render(HYBRID)
+    per_pass: dict[str, list[float]] = {}
+    for _ in range(frames):
+        r.render(HYBRID)
+        for k, v in r.stats().ms.items():
+            per_pass.setdefault(k, []).append(v)
+    out = {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
+           "ms_median": {k: statistics.median(v) for k, v in per_pass.items()},
+           "frame_ms_min": min(per_pass["frame"]), "frame_ms_max": max(per_pass["frame"])}
+    if device.is_cuda:
+        with wp.ScopedCapture(device) as capture:
+            r.render(HYBRID, timed=False)
+        samples = []
+        for _ in range(frames):
+            start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+            wp.record_event(start)
+            wp.capture_launch(capture.graph)
+            wp.record_event(end)
+            wp.synchronize_event(end)
+            samples.append(wp.get_event_elapsed_time(start, end))
+        out["graph_frame_ms"] = {"median": statistics.median(samples), "min": min(samples), "max": max(samples)}
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default=None)
+    p.add_argument("--quality-resolution", default="1280x720")
+    p.add_argument("--timing-resolution", default="1920x1080")
+    p.add_argument("--frames", type=int, default=50)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--images", type=Path, default=None, help="folder for a few example PNGs")
+    args = p.parse_args()
+    device = init_device(args.device)
+    qres = tuple(int(x) for x in args.quality_resolution.split("x"))
+    tres = tuple(int(x) for x in args.timing_resolution.split("x"))
+    result = {"benchmark": "render", "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,
+              "date": datetime.date.today().isoformat(), "quality": [], "timing": []}
+
+    def save():
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result, indent=2))
+        os.replace(tmp, args.out)
+
+    if args.images:
+        args.images.mkdir(parents=True, exist_ok=True)
+    for name, count in CASES:
+        q = quality(name, count, qres, device, args.images)
+        result["quality"].append(q)
+        save()
+        print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
+              f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
+              f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
+    for name, count in CASES[:4]:
+        t = timing(name, count, tres, device, args.frames)
+        result["timing"].append(t)
+        save()
+        ms = t["ms_median"]
+        graph = t.get("graph_frame_ms", {}).get("median")
+        print(f"{name} x{count} {tres[0]}x{tres[1]}: frame {ms['frame']:.3f} ms median"
+              + (f", as a CUDA graph {graph:.3f} ms" if graph else "") + " | "
+              + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame"), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""Composition: direct shading of every pixel, the SSR/ray-traced reflection merge, an edge-aware
+Gaussian blur over the seams between the two, and final = direct + reflectivity x reflection.
+
+The blur touches only seam pixels (a reflective pixel next to a pixel of the same object whose
+reflection came from the other technique). It is a bilateral Gaussian: it averages only pixels of
+the same object, weighted down by colour difference, so nothing bleeds across object edges and the
+reflected picture's own edges stay sharp while the small steps between SSR and ray tracing fade.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from simbench.render.raster import GBuffer
+from simbench.render.shading import Geometry, Lights, ShadowMaps, direct_shading
+from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
+
+
+@wp.kernel
+def _direct_kernel(
+    gbuffer: GBuffer,
+    lights: Lights,
+    shadow_mode: int,
+    maps: ShadowMaps,
+    geometry: Geometry,
+    background: wp.vec3,
+    shadow_rays: wp.array(dtype=wp.int32),
+    direct: wp.array(dtype=wp.vec3),
+):
+    pixel = wp.tid()
+    if gbuffer.triangle[pixel] < 0:
+        direct[pixel] = background
+        return
+    direct[pixel] = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
+                                   gbuffer.reflectivity[pixel], lights, shadow_mode, maps, geometry, shadow_rays)
+
+
+@wp.kernel
+def _fill_failures_kernel(status: wp.array(dtype=wp.int32), background: wp.vec3, reflection: wp.array(dtype=wp.vec3)):
+    """SSR alone: a pixel SSR failed on reflects the background (what an SSR-only renderer shows)."""
+    pixel = wp.tid()
+    s = status[pixel]
+    if s != NOT_REFLECTIVE and s != SSR_HIT:
+        reflection[pixel] = background
+
+
+@wp.func
+def _from_ssr(status: wp.array(dtype=wp.int32), pixel: int) -> int:
+    return wp.where(status[pixel] == SSR_HIT, 1, 0)
+
+
+SEAM_COLOR_SIGMA = 0.1  # RGB distance at which a neighbour's weight falls to exp(-1/2)
+
+
+@wp.kernel
+def _compose_kernel(
+    gbuffer: GBuffer,
+    status: wp.array(dtype=wp.int32),
+    reflection: wp.array(dtype=wp.vec3),
+    direct: wp.array(dtype=wp.vec3),
+    width: int,
+    height: int,
+    radius: int,
+    sigma: float,
+    image: wp.array(dtype=wp.vec3),
+):
+    pixel = wp.tid()
+    r = gbuffer.reflectivity[pixel]
+    if status[pixel] == NOT_REFLECTIVE:
+        image[pixel] = direct[pixel]
+        return
+    x = pixel % width
+    y = pixel // width
+    obj = gbuffer.object[pixel]
+    mine = _from_ssr(status, pixel)
+    refl = reflection[pixel]
+    seam = int(0)
+    for dy in range(-1, 2):
+        for dx in range(-1, 2):
+            qx = x + dx
+            qy = y + dy
+            if qx >= 0 and qy >= 0 and qx < width and qy < height:
+                q = qy * width + qx
+                if gbuffer.object[q] == obj and status[q] != NOT_REFLECTIVE and _from_ssr(status, q) != mine:
+                    seam = 1
+    if seam != 0 and radius > 0:
+        total = wp.vec3(0.0)
+        weights = float(0.0)
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                qx = x + dx
+                qy = y + dy
+                if qx >= 0 and qy >= 0 and qx < width and qy < height:
+                    q = qy * width + qx
+                    if gbuffer.object[q] == obj and status[q] != NOT_REFLECTIVE:
+                        c = reflection[q]
+                        diff = wp.length_sq(c - refl)
+                        w = wp.exp(-float(dx * dx + dy * dy) / (2.0 * sigma * sigma)
+                                   - diff / (2.0 * SEAM_COLOR_SIGMA * SEAM_COLOR_SIGMA))
+                        total += w * c
+                        weights += w
+        refl = total / weights
+    image[pixel] = direct[pixel] + r * refl
+
+
+def shade_direct(gbuffer: GBuffer, lights: Lights, shadow_mode: int, maps: ShadowMaps, geometry: Geometry,
+                 background: wp.vec3, shadow_rays: wp.array, direct: wp.array) -> None:
+    """Direct shading of every G-buffer pixel (background where nothing was drawn)."""
+    wp.launch(_direct_kernel, direct.shape[0],
+              inputs=[gbuffer, lights, shadow_mode, maps, geometry, background, shadow_rays],
+              outputs=[direct], device=direct.device)
+
+
+def fill_ssr_failures(status: wp.array, background: wp.vec3, reflection: wp.array) -> None:
+    wp.launch(_fill_failures_kernel, status.shape[0], inputs=[status, background], outputs=[reflection],
+              device=status.device)
+
+
+def compose(gbuffer: GBuffer, status: wp.array, reflection: wp.array, direct: wp.array, width: int, height: int,
+            radius: int, sigma: float, image: wp.array) -> None:
+    """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
+    wp.launch(_compose_kernel, image.shape[0],
+              inputs=[gbuffer, status, reflection, direct, width, height, radius, sigma],
+              outputs=[image], device=image.device)

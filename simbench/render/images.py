@@ -1,0 +1,55 @@
+"""Images for people: the ray-distribution view of the paper's Figure 2, G-buffer views, PNG files."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
+
+RAYTRACED_PINK = np.array([1.0, 0.35, 0.7])
+SSR_BLUE = np.array([0.25, 0.5, 1.0])
+
+
+def ray_distribution(image: np.ndarray, status: np.ndarray, raytraced: bool = True) -> np.ndarray:
+    """The frame in grey, reflective pixels tinted by who made their reflection (pink: ray tracing,
+    blue: SSR). With raytraced=False (SSR alone) failed pixels stay grey."""
+    grey = image @ np.array([0.299, 0.587, 0.114])
+    out = np.repeat(grey[..., None], 3, axis=2)
+    ssr = status == SSR_HIT
+    rt = (status != NOT_REFLECTIVE) & ~ssr
+    out[ssr] = 0.35 * out[ssr] + 0.65 * SSR_BLUE
+    if raytraced:
+        out[rt] = 0.35 * out[rt] + 0.65 * RAYTRACED_PINK
+    return out
+
+
+def depth_view(depth: np.ndarray) -> np.ndarray:
+    finite = np.isfinite(depth)
+    out = np.zeros(depth.shape)
+    if finite.any():
+        lo, hi = depth[finite].min(), depth[finite].max()
+        out[finite] = 1.0 - (depth[finite] - lo) / max(hi - lo, 1e-9)
+    return np.repeat(out[..., None], 3, axis=2)
+
+
+def normal_view(normal: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+    return np.where(drawn[..., None], normal * 0.5 + 0.5, 0.0)
+
+
+def id_view(ids: np.ndarray) -> np.ndarray:
+    """A distinct, stable colour per id; black for -1."""
+    rng = np.random.default_rng(7)
+    palette = rng.uniform(0.15, 1.0, (int(ids.max(initial=0)) + 1, 3))
+    return np.where((ids >= 0)[..., None], palette[np.maximum(ids, 0)], 0.0)
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """RGB floats in [0, 1] -> 8-bit PNG, written atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    iio.imwrite(tmp, (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8))
+    os.replace(tmp, path)

@@ -1,0 +1,34 @@
+"""Materials as kernels see them: a table indexed by a triangle's material id."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from simbench.scene import Materials
+
+
+@wp.struct
+class MaterialTable:
+    albedo: wp.array(dtype=wp.vec3)
+    checker_albedo: wp.array(dtype=wp.vec3)  # equal to albedo where the material has no checker
+    checker_size: wp.array(dtype=wp.float32)
+    reflectivity: wp.array(dtype=wp.float32)
+
+
+def material_table(materials: Materials) -> MaterialTable:
+    table = MaterialTable()
+    table.albedo = materials.albedo
+    table.checker_albedo = materials.checker_albedo
+    table.checker_size = materials.checker_size
+    table.reflectivity = materials.reflectivity
+    return table
+
+
+@wp.func
+def albedo_at(table: MaterialTable, material: int, p: wp.vec3) -> wp.vec3:
+    """Albedo at world point p: a checkerboard in world X-Y with squares of checker_size."""
+    s = table.checker_size[material]
+    cell = int(wp.floor(p[0] / s)) + int(wp.floor(p[1] / s))
+    if cell % 2 == 0:
+        return table.albedo[material]
+    return table.checker_albedo[material]

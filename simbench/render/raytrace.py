@@ -1,0 +1,166 @@
+"""Ray tracing through the static and dynamic LBVHs: the SSR fallback (only the pixels SSR could not
+resolve, recursively up to max_bounces) and the full ray-traced reference image.
+
+Bounce policy (shared with SSR): a reflection ray that hits a surface shows that surface's direct
+shading; if the surface is reflective and bounces remain, its reflection is traced on and added with
+weight r. So with B bounces the reference and the hybrid see the same light paths.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from simbench.render.bvh import closest_hit_two_lists, make_ray, offset_ray_origin
+from simbench.render.material import MaterialTable, albedo_at
+from simbench.render.raster import GBuffer, PinholeView, pixel_ray_direction
+from simbench.render.shading import Geometry, Lights, ShadowMaps, direct_shading
+
+
+@wp.func
+def _hit_triangle(geometry: Geometry, which: int, tri: int):
+    """Vertices and material of triangle `tri` of list `which` (0 static, 1 dynamic)."""
+    if which == 0:
+        i = 3 * tri
+        return (geometry.static_points[geometry.static_indices[i]],
+                geometry.static_points[geometry.static_indices[i + 1]],
+                geometry.static_points[geometry.static_indices[i + 2]], geometry.static_material[tri])
+    i = 3 * tri
+    return (geometry.dynamic_points[geometry.dynamic_indices[i]],
+            geometry.dynamic_points[geometry.dynamic_indices[i + 1]],
+            geometry.dynamic_points[geometry.dynamic_indices[i + 2]], geometry.dynamic_material[tri])
+
+
+@wp.func
+def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
+    return d - 2.0 * wp.dot(d, n) * n
+
+
+@wp.func
+def trace_reflection(
+    geometry: Geometry,
+    materials: MaterialTable,
+    lights: Lights,
+    shadow_mode: int,
+    maps: ShadowMaps,
+    background: wp.vec3,
+    p: wp.vec3,
+    n: wp.vec3,
+    direction: wp.vec3,
+    bounces: int,
+    rays_per_bounce: wp.array(dtype=wp.int32),
+    shadow_rays: wp.array(dtype=wp.int32),
+) -> wp.vec3:
+    """What a surface at p (normal n) reflects along `direction`, following up to `bounces` rays."""
+    color = wp.vec3(0.0)
+    weight = float(1.0)
+    origin = offset_ray_origin(p, n, direction)
+    d = direction
+    for bounce in range(bounces):
+        wp.atomic_add(rays_per_bounce, bounce, 1)
+        hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(origin, d), 1.0e30)
+        if hit.triangle < 0:
+            color += weight * background
+            break
+        v0, v1, v2, material = _hit_triangle(geometry, which, hit.triangle)
+        hp = origin + hit.t * d
+        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+        if wp.dot(ng, d) > 0.0:
+            ng = -ng
+        r = materials.reflectivity[material]
+        color += weight * direct_shading(hp, ng, albedo_at(materials, material, hp), r, lights, shadow_mode, maps,
+                                         geometry, shadow_rays)
+        if r <= 0.0:
+            break
+        weight *= r
+        d = reflect(d, ng)
+        origin = offset_ray_origin(hp, ng, d)
+    return color
+
+
+@wp.kernel
+def _fallback_kernel(
+    gbuffer: GBuffer,
+    view: PinholeView,
+    geometry: Geometry,
+    materials: MaterialTable,
+    lights: Lights,
+    shadow_mode: int,
+    maps: ShadowMaps,
+    background: wp.vec3,
+    bounces: int,
+    pixels: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+    rays_per_bounce: wp.array(dtype=wp.int32),
+    shadow_rays: wp.array(dtype=wp.int32),
+    reflection: wp.array(dtype=wp.vec3),
+):
+    """Reflection rays for the compacted list of pixels SSR failed on."""
+    i = wp.tid()
+    if i >= count[0]:
+        return
+    pixel = pixels[i]
+    x = float(pixel % view.width) + 0.5
+    y = float(pixel // view.width) + 0.5
+    d = wp.normalize(pixel_ray_direction(view, x, y))
+    n = gbuffer.normal[pixel]
+    reflection[pixel] = trace_reflection(geometry, materials, lights, shadow_mode, maps, background,
+                                         gbuffer.position[pixel], n, reflect(d, n), bounces, rays_per_bounce,
+                                         shadow_rays)
+
+
+@wp.kernel
+def _reference_kernel(
+    view: PinholeView,
+    geometry: Geometry,
+    materials: MaterialTable,
+    lights: Lights,
+    shadow_mode: int,
+    maps: ShadowMaps,
+    background: wp.vec3,
+    bounces: int,
+    rays_per_bounce: wp.array(dtype=wp.int32),
+    shadow_rays: wp.array(dtype=wp.int32),
+    image: wp.array(dtype=wp.vec3),
+):
+    """Every pixel fully ray traced: primary ray, shadow rays, reflection rays."""
+    pixel = wp.tid()
+    x = float(pixel % view.width) + 0.5
+    y = float(pixel // view.width) + 0.5
+    d = wp.normalize(pixel_ray_direction(view, x, y))
+    hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(view.eye, d), 1.0e30)
+    if hit.triangle < 0:
+        image[pixel] = background
+        return
+    v0, v1, v2, material = _hit_triangle(geometry, which, hit.triangle)
+    p = view.eye + hit.t * d
+    n = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+    if wp.dot(n, d) > 0.0:
+        n = -n
+    r = materials.reflectivity[material]
+    color = direct_shading(p, n, albedo_at(materials, material, p), r, lights, shadow_mode, maps, geometry,
+                           shadow_rays)
+    if r > 0.0 and bounces > 0:
+        color += r * trace_reflection(geometry, materials, lights, shadow_mode, maps, background, p, n,
+                                      reflect(d, n), bounces, rays_per_bounce, shadow_rays)
+    image[pixel] = color
+
+
+def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, materials: MaterialTable,
+                   lights: Lights, shadow_mode: int, maps: ShadowMaps, background: wp.vec3, bounces: int,
+                   pixels: wp.array, count: wp.array, rays_per_bounce: wp.array, shadow_rays: wp.array,
+                   reflection: wp.array) -> None:
+    """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`."""
+    wp.launch(_fallback_kernel, pixels.shape[0],
+              inputs=[gbuffer, view, geometry, materials, lights, shadow_mode, maps, background, bounces, pixels,
+                      count, rays_per_bounce, shadow_rays],
+              outputs=[reflection], device=pixels.device)
+
+
+def trace_reference(view: PinholeView, geometry: Geometry, materials: MaterialTable, lights: Lights,
+                    shadow_mode: int, maps: ShadowMaps, background: wp.vec3, bounces: int,
+                    rays_per_bounce: wp.array, shadow_rays: wp.array, image: wp.array) -> None:
+    """The full ray-traced image, one primary ray per pixel centre."""
+    wp.launch(_reference_kernel, image.shape[0],
+              inputs=[view, geometry, materials, lights, shadow_mode, maps, background, bounces, rays_per_bounce,
+                      shadow_rays],
+              outputs=[image], device=image.device)

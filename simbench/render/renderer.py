@@ -1,0 +1,236 @@
+"""The hybrid renderer of Macedo & Rodrigues, pass by pass, plus the full ray-traced reference.
+
+Frame (`render`): refit the dynamic LBVH -> rasterize the G-buffer -> shadow maps (shadow = "map")
+-> direct shading -> SSR with failure status -> compact the failures -> ray-traced fallback for just
+those pixels -> composition with the seam blur. No pass allocates or reads back; counters and pass
+times stay on the device until `FrameStats` is asked for them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from simbench.render.bvh import LBVH
+from simbench.render.compose import compose, fill_ssr_failures, shade_direct
+from simbench.render.material import material_table
+from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
+from simbench.render.raytrace import trace_fallback, trace_reference
+from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, Geometry, ShadowMaps, make_lights
+from simbench.render.shadows import ShadowMapPass
+from simbench.render.ssr import STATUS_NAMES, SSRParams, compact_failures, screen_space_reflections
+from simbench.scene import Scene
+
+HYBRID = "hybrid"
+SSR_ONLY = "ssr_only"
+FORCED_FALLBACK = "forced_fallback"
+
+
+class PassTimer:
+    """Per-pass times: CUDA events on a GPU (read after the frame), synchronised wall time on the CPU."""
+
+    def __init__(self, device: wp.Device):
+        self.device = device
+        self.marks: list[tuple[str, object]] = []
+
+    def _now(self):
+        if self.device.is_cuda:
+            event = wp.Event(self.device, enable_timing=True)
+            wp.record_event(event)
+            return event
+        wp.synchronize_device(self.device)
+        return time.perf_counter()
+
+    def start(self) -> None:
+        self.marks = [("start", self._now())]
+
+    def lap(self, name: str) -> None:
+        self.marks.append((name, self._now()))
+
+    def milliseconds(self) -> dict[str, float]:
+        wp.synchronize_device(self.device)
+        out = {}
+        for (_, a), (name, b) in zip(self.marks, self.marks[1:]):
+            out[name] = wp.get_event_elapsed_time(a, b) if self.device.is_cuda else (b - a) * 1e3
+        first, last = self.marks[0][1], self.marks[-1][1]
+        out["frame"] = wp.get_event_elapsed_time(first, last) if self.device.is_cuda else (last - first) * 1e3
+        return out
+
+
+@dataclass
+class FrameStats:
+    mode: str
+    ms: dict[str, float]
+    ssr_pixels: int
+    raytraced_pixels: int
+    rays_per_bounce: list[int]
+    shadow_rays: int
+    failures: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels,
+                "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
+                "shadow_rays": self.shadow_rays, "ssr_failures": self.failures}
+
+
+def _no_lap(name: str) -> None:
+    pass
+
+
+def shadow_caster_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Where shadow casters can be: the static objects but floors (a floor shadows nothing above it)
+    and the dynamic objects' spawn box grown by their size, down to the lowest static point. A shadow
+    map need cover no more: every shadowed point lies on a light ray through a caster."""
+    points = scene.static.points.numpy()
+    objects = scene.static.triangle_object.numpy()
+    faces = scene.static.indices.numpy().reshape(-1, 3)
+    caster = np.array([obj.kind != "floor" for obj in scene.scenario.static])[objects]
+    used = points[faces[caster].reshape(-1)] if caster.any() else points[:0]
+    lowest = points[:, 2].min() if len(points) else 0.0
+    dyn = scene.scenario.dynamic
+    template = scene.dynamic.template.vertices
+    size = float(np.linalg.norm(template.max(0) - template.min(0))) if scene.dynamic.count else 0.0
+    boxes = [used] if len(used) else []
+    if scene.dynamic.count:
+        lo = np.array(dyn.spawn_min) - size
+        hi = np.array(dyn.spawn_max) + size
+        lo[2] = min(lo[2], lowest)
+        boxes.append(np.array([lo, hi]))
+    if not boxes:
+        return points.min(0), points.max(0)
+    stacked = np.concatenate(boxes)
+    return stacked.min(0), stacked.max(0)
+
+
+class HybridRenderer:
+    """Owns the two LBVHs and every frame buffer of one scene at one resolution."""
+
+    def __init__(self, scene: Scene, resolution: tuple[int, int] | None = None):
+        self.scene = scene
+        cfg = scene.scenario.render
+        self.width, self.height = resolution or cfg.resolution
+        dev = self.device = scene.device
+        pixels = self.width * self.height
+        self.static_bvh = LBVH(scene.static.points, scene.static.indices)  # built once
+        self.dynamic_bvh = LBVH(scene.dynamic.points, scene.dynamic.indices)  # refit every frame
+        self.view = pinhole_view(scene.camera, self.width, self.height)
+        self.raster = Rasterizer(self.width, self.height, scene.static.num_triangles, scene.dynamic.num_triangles,
+                                 dev)
+        self.materials = material_table(scene.materials)
+        self.lights = make_lights(scene.lights, cfg.ambient, dev)
+        self.shadow_mode = SHADOW_MAP if cfg.shadow == "map" else SHADOW_RAYTRACE
+        self.shadow_pass = None
+        if self.shadow_mode == SHADOW_MAP:
+            self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene), cfg.shadow_map_resolution,
+                                             scene.static.num_triangles, scene.dynamic.num_triangles, dev)
+        self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
+        self.no_maps.depth = wp.zeros((1, 1), dtype=wp.float32, device=dev)
+        self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
+        self.no_maps.texel = wp.zeros(1, dtype=wp.float32, device=dev)
+        self.no_maps.resolution = 1
+        self.geometry = Geometry()
+        self.geometry.static_bvh = self.static_bvh.view
+        self.geometry.dynamic_bvh = self.dynamic_bvh.view
+        self.geometry.static_points = scene.static.points
+        self.geometry.static_indices = scene.static.indices
+        self.geometry.dynamic_points = scene.dynamic.points
+        self.geometry.dynamic_indices = scene.dynamic.indices
+        self.geometry.static_material = scene.static.triangle_material
+        self.geometry.dynamic_material = scene.dynamic.triangle_material
+        self.geometry.num_static = scene.static.num_triangles
+        self.ssr = SSRParams()
+        self.ssr.max_steps = cfg.ssr.max_steps
+        self.ssr.stride = cfg.ssr.stride
+        self.ssr.thickness = cfg.ssr.thickness
+        self.ssr.max_distance = cfg.ssr.max_distance
+        self.ssr.bounces = cfg.max_bounces
+        self.bounces = cfg.max_bounces
+        self.blur_radius, self.blur_sigma = cfg.blur.radius, cfg.blur.sigma
+        self.background = wp.vec3(*cfg.background)
+        self.direct = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.status = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.fallback_pixels = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.pixel_counts = wp.zeros(2, dtype=wp.int32, device=dev)  # [failures, SSR hits]
+        self.rays_per_bounce = wp.zeros(max(self.bounces, 1), dtype=wp.int32, device=dev)
+        self.shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+        self.timer = PassTimer(dev)
+
+    @property
+    def gbuffer(self):
+        return self.raster.gbuffer
+
+    def _maps(self) -> ShadowMaps:
+        return self.shadow_pass.maps if self.shadow_pass else self.no_maps
+
+    def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:
+        """One hybrid frame from the scene's current vertex buffers; returns the image (H*W vec3).
+
+        With timed=False no timing events are recorded, so the frame can be captured in a CUDA graph."""
+        scene = self.scene
+        self.rays_per_bounce.zero_()
+        self.shadow_rays.zero_()
+        lap = self.timer.lap if timed else _no_lap
+        if timed:
+            self.timer.start()
+        self.dynamic_bvh.refit(scene.dynamic.points)
+        lap("refit")
+        g = self.raster.rasterize(self.view, scene.static, scene.dynamic, scene.materials)
+        lap("raster")
+        if self.shadow_pass:
+            self.shadow_pass.render(scene.static, scene.dynamic, scene.materials)
+            lap("shadow_map")
+        shade_direct(g, self.lights, self.shadow_mode, self._maps(), self.geometry, self.background,
+                     self.shadow_rays, self.direct)
+        lap("direct")
+        screen_space_reflections(g, self.view, self.ssr, self.direct, mode == FORCED_FALLBACK, self.status,
+                                 self.reflection)
+        compact_failures(self.status, self.fallback_pixels, self.pixel_counts)
+        lap("ssr")
+        if mode == SSR_ONLY:
+            fill_ssr_failures(self.status, self.background, self.reflection)
+        else:
+            trace_fallback(g, self.view, self.geometry, self.materials, self.lights, self.shadow_mode, self._maps(),
+                           self.background, self.bounces, self.fallback_pixels, self.pixel_counts,
+                           self.rays_per_bounce, self.shadow_rays, self.reflection)
+        lap("raytrace")
+        compose(g, self.status, self.reflection, self.direct, self.width, self.height, self.blur_radius,
+                self.blur_sigma, self.image)
+        lap("compose")
+        self._last_mode = mode
+        return self.image
+
+    def stats(self) -> FrameStats:
+        """Counters and pass times of the last `render` (reads back: call between frames)."""
+        counts = self.pixel_counts.numpy()
+        status = self.status.numpy()
+        failures = {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
+        return FrameStats(
+            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=int(counts[1]),
+            raytraced_pixels=0 if self._last_mode == SSR_ONLY else int(counts[0]),
+            rays_per_bounce=self.rays_per_bounce.numpy()[: self.bounces].tolist(),
+            shadow_rays=int(self.shadow_rays.numpy()[0]), failures=failures,
+        )
+
+    def render_reference(self) -> wp.array:
+        """The full ray-traced image: primary, shadow and reflection rays all traced."""
+        self.rays_per_bounce.zero_()
+        self.shadow_rays.zero_()
+        self.dynamic_bvh.refit(self.scene.dynamic.points)
+        trace_reference(self.view, self.geometry, self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
+                        self.background, self.bounces, self.rays_per_bounce, self.shadow_rays, self.reference_image)
+        return self.reference_image
+
+    def ssr_mask(self) -> np.ndarray:
+        """(H, W) status of the last frame: ssr.SSR_HIT, ssr.NOT_REFLECTIVE or a failure code."""
+        return self.status.numpy().reshape(self.height, self.width)
+
+    def to_numpy(self, image: wp.array) -> np.ndarray:
+        """(H, W, 3) float RGB clipped to [0, 1]."""
+        return np.clip(image.numpy().reshape(self.height, self.width, 3), 0.0, 1.0)
+

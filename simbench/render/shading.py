@@ -1,0 +1,142 @@
+"""Direct lighting of a surface point, shared by every pass that shades (G-buffer, ray-traced hits,
+reference): Lambert diffuse from point lights (1/r^2) and directional lights, plus ambient, with each
+light's visibility from a shadow map or a shadow ray.
+
+Energy split: a surface of reflectivity r shows (1 - r) x its diffuse shading plus r x what it
+reflects, so `direct_shading` already carries the (1 - r) factor and the composite is
+final = direct + r x reflection.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from simbench.render.bvh import BVHView, any_hit_two_lists, make_ray, offset_ray_origin
+from simbench.render.raster import PinholeView
+from simbench.scene import Light
+
+LIGHT_POINT = 0
+LIGHT_DIRECTIONAL = 1
+SHADOW_MAP = 0
+SHADOW_RAYTRACE = 1
+PCF_RADIUS = 1  # 3x3 taps
+
+
+@wp.struct
+class Lights:
+    kind: wp.array(dtype=wp.int32)
+    position: wp.array(dtype=wp.vec3)
+    direction: wp.array(dtype=wp.vec3)  # unit, where the light travels
+    radiance: wp.array(dtype=wp.vec3)
+    count: int
+    ambient: float
+
+
+@wp.struct
+class ShadowMaps:
+    """One square depth map per light, rendered from the light (see shadows.py)."""
+
+    depth: wp.array2d(dtype=wp.float32)  # [light, pixel]: view-space z from the light, inf: empty
+    views: wp.array(dtype=PinholeView)
+    texel: wp.array(dtype=wp.float32)  # world size of one texel at unit depth
+    resolution: int
+
+
+@wp.struct
+class Geometry:
+    """The two lists as the ray tracer sees them, plus per-triangle material ids."""
+
+    static_bvh: BVHView
+    dynamic_bvh: BVHView
+    static_points: wp.array(dtype=wp.vec3)
+    static_indices: wp.array(dtype=wp.int32)
+    dynamic_points: wp.array(dtype=wp.vec3)
+    dynamic_indices: wp.array(dtype=wp.int32)
+    static_material: wp.array(dtype=wp.int32)
+    dynamic_material: wp.array(dtype=wp.int32)
+    num_static: int
+
+
+def make_lights(lights: list[Light], ambient: float, device: wp.Device) -> Lights:
+    out = Lights()
+    out.kind = wp.array([LIGHT_POINT if li.kind == "point" else LIGHT_DIRECTIONAL for li in lights],
+                        dtype=wp.int32, device=device)
+    out.position = wp.array(np.array([li.position for li in lights], np.float32), dtype=wp.vec3, device=device)
+    out.direction = wp.array(np.array([li.direction for li in lights], np.float32), dtype=wp.vec3, device=device)
+    out.radiance = wp.array(np.array([li.radiance for li in lights], np.float32), dtype=wp.vec3, device=device)
+    out.count = len(lights)
+    out.ambient = ambient
+    return out
+
+
+@wp.func
+def light_direction(lights: Lights, i: int, p: wp.vec3):
+    """Unit direction from p to light i, its distance (inf for directional) and irradiance scale."""
+    if lights.kind[i] == LIGHT_POINT:
+        to_light = lights.position[i] - p
+        dist = wp.length(to_light)
+        return to_light / dist, dist, 1.0 / (dist * dist)
+    return -lights.direction[i], 1.0e30, 1.0
+
+
+@wp.func
+def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> float:
+    """Fraction of 3x3 PCF taps that see p. Bias policy: p moves along its normal by 1.5 texels (at
+    its depth from the light) before the lookup, and a tap counts as lit within 1.5 texels of depth."""
+    view = maps.views[light]
+    z = wp.dot(p - view.eye, view.forward)
+    if z <= 0.0:
+        return 1.0
+    texel = maps.texel[light] * z
+    q = p + n * (1.5 * texel)
+    a = q - view.eye
+    zq = wp.dot(a, view.forward)
+    if zq <= 0.0:
+        return 1.0
+    res = float(maps.resolution)
+    u = (wp.dot(a, view.right) / (zq * wp.length_sq(view.right)) + 1.0) * 0.5 * res
+    v = (1.0 - wp.dot(a, view.up) / (zq * wp.length_sq(view.up))) * 0.5 * res
+    lit = float(0.0)
+    taps = float(0.0)
+    for dy in range(-PCF_RADIUS, PCF_RADIUS + 1):
+        for dx in range(-PCF_RADIUS, PCF_RADIUS + 1):
+            x = int(wp.floor(u)) + dx
+            y = int(wp.floor(v)) + dy
+            taps += 1.0
+            if x < 0 or y < 0 or x >= maps.resolution or y >= maps.resolution:
+                lit += 1.0  # outside the map: nothing there casts a shadow
+            elif zq - 1.5 * texel <= maps.depth[light, y * maps.resolution + x]:
+                lit += 1.0
+    return lit / taps
+
+
+@wp.func
+def direct_shading(
+    p: wp.vec3,
+    n: wp.vec3,
+    albedo: wp.vec3,
+    reflectivity: float,
+    lights: Lights,
+    shadow_mode: int,
+    maps: ShadowMaps,
+    geometry: Geometry,
+    shadow_rays: wp.array(dtype=wp.int32),
+) -> wp.vec3:
+    """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included."""
+    irradiance = wp.vec3(lights.ambient)
+    for i in range(lights.count):
+        to_light, dist, scale = light_direction(lights, i, p)
+        cos = wp.dot(n, to_light)
+        if cos > 0.0:
+            visibility = float(1.0)
+            if shadow_mode == SHADOW_RAYTRACE:
+                origin = offset_ray_origin(p, n, to_light)
+                wp.atomic_add(shadow_rays, 0, 1)
+                if any_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(origin, to_light),
+                                     dist - wp.length(origin - p)):
+                    visibility = 0.0
+            else:
+                visibility = shadow_map_visibility(maps, i, p, n)
+            irradiance += lights.radiance[i] * (cos * scale * visibility)
+    return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance)

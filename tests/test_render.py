@@ -1,0 +1,191 @@
+import copy
+
+import numpy as np
+import pytest
+from reference import brute_force_closest
+
+from simbench import metrics
+from simbench.render.renderer import FORCED_FALLBACK, HYBRID, SSR_ONLY, HybridRenderer
+from simbench.render.ssr import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT
+from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
+from simbench.scene import build_scene
+
+W, H = 160, 90
+
+BASE = {
+    "name": "test",
+    "camera": {"position": [0.0, -3.0, 1.5], "target": [0.0, 0.0, 0.3], "fov": 50.0},
+    "lights": [{"kind": "directional", "direction": [0.3, 0.4, -1.0], "intensity": 1.0}],
+    "materials": {
+        "mirror": {"albedo": [1.0, 1.0, 1.0], "reflectivity": 1.0},
+        "matte": {"albedo": [0.6, 0.6, 0.6]},
+        "red": {"albedo": [0.9, 0.1, 0.1]},
+    },
+    "static": [],
+    "dynamic": {"kind": "bunny", "count": 0, "material": "matte"},
+    "render": {"resolution": [W, H], "max_bounces": 1, "shadow": "raytrace", "ambient": 0.2,
+               "background": [0.2, 0.4, 0.9]},
+}
+
+
+def _scene(device, static, camera=None, **render):
+    raw = copy.deepcopy(BASE)
+    raw["static"] = static
+    if camera:
+        raw["camera"] = camera
+    raw["render"].update(render)
+    return build_scene(scenario_from_dict(raw, "test.toml"), device)
+
+
+def _primary_rays(renderer):
+    right, up, forward = renderer.scene.camera.basis()
+    cam = renderer.scene.camera
+    tan_half = np.tan(np.radians(cam.fov_deg) / 2)
+    xs = (np.arange(renderer.width) + 0.5) / renderer.width * 2 - 1
+    ys = 1 - (np.arange(renderer.height) + 0.5) / renderer.height * 2
+    xx, yy = np.meshgrid(xs, ys)
+    d = forward + xx[..., None] * right * tan_half * renderer.width / renderer.height + yy[..., None] * up * tan_half
+    d = d.reshape(-1, 3)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _reflected_hits(renderer, pixels):
+    """Brute force: which static object each pixel's mirror ray hits (G-buffer point and normal)."""
+    g = renderer.gbuffer
+    d = _primary_rays(renderer)[pixels]
+    n = g.normal.numpy()[pixels]
+    p = g.position.numpy()[pixels]
+    r = d - 2 * np.einsum("ij,ij->i", d, n)[:, None] * n
+    scene = renderer.scene
+    v = scene.static.points.numpy().astype(np.float64)
+    f = scene.static.indices.numpy().reshape(-1, 3)
+    _, tri, _, _, margin = brute_force_closest(v, f, p + 1e-3 * n, r)
+    obj = np.where(tri >= 0, scene.static.triangle_object.numpy()[np.maximum(tri, 0)], -1)
+    return obj, margin
+
+
+def _is_red(rgb):
+    return (rgb[:, 0] > 0.1) & (rgb[:, 0] > 2 * rgb[:, 1]) & (rgb[:, 0] > 2 * rgb[:, 2])  # lit or in shadow
+
+
+def test_floor_mirror_places_the_reflection_where_geometry_says(device):
+    scene = _scene(device, [
+        {"kind": "floor", "material": "mirror", "size": [8.0, 8.0]},
+        {"kind": "sphere", "material": "red", "position": [0.0, 0.3, 0.6], "radius": 0.35},
+    ])
+    renderer = HybridRenderer(scene)
+    renderer.render(HYBRID)
+    floor = np.nonzero(renderer.gbuffer.object.numpy() == 0)[0]
+    expected, margin = _reflected_hits(renderer, floor)
+    clear = margin > 1e-3
+    red = _is_red(renderer.reflection.numpy()[floor])
+    assert (expected == 1).sum() > 200  # the sphere's mirror image covers a good patch of floor
+    assert np.mean((red == (expected == 1))[clear]) > 0.99
+
+
+def test_object_behind_the_camera_shows_only_through_the_fallback(device):
+    camera = {"position": [0.0, 0.0, 1.0], "target": [0.0, 2.0, 1.0], "fov": 60.0}
+    scene = _scene(device, [
+        {"kind": "floor", "material": "matte", "size": [10.0, 10.0]},
+        {"kind": "wall", "material": "mirror", "position": [0.0, 2.0, 0.0], "size": [6.0, 3.0]},
+        {"kind": "sphere", "material": "red", "position": [0.0, -1.5, 1.0], "radius": 0.5},
+    ], camera=camera)
+    renderer = HybridRenderer(scene)
+    renderer.render(HYBRID)
+    mirror = np.nonzero(renderer.gbuffer.object.numpy() == 1)[0]
+    expected, margin = _reflected_hits(renderer, mirror)
+    sees_sphere = mirror[(expected == 2) & (margin > 1e-3)]
+    assert len(sees_sphere) > 100
+    status = renderer.status.numpy()
+    assert np.all(status[sees_sphere] != SSR_HIT)  # SSR cannot know what is off screen
+    assert np.mean(status[sees_sphere] == OFFSCREEN) > 0.9  # and says why
+    assert np.all(_is_red(renderer.reflection.numpy()[sees_sphere]))  # the fallback finds it
+    renderer.render(SSR_ONLY)
+    assert not np.any(_is_red(renderer.reflection.numpy()[sees_sphere]))
+
+
+def test_occluded_object_shows_only_through_the_fallback(device):
+    """A red sphere under an opaque roof, invisible to the camera, seen in a floor mirror."""
+    camera = {"position": [0.0, -2.5, 3.0], "target": [0.0, 0.0, 0.0], "fov": 60.0}
+    scene = _scene(device, [
+        {"kind": "floor", "material": "mirror", "size": [10.0, 10.0]},
+        {"kind": "floor", "material": "matte", "position": [0.0, 0.0, 1.2], "size": [1.6, 1.6]},
+        {"kind": "sphere", "material": "red", "position": [0.0, 0.0, 0.8], "radius": 0.25},
+    ], camera=camera)
+    renderer = HybridRenderer(scene)
+    renderer.render(HYBRID)
+    objects = renderer.gbuffer.object.numpy()
+    assert not np.any(objects == 2)  # the camera does not see the sphere itself
+    mirror = np.nonzero(objects == 0)[0]
+    expected, margin = _reflected_hits(renderer, mirror)
+    sees_sphere = mirror[(expected == 2) & (margin > 1e-3)]
+    assert len(sees_sphere) > 50
+    status = renderer.status.numpy()
+    assert np.all((status[sees_sphere] != SSR_HIT) & (status[sees_sphere] != NOT_REFLECTIVE))
+    assert np.all(_is_red(renderer.reflection.numpy()[sees_sphere]))
+
+
+@pytest.mark.parametrize("name", ["bunnies", "mirrors", "reflective_bunnies"])
+def test_all_pixels_through_the_fallback_equal_the_reference(device, name):
+    raw = tomllib.loads((SCENARIO_DIR / f"{name}.toml").read_text())
+    raw["render"]["shadow"] = "raytrace"
+    scene = build_scene(scenario_from_dict(raw, name, Overrides(resolution=(W, H))), device)
+    renderer = HybridRenderer(scene)
+    forced = renderer.to_numpy(renderer.render(FORCED_FALLBACK))
+    stats = renderer.stats()
+    assert stats.ssr_pixels == 0 and stats.raytraced_pixels > 0
+    reference = renderer.to_numpy(renderer.render_reference())
+    # Equal but where rasterization and the primary ray split an edge tie between two triangles
+    # (the same point, a different facet normal: it shows after a few mirror bounces).
+    differs = np.abs(forced - reference).max(axis=2) > 2e-3
+    assert differs.mean() < 0.002
+
+
+@pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
+def test_hybrid_is_close_to_the_reference_and_better_than_ssr_alone(device, name):
+    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
+    renderer = HybridRenderer(scene)
+    hybrid = renderer.to_numpy(renderer.render(HYBRID))
+    stats = renderer.stats()
+    ssr_only = renderer.to_numpy(renderer.render(SSR_ONLY))
+    reference = renderer.to_numpy(renderer.render_reference())
+    assert metrics.ssim(hybrid, reference) >= 0.98
+    assert metrics.ssim(ssr_only, reference) < metrics.ssim(hybrid, reference)
+    assert metrics.rmse(ssr_only, reference) > metrics.rmse(hybrid, reference)
+    # every reflective pixel got its reflection from one of the two
+    reflective = renderer.gbuffer.reflectivity.numpy() > 0
+    assert stats.ssr_pixels + stats.raytraced_pixels == reflective.sum()
+    assert stats.rays_per_bounce[0] == stats.raytraced_pixels
+
+
+def test_metrics_are_scikit_images():
+    from skimage.metrics import structural_similarity
+
+    rng = np.random.default_rng(0)
+    a = rng.random((20, 30, 3))
+    b = np.clip(a + rng.normal(scale=0.05, size=a.shape), 0, 1)
+    assert metrics.ssim(a, b) == pytest.approx(structural_similarity(a, b, channel_axis=2, data_range=1.0))
+    assert metrics.rmse(a, b) == pytest.approx(np.sqrt(np.mean((a - b) ** 2)))
+    assert metrics.ssim(a, a) == pytest.approx(1.0) and metrics.rmse(a, a) == 0.0
+
+
+def test_shadow_maps_agree_with_ray_traced_shadows(device):
+    static = [
+        {"kind": "floor", "material": "matte", "size": [6.0, 6.0]},
+        {"kind": "sphere", "material": "matte", "position": [0.0, 0.0, 0.6], "radius": 0.4},
+        {"kind": "bunny", "material": "matte", "position": [0.8, -0.6, 0.0], "scale": 2.0},
+    ]
+    lights = [{"kind": "point", "position": [1.5, -1.5, 3.0], "intensity": 12.0}]
+    images = {}
+    for mode in ("map", "raytrace"):
+        raw = copy.deepcopy(BASE)
+        raw["static"], raw["lights"] = static, lights
+        raw["render"].update(shadow=mode, max_bounces=0)
+        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device))
+        renderer.render(HYBRID)
+        images[mode] = renderer.direct.numpy()
+    agree = np.abs(images["map"] - images["raytrace"]).max(axis=1) < 0.02
+    assert agree.mean() >= 0.97
+    # and there is a shadow to agree on
+    lit = renderer.gbuffer.object.numpy() == 0
+    assert (images["raytrace"][lit].max(axis=1) < 0.25).sum() > 100
