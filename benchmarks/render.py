@@ -87,6 +87,9 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--images", type=Path, default=None, help="folder for a few example PNGs")
+    p.add_argument("--cases", default=",".join(f"{n}:{c}" for n, c in CASES),
+                   help="SCENARIO:COUNT,... whose quality is measured")
+    p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
     args = p.parse_args()
     device = init_device(args.device)
     qres = tuple(int(x) for x in args.quality_resolution.split("x"))
@@ -101,14 +104,16 @@ def main() -> int:
 
     if args.images:
         args.images.mkdir(parents=True, exist_ok=True)
-    for name, count in CASES:
+    cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",") if c]
+    timing_cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.timing_cases.split(",") if c]
+    for name, count in cases:
         q = quality(name, count, qres, device, args.images)
         result["quality"].append(q)
         save()
         print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
               f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
-    for name, count in CASES[:4]:
+    for name, count in timing_cases:
         t = timing(name, count, tres, device, args.frames)
         result["timing"].append(t)
         save()
