@@ -90,8 +90,11 @@ def main() -> int:
     p.add_argument("--cases", default=",".join(f"{n}:{c}" for n, c in CASES),
                    help="SCENARIO:COUNT,... whose quality is measured")
     p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
+    p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
     args = p.parse_args()
     device = init_device(args.device)
+    if args.warp_log:
+        wp.config.log_level = wp.LOG_INFO
     qres = tuple(int(x) for x in args.quality_resolution.split("x"))
     tres = tuple(int(x) for x in args.timing_resolution.split("x"))
     result = {"benchmark": "render", "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,

@@ -92,7 +92,7 @@ class DynamicConfig:
 class SSRConfig:
     max_steps: int = _bounded(1, 100_000, default=256)
     stride: float = _bounded(1.0, 1024.0, default=1.0)  # pixels per march step
-    thickness: float = _bounded(0.0, None, default=0.05)  # metres of assumed depth behind each pixel
+    thickness: float = _bounded(0.0, None, default=0.02)  # metres of assumed depth behind each pixel
     max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray
 
 
