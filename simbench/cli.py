@@ -7,7 +7,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
-from simbench.errors import InputError
+from simbench.errors import InputError, SimulationError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -160,6 +160,31 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from simbench.device import init_device
+    from simbench.physics.coupling import Simulation
+    from simbench.runner import run
+    from simbench.scene import build_scene
+
+    if args.reference_every < 0:
+        raise InputError("--reference-every", "", f"expected an integer >= 0, got {args.reference_every}")
+    scenario = _load(args)
+    scene = build_scene(scenario, init_device(args.device))
+    sim = Simulation(scene)
+    report = run(sim, scenario.frames, Path(args.out), args.reference_every, args.video, progress=True)
+    s = report["summary"]
+    print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {len(report['frames'])} frames at "
+          f"{sim.renderer.width}x{sim.renderer.height} on {report['device']}")
+    print(f"frame {s['frame_ms']['mean']:.2f} ± {s['frame_ms']['std']:.2f} ms (render {s['render_ms']['mean']:.2f} ms)"
+          + (f"; SSIM mean {s['ssim']['mean']:.4f} min {s['ssim']['min']:.4f}, RMSE mean {s['rmse']['mean']:.4f}"
+             if "ssim" in s else ""))
+    print(f"wrote {args.out}/frames/, metrics.json" + (", raydist/" if args.reference_every else "")
+          + (", frames.mp4" if args.video else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simbench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -173,6 +198,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--out", required=True, help="folder for the PNGs and render.json")
     p.set_defaults(run=_cmd_render)
+
+    p = sub.add_parser("run", help="simulate and render a scenario frame by frame: frames, metrics, video")
+    _add_scenario_args(p)
+    p.add_argument("--reference-every", type=int, default=0, metavar="K",
+                   help="render the ray-traced reference every K frames for SSIM/RMSE (0: never)")
+    p.add_argument("--video", action="store_true", help="also write frames.mp4 (needs the video extra)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(run=_cmd_run)
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")
@@ -190,6 +223,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"simbench: error: {exc}", file=sys.stderr)
         return 2
+    except SimulationError as exc:
+        print(f"simbench: simulation stopped: {exc} (frames and metrics.json up to there are kept)",
+              file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("simbench: interrupted", file=sys.stderr)
         return 130

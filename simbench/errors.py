@@ -10,3 +10,12 @@ class InputError(Exception):
         self.expected = expected
         where = f"{source}: {key}" if key else source
         super().__init__(f"{where}: {expected}")
+
+
+class SimulationError(Exception):
+    """The simulation blew up (NaN or runaway state): reported as one line naming frame and object."""
+
+    def __init__(self, frame: int, obj: str, what: str):
+        self.frame = frame
+        self.obj = obj
+        super().__init__(f"frame {frame}: {obj}: {what}")

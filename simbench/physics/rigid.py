@@ -1,0 +1,175 @@
+"""Rigid dynamic objects stepped by MuJoCo; their vertices written on the device.
+
+The MuJoCo model is generated from the scenario with MjSpec: each dynamic object a free body whose
+geom is the template mesh (MuJoCo collides its convex hull), mass from the scenario's density; the
+static list's floors, spheres, walls, curved walls and meshes as static geoms matching what is
+rendered (a floor is a plane; a curved wall is a row of thin boxes, one per rendered facet).
+
+Each frame: `substeps` mj_step calls, then the body poses (N x 7 floats, MuJoCo's `xpos`/`xquat`)
+go to the device once, and one kernel writes every object's world vertices, x = R(q) v + p, into the
+dynamic vertex buffer. The body frame is the template's frame, so MuJoCo's own re-centring of the
+mesh on its inertial frame never reaches the renderer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import warp as wp
+
+from simbench import meshes
+from simbench.scene import Scene
+
+
+@wp.kernel
+def _pose_vertices_kernel(
+    template_points: wp.array(dtype=wp.vec3),
+    vertex_instance: wp.array(dtype=wp.int32),
+    vertex_local: wp.array(dtype=wp.int32),
+    poses: wp.array2d(dtype=wp.float32),  # [object]: x y z, qw qx qy qz
+    points: wp.array(dtype=wp.vec3),
+):
+    v = wp.tid()
+    i = vertex_instance[v]
+    q = wp.quat(poses[i, 4], poses[i, 5], poses[i, 6], poses[i, 3])  # Warp stores x y z w
+    p = wp.vec3(poses[i, 0], poses[i, 1], poses[i, 2])
+    points[v] = wp.quat_rotate(q, template_points[vertex_local[v]]) + p
+
+
+def pose_vertices(scene: Scene, poses: wp.array) -> None:
+    """World vertices of every dynamic object from its pose, into scene.dynamic.points."""
+    dyn = scene.dynamic
+    if dyn.num_vertices == 0:
+        return
+    wp.launch(_pose_vertices_kernel, dyn.num_vertices,
+              inputs=[dyn.template_points, dyn.vertex_instance, dyn.vertex_local, poses], outputs=[dyn.points],
+              device=poses.device)
+
+
+@dataclass
+class RigidWorld:
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    body_ids: np.ndarray  # MuJoCo body id of each dynamic object, in scene order
+
+
+def build_model(scene: Scene) -> RigidWorld:
+    """The MuJoCo model of a scene whose dynamic objects are rigid."""
+    scenario = scene.scenario
+    phys = scenario.physics
+    spec = mujoco.MjSpec()
+    spec.option.timestep = phys.timestep
+    spec.option.gravity = list(phys.gravity)
+    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
+    friction = [phys.rigid.friction, 0.005, 0.0001]
+    world = spec.worldbody
+    for i, obj in enumerate(scenario.static):
+        name = f"static{i}"
+        if obj.kind == "floor":
+            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=list(obj.position),
+                           size=[obj.size[0] / 2, obj.size[1] / 2, 0.1], friction=friction)
+        elif obj.kind == "sphere":
+            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=list(obj.position),
+                           size=[obj.radius, 0, 0], friction=friction)
+        elif obj.kind == "wall":
+            centre = np.asarray(obj.position) + np.array([0.0, 0.0, obj.size[1] / 2])
+            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre.tolist(),
+                           quat=_yaw_quat(obj.yaw), size=[obj.size[0] / 2, 0.01, obj.size[1] / 2],
+                           friction=friction)
+        elif obj.kind == "curved_wall":
+            _add_curved_wall(world, name, obj, friction)
+        else:  # a static bunny or teapot: its convex hull
+            template = meshes.load_bunny() if obj.kind == "bunny" else meshes.teapot(obj.segments)
+            spec.add_mesh(name=f"{name}_mesh", uservert=(template.vertices * obj.scale).reshape(-1).tolist(),
+                          userface=template.faces.reshape(-1).tolist())
+            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
+                           pos=list(obj.position), quat=_yaw_quat(obj.yaw), friction=friction)
+    dyn = scene.dynamic
+    if dyn.count:
+        spec.add_mesh(name="template", uservert=dyn.template.vertices.reshape(-1).tolist(),
+                      userface=dyn.template.faces.reshape(-1).tolist())
+    for i in range(dyn.count):
+        body = world.add_body(name=f"object{i}", pos=dyn.spawn_positions[i].tolist(),
+                              quat=dyn.spawn_quaternions[i].tolist())
+        body.add_freejoint()
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="template", density=phys.rigid.density,
+                      friction=friction)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    ids = np.array([model.body(f"object{i}").id for i in range(dyn.count)], dtype=np.int64)
+    return RigidWorld(model, data, ids)
+
+
+def _yaw_quat(degrees: float) -> list[float]:
+    a = math.radians(degrees) / 2
+    return [math.cos(a), 0.0, 0.0, math.sin(a)]
+
+
+def _add_curved_wall(world, name: str, obj, friction) -> None:
+    """One thin box per rendered facet of the cylinder section (see meshes.curved_wall)."""
+    angles = np.radians(np.linspace(-obj.arc / 2, obj.arc / 2, obj.slices + 1))
+    ring = np.stack([obj.radius * np.sin(angles), obj.radius * np.cos(angles) - obj.radius], axis=1)
+    rot = meshes.yaw_matrix(obj.yaw)
+    for k in range(obj.slices):
+        a, b = ring[k], ring[k + 1]
+        mid = np.array([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, obj.size[1] / 2])
+        yaw = math.degrees(math.atan2(b[1] - a[1], b[0] - a[0])) + obj.yaw
+        world.add_geom(name=f"{name}_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                       pos=(rot @ mid + np.asarray(obj.position)).tolist(), quat=_yaw_quat(yaw),
+                       size=[float(np.linalg.norm(b - a)) / 2, 0.01, obj.size[1] / 2], friction=friction)
+
+
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+class RigidSolver:
+    """Steps MuJoCo and streams the poses to the device (the frame loop's one host round-trip)."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.world = build_model(scene)
+        self.substeps = scene.scenario.physics.substeps
+        n = scene.dynamic.count
+        self._poses_host = np.zeros((n, 7), np.float32)
+        self.poses = wp.zeros((max(n, 1), 7), dtype=wp.float32, device=scene.device)
+
+    def body_poses(self) -> np.ndarray:
+        """(N, 7) float64: position and quaternion (w x y z) of every dynamic object, from MuJoCo."""
+        d = self.world.data
+        return np.concatenate([d.xpos[self.world.body_ids], d.xquat[self.world.body_ids]], axis=1)
+
+    def step(self) -> tuple[int, str] | None:
+        """Advance one rendered frame: `substeps` MuJoCo steps. Returns None, or (object, what) when
+        MuJoCo met a bad state: it then resets the data itself, so this must not go unnoticed."""
+        data = self.world.data
+        before = [int(data.warning[w].number) for w in _BAD_STATE]
+        for _ in range(self.substeps):
+            mujoco.mj_step(self.world.model, data)
+            for w, count in zip(_BAD_STATE, before):
+                if data.warning[w].number > count:
+                    dof = int(data.warning[w].lastinfo)
+                    body = int(self.world.model.dof_bodyid[min(dof, self.world.model.nv - 1)])
+                    hits = np.nonzero(self.world.body_ids == body)[0]
+                    return (int(hits[0]) if len(hits) else -1,
+                            f"MuJoCo found a NaN, inf or huge value in {w.name[len('mjWARN_BAD'):].lower()} "
+                            f"(DOF {dof}) and reset the simulation")
+        return None
+
+    def write_vertices(self) -> np.ndarray:
+        """Poses to the device, then every object's world vertices into the dynamic buffer."""
+        poses = self.body_poses()
+        if len(poses):
+            self._poses_host[:] = poses
+            self.poses.assign(self._poses_host)
+            pose_vertices(self.scene, self.poses)
+        return poses
+
+    def energy(self) -> float:
+        """Potential + kinetic energy (MuJoCo's own accounting)."""
+        mujoco.mj_energyPos(self.world.model, self.world.data)
+        mujoco.mj_energyVel(self.world.model, self.world.data)
+        return float(self.world.data.energy.sum())
