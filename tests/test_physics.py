@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from simbench.errors import InputError, SimulationError
+from simbench.errors import SimulationError
 from simbench.physics.coupling import Simulation
+from simbench.physics.deform import DeformableSolver, colour_tets
 from simbench.physics.rigid import RigidSolver
 from simbench.runner import run
 from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
@@ -27,7 +28,7 @@ def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device):
     for _ in range(150):  # 150 frames x 8 substeps x 2 ms = 2.4 s
         solver.step()
         energies.append(solver.energy())
-    poses = solver.write_vertices()
+    solver.write_vertices()
     v = scene.dynamic.points.numpy()
     height = scene.dynamic.template.vertices[:, 2].max()
     assert v[:, 2].min() > -0.02 * height  # penetration under 2% of a bunny's height
@@ -37,14 +38,15 @@ def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device):
     assert np.abs(qvel).max() < 0.05  # at rest
     assert max(energies) <= e0 + 0.01 * abs(e0)  # contacts add no energy
     assert energies[-1] < 0.5 * e0  # and take some away
-    assert np.isfinite(poses).all()
+    assert solver.check(1e3) is None
 
 
 def test_device_vertices_equal_poses_times_template_and_mujocos_own_geometry(device):
     scene, solver = _solver(device, count=6)
     for _ in range(20):
         solver.step()
-    poses = solver.write_vertices()
+    solver.write_vertices()
+    poses = solver.body_poses()
     v = scene.dynamic.points.numpy()
     expected = posed_vertices(scene.dynamic.template.vertices, poses[:, :3], poses[:, 3:])
     assert np.allclose(v, expected, atol=1e-5)
@@ -129,10 +131,88 @@ def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"].startswith("stopped")
 
 
-def test_deformable_scenarios_are_refused_clearly(device):
-    scene = build_scene(load_scenario("teapots", Overrides(count=2)), device)
-    with pytest.raises(InputError) as err:
-        Simulation(scene)
-    assert err.value.key == "dynamic.kind"
+def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1):
     raw = tomllib.loads((SCENARIO_DIR / "teapots.toml").read_text())
-    assert scenario_from_dict(raw, "t").dynamic.kind == "teapot"
+    raw["dynamic"].update(count=count, spawn_min=[-0.2, -0.2, spawn_z[0]], spawn_max=[0.2, 0.2, spawn_z[1]])
+    raw["static"] = static or [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}]
+    scene = build_scene(scenario_from_dict(raw, "teapots.toml"), device)
+    return scene, DeformableSolver(scene)
+
+
+def _shape_error(template, points):
+    """RMS distance after the best rigid fit (Kabsch): what deformation is left."""
+    a, b = template - template.mean(0), points - points.mean(0)
+    u, _, vt = np.linalg.svd(b.T @ a)
+    r = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
+
+
+def test_lattice_embeds_the_surface_exactly(device):
+    scene, solver = _teapot_solver(device)
+    lat = solver.lattice
+    assert lat.surface_weights.min() >= -1e-12 and np.allclose(lat.surface_weights.sum(1), 1)
+    rebuilt = np.einsum("vk,vkj->vj", lat.surface_weights, lat.nodes[lat.tets[lat.surface_tet]])
+    assert np.allclose(rebuilt, scene.dynamic.template.vertices, atol=1e-9)
+    rest = lat.nodes[lat.tets]
+    volume = np.linalg.det(np.stack([rest[:, k] - rest[:, 0] for k in (1, 2, 3)], axis=2)) / 6
+    assert np.allclose(np.abs(volume), (scene.scenario.physics.deformable.cell_size ** 3) / 6)
+    # colours: no two tetrahedra of a colour share a node
+    for colour in colour_tets(lat.tets):
+        nodes = lat.tets[colour].reshape(-1)
+        assert len(np.unique(nodes)) == len(nodes)
+    solver.write_vertices()
+    assert np.allclose(scene.dynamic.points.numpy(), posed_vertices(
+        scene.dynamic.template.vertices, scene.dynamic.spawn_positions, scene.dynamic.spawn_quaternions), atol=1e-5)
+
+
+def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device):
+    scene, solver = _teapot_solver(device, spawn_z=(0.3, 0.3))
+    template = scene.dynamic.template.vertices
+    height = template[:, 2].max()
+    peak = 0.0
+    for _ in range(70):
+        solver.step()
+        peak = max(peak, float(np.median(solver.strain())))
+    solver.write_vertices()
+    p = scene.dynamic.points.numpy()
+    assert peak > 0.02  # it deformed on impact
+    assert np.median(solver.strain()) < 0.3 * peak
+    assert _shape_error(template, p) < 0.01 * height  # elastic: back close to its rest shape
+    assert p[:, 2].min() > -0.02 * height  # and on the floor, not in it
+    assert solver.check(1e3) is None
+
+
+def test_teapot_resting_on_the_floor_stays_still(device):
+    scene, solver = _teapot_solver(device, spawn_z=(0.0, 0.0))
+    solver.write_vertices()
+    start = scene.dynamic.points.numpy().copy()
+    lowest = start[:, 2].min()
+    solver.x.assign(solver.x.numpy() - [0.0, 0.0, lowest])  # exactly touching the floor
+    solver.write_vertices()
+    start = scene.dynamic.points.numpy().copy()
+    height = scene.dynamic.template.vertices[:, 2].max()
+    for _ in range(40):  # it settles under its own weight...
+        solver.step()
+    solver.write_vertices()
+    settled = scene.dynamic.points.numpy().copy()
+    assert np.linalg.norm(settled - start, axis=1).max() < 0.05 * height
+    for _ in range(30):  # ...then stays still: no drift, no jitter
+        solver.step()
+    solver.write_vertices()
+    assert np.linalg.norm(scene.dynamic.points.numpy() - settled, axis=1).max() < 0.004 * height
+    assert np.abs(solver.v.numpy()).max() < 0.02
+
+
+def test_teapots_collide_with_each_other(device):
+    _, solver = _teapot_solver(device, count=2, spawn_z=(0.2, 1.0))
+    for _ in range(60):
+        solver.step()
+    x = solver.x.numpy().reshape(2, -1, 3)
+    gap = cKDTree(x[0]).query(x[1])[0].min()
+    assert gap > 0.5 * solver.contact_radius  # nodes of different teapots do not pass through each other
+
+
+def test_simulation_runs_deformable_teapots(device, tmp_path):
+    scene = build_scene(load_scenario("teapots", Overrides(count=2, resolution=(48, 27))), device)
+    report = run(Simulation(scene), 3, tmp_path / "t", progress=False)
+    assert report["status"] == "complete" and report["frames"][-1]["ms"]["physics"] >= 0

@@ -1,16 +1,15 @@
 """One simulation: physics -> vertex buffers -> refit -> render, each stage timed.
 
-Owns the scene, the physics backend of its dynamic objects and the hybrid renderer. The only host
-round-trip of a frame is MuJoCo's: its body poses go to the device once.
+Owns the scene, the physics backend of its dynamic objects (MuJoCo for rigid bunnies, the Warp FEM
+for deformable teapots) and the hybrid renderer. Inside a frame the only host round-trip is MuJoCo's:
+its body poses go to the device once. After the frame, the counters and a state check (NaN, runaway)
+are read back for the metrics.
 """
 
 from __future__ import annotations
 
-import time
-
-import numpy as np
-
-from simbench.errors import InputError, SimulationError
+from simbench.errors import SimulationError
+from simbench.physics.deform import DeformableSolver
 from simbench.physics.rigid import RigidSolver
 from simbench.render.renderer import HYBRID, HybridRenderer, PassTimer
 from simbench.scene import Scene
@@ -20,44 +19,31 @@ RUNAWAY_DISTANCE = 1.0e3  # metres from the origin: a body this far away has exp
 
 class Simulation:
     def __init__(self, scene: Scene):
-        if scene.dynamic.kind != "bunny":
-            raise InputError(scene.scenario.source, "dynamic.kind",
-                             f"expected a rigid kind ('bunny') for `simbench run`: deformable "
-                             f"{scene.dynamic.kind}s need the Warp FEM backend, which simbench does not have yet")
         self.scene = scene
-        self.physics = RigidSolver(scene)
+        self.physics = RigidSolver(scene) if scene.dynamic.kind == "bunny" else DeformableSolver(scene)
         self.renderer = HybridRenderer(scene)
         self.timer = PassTimer(scene.device)
         self.frame = 0
 
     def step(self) -> dict[str, float]:
         """Simulate and render one frame; returns the time of each stage in ms."""
-        t0 = time.perf_counter()
-        unstable = self.physics.step()
-        physics_ms = (time.perf_counter() - t0) * 1e3
-        if unstable:
-            raise SimulationError(self.frame, f"object {unstable[0]} ({self.scene.dynamic.kind})", unstable[1])
         self.timer.start()
-        poses = self.physics.write_vertices()
+        self._raise(self.physics.step())
+        self.timer.lap("physics")  # MuJoCo's host time, or the FEM's device time
+        self.physics.write_vertices()
         self.timer.lap("vertices")
-        self._check(poses)
         self.renderer.render(HYBRID)
-        ms = {"physics": physics_ms, **self.timer.milliseconds()}
+        ms = self.timer.milliseconds()
         del ms["frame"]
         self.stats = self.renderer.stats()  # counters and pass times (read back after the frame)
         render = self.stats.ms
         ms.update({k: v for k, v in render.items() if k != "frame"})
         ms["render"] = render["frame"]
         ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
+        self._raise(self.physics.check(RUNAWAY_DISTANCE))  # after the frame: a read-back of the state
         self.frame += 1
         return ms
 
-    def _check(self, poses: np.ndarray) -> None:
-        bad = ~np.isfinite(poses).all(axis=1)
-        if bad.any():
-            raise SimulationError(self.frame, f"object {int(np.argmax(bad))} ({self.scene.dynamic.kind})",
-                                  "its pose is not finite (NaN or inf)")
-        far = np.linalg.norm(poses[:, :3], axis=1) > RUNAWAY_DISTANCE
-        if far.any():
-            raise SimulationError(self.frame, f"object {int(np.argmax(far))} ({self.scene.dynamic.kind})",
-                                  f"it flew more than {RUNAWAY_DISTANCE:g} m away")
+    def _raise(self, problem: tuple[int, str] | None) -> None:
+        if problem:
+            raise SimulationError(self.frame, f"object {problem[0]} ({self.scene.dynamic.kind})", problem[1])

@@ -159,14 +159,24 @@ class RigidSolver:
                             f"(DOF {dof}) and reset the simulation")
         return None
 
-    def write_vertices(self) -> np.ndarray:
+    def write_vertices(self) -> None:
         """Poses to the device, then every object's world vertices into the dynamic buffer."""
         poses = self.body_poses()
         if len(poses):
             self._poses_host[:] = poses
             self.poses.assign(self._poses_host)
             pose_vertices(self.scene, self.poses)
-        return poses
+
+    def check(self, far: float) -> tuple[int, str] | None:
+        """(object, what) if a pose is NaN/inf or farther than `far` from the origin, else None."""
+        poses = self.body_poses()
+        bad = ~np.isfinite(poses).all(axis=1)
+        if bad.any():
+            return int(np.argmax(bad)), "its pose is not finite (NaN or inf)"
+        away = np.linalg.norm(poses[:, :3], axis=1) > far
+        if away.any():
+            return int(np.argmax(away)), f"it flew more than {far:g} m away"
+        return None
 
     def energy(self) -> float:
         """Potential + kinetic energy (MuJoCo's own accounting)."""

@@ -1,0 +1,470 @@
+"""Deformable dynamic objects: a Warp FEM (stable Neo-Hookean tetrahedra, XPBD) with the render
+surface embedded in a coarse lattice.
+
+The teapot is an open surface in three pieces, so it is not meshed itself: the lattice cells of
+spacing `physics.deformable.cell_size` that the surface passes through, dilated by one layer, are
+split into 6 tetrahedra each (Kuhn's subdivision, conforming across cells). Each surface vertex lies
+in one tetrahedron of its cell and keeps its 4 barycentric weights; each frame one kernel maps the
+surface from the lattice nodes straight into the dynamic vertex buffer.
+
+Material: fixed co-rotated elasticity (Stomakhin et al. 2012), energy V (mu |F - R|^2 + lambda/2 (J - 1)^2)
+with R the rotation of F's polar decomposition (from wp.svd3), as two XPBD constraints per tetrahedron:
+C_dev = |F - R|_F with compliance 1/(2 mu V) and C_vol = det F - 1 with compliance 1/(lambda V). Both
+vanish at rest, so an object at rest stays exactly at rest whatever the iteration count. Solved
+Gauss-Seidel by colour: the template's tetrahedra are greedily coloured so that no two of a colour
+share a node, and each colour is one launch that moves its nodes directly. Each substep:
+predict under gravity with velocity damping, solve, resolve contacts (floors and spheres of the static
+list; nodes of other objects through a wp.HashGrid), and derive velocities from positions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from scipy import ndimage
+
+from simbench.meshes import Mesh
+from simbench.scene import Scene, quat_to_matrix
+
+_KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # axis orders, one per tet
+SOLVER_ITERATIONS = 2  # per substep
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """A template's embedding lattice (host arrays, template frame)."""
+
+    nodes: np.ndarray  # (n, 3) rest positions
+    tets: np.ndarray  # (t, 4) node indices
+    surface_tet: np.ndarray  # (v,) tet of each surface vertex
+    surface_weights: np.ndarray  # (v, 4) barycentric weights in that tet's nodes
+
+
+def build_lattice(template: Mesh, cell: float) -> Lattice:
+    """Cells the surface passes through, dilated by one layer, as Kuhn tetrahedra; surface embedded."""
+    v, f = template.vertices, template.faces
+    origin = v.min(axis=0) - cell * 1.5
+    dims = np.ceil((v.max(axis=0) - origin) / cell).astype(int) + 2
+    marked = np.zeros(dims, bool)
+    # Sample every triangle finely enough to touch each cell it crosses.
+    tri = v[f]
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max()
+    n = max(2, math.ceil(longest / (cell / 4)))
+    a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = a + b <= n
+    a, b = a[keep] / n, b[keep] / n
+    samples = (tri[:, None, 0] + a[None, :, None] * (tri[:, None, 1] - tri[:, None, 0])
+               + b[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])).reshape(-1, 3)
+    cells = np.floor((np.concatenate([samples, v]) - origin) / cell).astype(int)
+    marked[tuple(cells.T)] = True
+    marked = ndimage.binary_dilation(marked, structure=np.ones((3, 3, 3), bool))
+    corner = np.stack(np.nonzero(marked), axis=1)
+    node_dims = dims + 1
+
+    def node_id(ijk):
+        return np.ravel_multi_index(tuple(ijk.T), node_dims)
+
+    tets = []
+    for order in _KUHN:
+        path = [corner.copy()]
+        step = corner.copy()
+        for axis in order:
+            step = step.copy()
+            step[:, axis] += 1
+            path.append(step)
+        tets.append(np.stack([node_id(p) for p in path], axis=1))
+    tets = np.concatenate(tets)  # tet k of cell c is at k * ncells + c
+    used, compact = np.unique(tets, return_inverse=True)
+    tets = compact.reshape(-1, 4)
+    nodes = np.stack(np.unravel_index(used, node_dims), axis=1) * cell + origin
+    # Embedding: the Kuhn tet of a point is given by the order of its fractional coordinates.
+    rel = (v - origin) / cell
+    base = np.floor(rel).astype(int)
+    frac = rel - base
+    cell_index = {tuple(c): i for i, c in enumerate(corner)}
+    ncells = len(corner)
+    surface_tet = np.empty(len(v), np.int64)
+    weights = np.empty((len(v), 4))
+    for i in range(len(v)):
+        order = tuple(int(x) for x in np.argsort(-frac[i], kind="stable"))
+        k = _KUHN.index(order)
+        surface_tet[i] = k * ncells + cell_index[tuple(base[i])]
+        fs = frac[i][list(order)]
+        weights[i] = [1 - fs[0], fs[0] - fs[1], fs[1] - fs[2], fs[2]]
+    return Lattice(nodes, tets, surface_tet, weights)
+
+
+@wp.struct
+class TetModel:
+    """Static data of all instances' lattices, concatenated (instance i: nodes [i*N, (i+1)*N))."""
+
+    tets: wp.array(dtype=wp.vec4i)
+    rest_inverse: wp.array(dtype=wp.mat33)  # Dm^-1
+    rest_volume: wp.array(dtype=wp.float32)
+    inverse_mass: wp.array(dtype=wp.float32)
+    node_object: wp.array(dtype=wp.int32)
+    mu: float
+    lam: float
+
+
+@wp.func
+def _deformation(model: TetModel, x: wp.array(dtype=wp.vec3), t: int):
+    tet = model.tets[t]
+    x0 = x[tet[0]]
+    ds = wp.matrix_from_cols(x[tet[1]] - x0, x[tet[2]] - x0, x[tet[3]] - x0)
+    return tet, ds * model.rest_inverse[t]
+
+
+@wp.func
+def _project(model: TetModel, tet: wp.vec4i, t: int, c: float, grad_f: wp.mat33, compliance: float,
+             lam: float, x: wp.array(dtype=wp.vec3)) -> float:
+    """One XPBD update of constraint value c with dC/dF = grad_f; returns the multiplier increment."""
+    g = grad_f * wp.transpose(model.rest_inverse[t])
+    g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
+    g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
+    g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
+    g0 = -(g1 + g2 + g3)
+    w0 = model.inverse_mass[tet[0]]
+    w1 = model.inverse_mass[tet[1]]
+    w2 = model.inverse_mass[tet[2]]
+    w3 = model.inverse_mass[tet[3]]
+    denom = w0 * wp.dot(g0, g0) + w1 * wp.dot(g1, g1) + w2 * wp.dot(g2, g2) + w3 * wp.dot(g3, g3) + compliance
+    if denom < 1.0e-20:
+        return 0.0
+    d_lam = (-c - compliance * lam) / denom
+    x[tet[0]] = x[tet[0]] + w0 * d_lam * g0  # no other thread of this colour touches these nodes
+    x[tet[1]] = x[tet[1]] + w1 * d_lam * g1
+    x[tet[2]] = x[tet[2]] + w2 * d_lam * g2
+    x[tet[3]] = x[tet[3]] + w3 * d_lam * g3
+    return d_lam
+
+
+@wp.kernel
+def _predict_kernel(
+    inverse_mass: wp.array(dtype=wp.float32),
+    gravity: wp.vec3,
+    damping: float,
+    dt: float,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    x_prev: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    vel = (v[i] + gravity * dt) * (1.0 - damping)
+    v[i] = vel
+    x_prev[i] = x[i]
+    x[i] = x[i] + vel * dt
+
+
+@wp.func
+def _rotation(f: wp.mat33) -> wp.mat33:
+    """The rotation of F's polar decomposition, reflection-free."""
+    u = wp.mat33()
+    sigma = wp.vec3()
+    v = wp.mat33()
+    wp.svd3(f, u, sigma, v)
+    if wp.determinant(u) * wp.determinant(v) < 0.0:
+        u = wp.matrix_from_cols(wp.vec3(u[0, 0], u[1, 0], u[2, 0]), wp.vec3(u[0, 1], u[1, 1], u[2, 1]),
+                                -wp.vec3(u[0, 2], u[1, 2], u[2, 2]))
+    return u * wp.transpose(v)
+
+
+@wp.kernel
+def _corotated_kernel(
+    model: TetModel,
+    colour_tets: wp.array(dtype=wp.int32),
+    first: int,
+    dt: float,
+    multipliers: wp.array(dtype=wp.vec2),
+    x: wp.array(dtype=wp.vec3),
+):
+    t = colour_tets[first + wp.tid()]
+    tet, f = _deformation(model, x, t)
+    volume = model.rest_volume[t]
+    lam = multipliers[t]
+    # deviatoric: C = |F - R|_F, dC/dF = (F - R) / C (R held fixed, as fixed co-rotated does)
+    diff = f - _rotation(f)
+    norm = wp.sqrt(wp.ddot(diff, diff))
+    d_h = float(0.0)
+    if norm > 1.0e-9:
+        d_h = _project(model, tet, t, norm, diff / norm, 1.0 / (2.0 * model.mu * volume * dt * dt), lam[0], x)
+    tet, f = _deformation(model, x, t)  # Gauss-Seidel: the volume constraint sees the update
+    # volumetric: C = det F - 1, dC/dF = cofactor(F)
+    f0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
+    f1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
+    f2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
+    cof = wp.matrix_from_cols(wp.cross(f1, f2), wp.cross(f2, f0), wp.cross(f0, f1))
+    c_d = wp.determinant(f) - 1.0
+    d_d = _project(model, tet, t, c_d, cof, 1.0 / (model.lam * volume * dt * dt), lam[1], x)
+    multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
+
+
+@wp.kernel
+def _surface_contacts_kernel(
+    tets: wp.array(dtype=wp.vec4i),
+    surface_tet: wp.array(dtype=wp.int32),
+    surface_weights: wp.array(dtype=wp.vec4),
+    vertex_instance: wp.array(dtype=wp.int32),
+    vertex_local: wp.array(dtype=wp.int32),
+    tets_per_object: int,
+    floor_height: float,
+    sphere_centre: wp.array(dtype=wp.vec3),
+    sphere_radius: wp.array(dtype=wp.float32),
+    friction: float,
+    x_prev: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    """Surface vertices against floors and spheres; a vertex's correction goes to its tet's nodes
+    weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
+    v = wp.tid()
+    local = vertex_local[v]
+    tet = tets[vertex_instance[v] * tets_per_object + surface_tet[local]]
+    w = surface_weights[local]
+    p = w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
+    correction = wp.vec3(0.0)
+    depth = floor_height - p[2]
+    if depth > 0.0:
+        correction += wp.vec3(0.0, 0.0, depth)
+        q = w[0] * x_prev[tet[0]] + w[1] * x_prev[tet[1]] + w[2] * x_prev[tet[2]] + w[3] * x_prev[tet[3]]
+        slide = wp.vec3(p[0] - q[0], p[1] - q[1], 0.0)
+        slip = wp.length(slide)
+        if slip > 0.0:  # Coulomb: friction removes up to friction x depth of the slide
+            correction -= slide * (wp.min(friction * depth, slip) / slip)
+    for s in range(sphere_centre.shape[0]):
+        d = p - sphere_centre[s]
+        dist = wp.length(d)
+        gap = sphere_radius[s] - dist
+        if gap > 0.0 and dist > 1.0e-9:
+            correction += d * (gap / dist)
+    if wp.length_sq(correction) > 0.0:
+        scale = 1.0 / wp.dot(w, w)
+        for k in range(4):
+            wp.atomic_add(delta, tet[k], correction * (w[k] * scale))
+            wp.atomic_add(count, tet[k], 1)
+
+
+@wp.kernel
+def _object_contacts_kernel(
+    grid: wp.uint64,
+    node_object: wp.array(dtype=wp.int32),
+    contact_radius: float,
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    """Lattice nodes of different objects closer than contact_radius push each other apart."""
+    i = wp.tid()
+    p = x[i]
+    mine = node_object[i]
+    correction = wp.vec3(0.0)
+    query = wp.hash_grid_query(grid, p, contact_radius)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if node_object[j] != mine:
+            d = p - x[j]
+            dist = wp.length(d)
+            if dist < contact_radius and dist > 1.0e-9:
+                correction += d * (0.5 * (contact_radius - dist) / dist)
+    if wp.length_sq(correction) > 0.0:
+        wp.atomic_add(delta, i, correction)
+        wp.atomic_add(count, i, 1)
+
+
+@wp.kernel
+def _apply_contacts_kernel(x: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
+                           count: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    c = count[i]
+    if c > 0:
+        x[i] = x[i] + delta[i] / float(c)
+    delta[i] = wp.vec3(0.0)
+    count[i] = 0
+
+
+@wp.kernel
+def _velocity_kernel(dt: float, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
+                     v: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    v[i] = (x[i] - x_prev[i]) / dt
+
+
+@wp.kernel
+def _embed_surface_kernel(
+    tets: wp.array(dtype=wp.vec4i),
+    surface_tet: wp.array(dtype=wp.int32),
+    surface_weights: wp.array(dtype=wp.vec4),
+    vertex_instance: wp.array(dtype=wp.int32),
+    vertex_local: wp.array(dtype=wp.int32),
+    tets_per_object: int,
+    x: wp.array(dtype=wp.vec3),
+    points: wp.array(dtype=wp.vec3),
+):
+    v = wp.tid()
+    local = vertex_local[v]
+    tet = tets[vertex_instance[v] * tets_per_object + surface_tet[local]]
+    w = surface_weights[local]
+    points[v] = w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
+
+
+@wp.kernel
+def _check_state_kernel(x: wp.array(dtype=wp.vec3), node_object: wp.array(dtype=wp.int32), far: float,
+                        bad: wp.array(dtype=wp.int32)):
+    """bad[0]: the lowest object with a node that is not finite or farther than `far` (else big)."""
+    i = wp.tid()
+    p = x[i]
+    finite = wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2])
+    if not finite or wp.length(p) > far:
+        wp.atomic_min(bad, 0, node_object[i])
+
+
+@wp.kernel
+def _strain_kernel(model: TetModel, x: wp.array(dtype=wp.vec3), strain: wp.array(dtype=wp.float32)):
+    """Green strain magnitude |F^T F - I|_F of each tetrahedron."""
+    t = wp.tid()
+    _tet, f = _deformation(model, x, t)
+    e = wp.transpose(f) * f - wp.identity(3, dtype=float)
+    strain[t] = wp.sqrt(wp.ddot(e, e))
+
+
+def colour_tets(tets: np.ndarray) -> list[np.ndarray]:
+    """Greedy colouring: within a colour no two tetrahedra share a node."""
+    node_colours: dict[int, set[int]] = {}
+    colours: list[list[int]] = []
+    for t, nodes in enumerate(tets.tolist()):
+        taken = set().union(*(node_colours.get(n, set()) for n in nodes))
+        c = next(k for k in range(len(colours) + 1) if k not in taken)
+        if c == len(colours):
+            colours.append([])
+        colours[c].append(t)
+        for n in nodes:
+            node_colours.setdefault(n, set()).add(c)
+    return [np.array(c, np.int64) for c in colours]
+
+
+class DeformableSolver:
+    """All deformable objects of a scene, on the device; `step()` advances one rendered frame."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        cfg = scene.scenario.physics
+        dev = scene.device
+        dyn = scene.dynamic
+        self.lattice = build_lattice(dyn.template, cfg.deformable.cell_size)
+        lat = self.lattice
+        n_obj = dyn.count
+        nn, nt = len(lat.nodes), len(lat.tets)
+        self.nodes_per_object, self.tets_per_object = nn, nt
+        rot = quat_to_matrix(dyn.spawn_quaternions)
+        x0 = (np.einsum("nij,vj->nvi", rot, lat.nodes) + dyn.spawn_positions[:, None]).reshape(-1, 3)
+        tets = (lat.tets[None] + (np.arange(n_obj) * nn)[:, None, None]).reshape(-1, 4)
+        rest = lat.nodes[lat.tets]
+        dm = np.stack([rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0], rest[:, 3] - rest[:, 0]], axis=2)
+        volume = np.abs(np.linalg.det(dm)) / 6
+        mass = np.zeros(nn)
+        np.add.at(mass, lat.tets.reshape(-1), np.repeat(volume * cfg.deformable.density / 4, 4))
+        e, nu = cfg.deformable.youngs_modulus, cfg.deformable.poisson_ratio
+        self.model = TetModel()
+        self.model.tets = wp.array(tets.astype(np.int32), dtype=wp.vec4i, device=dev)
+        self.model.rest_inverse = wp.array(np.tile(np.linalg.inv(dm), (n_obj, 1, 1)).astype(np.float32),
+                                           dtype=wp.mat33, device=dev)
+        self.model.rest_volume = wp.array(np.tile(volume, n_obj).astype(np.float32), dtype=wp.float32, device=dev)
+        self.model.inverse_mass = wp.array(np.tile(1.0 / mass, n_obj).astype(np.float32), dtype=wp.float32,
+                                           device=dev)
+        self.model.node_object = wp.array(np.repeat(np.arange(n_obj, dtype=np.int32), nn), dtype=wp.int32,
+                                          device=dev)
+        self.model.mu = e / (2 * (1 + nu))
+        self.model.lam = e * nu / ((1 + nu) * (1 - 2 * nu))
+        self.x = wp.array(x0.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.v = wp.zeros_like(self.x)
+        self.x_prev = wp.zeros_like(self.x)
+        self._delta = wp.zeros_like(self.x)
+        self._count = wp.zeros(len(x0), dtype=wp.int32, device=dev)
+        self._multipliers = wp.zeros(len(tets), dtype=wp.vec2, device=dev)
+        # Colour one template's tets and repeat for every instance (instances share no nodes).
+        ranges, order = [], []
+        for colour in colour_tets(lat.tets):
+            members = (colour[None] + (np.arange(n_obj) * nt)[:, None]).reshape(-1)
+            ranges.append((sum(len(o) for o in order), len(members)))
+            order.append(members)
+        self._colour_tets = wp.array(np.concatenate(order).astype(np.int32) if order else np.zeros(0, np.int32),
+                                     dtype=wp.int32, device=dev)
+        self._colour_ranges = ranges
+        self._strain = wp.zeros(len(tets), dtype=wp.float32, device=dev)
+        self._bad = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.surface_tet = wp.array(lat.surface_tet.astype(np.int32), dtype=wp.int32, device=dev)
+        self.surface_weights = wp.array(lat.surface_weights.astype(np.float32), dtype=wp.vec4, device=dev)
+        floors = [o.position[2] for o in scene.scenario.static if o.kind == "floor"]
+        self.floor_height = min(floors) if floors else -1.0e30
+        spheres = [o for o in scene.scenario.static if o.kind == "sphere"]
+        self.sphere_centre = wp.array(np.array([s.position for s in spheres], np.float32).reshape(-1, 3),
+                                      dtype=wp.vec3, device=dev)
+        self.sphere_radius = wp.array([s.radius for s in spheres], dtype=wp.float32, device=dev)
+        self.contact_radius = cfg.deformable.cell_size
+        self.grid = wp.HashGrid(64, 64, 64, device=dev)
+        self.dt = cfg.timestep
+        self.substeps = cfg.substeps
+        self.gravity = wp.vec3(*cfg.gravity)
+        self.damping = cfg.deformable.damping
+        self.friction = cfg.rigid.friction
+
+    def step(self) -> tuple[int, str] | None:
+        """One rendered frame: `substeps` XPBD substeps, all on the device (problems show in check())."""
+        dev = self.scene.device
+        n = self.x.shape[0]
+        if n == 0:
+            return None
+        self.grid.build(self.x, self.contact_radius)
+        for _ in range(self.substeps):
+            wp.launch(_predict_kernel, n, inputs=[self.model.inverse_mass, self.gravity, self.damping, self.dt],
+                      outputs=[self.x, self.v, self.x_prev], device=dev)
+            self._multipliers.zero_()
+            for _ in range(SOLVER_ITERATIONS):
+                for first, size in self._colour_ranges:
+                    wp.launch(_corotated_kernel, size, inputs=[self.model, self._colour_tets, first, self.dt],
+                              outputs=[self._multipliers, self.x], device=dev)
+            dyn = self.scene.dynamic
+            wp.launch(_surface_contacts_kernel, dyn.num_vertices,
+                      inputs=[self.model.tets, self.surface_tet, self.surface_weights, dyn.vertex_instance,
+                              dyn.vertex_local, self.tets_per_object, self.floor_height, self.sphere_centre,
+                              self.sphere_radius, self.friction, self.x_prev, self.x],
+                      outputs=[self._delta, self._count], device=dev)
+            wp.launch(_object_contacts_kernel, n,
+                      inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
+                      outputs=[self._delta, self._count], device=dev)
+            wp.launch(_apply_contacts_kernel, n, inputs=[self.x, self._delta, self._count], device=dev)
+            wp.launch(_velocity_kernel, n, inputs=[self.dt, self.x, self.x_prev], outputs=[self.v], device=dev)
+        return None
+
+    def check(self, far: float) -> tuple[int, str] | None:
+        """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""
+        n = self.x.shape[0]
+        if n == 0:
+            return None
+        self._bad.fill_(2**31 - 1)
+        wp.launch(_check_state_kernel, n, inputs=[self.x, self.model.node_object, far], outputs=[self._bad],
+                  device=self.scene.device)
+        obj = int(self._bad.numpy()[0])
+        if obj == 2**31 - 1:
+            return None
+        return obj, f"a lattice node is NaN, inf or more than {far:g} m away"
+
+    def write_vertices(self) -> None:
+        """The render surface of every object, from its lattice, into the dynamic vertex buffer."""
+        dyn = self.scene.dynamic
+        if dyn.num_vertices == 0:
+            return
+        wp.launch(_embed_surface_kernel, dyn.num_vertices,
+                  inputs=[self.model.tets, self.surface_tet, self.surface_weights, dyn.vertex_instance,
+                          dyn.vertex_local, self.tets_per_object, self.x],
+                  outputs=[dyn.points], device=self.scene.device)
+
+    def strain(self) -> np.ndarray:
+        """Green strain magnitude per tetrahedron (host; for tests and diagnostics)."""
+        wp.launch(_strain_kernel, self.model.tets.shape[0], inputs=[self.model, self.x], outputs=[self._strain],
+                  device=self.scene.device)
+        return self._strain.numpy()
