@@ -189,3 +189,19 @@ def test_shadow_maps_agree_with_ray_traced_shadows(device):
     # and there is a shadow to agree on
     lit = renderer.gbuffer.object.numpy() == 0
     assert (images["raytrace"][lit].max(axis=1) < 0.25).sum() > 100
+
+
+def test_the_three_implementations_render_the_same_images(device):
+    from simbench.render.accel import IMPLEMENTATIONS
+
+    scene = build_scene(load_scenario("reflective_bunnies", Overrides(resolution=(96, 54), count=6)), device)
+    images = {}
+    for implementation in IMPLEMENTATIONS:
+        renderer = HybridRenderer(scene, implementation=implementation)
+        images[implementation] = (renderer.to_numpy(renderer.render(HYBRID)),
+                                  renderer.to_numpy(renderer.render_reference()))
+    ours = images["simbench"]
+    for implementation in ("rebuild", "wp.Mesh"):
+        for a, b in zip(ours, images[implementation]):
+            # equal but where two structures break a hit tie between triangles differently
+            assert (np.abs(a - b).max(axis=2) > 2e-3).mean() < 0.003, implementation

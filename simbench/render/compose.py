@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
-from simbench.render.shading import Geometry, Lights, ShadowMaps, direct_shading
+from simbench.render.shading import Lights, ShadowMaps, direct_shading
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
 
 

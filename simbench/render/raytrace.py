@@ -10,24 +10,11 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.bvh import closest_hit_two_lists, make_ray, offset_ray_origin
+from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
+from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable, albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_ray_direction
-from simbench.render.shading import Geometry, Lights, ShadowMaps, direct_shading
-
-
-@wp.func
-def _hit_triangle(geometry: Geometry, which: int, tri: int):
-    """Vertices and material of triangle `tri` of list `which` (0 static, 1 dynamic)."""
-    if which == 0:
-        i = 3 * tri
-        return (geometry.static_points[geometry.static_indices[i]],
-                geometry.static_points[geometry.static_indices[i + 1]],
-                geometry.static_points[geometry.static_indices[i + 2]], geometry.static_material[tri])
-    i = 3 * tri
-    return (geometry.dynamic_points[geometry.dynamic_indices[i]],
-            geometry.dynamic_points[geometry.dynamic_indices[i + 1]],
-            geometry.dynamic_points[geometry.dynamic_indices[i + 2]], geometry.dynamic_material[tri])
+from simbench.render.shading import Lights, ShadowMaps, direct_shading
 
 
 @wp.func
@@ -57,11 +44,11 @@ def trace_reflection(
     d = direction
     for bounce in range(bounces):
         wp.atomic_add(rays_per_bounce, bounce, 1)
-        hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(origin, d), 1.0e30)
+        hit = scene_closest_hit(geometry, make_ray(origin, d), 1.0e30)
         if hit.triangle < 0:
             color += weight * background
             break
-        v0, v1, v2, material = _hit_triangle(geometry, which, hit.triangle)
+        v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
         hp = origin + hit.t * d
         ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
         if wp.dot(ng, d) > 0.0:
@@ -127,11 +114,11 @@ def _reference_kernel(
     x = float(pixel % view.width) + 0.5
     y = float(pixel // view.width) + 0.5
     d = wp.normalize(pixel_ray_direction(view, x, y))
-    hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(view.eye, d), 1.0e30)
+    hit = scene_closest_hit(geometry, make_ray(view.eye, d), 1.0e30)
     if hit.triangle < 0:
         image[pixel] = background
         return
-    v0, v1, v2, material = _hit_triangle(geometry, which, hit.triangle)
+    v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
     p = view.eye + hit.t * d
     n = wp.normalize(wp.cross(v1 - v0, v2 - v0))
     if wp.dot(n, d) > 0.0:

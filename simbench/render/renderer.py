@@ -1,8 +1,8 @@
 """The hybrid renderer of Macedo & Rodrigues, pass by pass, plus the full ray-traced reference.
 
-Frame (`render`): refit the dynamic LBVH -> rasterize the G-buffer -> shadow maps (shadow = "map")
--> direct shading -> SSR with failure status -> compact the failures -> ray-traced fallback for just
-those pixels -> composition with the seam blur. No pass allocates or reads back; counters and pass
+Frame (`render`): refit the dynamic LBVH (or what the chosen implementation does) -> rasterize the
+G-buffer -> shadow maps (shadow = "map") -> direct shading -> SSR with failure status -> compact the
+failures -> ray-traced fallback for just those pixels -> composition with the seam blur. No pass allocates or reads back; counters and pass
 times stay on the device until `FrameStats` is asked for them.
 """
 
@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh import LBVH
+from simbench.render.accel import SceneAccel
 from simbench.render.compose import compose, fill_ssr_failures, shade_direct
 from simbench.render.material import material_table
 from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
 from simbench.render.raytrace import trace_fallback, trace_reference
-from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, Geometry, ShadowMaps, make_lights
+from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lights
 from simbench.render.shadows import ShadowMapPass
 from simbench.render.ssr import STATUS_NAMES, SSRParams, compact_failures, screen_space_reflections
 from simbench.scene import Scene
@@ -106,16 +106,17 @@ def shadow_caster_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 class HybridRenderer:
-    """Owns the two LBVHs and every frame buffer of one scene at one resolution."""
+    """Owns the ray tracer's structures and every frame buffer of one scene at one resolution.
 
-    def __init__(self, scene: Scene, resolution: tuple[int, int] | None = None):
+    `implementation` picks the acceleration structure (accel.IMPLEMENTATIONS); the passes are the same."""
+
+    def __init__(self, scene: Scene, resolution: tuple[int, int] | None = None, implementation: str = "simbench"):
         self.scene = scene
         cfg = scene.scenario.render
         self.width, self.height = resolution or cfg.resolution
         dev = self.device = scene.device
         pixels = self.width * self.height
-        self.static_bvh = LBVH(scene.static.points, scene.static.indices)  # built once
-        self.dynamic_bvh = LBVH(scene.dynamic.points, scene.dynamic.indices)  # refit every frame
+        self.accel = SceneAccel(scene, implementation)
         self.view = pinhole_view(scene.camera, self.width, self.height)
         self.raster = Rasterizer(self.width, self.height, scene.static.num_triangles, scene.dynamic.num_triangles,
                                  dev)
@@ -131,16 +132,7 @@ class HybridRenderer:
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
         self.no_maps.texel = wp.zeros(1, dtype=wp.float32, device=dev)
         self.no_maps.resolution = 1
-        self.geometry = Geometry()
-        self.geometry.static_bvh = self.static_bvh.view
-        self.geometry.dynamic_bvh = self.dynamic_bvh.view
-        self.geometry.static_points = scene.static.points
-        self.geometry.static_indices = scene.static.indices
-        self.geometry.dynamic_points = scene.dynamic.points
-        self.geometry.dynamic_indices = scene.dynamic.indices
-        self.geometry.static_material = scene.static.triangle_material
-        self.geometry.dynamic_material = scene.dynamic.triangle_material
-        self.geometry.num_static = scene.static.num_triangles
+        self.geometry = self.accel.geometry
         self.ssr = SSRParams()
         self.ssr.max_steps = cfg.ssr.max_steps
         self.ssr.stride = cfg.ssr.stride
@@ -178,7 +170,7 @@ class HybridRenderer:
         lap = self.timer.lap if timed else _no_lap
         if timed:
             self.timer.start()
-        self.dynamic_bvh.refit(scene.dynamic.points)
+        self.accel.update()  # refit (or rebuild) for this frame's dynamic vertices
         lap("refit")
         g = self.raster.rasterize(self.view, scene.static, scene.dynamic, scene.materials)
         lap("raster")
@@ -221,7 +213,7 @@ class HybridRenderer:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""
         self.rays_per_bounce.zero_()
         self.shadow_rays.zero_()
-        self.dynamic_bvh.refit(self.scene.dynamic.points)
+        self.accel.update()
         trace_reference(self.view, self.geometry, self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
                         self.background, self.bounces, self.rays_per_bounce, self.shadow_rays, self.reference_image)
         return self.reference_image

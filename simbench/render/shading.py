@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh import BVHView, any_hit_two_lists, make_ray, offset_ray_origin
+from simbench.render.accel import Geometry, scene_any_hit
+from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.raster import PinholeView
 from simbench.scene import Light
 
@@ -41,21 +42,6 @@ class ShadowMaps:
     views: wp.array(dtype=PinholeView)
     texel: wp.array(dtype=wp.float32)  # world size of one texel at unit depth
     resolution: int
-
-
-@wp.struct
-class Geometry:
-    """The two lists as the ray tracer sees them, plus per-triangle material ids."""
-
-    static_bvh: BVHView
-    dynamic_bvh: BVHView
-    static_points: wp.array(dtype=wp.vec3)
-    static_indices: wp.array(dtype=wp.int32)
-    dynamic_points: wp.array(dtype=wp.vec3)
-    dynamic_indices: wp.array(dtype=wp.int32)
-    static_material: wp.array(dtype=wp.int32)
-    dynamic_material: wp.array(dtype=wp.int32)
-    num_static: int
 
 
 def make_lights(lights: list[Light], ambient: float, device: wp.Device) -> Lights:
@@ -133,8 +119,7 @@ def direct_shading(
             if shadow_mode == SHADOW_RAYTRACE:
                 origin = offset_ray_origin(p, n, to_light)
                 wp.atomic_add(shadow_rays, 0, 1)
-                if any_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, make_ray(origin, to_light),
-                                     dist - wp.length(origin - p)):
+                if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
                     visibility = 0.0
             else:
                 visibility = shadow_map_visibility(maps, i, p, n)

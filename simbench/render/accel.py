@@ -1,0 +1,175 @@
+"""The ray tracer's acceleration structures, three ways, behind one device interface.
+
+- `simbench` (the paper's method): our LBVH of the static list built once, our LBVH of the dynamic
+  list refit every frame; traversed separately, nearest hit wins.
+- `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids).
+- `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer.
+
+Kernels call `scene_closest_hit` / `scene_any_hit` with the `Geometry` struct; triangle ids they
+return are global: static ids first, then num_static + dynamic id.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from simbench.render.bvh import (
+    LBVH,
+    BVHView,
+    Hit,
+    Ray,
+    any_hit_two_lists,
+    closest_hit_two_lists,
+)
+from simbench.scene import Scene
+
+IMPLEMENTATIONS = ("simbench", "rebuild", "wp.Mesh")
+_LBVH = 0
+_WP_MESH = 1
+
+
+@wp.struct
+class Geometry:
+    """The two lists as the ray tracer sees them, plus per-triangle material ids."""
+
+    backend: int
+    static_bvh: BVHView
+    dynamic_bvh: BVHView
+    static_mesh: wp.uint64  # wp.Mesh ids (backend wp.Mesh); 0: empty list
+    dynamic_mesh: wp.uint64
+    static_points: wp.array(dtype=wp.vec3)
+    static_indices: wp.array(dtype=wp.int32)
+    dynamic_points: wp.array(dtype=wp.vec3)
+    dynamic_indices: wp.array(dtype=wp.int32)
+    static_material: wp.array(dtype=wp.int32)
+    dynamic_material: wp.array(dtype=wp.int32)
+    num_static: int
+
+
+@wp.func
+def _mesh_hit(mesh: wp.uint64, ray: Ray, t_max: float, offset: int, hit: Hit) -> Hit:
+    if mesh != wp.uint64(0):
+        q = wp.mesh_query_ray(mesh, ray.origin, ray.direction, t_max)
+        if q.result and q.t > 0.0 and q.t < hit.t:
+            hit.t = q.t
+            hit.triangle = q.face + offset
+            hit.u = q.u
+            hit.v = q.v
+    return hit
+
+
+@wp.func
+def scene_closest_hit(geometry: Geometry, ray: Ray, t_max: float) -> Hit:
+    """Nearest hit over both lists; hit.triangle is a global triangle id (-1: none)."""
+    if geometry.backend == _WP_MESH:
+        hit = Hit()
+        hit.t = t_max
+        hit.triangle = -1
+        hit = _mesh_hit(geometry.static_mesh, ray, t_max, 0, hit)
+        return _mesh_hit(geometry.dynamic_mesh, ray, hit.t, geometry.num_static, hit)
+    hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, ray, t_max)
+    if which == 1:
+        hit.triangle = hit.triangle + geometry.num_static
+    return hit
+
+
+@wp.func
+def scene_any_hit(geometry: Geometry, ray: Ray, t_max: float) -> bool:
+    if geometry.backend == _WP_MESH:
+        if geometry.dynamic_mesh != wp.uint64(0) and wp.mesh_query_ray_anyhit(
+            geometry.dynamic_mesh, ray.origin, ray.direction, t_max
+        ):
+            return True
+        if geometry.static_mesh != wp.uint64(0):
+            return wp.mesh_query_ray_anyhit(geometry.static_mesh, ray.origin, ray.direction, t_max)
+        return False
+    return any_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, ray, t_max)
+
+
+@wp.func
+def scene_triangle(geometry: Geometry, tri: int):
+    """Vertices and material of global triangle `tri`."""
+    if tri < geometry.num_static:
+        i = 3 * tri
+        return (geometry.static_points[geometry.static_indices[i]],
+                geometry.static_points[geometry.static_indices[i + 1]],
+                geometry.static_points[geometry.static_indices[i + 2]], geometry.static_material[tri])
+    t = tri - geometry.num_static
+    i = 3 * t
+    return (geometry.dynamic_points[geometry.dynamic_indices[i]],
+            geometry.dynamic_points[geometry.dynamic_indices[i + 1]],
+            geometry.dynamic_points[geometry.dynamic_indices[i + 2]], geometry.dynamic_material[t])
+
+
+@wp.kernel
+def _copy_into_kernel(src: wp.array(dtype=wp.vec3), offset: int, dst: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    dst[offset + i] = src[i]
+
+
+@wp.kernel
+def _union_indices_kernel(src: wp.array(dtype=wp.int32), vertex_offset: int, index_offset: int,
+                          dst: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    dst[index_offset + i] = src[i] + vertex_offset
+
+
+class SceneAccel:
+    """Builds one implementation for a scene; `update()` runs once per frame, before tracing."""
+
+    def __init__(self, scene: Scene, implementation: str = "simbench"):
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"unknown implementation {implementation!r}")
+        self.scene = scene
+        self.implementation = implementation
+        s, d = scene.static, scene.dynamic
+        dev = scene.device
+        g = self.geometry = Geometry()
+        g.static_points, g.static_indices = s.points, s.indices
+        g.dynamic_points, g.dynamic_indices = d.points, d.indices
+        g.static_material, g.dynamic_material = s.triangle_material, d.triangle_material
+        g.num_static = s.num_triangles
+        g.static_mesh = wp.uint64(0)
+        g.dynamic_mesh = wp.uint64(0)
+        empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
+        self._keep = [empty]
+        if implementation == "simbench":
+            self.static_bvh = LBVH(s.points, s.indices)  # built once
+            self.dynamic_bvh = LBVH(d.points, d.indices)  # refit every frame
+            g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.static_bvh.view, self.dynamic_bvh.view
+        elif implementation == "rebuild":
+            self.union_points = wp.zeros(s.num_vertices + d.num_vertices, dtype=wp.vec3, device=dev)
+            union_indices = wp.zeros(s.indices.shape[0] + d.indices.shape[0], dtype=wp.int32, device=dev)
+            wp.launch(_copy_into_kernel, s.num_vertices, inputs=[s.points, 0], outputs=[self.union_points],
+                      device=dev)
+            wp.launch(_union_indices_kernel, s.indices.shape[0], inputs=[s.indices, 0, 0], outputs=[union_indices],
+                      device=dev)
+            wp.launch(_union_indices_kernel, d.indices.shape[0], inputs=[d.indices, s.num_vertices,
+                                                                         s.indices.shape[0]],
+                      outputs=[union_indices], device=dev)
+            self._copy_dynamic()
+            self.union_bvh = LBVH(self.union_points, union_indices)
+            # one list whose ids are already global: the "static" slot, an empty dynamic one
+            g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.union_bvh.view, empty.view
+        else:
+            g.backend, g.static_bvh, g.dynamic_bvh = _WP_MESH, empty.view, empty.view
+            self.static_mesh = wp.Mesh(points=s.points, indices=s.indices) if s.num_triangles else None
+            self.dynamic_mesh = wp.Mesh(points=d.points, indices=d.indices) if d.num_triangles else None
+            g.static_mesh = wp.uint64(self.static_mesh.id if self.static_mesh else 0)
+            g.dynamic_mesh = wp.uint64(self.dynamic_mesh.id if self.dynamic_mesh else 0)
+
+    def _copy_dynamic(self) -> None:
+        d = self.scene.dynamic
+        if d.num_vertices:
+            wp.launch(_copy_into_kernel, d.num_vertices, inputs=[d.points, self.scene.static.num_vertices],
+                      outputs=[self.union_points], device=self.scene.device)
+
+    def update(self) -> None:
+        """Bring the structure up to the dynamic list's current vertices (no allocation, no sync)."""
+        if self.implementation == "simbench":
+            self.dynamic_bvh.refit(self.scene.dynamic.points)
+        elif self.implementation == "rebuild":
+            self._copy_dynamic()
+            self.union_bvh.rebuild()
+        elif self.dynamic_mesh is not None:
+            self.dynamic_mesh.refit()
