@@ -185,6 +185,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _counts(text: str) -> list[int]:
+    try:
+        counts = [int(c) for c in text.split(",") if c.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 5,10,30, got {text!r}") from None
+    if not counts or min(counts) < 0:
+        raise argparse.ArgumentTypeError(f"expected non-negative object counts, got {text!r}")
+    return counts
+
+
+def _cmd_table(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from simbench.device import init_device
+    from simbench.scenario import Overrides
+    from simbench.table import run_table
+
+    if args.frames is not None and args.frames < 1:
+        raise InputError("--frames", "", f"expected an integer >= 1, got {args.frames}")
+    if args.warmup < 0 or args.reference_every < 0:
+        raise InputError("--warmup" if args.warmup < 0 else "--reference-every", "", "expected an integer >= 0")
+    device = init_device(args.device)
+    table = run_table(args.scenario, Overrides(resolution=args.resolution, seed=args.seed), args.counts,
+                      args.frames or 300, args.warmup, [s.strip() for s in args.implementations.split(",")],
+                      device, Path(args.out), args.resume, args.reference_every)
+    print(f"wrote {args.out}/table.md, table.csv, table.json, plot.png ({len(table['rows'])} rows)")
+    for r in table["rows"]:
+        vs = "" if r["speedup_vs_cuda"] is None else (f"  {r['speedup_vs_cuda']:.1f}x paper CUDA, "
+                                                       f"{r['speedup_vs_optix']:.1f}x paper OptiX")
+        print(f"{r['objects']:>6} {r['implementation']:>9}: {r['mean_ms']:.3f} ± {r['std_ms']:.3f} ms{vs}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simbench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -206,6 +239,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", action="store_true", help="also write frames.mp4 (needs the video extra)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(run=_cmd_run)
+
+    p = sub.add_parser("table", help="the paper's scalability table for several implementations")
+    p.add_argument("scenario", help="scenario name (scenarios/NAME.toml) or path to a .toml file")
+    p.add_argument("--counts", type=_counts, default=[5, 10, 15, 20, 25, 30], help="object counts (default 5..30)")
+    p.add_argument("--frames", type=int, help="measured frames per row (default 300)")
+    p.add_argument("--warmup", type=int, default=10, help="frames before measuring (default 10)")
+    p.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (overrides render.resolution)")
+    p.add_argument("--seed", type=int, help="spawn seed (overrides dynamic.seed)")
+    p.add_argument("--device", help="Warp device: cpu, cuda, cuda:N (default: CUDA if present, else CPU)")
+    p.add_argument("--implementations", default="simbench,rebuild,wp.Mesh",
+                   help="comma-separated: simbench (two LBVHs, refit), rebuild (one LBVH, rebuilt), wp.Mesh")
+    p.add_argument("--reference-every", type=int, default=50, metavar="K",
+                   help="SSIM/RMSE against the reference every K measured frames (0: never; default 50)")
+    p.add_argument("--resume", action="store_true", help="keep the rows already in OUT/table.json")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(run=_cmd_table)
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")

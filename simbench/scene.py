@@ -16,7 +16,6 @@ import numpy as np
 import warp as wp
 
 from simbench import meshes
-from simbench.errors import InputError
 from simbench.meshes import Mesh
 from simbench.scenario import MaterialConfig, Scenario, StaticConfig
 
@@ -176,29 +175,31 @@ def spawn_poses(
     hi: np.ndarray,
     seed: int,
     keep_out: list[tuple[np.ndarray, float]] = (),
-    source: str = "scenario",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Seeded, non-overlapping spawn of bounding spheres of `radius`.
 
     Centres are distinct random cells of a lattice of spacing 2.1 * radius filling the box [lo, hi]
     (an axis with one cell uses the box's middle), moved by at most 0.05 * radius, so no two spheres
-    overlap; cells whose sphere would touch a `keep_out` sphere (centre, radius) are skipped. Each
-    object gets a random turn about Z (quaternions w x y z).
+    overlap; cells whose sphere would touch a `keep_out` sphere (centre, radius) are skipped. When the
+    box holds fewer cells than `count`, it grows upward, a layer at a time (scaling runs drop their
+    objects from a taller column). Each object gets a random turn about Z (quaternions w x y z).
     """
     rng = np.random.default_rng(seed)
     spacing = 2.1 * radius
     cells = np.floor((hi - lo) / spacing).astype(np.int64) + 1
     axes = [lo[a] + np.arange(cells[a]) * spacing if cells[a] > 1 else np.array([(lo[a] + hi[a]) / 2])
-            for a in range(3)]
-    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    for centre, r in keep_out:
-        centres = centres[np.linalg.norm(centres - centre, axis=1) > r + 1.1 * radius]
-    if count > len(centres):
-        raise InputError(
-            source, "dynamic.count",
-            f"expected at most {len(centres)} objects for this spawn region (each needs a "
-            f"{spacing:.3g} m cell), got {count}",
-        )
+            for a in range(2)]
+    z0 = lo[2] if cells[2] > 1 else (lo[2] + hi[2]) / 2
+    layers = int(cells[2])
+    while True:
+        z = z0 + np.arange(layers) * spacing
+        centres = np.stack(np.meshgrid(*axes, z, indexing="ij"), axis=-1).reshape(-1, 3)
+        for centre, r in keep_out:
+            centres = centres[np.linalg.norm(centres - centre, axis=1) > r + 1.1 * radius]
+        if len(centres) >= count:
+            break
+        per_layer = len(axes[0]) * len(axes[1])
+        layers += max(1, -(-(count - len(centres)) // per_layer))
     positions = centres[rng.choice(len(centres), size=count, replace=False)]
     positions = positions + rng.uniform(-0.05 * radius, 0.05 * radius, size=(count, 3))
     yaw = rng.uniform(0.0, 2 * math.pi, size=count)
@@ -252,8 +253,7 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
     radius = float(np.linalg.norm(template.vertices - template.vertices.mean(axis=0), axis=1).max())
     keep_out = [(np.asarray(o.position), o.radius) for o in scenario.static if o.kind == "sphere"]
     positions, quats = spawn_poses(
-        dyn.count, radius, np.asarray(dyn.spawn_min), np.asarray(dyn.spawn_max), dyn.seed, keep_out,
-        scenario.source,
+        dyn.count, radius, np.asarray(dyn.spawn_min), np.asarray(dyn.spawn_max), dyn.seed, keep_out
     )
     # Spawn positions are the template's bounding-sphere centre; bodies are posed at their origin.
     positions = positions - np.einsum("nij,j->ni", quat_to_matrix(quats), template.vertices.mean(axis=0))

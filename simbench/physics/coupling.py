@@ -18,10 +18,10 @@ RUNAWAY_DISTANCE = 1.0e3  # metres from the origin: a body this far away has exp
 
 
 class Simulation:
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, implementation: str = "simbench"):
         self.scene = scene
         self.physics = RigidSolver(scene) if scene.dynamic.kind == "bunny" else DeformableSolver(scene)
-        self.renderer = HybridRenderer(scene)
+        self.renderer = HybridRenderer(scene, implementation=implementation)
         self.timer = PassTimer(scene.device)
         self.frame = 0
 

@@ -2,8 +2,8 @@
 
 Frame (`render`): refit the dynamic LBVH (or what the chosen implementation does) -> rasterize the
 G-buffer -> shadow maps (shadow = "map") -> direct shading -> SSR with failure status -> compact the
-failures -> ray-traced fallback for just those pixels -> composition with the seam blur. No pass allocates or reads back; counters and pass
-times stay on the device until `FrameStats` is asked for them.
+failures -> ray-traced fallback for just those pixels -> composition with the seam blur. No pass
+allocates or reads back; counters and pass times stay on the device until `stats()` asks for them.
 """
 
 from __future__ import annotations

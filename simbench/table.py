@@ -1,0 +1,214 @@
+"""`simbench table`: the paper's scalability tables (and past them), for several implementations.
+
+For each object count and implementation the scenario runs `warmup` frames, then `frames` measured
+frames; a row holds the paper's columns — objects, triangles (x10^3), dynamic triangles (x10^3), frame
+time mean +- std, min and max (the frame's rendering including the refit, as the paper's time column)
+— plus physics time, SSIM/RMSE against the ray-traced reference on sampled frames, the paper's CUDA
+and OptiX rows and our speed-up over each. Every finished row is saved at once (table.json, .csv,
+.md, plot.png, written atomically); `resume` skips rows already in table.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import io
+import json
+import os
+import statistics
+from pathlib import Path
+
+import warp as wp
+
+from simbench import metrics, paper
+from simbench.errors import InputError
+from simbench.physics.coupling import Simulation
+from simbench.render.accel import IMPLEMENTATIONS
+from simbench.scenario import Overrides, Scenario, load_scenario
+from simbench.scene import build_scene
+
+CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "mean_ms", "std_ms", "min_ms", "max_ms",
+               "physics_ms", "ssim_mean", "ssim_min", "rmse_mean", "rmse_max", "paper_cuda_ms", "paper_optix_ms",
+               "speedup_vs_cuda", "speedup_vs_optix"]
+
+
+def measure_row(scenario: Scenario, device: wp.Device, implementation: str, frames: int, warmup: int,
+                reference_every: int, progress=None) -> dict:
+    scene = build_scene(scenario, device)
+    sim = Simulation(scene, implementation)
+    for _ in range(warmup):
+        sim.step()
+        if progress:
+            progress.update(1)
+    render, physics, ssim, rmse = [], [], [], []
+    for i in range(frames):
+        ms = sim.step()
+        render.append(ms["render"])
+        physics.append(ms["physics"])
+        if reference_every and i % reference_every == 0:
+            image = sim.renderer.to_numpy(sim.renderer.image)
+            reference = sim.renderer.to_numpy(sim.renderer.render_reference())
+            ssim.append(metrics.ssim(image, reference))
+            rmse.append(metrics.rmse(image, reference))
+        if progress:
+            progress.update(1)
+    kind = scene.dynamic.kind
+    count = scene.dynamic.count
+    cuda = paper.paper_row(kind, "CUDA", count)
+    optix = paper.paper_row(kind, "OptiX", count)
+    mean = statistics.fmean(render)
+    return {
+        "objects": count,
+        "triangles_k": scene.num_triangles / 1e3,
+        "dynamic_k": scene.dynamic.num_triangles / 1e3,
+        "implementation": implementation,
+        "mean_ms": mean,
+        "std_ms": statistics.pstdev(render),
+        "min_ms": min(render),
+        "max_ms": max(render),
+        "physics_ms": statistics.fmean(physics),
+        "ssim_mean": statistics.fmean(ssim) if ssim else None,
+        "ssim_min": min(ssim) if ssim else None,
+        "rmse_mean": statistics.fmean(rmse) if rmse else None,
+        "rmse_max": max(rmse) if rmse else None,
+        "paper_cuda_ms": cuda["mean_ms"] if cuda else None,
+        "paper_optix_ms": optix["mean_ms"] if optix else None,
+        "speedup_vs_cuda": cuda["mean_ms"] / mean if cuda else None,
+        "speedup_vs_optix": optix["mean_ms"] / mean if optix else None,
+    }
+
+
+def _atomic_write(path: Path, text: str | bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    if isinstance(text, bytes):
+        tmp.write_bytes(text)
+    else:
+        tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _fmt(x, spec: str = ".2f") -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def _speedup(x: float | None) -> str:
+    return "–" if x is None else f"{x:.1f}x"
+
+
+def markdown(table: dict) -> str:
+    meta = table["meta"]
+    kind = meta["kind"]
+    title = "Table I (rigid Stanford bunnies)" if kind == "bunny" else "Table II (deformable Utah teapots)"
+    lines = [
+        f"# {meta['scenario']}: {title}, reproduced",
+        "",
+        f"{meta['device']}, Warp {meta['warp']}, {meta['resolution'][0]}x{meta['resolution'][1]}, "
+        f"{meta['frames']} frames after {meta['warmup']} warm-up, {meta['date']}. Time: the frame's rendering "
+        "including the refit (the paper's column); physics apart. Paper: " + paper.CITATION + ".",
+        "",
+        "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | time mean +- std (ms) | time min, max (ms) "
+        "| implementation | physics (ms) | SSIM mean / min | speed-up vs paper CUDA / OptiX |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in table["rows"]:
+        lines.append(
+            f"| {r['objects']} | {r['triangles_k']:.1f} | {r['dynamic_k']:.1f} | {r['mean_ms']:.3f} +- "
+            f"{r['std_ms']:.3f} | {r['min_ms']:.3f}, {r['max_ms']:.3f} | {r['implementation']} | "
+            f"{r['physics_ms']:.2f} | {_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
+            f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} |")
+    for impl, rows in paper.paper_table(kind).items():
+        for p in rows:
+            lines.append(f"| {p['objects']} | {p['triangles_k']} | {p['dynamic_k']} | {p['mean_ms']} +- {p['std_ms']} "
+                         f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – |")
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(table: dict) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS)
+    writer.writeheader()
+    for r in table["rows"]:
+        writer.writerow({k: r[k] for k in CSV_COLUMNS})
+    return buf.getvalue()
+
+
+def plot_png(table: dict) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    rows = table["rows"]
+    for impl in dict.fromkeys(r["implementation"] for r in rows):
+        pts = sorted((r["dynamic_k"] * 1e3, r["mean_ms"]) for r in rows if r["implementation"] == impl)
+        ax.plot(*zip(*pts), marker="o", label=f"simbench: {impl}")
+    for impl, prows in paper.paper_table(table["meta"]["kind"]).items():
+        ax.plot([p["dynamic_k"] * 1e3 for p in prows], [p["mean_ms"] for p in prows], linestyle="--", marker="s",
+                label=f"paper {impl}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("dynamic triangles")
+    ax.set_ylabel("frame rendering incl. refit (ms)")
+    meta = table["meta"]
+    ax.set_title(f"{meta['scenario']} on {meta['device']}, {meta['resolution'][0]}x{meta['resolution'][1]}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_outputs(table: dict, out: Path) -> None:
+    _atomic_write(out / "table.json", json.dumps(table, indent=2))
+    _atomic_write(out / "table.csv", csv_text(table))
+    _atomic_write(out / "table.md", markdown(table))
+    if table["rows"]:
+        _atomic_write(out / "plot.png", plot_png(table))
+
+
+def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, warmup: int,
+              implementations: list[str], device: wp.Device, out: Path, resume: bool = False,
+              reference_every: int = 0, progress: bool = True) -> dict:
+    for impl in implementations:
+        if impl not in IMPLEMENTATIONS:
+            raise InputError("--implementations", "",
+                             f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
+    base = load_scenario(name, overrides)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
+            "warp": wp.config.version, "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
+            "date": datetime.date.today().isoformat(), "paper": paper.CITATION}
+    table = {"meta": meta, "rows": []}
+    path = out / "table.json"
+    if resume and path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (json.JSONDecodeError, OSError) as exc:
+            raise InputError(str(path), "", f"cannot resume from it ({exc})") from None
+        for key in ("scenario", "device", "resolution", "frames", "warmup"):
+            if old.get("meta", {}).get(key) != meta[key]:
+                raise InputError(str(path), f"meta.{key}",
+                                 f"expected {meta[key]!r} to resume, got {old.get('meta', {}).get(key)!r}")
+        table["rows"] = old["rows"]
+    done = {(r["objects"], r["implementation"]) for r in table["rows"]}
+    todo = [(c, i) for c in counts for i in implementations if (c, i) not in done]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo) * (frames + warmup), unit="frame", desc=f"table {base.name}")
+    try:
+        for count, impl in todo:
+            scenario = load_scenario(name, Overrides(count=count, resolution=overrides.resolution,
+                                                     frames=overrides.frames, seed=overrides.seed))
+            table["rows"].append(measure_row(scenario, device, impl, frames, warmup, reference_every, bar))
+            table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
+            write_outputs(table, out)
+    finally:
+        if bar:
+            bar.close()
+    write_outputs(table, out)
+    return table

@@ -1,0 +1,57 @@
+import csv
+import json
+
+import pytest
+
+from simbench.errors import InputError
+from simbench.scenario import Overrides
+from simbench.table import CSV_COLUMNS, run_table
+
+
+def _table(device, out, counts, **kw):
+    return run_table("bunnies", Overrides(resolution=(32, 18)), counts, frames=2, warmup=1,
+                     implementations=["simbench", "rebuild", "wp.Mesh"], device=device, out=out, progress=False,
+                     reference_every=1, **kw)
+
+
+def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_path):
+    table = _table(device, tmp_path, [5, 10])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plot.png", "table.csv", "table.json", "table.md"]
+    rows = table["rows"]
+    assert [(r["objects"], r["implementation"]) for r in rows] == [
+        (5, "simbench"), (5, "rebuild"), (5, "wp.Mesh"), (10, "simbench"), (10, "rebuild"), (10, "wp.Mesh")]
+    for r in rows:  # Table I: 3.2K / 2.5K and 5.7K / 5.0K triangles
+        total, dynamic = {5: (3.2, 2.5), 10: (5.7, 5.0)}[r["objects"]]
+        assert r["triangles_k"] == pytest.approx(total, rel=0.02) and r["dynamic_k"] == pytest.approx(dynamic)
+        assert r["min_ms"] <= r["mean_ms"] <= r["max_ms"] and r["std_ms"] >= 0
+        assert r["paper_cuda_ms"] == {5: 15.2, 10: 18.4}[r["objects"]]
+        assert r["speedup_vs_optix"] == pytest.approx(r["paper_optix_ms"] / r["mean_ms"])
+        assert 0.9 < r["ssim_min"] <= 1.0
+    # same physics and images whatever the structure: equal quality figures per count
+    for count in (5, 10):
+        ssims = {round(r["ssim_mean"], 4) for r in rows if r["objects"] == count}
+        assert len(ssims) == 1
+    with open(tmp_path / "table.csv") as f:
+        reader = csv.DictReader(f)
+        assert reader.fieldnames == CSV_COLUMNS and len(list(reader)) == 6
+    md = (tmp_path / "table.md").read_text()
+    assert "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | time mean +- std (ms)" in md
+    assert "paper CUDA" in md and "paper OptiX" in md
+    meta = json.loads((tmp_path / "table.json").read_text())["meta"]
+    assert {"device", "warp", "resolution", "date"} <= set(meta)
+    assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_resume_skips_finished_rows(device, tmp_path):
+    first = _table(device, tmp_path, [5])
+    again = _table(device, tmp_path, [5, 10], resume=True)
+    assert again["rows"][:3] == first["rows"]  # kept as measured, not measured again
+    assert [r["objects"] for r in again["rows"]] == [5, 5, 5, 10, 10, 10]
+
+
+def test_resume_refuses_a_different_setup(device, tmp_path):
+    _table(device, tmp_path, [5])
+    with pytest.raises(InputError) as err:
+        run_table("bunnies", Overrides(resolution=(48, 27)), [5], frames=2, warmup=1, implementations=["simbench"],
+                  device=device, out=tmp_path, resume=True, progress=False)
+    assert err.value.key == "meta.resolution"
