@@ -218,6 +218,30 @@ def _cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from simbench import bench
+    from simbench.device import init_device
+
+    if not 0 < args.threshold < 10:
+        raise InputError("--threshold", "", f"expected a fraction in (0, 10), got {args.threshold}")
+    path = Path(args.baseline) if args.baseline else bench.baseline_path(args.suite)
+    baseline = None if args.update_baseline else bench.load_baseline(path)
+    device = init_device(args.device or ("cpu" if args.suite == "ci" else "cuda"))
+    result = bench.run_suite(args.suite, device)
+    if args.update_baseline:
+        bench.write_baseline(path, result)
+        print(f"wrote {path} ({len(result['cases'])} cases, calibration {result['calibration_ms']:.3f} ms)")
+        return 0
+    lines, regressed = bench.compare(result, baseline, args.threshold)
+    print(f"suite {args.suite} on {result['device']} (calibration {result['calibration_ms']:.3f} ms; baseline "
+          f"{baseline['device']}, {baseline['calibration_ms']:.3f} ms)")
+    print("\n".join(lines))
+    print("REGRESSION" if regressed else "no regression")
+    return 1 if regressed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simbench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -255,6 +279,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="keep the rows already in OUT/table.json")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(run=_cmd_table)
+
+    p = sub.add_parser("bench", help="regression benchmarks against a recorded baseline")
+    p.add_argument("--suite", choices=["ci", "gpu"], default="ci")
+    p.add_argument("--baseline", help="baseline JSON (default benchmarks/baseline_SUITE.json)")
+    p.add_argument("--update-baseline", action="store_true", help="record the baseline instead of comparing")
+    p.add_argument("--threshold", type=float, default=0.25, help="allowed slowdown of time ratios (default 0.25)")
+    p.add_argument("--device", help="Warp device (default: cpu for ci, cuda for gpu)")
+    p.set_defaults(run=_cmd_bench)
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")
