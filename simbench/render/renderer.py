@@ -21,7 +21,14 @@ from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
 from simbench.render.raytrace import trace_fallback, trace_reference
 from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lights
 from simbench.render.shadows import ShadowMapPass
-from simbench.render.ssr import STATUS_NAMES, SSRParams, compact_failures, screen_space_reflections
+from simbench.render.ssr import (
+    COUNTS_BY_STATUS,
+    NUM_COUNTS,
+    STATUS_NAMES,
+    SSRParams,
+    compact_failures,
+    screen_space_reflections,
+)
 from simbench.scene import Scene
 
 HYBRID = "hybrid"
@@ -146,7 +153,7 @@ class HybridRenderer:
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=dev)
         self.fallback_pixels = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.pixel_counts = wp.zeros(2, dtype=wp.int32, device=dev)  # [failures, SSR hits]
+        self.pixel_counts = wp.zeros(NUM_COUNTS, dtype=wp.int32, device=dev)  # see ssr.compact_failures
         self.rays_per_bounce = wp.zeros(max(self.bounces, 1), dtype=wp.int32, device=dev)
         self.shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
@@ -200,8 +207,7 @@ class HybridRenderer:
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
         counts = self.pixel_counts.numpy()
-        status = self.status.numpy()
-        failures = {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
+        failures = {name: int(counts[COUNTS_BY_STATUS + code]) for code, name in STATUS_NAMES.items()}
         return FrameStats(
             mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=int(counts[1]),
             raytraced_pixels=0 if self._last_mode == SSR_ONLY else int(counts[0]),

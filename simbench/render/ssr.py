@@ -32,6 +32,8 @@ DISTANCE = 6
 INVALID = 7
 REFLECTIVE = 8
 FORCED = 9
+COUNTS_BY_STATUS = 2  # compact_failures' counts: [failures, SSR hits, then one per status code]
+NUM_COUNTS = COUNTS_BY_STATUS + FORCED + 1
 STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", STEPS: "steps",
                 DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced"}
 
@@ -153,13 +155,16 @@ def _compact_failures_kernel(
     pixels: wp.array(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
 ):
-    """Append every pixel SSR failed on to `pixels`; counts[0]: failures, counts[1]: SSR hits."""
+    """Append every pixel SSR failed on to `pixels`; counts[0]: failures, counts[1]: SSR hits,
+    counts[COUNTS_BY_STATUS + s]: pixels of status s."""
     pixel = wp.tid()
     s = status[pixel]
     if s == SSR_HIT:
         wp.atomic_add(counts, 1, 1)
     elif s != NOT_REFLECTIVE:
         pixels[wp.atomic_add(counts, 0, 1)] = pixel
+    if s != NOT_REFLECTIVE:
+        wp.atomic_add(counts, COUNTS_BY_STATUS + s, 1)
 
 
 def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, direct: wp.array,
