@@ -203,6 +203,21 @@ def test_teapot_resting_on_the_floor_stays_still(device):
     assert np.abs(solver.v.numpy()).max() < 0.02
 
 
+@pytest.mark.parametrize("wall", [
+    {"kind": "wall", "material": "floor", "position": [0.0, 0.5, 0.0], "size": [3.0, 1.0]},
+    {"kind": "curved_wall", "material": "floor", "position": [0.0, 0.5, 0.0], "radius": 1.0, "arc": 90.0,
+     "size": [1.0, 1.0], "slices": 12},
+])
+def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
+    static = [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}, wall]
+    scene, solver = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
+    solver.v.assign(np.tile([0.0, 3.0, 0.0], (solver.x.shape[0], 1)).astype(np.float32))  # towards the wall
+    for _ in range(30):
+        solver.step()
+    solver.write_vertices()
+    assert scene.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
+
+
 def test_teapots_collide_with_each_other(device):
     _, solver = _teapot_solver(device, count=2, spawn_z=(0.2, 1.0))
     for _ in range(60):

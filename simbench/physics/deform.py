@@ -19,6 +19,7 @@ list; nodes of other objects through a wp.HashGrid), and derive velocities from 
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -26,7 +27,7 @@ import numpy as np
 import warp as wp
 from scipy import ndimage
 
-from simbench.meshes import Mesh
+from simbench.meshes import Mesh, yaw_matrix
 from simbench.scene import Scene, quat_to_matrix
 
 _KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # axis orders, one per tet
@@ -202,6 +203,42 @@ def _corotated_kernel(
     multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
 
 
+@wp.struct
+class Obstacles:
+    """The static list as the FEM's contacts see it: a floor height, spheres, and wall panels (walls,
+    and each facet of a curved wall) as rectangles: bottom centre, in-plane right and front normal."""
+
+    floor_height: float
+    sphere_centre: wp.array(dtype=wp.vec3)
+    sphere_radius: wp.array(dtype=wp.float32)
+    panel_origin: wp.array(dtype=wp.vec3)
+    panel_right: wp.array(dtype=wp.vec3)
+    panel_normal: wp.array(dtype=wp.vec3)
+    panel_size: wp.array(dtype=wp.vec2)  # half width, height
+
+
+WALL_SLAB = 0.03  # metres behind a panel's front face that still count as inside it
+
+
+@wp.func
+def _obstacle_correction(obstacles: Obstacles, p: wp.vec3) -> wp.vec3:
+    correction = wp.vec3(0.0)
+    for s in range(obstacles.sphere_centre.shape[0]):
+        d = p - obstacles.sphere_centre[s]
+        dist = wp.length(d)
+        gap = obstacles.sphere_radius[s] - dist
+        if gap > 0.0 and dist > 1.0e-9:
+            correction += d * (gap / dist)
+    for k in range(obstacles.panel_origin.shape[0]):
+        r = p - obstacles.panel_origin[k]
+        size = obstacles.panel_size[k]
+        depth = -wp.dot(r, obstacles.panel_normal[k])
+        inside = wp.abs(wp.dot(r, obstacles.panel_right[k])) <= size[0] and r[2] >= 0.0 and r[2] <= size[1]
+        if inside and depth > 0.0 and depth < WALL_SLAB:
+            correction += obstacles.panel_normal[k] * depth
+    return correction
+
+
 @wp.kernel
 def _surface_contacts_kernel(
     tets: wp.array(dtype=wp.vec4i),
@@ -210,16 +247,14 @@ def _surface_contacts_kernel(
     vertex_instance: wp.array(dtype=wp.int32),
     vertex_local: wp.array(dtype=wp.int32),
     tets_per_object: int,
-    floor_height: float,
-    sphere_centre: wp.array(dtype=wp.vec3),
-    sphere_radius: wp.array(dtype=wp.float32),
+    obstacles: Obstacles,
     friction: float,
     x_prev: wp.array(dtype=wp.vec3),
     x: wp.array(dtype=wp.vec3),
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
 ):
-    """Surface vertices against floors and spheres; a vertex's correction goes to its tet's nodes
+    """Surface vertices against floors, spheres and walls; a vertex's correction goes to its tet's nodes
     weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
     v = wp.tid()
     local = vertex_local[v]
@@ -227,7 +262,7 @@ def _surface_contacts_kernel(
     w = surface_weights[local]
     p = w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
     correction = wp.vec3(0.0)
-    depth = floor_height - p[2]
+    depth = obstacles.floor_height - p[2]
     if depth > 0.0:
         correction += wp.vec3(0.0, 0.0, depth)
         q = w[0] * x_prev[tet[0]] + w[1] * x_prev[tet[1]] + w[2] * x_prev[tet[2]] + w[3] * x_prev[tet[3]]
@@ -235,12 +270,7 @@ def _surface_contacts_kernel(
         slip = wp.length(slide)
         if slip > 0.0:  # Coulomb: friction removes up to friction x depth of the slide
             correction -= slide * (wp.min(friction * depth, slip) / slip)
-    for s in range(sphere_centre.shape[0]):
-        d = p - sphere_centre[s]
-        dist = wp.length(d)
-        gap = sphere_radius[s] - dist
-        if gap > 0.0 and dist > 1.0e-9:
-            correction += d * (gap / dist)
+    correction += _obstacle_correction(obstacles, p)
     if wp.length_sq(correction) > 0.0:
         scale = 1.0 / wp.dot(w, w)
         for k in range(4):
@@ -346,6 +376,42 @@ def colour_tets(tets: np.ndarray) -> list[np.ndarray]:
     return [np.array(c, np.int64) for c in colours]
 
 
+def obstacles_of(scene: Scene) -> Obstacles:
+    """Floors, spheres and wall panels of the static list (static bunnies and teapots do not collide)."""
+    dev = scene.device
+    statics = scene.scenario.static
+    floors = [o.position[2] for o in statics if o.kind == "floor"]
+    spheres = [o for o in statics if o.kind == "sphere"]
+    panels = []  # (bottom centre, right, front normal, half width, height)
+    for o in statics:
+        rot = yaw_matrix(o.yaw)
+        if o.kind == "wall":
+            panels.append((np.asarray(o.position), rot[:, 0], -rot[:, 1], o.size[0] / 2, o.size[1]))
+        elif o.kind == "curved_wall":
+            angles = np.radians(np.linspace(-o.arc / 2, o.arc / 2, o.slices + 1))
+            ring = np.stack([o.radius * np.sin(angles), o.radius * np.cos(angles) - o.radius, 0 * angles], axis=1)
+            for a, b in itertools.pairwise(ring):
+                right = (b - a) / np.linalg.norm(b - a)
+                normal = np.array([right[1], -right[0], 0.0])  # towards the concave side (-Y at the middle)
+                panels.append((rot @ ((a + b) / 2) + o.position, rot @ right, rot @ normal,
+                               np.linalg.norm(b - a) / 2, o.size[1]))
+    out = Obstacles()
+    out.floor_height = min(floors) if floors else -1.0e30
+    out.sphere_centre = wp.array(np.array([s.position for s in spheres], np.float32).reshape(-1, 3), dtype=wp.vec3,
+                                 device=dev)
+    out.sphere_radius = wp.array([s.radius for s in spheres], dtype=wp.float32, device=dev)
+
+    def column(k, dtype, width):
+        return wp.array(np.array([p[k] for p in panels], np.float32).reshape(-1, width), dtype=dtype, device=dev)
+
+    out.panel_origin = column(0, wp.vec3, 3)
+    out.panel_right = column(1, wp.vec3, 3)
+    out.panel_normal = column(2, wp.vec3, 3)
+    out.panel_size = wp.array(np.array([(p[3], p[4]) for p in panels], np.float32).reshape(-1, 2), dtype=wp.vec2,
+                              device=dev)
+    return out
+
+
 class DeformableSolver:
     """All deformable objects of a scene, on the device; `step()` advances one rendered frame."""
 
@@ -398,12 +464,7 @@ class DeformableSolver:
         self._bad = wp.zeros(1, dtype=wp.int32, device=dev)
         self.surface_tet = wp.array(lat.surface_tet.astype(np.int32), dtype=wp.int32, device=dev)
         self.surface_weights = wp.array(lat.surface_weights.astype(np.float32), dtype=wp.vec4, device=dev)
-        floors = [o.position[2] for o in scene.scenario.static if o.kind == "floor"]
-        self.floor_height = min(floors) if floors else -1.0e30
-        spheres = [o for o in scene.scenario.static if o.kind == "sphere"]
-        self.sphere_centre = wp.array(np.array([s.position for s in spheres], np.float32).reshape(-1, 3),
-                                      dtype=wp.vec3, device=dev)
-        self.sphere_radius = wp.array([s.radius for s in spheres], dtype=wp.float32, device=dev)
+        self.obstacles = obstacles_of(scene)
         self.contact_radius = cfg.deformable.cell_size
         self.grid = wp.HashGrid(64, 64, 64, device=dev)
         self.dt = cfg.timestep
@@ -430,8 +491,8 @@ class DeformableSolver:
             dyn = self.scene.dynamic
             wp.launch(_surface_contacts_kernel, dyn.num_vertices,
                       inputs=[self.model.tets, self.surface_tet, self.surface_weights, dyn.vertex_instance,
-                              dyn.vertex_local, self.tets_per_object, self.floor_height, self.sphere_centre,
-                              self.sphere_radius, self.friction, self.x_prev, self.x],
+                              dyn.vertex_local, self.tets_per_object, self.obstacles, self.friction, self.x_prev,
+                              self.x],
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_object_contacts_kernel, n,
                       inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
