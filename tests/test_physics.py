@@ -211,7 +211,7 @@ def test_teapot_resting_on_the_floor_stays_still(device):
 def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
     static = [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}, wall]
     scene, solver = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
-    solver.v.assign(np.tile([0.0, 3.0, 0.0], (solver.x.shape[0], 1)).astype(np.float32))  # towards the wall
+    solver.v.assign(np.tile([0.0, 6.0, 0.0], (solver.x.shape[0], 1)).astype(np.float32))  # towards the wall
     for _ in range(30):
         solver.step()
     solver.write_vertices()
