@@ -21,6 +21,7 @@ from simbench.render.bvh import (
     any_hit_two_lists,
     closest_hit_two_lists,
 )
+from simbench.render.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
 from simbench.scene import Scene
 
 IMPLEMENTATIONS = ("simbench", "rebuild", "wp.Mesh")
@@ -37,13 +38,7 @@ class Geometry:
     dynamic_bvh: BVHView
     static_mesh: wp.uint64  # wp.Mesh ids (backend wp.Mesh); 0: empty list
     dynamic_mesh: wp.uint64
-    static_points: wp.array(dtype=wp.vec3)
-    static_indices: wp.array(dtype=wp.int32)
-    dynamic_points: wp.array(dtype=wp.vec3)
-    dynamic_indices: wp.array(dtype=wp.int32)
-    static_material: wp.array(dtype=wp.int32)
-    dynamic_material: wp.array(dtype=wp.int32)
-    num_static: int
+    triangles: SceneTriangles
 
 
 @wp.func
@@ -66,10 +61,10 @@ def scene_closest_hit(geometry: Geometry, ray: Ray, t_max: float) -> Hit:
         hit.t = t_max
         hit.triangle = -1
         hit = _mesh_hit(geometry.static_mesh, ray, t_max, 0, hit)
-        return _mesh_hit(geometry.dynamic_mesh, ray, hit.t, geometry.num_static, hit)
+        return _mesh_hit(geometry.dynamic_mesh, ray, hit.t, geometry.triangles.num_static, hit)
     hit, which = closest_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, ray, t_max)
     if which == 1:
-        hit.triangle = hit.triangle + geometry.num_static
+        hit.triangle = hit.triangle + geometry.triangles.num_static
     return hit
 
 
@@ -89,16 +84,8 @@ def scene_any_hit(geometry: Geometry, ray: Ray, t_max: float) -> bool:
 @wp.func
 def scene_triangle(geometry: Geometry, tri: int):
     """Vertices and material of global triangle `tri`."""
-    if tri < geometry.num_static:
-        i = 3 * tri
-        return (geometry.static_points[geometry.static_indices[i]],
-                geometry.static_points[geometry.static_indices[i + 1]],
-                geometry.static_points[geometry.static_indices[i + 2]], geometry.static_material[tri])
-    t = tri - geometry.num_static
-    i = 3 * t
-    return (geometry.dynamic_points[geometry.dynamic_indices[i]],
-            geometry.dynamic_points[geometry.dynamic_indices[i + 1]],
-            geometry.dynamic_points[geometry.dynamic_indices[i + 2]], geometry.dynamic_material[t])
+    v0, v1, v2 = triangle_vertices(geometry.triangles, tri)
+    return v0, v1, v2, triangle_material(geometry.triangles, tri)
 
 
 @wp.kernel
@@ -125,10 +112,7 @@ class SceneAccel:
         s, d = scene.static, scene.dynamic
         dev = scene.device
         g = self.geometry = Geometry()
-        g.static_points, g.static_indices = s.points, s.indices
-        g.dynamic_points, g.dynamic_indices = d.points, d.indices
-        g.static_material, g.dynamic_material = s.triangle_material, d.triangle_material
-        g.num_static = s.num_triangles
+        g.triangles = scene_triangles(s, d)
         g.static_mesh = wp.uint64(0)
         g.dynamic_mesh = wp.uint64(0)
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))

@@ -28,6 +28,13 @@ import numpy as np
 import warp as wp
 
 from simbench.render.material import MaterialTable, albedo_at, material_table
+from simbench.render.triangles import (
+    SceneTriangles,
+    scene_triangles,
+    triangle_material,
+    triangle_object,
+    triangle_vertices,
+)
 from simbench.scene import Camera, Materials, TriangleList
 
 TILE = 8
@@ -76,29 +83,6 @@ def pixel_ray_direction(view: PinholeView, x: float, y: float) -> wp.vec3:
 
 
 @wp.func
-def _vertex(points: wp.array(dtype=wp.vec3), indices: wp.array(dtype=wp.int32), tri: int, k: int) -> wp.vec3:
-    return points[indices[3 * tri + k]]
-
-
-@wp.func
-def _triangle(
-    static_points: wp.array(dtype=wp.vec3),
-    static_indices: wp.array(dtype=wp.int32),
-    dynamic_points: wp.array(dtype=wp.vec3),
-    dynamic_indices: wp.array(dtype=wp.int32),
-    num_static: int,
-    tri: int,
-):
-    """Vertices of global triangle `tri` (static ones first, then dynamic)."""
-    if tri < num_static:
-        return (_vertex(static_points, static_indices, tri, 0), _vertex(static_points, static_indices, tri, 1),
-                _vertex(static_points, static_indices, tri, 2))
-    t = tri - num_static
-    return (_vertex(dynamic_points, dynamic_indices, t, 0), _vertex(dynamic_points, dynamic_indices, t, 1),
-            _vertex(dynamic_points, dynamic_indices, t, 2))
-
-
-@wp.func
 def _edge(view: PinholeView, a: wp.vec3, b: wp.vec3, sign: float) -> wp.vec3:
     """Coefficients (A, B, C) of E(x, y) = A x + B y + C for the edge a -> b."""
     m = wp.cross(a, b) * sign
@@ -118,11 +102,7 @@ def _inside(e: wp.vec3, x: float, y: float) -> bool:
 @wp.kernel
 def _setup_kernel(
     view: PinholeView,
-    static_points: wp.array(dtype=wp.vec3),
-    static_indices: wp.array(dtype=wp.int32),
-    dynamic_points: wp.array(dtype=wp.vec3),
-    dynamic_indices: wp.array(dtype=wp.int32),
-    num_static: int,
+    tris: SceneTriangles,
     tiles_x: int,
     tiles_y: int,
     edges: wp.array2d(dtype=wp.vec3),
@@ -131,7 +111,7 @@ def _setup_kernel(
 ):
     """Per triangle: oriented edge functions and the tiles its screen box overlaps."""
     tri = wp.tid()
-    v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+    v0, v1, v2 = triangle_vertices(tris, tri)
     a0 = v0 - view.eye
     a1 = v1 - view.eye
     a2 = v2 - view.eye
@@ -197,11 +177,7 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
 @wp.kernel
 def _fragment_kernel(
     view: PinholeView,
-    static_points: wp.array(dtype=wp.vec3),
-    static_indices: wp.array(dtype=wp.int32),
-    dynamic_points: wp.array(dtype=wp.vec3),
-    dynamic_indices: wp.array(dtype=wp.int32),
-    num_static: int,
+    tris: SceneTriangles,
     num_triangles: int,
     edges: wp.array2d(dtype=wp.vec3),
     tile_box: wp.array(dtype=wp.vec4i),
@@ -221,7 +197,7 @@ def _fragment_kernel(
         e0 = edges[tri, 0]
         e1 = edges[tri, 1]
         e2 = edges[tri, 2]
-        v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+        v0, v1, v2 = triangle_vertices(tris, tri)
         n = wp.cross(v1 - v0, v2 - v0)
         plane = wp.dot(n, v0 - view.eye)
         for j in range(TILE):
@@ -256,15 +232,7 @@ class GBuffer:
 def _resolve_kernel(
     view: PinholeView,
     fragments: wp.array(dtype=wp.uint64),
-    static_points: wp.array(dtype=wp.vec3),
-    static_indices: wp.array(dtype=wp.int32),
-    dynamic_points: wp.array(dtype=wp.vec3),
-    dynamic_indices: wp.array(dtype=wp.int32),
-    num_static: int,
-    static_material: wp.array(dtype=wp.int32),
-    dynamic_material: wp.array(dtype=wp.int32),
-    static_object: wp.array(dtype=wp.int32),
-    dynamic_object: wp.array(dtype=wp.int32),
+    tris: SceneTriangles,
     materials: MaterialTable,
     gbuffer: GBuffer,
 ):
@@ -279,7 +247,7 @@ def _resolve_kernel(
         gbuffer.reflectivity[pixel] = 0.0
         return
     tri = int(key & wp.uint64(0xFFFFFFFF))
-    v0, v1, v2 = _triangle(static_points, static_indices, dynamic_points, dynamic_indices, num_static, tri)
+    v0, v1, v2 = triangle_vertices(tris, tri)
     x = float(pixel % view.width) + 0.5
     y = float(pixel // view.width) + 0.5
     d = pixel_ray_direction(view, x, y)
@@ -288,14 +256,8 @@ def _resolve_kernel(
     n = wp.normalize(n)
     if wp.dot(n, d) > 0.0:
         n = -n
-    mat = int(0)
-    obj = int(0)
-    if tri < num_static:
-        mat = static_material[tri]
-        obj = static_object[tri]
-    else:
-        mat = dynamic_material[tri - num_static]
-        obj = dynamic_object[tri - num_static]
+    mat = triangle_material(tris, tri)
+    obj = triangle_object(tris, tri)
     p = view.eye + depth * d
     gbuffer.depth[pixel] = depth
     gbuffer.position[pixel] = p
@@ -343,19 +305,15 @@ class Rasterizer:
     ) -> GBuffer:
         """Draw both lists into the G-buffer: four launches, no allocation, no host synchronisation."""
         n = self.num_static + self.num_dynamic
-        geometry = [static.points, static.indices, dynamic.points, dynamic.indices, self.num_static]
+        tris = scene_triangles(static, dynamic)
         dev = self.device
         if n > 0:
-            wp.launch(_setup_kernel, n, inputs=[view, *geometry, self.tiles_x, self.tiles_y],
+            wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
                       outputs=[self._edges, self._tile_box, self._tile_count], device=dev)
             wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
             wp.launch(_fragment_kernel, _PAIR_THREADS,
-                      inputs=[view, *geometry, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
+                      inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
                       outputs=[self._fragments], device=dev)
-        wp.launch(
-            _resolve_kernel, self.width * self.height,
-            inputs=[view, self._fragments, *geometry, static.triangle_material, dynamic.triangle_material,
-                    static.triangle_object, dynamic.triangle_object, material_table(materials)],
-            outputs=[self.gbuffer], device=dev,
-        )
+        wp.launch(_resolve_kernel, self.width * self.height,
+                  inputs=[view, self._fragments, tris, material_table(materials)], outputs=[self.gbuffer], device=dev)
         return self.gbuffer

@@ -1,0 +1,57 @@
+"""Both triangle lists as one indexable set for kernels: global triangle ids are the static list's
+first, then num_static + the dynamic list's."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from simbench.scene import TriangleList
+
+
+@wp.struct
+class SceneTriangles:
+    static_points: wp.array(dtype=wp.vec3)
+    static_indices: wp.array(dtype=wp.int32)
+    static_material: wp.array(dtype=wp.int32)
+    static_object: wp.array(dtype=wp.int32)
+    dynamic_points: wp.array(dtype=wp.vec3)
+    dynamic_indices: wp.array(dtype=wp.int32)
+    dynamic_material: wp.array(dtype=wp.int32)
+    dynamic_object: wp.array(dtype=wp.int32)
+    num_static: int
+
+
+def scene_triangles(static: TriangleList, dynamic: TriangleList) -> SceneTriangles:
+    t = SceneTriangles()
+    t.static_points, t.static_indices = static.points, static.indices
+    t.static_material, t.static_object = static.triangle_material, static.triangle_object
+    t.dynamic_points, t.dynamic_indices = dynamic.points, dynamic.indices
+    t.dynamic_material, t.dynamic_object = dynamic.triangle_material, dynamic.triangle_object
+    t.num_static = static.num_triangles
+    return t
+
+
+@wp.func
+def triangle_vertices(tris: SceneTriangles, tri: int):
+    """The three vertices of global triangle `tri`."""
+    if tri < tris.num_static:
+        i = 3 * tri
+        return (tris.static_points[tris.static_indices[i]], tris.static_points[tris.static_indices[i + 1]],
+                tris.static_points[tris.static_indices[i + 2]])
+    i = 3 * (tri - tris.num_static)
+    return (tris.dynamic_points[tris.dynamic_indices[i]], tris.dynamic_points[tris.dynamic_indices[i + 1]],
+            tris.dynamic_points[tris.dynamic_indices[i + 2]])
+
+
+@wp.func
+def triangle_material(tris: SceneTriangles, tri: int) -> int:
+    if tri < tris.num_static:
+        return tris.static_material[tri]
+    return tris.dynamic_material[tri - tris.num_static]
+
+
+@wp.func
+def triangle_object(tris: SceneTriangles, tri: int) -> int:
+    if tri < tris.num_static:
+        return tris.static_object[tri]
+    return tris.dynamic_object[tri - tris.num_static]
