@@ -204,6 +204,30 @@ def _corotated_kernel(
 
 
 @wp.struct
+class Embedding:
+    """Where each render vertex lives: a tetrahedron of its object's lattice and 4 weights."""
+
+    tets: wp.array(dtype=wp.vec4i)
+    surface_tet: wp.array(dtype=wp.int32)  # per template vertex
+    surface_weights: wp.array(dtype=wp.vec4)
+    vertex_instance: wp.array(dtype=wp.int32)  # per render vertex (the dynamic list's)
+    vertex_local: wp.array(dtype=wp.int32)
+    tets_per_object: int
+
+
+@wp.func
+def _embedding_of(embedding: Embedding, v: int):
+    local = embedding.vertex_local[v]
+    tet = embedding.tets[embedding.vertex_instance[v] * embedding.tets_per_object + embedding.surface_tet[local]]
+    return tet, embedding.surface_weights[local]
+
+
+@wp.func
+def _embedded(tet: wp.vec4i, w: wp.vec4, x: wp.array(dtype=wp.vec3)) -> wp.vec3:
+    return w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
+
+
+@wp.struct
 class Obstacles:
     """The static list as the FEM's contacts see it: a floor height, spheres, and wall panels (walls,
     and each facet of a curved wall) as rectangles: bottom centre, in-plane right and front normal."""
@@ -241,12 +265,7 @@ def _obstacle_correction(obstacles: Obstacles, p: wp.vec3) -> wp.vec3:
 
 @wp.kernel
 def _surface_contacts_kernel(
-    tets: wp.array(dtype=wp.vec4i),
-    surface_tet: wp.array(dtype=wp.int32),
-    surface_weights: wp.array(dtype=wp.vec4),
-    vertex_instance: wp.array(dtype=wp.int32),
-    vertex_local: wp.array(dtype=wp.int32),
-    tets_per_object: int,
+    embedding: Embedding,
     obstacles: Obstacles,
     friction: float,
     x_prev: wp.array(dtype=wp.vec3),
@@ -256,16 +275,13 @@ def _surface_contacts_kernel(
 ):
     """Surface vertices against floors, spheres and walls; a vertex's correction goes to its tet's nodes
     weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
-    v = wp.tid()
-    local = vertex_local[v]
-    tet = tets[vertex_instance[v] * tets_per_object + surface_tet[local]]
-    w = surface_weights[local]
-    p = w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
+    tet, w = _embedding_of(embedding, wp.tid())
+    p = _embedded(tet, w, x)
     correction = wp.vec3(0.0)
     depth = obstacles.floor_height - p[2]
     if depth > 0.0:
         correction += wp.vec3(0.0, 0.0, depth)
-        q = w[0] * x_prev[tet[0]] + w[1] * x_prev[tet[1]] + w[2] * x_prev[tet[2]] + w[3] * x_prev[tet[3]]
+        q = _embedded(tet, w, x_prev)
         slide = wp.vec3(p[0] - q[0], p[1] - q[1], 0.0)
         slip = wp.length(slide)
         if slip > 0.0:  # Coulomb: friction removes up to friction x depth of the slide
@@ -325,20 +341,13 @@ def _velocity_kernel(dt: float, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dty
 
 @wp.kernel
 def _embed_surface_kernel(
-    tets: wp.array(dtype=wp.vec4i),
-    surface_tet: wp.array(dtype=wp.int32),
-    surface_weights: wp.array(dtype=wp.vec4),
-    vertex_instance: wp.array(dtype=wp.int32),
-    vertex_local: wp.array(dtype=wp.int32),
-    tets_per_object: int,
+    embedding: Embedding,
     x: wp.array(dtype=wp.vec3),
     points: wp.array(dtype=wp.vec3),
 ):
     v = wp.tid()
-    local = vertex_local[v]
-    tet = tets[vertex_instance[v] * tets_per_object + surface_tet[local]]
-    w = surface_weights[local]
-    points[v] = w[0] * x[tet[0]] + w[1] * x[tet[1]] + w[2] * x[tet[2]] + w[3] * x[tet[3]]
+    tet, w = _embedding_of(embedding, v)
+    points[v] = _embedded(tet, w, x)
 
 
 @wp.kernel
@@ -462,8 +471,13 @@ class DeformableSolver:
         self._colour_ranges = ranges
         self._strain = wp.zeros(len(tets), dtype=wp.float32, device=dev)
         self._bad = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.surface_tet = wp.array(lat.surface_tet.astype(np.int32), dtype=wp.int32, device=dev)
-        self.surface_weights = wp.array(lat.surface_weights.astype(np.float32), dtype=wp.vec4, device=dev)
+        self.embedding = Embedding()
+        self.embedding.tets = self.model.tets
+        self.embedding.surface_tet = wp.array(lat.surface_tet.astype(np.int32), dtype=wp.int32, device=dev)
+        self.embedding.surface_weights = wp.array(lat.surface_weights.astype(np.float32), dtype=wp.vec4, device=dev)
+        self.embedding.vertex_instance = dyn.vertex_instance
+        self.embedding.vertex_local = dyn.vertex_local
+        self.embedding.tets_per_object = nt
         self.obstacles = obstacles_of(scene)
         self.contact_radius = cfg.deformable.cell_size
         self.grid = wp.HashGrid(64, 64, 64, device=dev)
@@ -490,9 +504,7 @@ class DeformableSolver:
                               outputs=[self._multipliers, self.x], device=dev)
             dyn = self.scene.dynamic
             wp.launch(_surface_contacts_kernel, dyn.num_vertices,
-                      inputs=[self.model.tets, self.surface_tet, self.surface_weights, dyn.vertex_instance,
-                              dyn.vertex_local, self.tets_per_object, self.obstacles, self.friction, self.x_prev,
-                              self.x],
+                      inputs=[self.embedding, self.obstacles, self.friction, self.x_prev, self.x],
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_object_contacts_kernel, n,
                       inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
@@ -519,9 +531,7 @@ class DeformableSolver:
         dyn = self.scene.dynamic
         if dyn.num_vertices == 0:
             return
-        wp.launch(_embed_surface_kernel, dyn.num_vertices,
-                  inputs=[self.model.tets, self.surface_tet, self.surface_weights, dyn.vertex_instance,
-                          dyn.vertex_local, self.tets_per_object, self.x],
+        wp.launch(_embed_surface_kernel, dyn.num_vertices, inputs=[self.embedding, self.x],
                   outputs=[dyn.points], device=self.scene.device)
 
     def strain(self) -> np.ndarray:

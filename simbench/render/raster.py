@@ -83,6 +83,12 @@ def pixel_ray_direction(view: PinholeView, x: float, y: float) -> wp.vec3:
 
 
 @wp.func
+def pixel_direction(view: PinholeView, pixel: int) -> wp.vec3:
+    """Unnormalised direction through the centre of row-major pixel index `pixel`."""
+    return pixel_ray_direction(view, float(pixel % view.width) + 0.5, float(pixel // view.width) + 0.5)
+
+
+@wp.func
 def _edge(view: PinholeView, a: wp.vec3, b: wp.vec3, sign: float) -> wp.vec3:
     """Coefficients (A, B, C) of E(x, y) = A x + B y + C for the edge a -> b."""
     m = wp.cross(a, b) * sign
@@ -248,9 +254,7 @@ def _resolve_kernel(
         return
     tri = int(key & wp.uint64(0xFFFFFFFF))
     v0, v1, v2 = triangle_vertices(tris, tri)
-    x = float(pixel % view.width) + 0.5
-    y = float(pixel // view.width) + 0.5
-    d = pixel_ray_direction(view, x, y)
+    d = pixel_direction(view, pixel)
     n = wp.cross(v1 - v0, v2 - v0)
     depth = wp.dot(n, v0 - view.eye) / wp.dot(n, d)
     n = wp.normalize(n)

@@ -13,7 +13,7 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable, albedo_at
-from simbench.render.raster import GBuffer, PinholeView, pixel_ray_direction
+from simbench.render.raster import GBuffer, PinholeView, pixel_direction
 from simbench.render.shading import Lights, ShadowMaps, direct_shading
 
 
@@ -86,9 +86,7 @@ def _fallback_kernel(
     if i >= count[0]:
         return
     pixel = pixels[i]
-    x = float(pixel % view.width) + 0.5
-    y = float(pixel // view.width) + 0.5
-    d = wp.normalize(pixel_ray_direction(view, x, y))
+    d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     reflection[pixel] = trace_reflection(geometry, materials, lights, shadow_mode, maps, background,
                                          gbuffer.position[pixel], n, reflect(d, n), bounces, rays_per_bounce,
@@ -111,9 +109,7 @@ def _reference_kernel(
 ):
     """Every pixel fully ray traced: primary ray, shadow rays, reflection rays."""
     pixel = wp.tid()
-    x = float(pixel % view.width) + 0.5
-    y = float(pixel // view.width) + 0.5
-    d = wp.normalize(pixel_ray_direction(view, x, y))
+    d = wp.normalize(pixel_direction(view, pixel))
     hit = scene_closest_hit(geometry, make_ray(view.eye, d), 1.0e30)
     if hit.triangle < 0:
         image[pixel] = background

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_ray_direction
+from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction
 from simbench.render.raytrace import reflect
 
 NOT_REFLECTIVE = 0
@@ -72,9 +72,7 @@ def _ssr_kernel(
     if force_fallback != 0:
         status[pixel] = FORCED
         return
-    x = float(pixel % view.width) + 0.5
-    y = float(pixel // view.width) + 0.5
-    d = wp.normalize(pixel_ray_direction(view, x, y))
+    d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     rd = reflect(d, n)
     p = gbuffer.position[pixel] + n * (1.0e-3 * wp.max(1.0, gbuffer.depth[pixel]))
