@@ -23,33 +23,33 @@ def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
 
 
 @wp.func
-def trace_reflection(
+def trace_path(
     geometry: Geometry,
     materials: MaterialTable,
     lights: Lights,
     shadow_mode: int,
     maps: ShadowMaps,
     background: wp.vec3,
-    p: wp.vec3,
-    n: wp.vec3,
+    origin: wp.vec3,
     direction: wp.vec3,
-    bounces: int,
-    rays_per_bounce: wp.array(dtype=wp.int32),
+    rays: int,
+    ray_counts: wp.array(dtype=wp.int32),
     shadow_rays: wp.array(dtype=wp.int32),
 ) -> wp.vec3:
-    """What a surface at p (normal n) reflects along `direction`, following up to `bounces` rays."""
+    """What is seen along a ray, following mirror reflections for up to `rays` rays in all: each hit
+    adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees."""
     color = wp.vec3(0.0)
     weight = float(1.0)
-    origin = offset_ray_origin(p, n, direction)
+    o = origin
     d = direction
-    for bounce in range(bounces):
-        wp.atomic_add(rays_per_bounce, bounce, 1)
-        hit = scene_closest_hit(geometry, make_ray(origin, d), 1.0e30)
+    for ray in range(rays):
+        wp.atomic_add(ray_counts, ray, 1)
+        hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
         if hit.triangle < 0:
             color += weight * background
             break
         v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
-        hp = origin + hit.t * d
+        hp = o + hit.t * d
         ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
         if wp.dot(ng, d) > 0.0:
             ng = -ng
@@ -60,7 +60,7 @@ def trace_reflection(
             break
         weight *= r
         d = reflect(d, ng)
-        origin = offset_ray_origin(hp, ng, d)
+        o = offset_ray_origin(hp, ng, d)
     return color
 
 
@@ -88,9 +88,10 @@ def _fallback_kernel(
     pixel = pixels[i]
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
-    reflection[pixel] = trace_reflection(geometry, materials, lights, shadow_mode, maps, background,
-                                         gbuffer.position[pixel], n, reflect(d, n), bounces, rays_per_bounce,
-                                         shadow_rays)
+    r = reflect(d, n)
+    reflection[pixel] = trace_path(geometry, materials, lights, shadow_mode, maps, background,
+                                   offset_ray_origin(gbuffer.position[pixel], n, r), r, bounces, rays_per_bounce,
+                                   shadow_rays)
 
 
 @wp.kernel
@@ -103,29 +104,15 @@ def _reference_kernel(
     maps: ShadowMaps,
     background: wp.vec3,
     bounces: int,
-    rays_per_bounce: wp.array(dtype=wp.int32),
+    ray_counts: wp.array(dtype=wp.int32),
     shadow_rays: wp.array(dtype=wp.int32),
     image: wp.array(dtype=wp.vec3),
 ):
-    """Every pixel fully ray traced: primary ray, shadow rays, reflection rays."""
+    """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    hit = scene_closest_hit(geometry, make_ray(view.eye, d), 1.0e30)
-    if hit.triangle < 0:
-        image[pixel] = background
-        return
-    v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
-    p = view.eye + hit.t * d
-    n = wp.normalize(wp.cross(v1 - v0, v2 - v0))
-    if wp.dot(n, d) > 0.0:
-        n = -n
-    r = materials.reflectivity[material]
-    color = direct_shading(p, n, albedo_at(materials, material, p), r, lights, shadow_mode, maps, geometry,
-                           shadow_rays)
-    if r > 0.0 and bounces > 0:
-        color += r * trace_reflection(geometry, materials, lights, shadow_mode, maps, background, p, n,
-                                      reflect(d, n), bounces, rays_per_bounce, shadow_rays)
-    image[pixel] = color
+    image[pixel] = trace_path(geometry, materials, lights, shadow_mode, maps, background, view.eye, d, bounces + 1,
+                              ray_counts, shadow_rays)
 
 
 def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, materials: MaterialTable,
@@ -141,9 +128,9 @@ def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, mate
 
 def trace_reference(view: PinholeView, geometry: Geometry, materials: MaterialTable, lights: Lights,
                     shadow_mode: int, maps: ShadowMaps, background: wp.vec3, bounces: int,
-                    rays_per_bounce: wp.array, shadow_rays: wp.array, image: wp.array) -> None:
-    """The full ray-traced image, one primary ray per pixel centre."""
+                    ray_counts: wp.array, shadow_rays: wp.array, image: wp.array) -> None:
+    """The full ray-traced image, one primary ray per pixel centre; ray_counts[k]: rays of depth k."""
     wp.launch(_reference_kernel, image.shape[0],
-              inputs=[view, geometry, materials, lights, shadow_mode, maps, background, bounces, rays_per_bounce,
+              inputs=[view, geometry, materials, lights, shadow_mode, maps, background, bounces, ray_counts,
                       shadow_rays],
               outputs=[image], device=image.device)

@@ -155,7 +155,9 @@ class HybridRenderer:
         self.fallback_pixels = wp.zeros(pixels, dtype=wp.int32, device=dev)
         self.pixel_counts = wp.zeros(NUM_COUNTS, dtype=wp.int32, device=dev)  # see ssr.compact_failures
         self.rays_per_bounce = wp.zeros(max(self.bounces, 1), dtype=wp.int32, device=dev)
+        self.reference_rays = wp.zeros(self.bounces + 1, dtype=wp.int32, device=dev)  # [primary, bounce 1, ...]
         self.shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._reference_shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
@@ -217,11 +219,11 @@ class HybridRenderer:
 
     def render_reference(self) -> wp.array:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""
-        self.rays_per_bounce.zero_()
-        self.shadow_rays.zero_()
+        self.reference_rays.zero_()
         self.accel.update()
         trace_reference(self.view, self.geometry, self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
-                        self.background, self.bounces, self.rays_per_bounce, self.shadow_rays, self.reference_image)
+                        self.background, self.bounces, self.reference_rays, self._reference_shadow_rays,
+                        self.reference_image)
         return self.reference_image
 
     def ssr_mask(self) -> np.ndarray:
