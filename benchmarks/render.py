@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from simbench import metrics
 from simbench.device import init_device
 from simbench.render import images
-from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
+from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -91,10 +91,12 @@ def main() -> int:
                    help="SCENARIO:COUNT,... whose quality is measured")
     p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
+    p.add_argument("--trace", action="store_true", help="synchronise after every pass and name it on stderr")
     args = p.parse_args()
     device = init_device(args.device)
     if args.warp_log:
         wp.config.log_level = wp.LOG_INFO
+    PassTimer.trace = args.trace
     qres = tuple(int(x) for x in args.quality_resolution.split("x"))
     tres = tuple(int(x) for x in args.timing_resolution.split("x"))
     result = {"benchmark": "render", "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,

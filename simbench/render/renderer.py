@@ -8,6 +8,7 @@ allocates or reads back; counters and pass times stay on the device until `stats
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -39,6 +40,8 @@ FORCED_FALLBACK = "forced_fallback"
 class PassTimer:
     """Per-pass times: CUDA events on a GPU (read after the frame), synchronised wall time on the CPU."""
 
+    trace = False  # class-wide: when set, every lap synchronises and prints (to find a pass that hangs)
+
     def __init__(self, device: wp.Device):
         self.device = device
         self.marks: list[tuple[str, object]] = []
@@ -56,6 +59,9 @@ class PassTimer:
 
     def lap(self, name: str) -> None:
         self.marks.append((name, self._now()))
+        if PassTimer.trace:
+            wp.synchronize_device(self.device)
+            print(f"  pass {name} done", file=sys.stderr, flush=True)
 
     def milliseconds(self) -> dict[str, float]:
         wp.synchronize_device(self.device)
@@ -224,6 +230,9 @@ class HybridRenderer:
         trace_reference(self.view, self.geometry, self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
                         self.background, self.bounces, self.reference_rays, self._reference_shadow_rays,
                         self.reference_image)
+        if PassTimer.trace:
+            wp.synchronize_device(self.device)
+            print("  reference done", file=sys.stderr, flush=True)
         return self.reference_image
 
     def ssr_mask(self) -> np.ndarray:
