@@ -13,27 +13,24 @@ import warp as wp
 
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
-from simbench.render.shading import Lights, ShadowMaps, direct_shading
+from simbench.render.shading import Lighting, direct_shading
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
 
 
 @wp.kernel
 def _direct_kernel(
     gbuffer: GBuffer,
-    lights: Lights,
-    shadow_mode: int,
-    maps: ShadowMaps,
+    lighting: Lighting,
     geometry: Geometry,
-    background: wp.vec3,
     shadow_rays: wp.array(dtype=wp.int32),
     direct: wp.array(dtype=wp.vec3),
 ):
     pixel = wp.tid()
     if gbuffer.triangle[pixel] < 0:
-        direct[pixel] = background
+        direct[pixel] = lighting.background
         return
     direct[pixel] = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
-                                   gbuffer.reflectivity[pixel], lights, shadow_mode, maps, geometry, shadow_rays)
+                                   gbuffer.reflectivity[pixel], lighting, geometry, shadow_rays)
 
 
 @wp.kernel
@@ -104,11 +101,10 @@ def _compose_kernel(
     image[pixel] = direct[pixel] + r * refl
 
 
-def shade_direct(gbuffer: GBuffer, lights: Lights, shadow_mode: int, maps: ShadowMaps, geometry: Geometry,
-                 background: wp.vec3, shadow_rays: wp.array, direct: wp.array) -> None:
+def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, shadow_rays: wp.array,
+                 direct: wp.array) -> None:
     """Direct shading of every G-buffer pixel (background where nothing was drawn)."""
-    wp.launch(_direct_kernel, direct.shape[0],
-              inputs=[gbuffer, lights, shadow_mode, maps, geometry, background, shadow_rays],
+    wp.launch(_direct_kernel, direct.shape[0], inputs=[gbuffer, lighting, geometry, shadow_rays],
               outputs=[direct], device=direct.device)
 
 

@@ -12,9 +12,9 @@ import warp as wp
 
 from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
 from simbench.render.bvh import make_ray, offset_ray_origin
-from simbench.render.material import MaterialTable, albedo_at
+from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_direction
-from simbench.render.shading import Lights, ShadowMaps, direct_shading
+from simbench.render.shading import Lighting, direct_shading
 
 
 @wp.func
@@ -25,11 +25,7 @@ def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
 @wp.func
 def trace_path(
     geometry: Geometry,
-    materials: MaterialTable,
-    lights: Lights,
-    shadow_mode: int,
-    maps: ShadowMaps,
-    background: wp.vec3,
+    lighting: Lighting,
     origin: wp.vec3,
     direction: wp.vec3,
     rays: int,
@@ -46,16 +42,16 @@ def trace_path(
         wp.atomic_add(ray_counts, ray, 1)
         hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
         if hit.triangle < 0:
-            color += weight * background
+            color += weight * lighting.background
             break
         v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
         hp = o + hit.t * d
         ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
         if wp.dot(ng, d) > 0.0:
             ng = -ng
-        r = materials.reflectivity[material]
-        color += weight * direct_shading(hp, ng, albedo_at(materials, material, hp), r, lights, shadow_mode, maps,
-                                         geometry, shadow_rays)
+        r = lighting.materials.reflectivity[material]
+        color += weight * direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry,
+                                         shadow_rays)
         if r <= 0.0:
             break
         weight *= r
@@ -69,11 +65,7 @@ def _fallback_kernel(
     gbuffer: GBuffer,
     view: PinholeView,
     geometry: Geometry,
-    materials: MaterialTable,
-    lights: Lights,
-    shadow_mode: int,
-    maps: ShadowMaps,
-    background: wp.vec3,
+    lighting: Lighting,
     bounces: int,
     pixels: wp.array(dtype=wp.int32),
     count: wp.array(dtype=wp.int32),
@@ -89,20 +81,15 @@ def _fallback_kernel(
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     r = reflect(d, n)
-    reflection[pixel] = trace_path(geometry, materials, lights, shadow_mode, maps, background,
-                                   offset_ray_origin(gbuffer.position[pixel], n, r), r, bounces, rays_per_bounce,
-                                   shadow_rays)
+    reflection[pixel] = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r, bounces,
+                                   rays_per_bounce, shadow_rays)
 
 
 @wp.kernel
 def _reference_kernel(
     view: PinholeView,
     geometry: Geometry,
-    materials: MaterialTable,
-    lights: Lights,
-    shadow_mode: int,
-    maps: ShadowMaps,
-    background: wp.vec3,
+    lighting: Lighting,
     bounces: int,
     ray_counts: wp.array(dtype=wp.int32),
     shadow_rays: wp.array(dtype=wp.int32),
@@ -111,26 +98,20 @@ def _reference_kernel(
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    image[pixel] = trace_path(geometry, materials, lights, shadow_mode, maps, background, view.eye, d, bounces + 1,
-                              ray_counts, shadow_rays)
+    image[pixel] = trace_path(geometry, lighting, view.eye, d, bounces + 1, ray_counts, shadow_rays)
 
 
-def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, materials: MaterialTable,
-                   lights: Lights, shadow_mode: int, maps: ShadowMaps, background: wp.vec3, bounces: int,
+def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int,
                    pixels: wp.array, count: wp.array, rays_per_bounce: wp.array, shadow_rays: wp.array,
                    reflection: wp.array) -> None:
     """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`."""
     wp.launch(_fallback_kernel, pixels.shape[0],
-              inputs=[gbuffer, view, geometry, materials, lights, shadow_mode, maps, background, bounces, pixels,
-                      count, rays_per_bounce, shadow_rays],
+              inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count, rays_per_bounce, shadow_rays],
               outputs=[reflection], device=pixels.device)
 
 
-def trace_reference(view: PinholeView, geometry: Geometry, materials: MaterialTable, lights: Lights,
-                    shadow_mode: int, maps: ShadowMaps, background: wp.vec3, bounces: int,
-                    ray_counts: wp.array, shadow_rays: wp.array, image: wp.array) -> None:
+def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, ray_counts: wp.array,
+                    shadow_rays: wp.array, image: wp.array) -> None:
     """The full ray-traced image, one primary ray per pixel centre; ray_counts[k]: rays of depth k."""
-    wp.launch(_reference_kernel, image.shape[0],
-              inputs=[view, geometry, materials, lights, shadow_mode, maps, background, bounces, ray_counts,
-                      shadow_rays],
+    wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces, ray_counts, shadow_rays],
               outputs=[image], device=image.device)

@@ -20,7 +20,7 @@ from simbench.render.compose import compose, fill_ssr_failures, shade_direct
 from simbench.render.material import material_table
 from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
 from simbench.render.raytrace import trace_fallback, trace_reference
-from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lights
+from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lighting, make_lights
 from simbench.render.shadows import ShadowMapPass
 from simbench.render.ssr import (
     COUNTS_BY_STATUS,
@@ -167,13 +167,14 @@ class HybridRenderer:
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
+        maps = self.shadow_pass.maps if self.shadow_pass else self.no_maps
+        self.lighting = make_lighting(self.materials, self.lights, self.shadow_mode, maps, self.background)
+        self.reference_lighting = make_lighting(self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
+                                                self.background)
 
     @property
     def gbuffer(self):
         return self.raster.gbuffer
-
-    def _maps(self) -> ShadowMaps:
-        return self.shadow_pass.maps if self.shadow_pass else self.no_maps
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:
         """One hybrid frame from the scene's current vertex buffers; returns the image (H*W vec3).
@@ -192,8 +193,7 @@ class HybridRenderer:
         if self.shadow_pass:
             self.shadow_pass.render(scene.static, scene.dynamic, scene.materials)
             lap("shadow_map")
-        shade_direct(g, self.lights, self.shadow_mode, self._maps(), self.geometry, self.background,
-                     self.shadow_rays, self.direct)
+        shade_direct(g, self.lighting, self.geometry, self.shadow_rays, self.direct)
         lap("direct")
         screen_space_reflections(g, self.view, self.ssr, self.direct, mode == FORCED_FALLBACK, self.status,
                                  self.reflection)
@@ -202,9 +202,8 @@ class HybridRenderer:
         if mode == SSR_ONLY:
             fill_ssr_failures(self.status, self.background, self.reflection)
         else:
-            trace_fallback(g, self.view, self.geometry, self.materials, self.lights, self.shadow_mode, self._maps(),
-                           self.background, self.bounces, self.fallback_pixels, self.pixel_counts,
-                           self.rays_per_bounce, self.shadow_rays, self.reflection)
+            trace_fallback(g, self.view, self.geometry, self.lighting, self.bounces, self.fallback_pixels,
+                           self.pixel_counts, self.rays_per_bounce, self.shadow_rays, self.reflection)
         lap("raytrace")
         compose(g, self.status, self.reflection, self.direct, self.width, self.height, self.blur_radius,
                 self.blur_sigma, self.image)
@@ -227,9 +226,8 @@ class HybridRenderer:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""
         self.reference_rays.zero_()
         self.accel.update()
-        trace_reference(self.view, self.geometry, self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
-                        self.background, self.bounces, self.reference_rays, self._reference_shadow_rays,
-                        self.reference_image)
+        trace_reference(self.view, self.geometry, self.reference_lighting, self.bounces, self.reference_rays,
+                        self._reference_shadow_rays, self.reference_image)
         if PassTimer.trace:
             wp.synchronize_device(self.device)
             print("  reference done", file=sys.stderr, flush=True)

@@ -14,6 +14,7 @@ import warp as wp
 
 from simbench.render.accel import Geometry, scene_any_hit
 from simbench.render.bvh import make_ray, offset_ray_origin
+from simbench.render.material import MaterialTable
 from simbench.render.raster import PinholeView
 from simbench.scene import Light
 
@@ -97,31 +98,49 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
     return lit / taps
 
 
+@wp.struct
+class Lighting:
+    """How surfaces are lit and what a ray that escapes sees."""
+
+    materials: MaterialTable
+    lights: Lights
+    shadow_mode: int  # SHADOW_MAP (with maps) or SHADOW_RAYTRACE
+    maps: ShadowMaps
+    background: wp.vec3
+
+
+def make_lighting(materials: MaterialTable, lights: Lights, shadow_mode: int, maps: ShadowMaps,
+                  background: wp.vec3) -> Lighting:
+    out = Lighting()
+    out.materials, out.lights, out.shadow_mode, out.maps, out.background = (materials, lights, shadow_mode, maps,
+                                                                           background)
+    return out
+
+
 @wp.func
 def direct_shading(
     p: wp.vec3,
     n: wp.vec3,
     albedo: wp.vec3,
     reflectivity: float,
-    lights: Lights,
-    shadow_mode: int,
-    maps: ShadowMaps,
+    lighting: Lighting,
     geometry: Geometry,
     shadow_rays: wp.array(dtype=wp.int32),
 ) -> wp.vec3:
     """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included."""
+    lights = lighting.lights
     irradiance = wp.vec3(lights.ambient)
     for i in range(lights.count):
         to_light, dist, scale = light_direction(lights, i, p)
         cos = wp.dot(n, to_light)
         if cos > 0.0:
             visibility = float(1.0)
-            if shadow_mode == SHADOW_RAYTRACE:
+            if lighting.shadow_mode == SHADOW_RAYTRACE:
                 origin = offset_ray_origin(p, n, to_light)
                 wp.atomic_add(shadow_rays, 0, 1)
                 if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
                     visibility = 0.0
             else:
-                visibility = shadow_map_visibility(maps, i, p, n)
+                visibility = shadow_map_visibility(lighting.maps, i, p, n)
             irradiance += lights.radiance[i] * (cos * scale * visibility)
     return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance)
