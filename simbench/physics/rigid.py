@@ -134,7 +134,9 @@ class RigidSolver:
         self.world = build_model(scene)
         self.substeps = scene.scenario.physics.substeps
         n = scene.dynamic.count
-        self._poses_host = np.zeros((n, 7), np.float32)
+        # staging buffer (pinned on a GPU machine) and its device copy: the frame loop allocates nothing
+        self._staging = wp.zeros((max(n, 1), 7), dtype=wp.float32, device="cpu", pinned=scene.device.is_cuda)
+        self._staging_view = self._staging.numpy()
         self.poses = wp.zeros((max(n, 1), 7), dtype=wp.float32, device=scene.device)
 
     def body_poses(self) -> np.ndarray:
@@ -163,8 +165,10 @@ class RigidSolver:
         """Poses to the device, then every object's world vertices into the dynamic buffer."""
         poses = self.body_poses()
         if len(poses):
-            self._poses_host[:] = poses
-            self.poses.assign(self._poses_host)
+            # The copy is asynchronous; the frame loop reads back once per frame (counters, state check),
+            # so the staging buffer is free again before the next frame writes it.
+            self._staging_view[: len(poses)] = poses
+            wp.copy(self.poses, self._staging)
             pose_vertices(self.scene, self.poses)
 
     def check(self, far: float) -> tuple[int, str] | None:

@@ -45,12 +45,15 @@ class PassTimer:
     def __init__(self, device: wp.Device):
         self.device = device
         self.marks: list[tuple[str, object]] = []
+        self._events: list[wp.Event] = []  # reused frame after frame: no allocation in the frame loop
 
     def _now(self):
         if self.device.is_cuda:
-            event = wp.Event(self.device, enable_timing=True)
-            wp.record_event(event)
-            return event
+            k = len(self.marks)
+            if k == len(self._events):
+                self._events.append(wp.Event(self.device, enable_timing=True))
+            wp.record_event(self._events[k])
+            return self._events[k]
         wp.synchronize_device(self.device)
         return time.perf_counter()
 
