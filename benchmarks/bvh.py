@@ -13,18 +13,17 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import math
-import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from measure import device_samples, graph_samples, wall_samples, write_json
 
 from simbench import meshes
 from simbench.device import init_device
@@ -104,43 +103,8 @@ def _trace_wp_mesh_kernel(
     tri_out[i] = wp.where(q.result, q.face, -1)
 
 
-def _median_ms(fn, device, repeats: int, warmup: int = 3) -> tuple[float, float]:
-    """Median and spread (max - min) of fn's wall time in ms, device synchronised around each call."""
-    for _ in range(warmup):
-        fn()
-    wp.synchronize_device(device)
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        wp.synchronize_device(device)
-        samples.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(samples), max(samples) - min(samples)
-
-
-def _event_ms(fn, device, repeats: int, warmup: int = 3) -> float:
-    """Median device time of fn in ms: CUDA events on a GPU, synchronised wall time on the CPU."""
-    if not device.is_cuda:
-        return _median_ms(fn, device, repeats, warmup)[0]
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(repeats):
-        start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
-        wp.record_event(start)
-        fn()
-        wp.record_event(end)
-        wp.synchronize_event(end)
-        samples.append(wp.get_event_elapsed_time(start, end))
-    return statistics.median(samples)
-
-
-def _graph_ms(fn, device, repeats: int) -> float | None:
-    if not device.is_cuda:
-        return None
-    with wp.ScopedCapture(device) as capture:
-        fn()
-    return _event_ms(lambda: wp.capture_launch(capture.graph), device, repeats)
+def _median(samples: list[float] | None) -> float | None:
+    return None if samples is None else statistics.median(samples)
 
 
 def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, repeats: int) -> dict:
@@ -156,9 +120,9 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
     out = {"bunnies": count, "triangles": len(f) // 3}
 
     ours = LBVH(points, indices)
-    res = {"build_ms": _median_ms(ours.rebuild, device, repeats)[0],
-           "refit_ms": _event_ms(ours.refit, device, repeats),
-           "refit_graph_ms": _graph_ms(ours.refit, device, repeats),
+    res = {"build_ms": _median(wall_samples(ours.rebuild, device, repeats)),
+           "refit_ms": _median(device_samples(ours.refit, device, repeats)),
+           "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
            "sah_cost": ours.sah_cost(), "depth": ours.depth()}
     hits = {}
     for name, (o, d) in rays.items():
@@ -169,7 +133,7 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
             wp.launch(_trace_lbvh_kernel, o.shape[0], inputs=[ours.view, o, d], outputs=[t_out, tri_out],
                       device=device)
 
-        ms = _event_ms(trace, device, repeats)
+        ms = _median(device_samples(trace, device, repeats))
         res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
         hits[name] = t_out.numpy()
     out["ours"] = res
@@ -180,9 +144,9 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
             return wp.Mesh(points=points, indices=indices, bvh_constructor=constructor)
 
         mesh = construct()
-        res = {"build_ms": _median_ms(construct, device, repeats)[0],
-               "refit_ms": _event_ms(mesh.refit, device, repeats),
-               "refit_graph_ms": _graph_ms(mesh.refit, device, repeats)}
+        res = {"build_ms": _median(wall_samples(construct, device, repeats)),
+               "refit_ms": _median(device_samples(mesh.refit, device, repeats)),
+               "refit_graph_ms": _median(graph_samples(mesh.refit, device, repeats))}
         for name, (o, d) in rays.items():
             t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
             tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
@@ -191,7 +155,7 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
                 wp.launch(_trace_wp_mesh_kernel, o.shape[0], inputs=[mesh.id, o, d], outputs=[t_out, tri_out],
                           device=device)
 
-            ms = _event_ms(trace, device, repeats)
+            ms = _median(device_samples(trace, device, repeats))
             res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
             theirs = t_out.numpy()
             mine = hits[name]
@@ -235,10 +199,7 @@ def main() -> int:
               f"sah {row['wp_mesh_sah']['incoherent_mrays_per_s']:.0f}) | agree {m['coherent_t_agreement']:.4f}",
               flush=True)
         if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = args.out.with_suffix(".tmp")
-            tmp.write_text(json.dumps(result, indent=2))
-            os.replace(tmp, args.out)
+            write_json(args.out, result)
     return 0
 
 

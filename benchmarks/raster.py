@@ -7,15 +7,14 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
-import os
-import statistics
 import sys
 from pathlib import Path
 
 import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from measure import device_samples, summary, write_json
 
 from simbench.device import init_device
 from simbench.render.raster import Rasterizer, pinhole_view
@@ -24,25 +23,16 @@ from simbench.scene import build_scene
 
 
 def time_rasterize(scene, width: int, height: int, repeats: int) -> dict:
-    raster = Rasterizer(width, height, scene.static.num_triangles, scene.dynamic.num_triangles, scene.device)
+    raster = Rasterizer(width, height, scene.static, scene.dynamic, scene.materials)
     view = pinhole_view(scene.camera, width, height)
 
     def draw():
-        raster.rasterize(view, scene.static, scene.dynamic, scene.materials)
+        raster.rasterize(view)
 
-    for _ in range(3):
-        draw()
-    samples = []
-    for _ in range(repeats):
-        start, end = wp.Event(scene.device, enable_timing=True), wp.Event(scene.device, enable_timing=True)
-        wp.record_event(start)
-        draw()
-        wp.record_event(end)
-        wp.synchronize_event(end)
-        samples.append(wp.get_event_elapsed_time(start, end))
+    t = summary(device_samples(draw, scene.device, repeats))
     covered = float((raster.gbuffer.triangle.numpy() >= 0).mean())
-    return {"triangles": scene.num_triangles, "median_ms": statistics.median(samples), "min_ms": min(samples),
-            "max_ms": max(samples), "covered_fraction": covered}
+    return {"triangles": scene.num_triangles, "median_ms": t["median"], "min_ms": t["min"], "max_ms": t["max"],
+            "covered_fraction": covered}
 
 
 def main() -> int:
@@ -68,9 +58,7 @@ def main() -> int:
     result = {"benchmark": "raster", "device": device.name, "warp": wp.config.version, "scenario": args.scenario,
               "resolution": [width, height], "date": datetime.date.today().isoformat(), "rows": rows}
     if args.out:
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        os.replace(tmp, args.out)
+        write_json(args.out, result)
     return 0
 
 

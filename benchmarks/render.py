@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
-import os
 import statistics
 import sys
 from pathlib import Path
@@ -20,6 +18,8 @@ from pathlib import Path
 import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from measure import graph_samples, summary, write_json
 
 from simbench import metrics
 from simbench.device import init_device
@@ -64,18 +64,9 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
     out = {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
            "ms_median": {k: statistics.median(v) for k, v in per_pass.items()},
            "frame_ms_min": min(per_pass["frame"]), "frame_ms_max": max(per_pass["frame"])}
-    if device.is_cuda:
-        with wp.ScopedCapture(device) as capture:
-            r.render(HYBRID, timed=False)
-        samples = []
-        for _ in range(frames):
-            start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
-            wp.record_event(start)
-            wp.capture_launch(capture.graph)
-            wp.record_event(end)
-            wp.synchronize_event(end)
-            samples.append(wp.get_event_elapsed_time(start, end))
-        out["graph_frame_ms"] = {"median": statistics.median(samples), "min": min(samples), "max": max(samples)}
+    graph = graph_samples(lambda: r.render(HYBRID, timed=False), device, frames)
+    if graph is not None:
+        out["graph_frame_ms"] = summary(graph)
     return out
 
 
@@ -103,9 +94,7 @@ def main() -> int:
               "date": datetime.date.today().isoformat(), "quality": [], "timing": []}
 
     def save():
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        os.replace(tmp, args.out)
+        write_json(args.out, result)
 
     if args.images:
         args.images.mkdir(parents=True, exist_ok=True)

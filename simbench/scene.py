@@ -87,7 +87,6 @@ class DynamicList(TriangleList):
     vertex_local: wp.array  # int32
     spawn_positions: np.ndarray  # (N, 3)
     spawn_quaternions: np.ndarray  # (N, 4), w x y z (MuJoCo's order)
-    first_object_id: int
 
     @property
     def count(self) -> int:
@@ -274,7 +273,6 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
         vertex_local=wp.array(np.tile(np.arange(nv, dtype=np.int32), n), dtype=wp.int32, device=device),
         spawn_positions=positions,
         spawn_quaternions=quats,
-        first_object_id=first_object,
     )
 
     cam = scenario.camera

@@ -21,8 +21,8 @@ def _pixel_rays(camera: Camera, width: int, height: int):
 
 
 def _render(scene, width=W, height=H):
-    r = Rasterizer(width, height, scene.static.num_triangles, scene.dynamic.num_triangles, scene.device)
-    return r, r.rasterize(pinhole_view(scene.camera, width, height), scene.static, scene.dynamic, scene.materials)
+    r = Rasterizer(width, height, scene.static, scene.dynamic, scene.materials)
+    return r, r.rasterize(pinhole_view(scene.camera, width, height))
 
 
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
@@ -94,10 +94,10 @@ def test_shared_edges_leave_no_holes_and_frames_repeat(device):
     empty = as_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 60.0)
-    r = Rasterizer(64, 64, len(f), 0, device)
-    g = r.rasterize(pinhole_view(camera, 64, 64), static, empty, scene.materials)
+    r = Rasterizer(64, 64, static, empty, scene.materials)
+    g = r.rasterize(pinhole_view(camera, 64, 64))
     first = g.triangle.numpy().copy()
     assert np.all(first >= 0)  # the fan covers the whole view: no pixel falls between two triangles
     assert len(np.unique(first)) == 16
-    again = r.rasterize(pinhole_view(camera, 64, 64), static, empty, scene.materials).triangle.numpy()
+    again = r.rasterize(pinhole_view(camera, 64, 64)).triangle.numpy()
     assert np.array_equal(first, again)

@@ -433,7 +433,6 @@ class DeformableSolver:
         lat = self.lattice
         n_obj = dyn.count
         nn, nt = len(lat.nodes), len(lat.tets)
-        self.nodes_per_object, self.tets_per_object = nn, nt
         rot = quat_to_matrix(dyn.spawn_quaternions)
         x0 = (np.einsum("nij,vj->nvi", rot, lat.nodes) + dyn.spawn_positions[:, None]).reshape(-1, 3)
         tets = (lat.tets[None] + (np.arange(n_obj) * nn)[:, None, None]).reshape(-1, 4)

@@ -116,7 +116,6 @@ class SceneAccel:
         g.static_mesh = wp.uint64(0)
         g.dynamic_mesh = wp.uint64(0)
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
-        self._keep = [empty]
         if implementation == "simbench":
             self.static_bvh = LBVH(s.points, s.indices)  # built once
             self.dynamic_bvh = LBVH(d.points, d.indices)  # refit every frame

@@ -22,8 +22,6 @@ geometric normal flipped to face the camera.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import warp as wp
 
@@ -273,20 +271,18 @@ def _resolve_kernel(
     gbuffer.triangle[pixel] = tri
 
 
-@dataclass
 class Rasterizer:
-    """Owns the G-buffer and the per-triangle scratch for one resolution and triangle count."""
+    """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into a
+    G-buffer of one resolution; owns the G-buffer and the per-triangle scratch."""
 
-    width: int
-    height: int
-    num_static: int
-    num_dynamic: int
-    device: wp.Device
-
-    def __post_init__(self) -> None:
+    def __init__(self, width: int, height: int, static: TriangleList, dynamic: TriangleList, materials: Materials):
+        self.width, self.height = width, height
+        self.device = dev = static.points.device
+        self.num_static, self.num_dynamic = static.num_triangles, dynamic.num_triangles
+        self._triangles = scene_triangles(static, dynamic)  # built once: the frame loop passes them as they are
+        self._materials = material_table(materials)
         n = max(self.num_static + self.num_dynamic, 1)
         pixels = self.width * self.height
-        dev = self.device
         self.tiles_x = (self.width + TILE - 1) // TILE
         self.tiles_y = (self.height + TILE - 1) // TILE
         self._edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
@@ -304,12 +300,10 @@ class Rasterizer:
         self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
         self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
-    def rasterize(
-        self, view: PinholeView, static: TriangleList, dynamic: TriangleList, materials: Materials
-    ) -> GBuffer:
+    def rasterize(self, view: PinholeView) -> GBuffer:
         """Draw both lists into the G-buffer: four launches, no allocation, no host synchronisation."""
         n = self.num_static + self.num_dynamic
-        tris = scene_triangles(static, dynamic)
+        tris = self._triangles
         dev = self.device
         if n > 0:
             wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
@@ -319,5 +313,5 @@ class Rasterizer:
                       inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
                       outputs=[self._fragments], device=dev)
         wp.launch(_resolve_kernel, self.width * self.height,
-                  inputs=[view, self._fragments, tris, material_table(materials)], outputs=[self.gbuffer], device=dev)
+                  inputs=[view, self._fragments, tris, self._materials], outputs=[self.gbuffer], device=dev)
         return self.gbuffer

@@ -134,15 +134,14 @@ class HybridRenderer:
         pixels = self.width * self.height
         self.accel = SceneAccel(scene, implementation)
         self.view = pinhole_view(scene.camera, self.width, self.height)
-        self.raster = Rasterizer(self.width, self.height, scene.static.num_triangles, scene.dynamic.num_triangles,
-                                 dev)
+        self.raster = Rasterizer(self.width, self.height, scene.static, scene.dynamic, scene.materials)
         self.materials = material_table(scene.materials)
         self.lights = make_lights(scene.lights, cfg.ambient, dev)
         self.shadow_mode = SHADOW_MAP if cfg.shadow == "map" else SHADOW_RAYTRACE
         self.shadow_pass = None
         if self.shadow_mode == SHADOW_MAP:
             self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene), cfg.shadow_map_resolution,
-                                             scene.static.num_triangles, scene.dynamic.num_triangles, dev)
+                                             scene.static, scene.dynamic, scene.materials)
         self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
         self.no_maps.depth = wp.zeros((1, 1), dtype=wp.float32, device=dev)
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
@@ -183,7 +182,6 @@ class HybridRenderer:
         """One hybrid frame from the scene's current vertex buffers; returns the image (H*W vec3).
 
         With timed=False no timing events are recorded, so the frame can be captured in a CUDA graph."""
-        scene = self.scene
         self.rays_per_bounce.zero_()
         self.shadow_rays.zero_()
         lap = self.timer.lap if timed else _no_lap
@@ -191,10 +189,10 @@ class HybridRenderer:
             self.timer.start()
         self.accel.update()  # refit (or rebuild) for this frame's dynamic vertices
         lap("refit")
-        g = self.raster.rasterize(self.view, scene.static, scene.dynamic, scene.materials)
+        g = self.raster.rasterize(self.view)
         lap("raster")
         if self.shadow_pass:
-            self.shadow_pass.render(scene.static, scene.dynamic, scene.materials)
+            self.shadow_pass.render()
             lap("shadow_map")
         shade_direct(g, self.lighting, self.geometry, self.shadow_rays, self.direct)
         lap("direct")

@@ -30,13 +30,14 @@ class ShadowMapPass:
     """Renders one depth map per light into `maps`; the buffers are allocated once."""
 
     def __init__(self, lights: list[Light], bounds: tuple[np.ndarray, np.ndarray], resolution: int,
-                 num_static: int, num_dynamic: int, device: wp.Device):
+                 static: TriangleList, dynamic: TriangleList, materials: Materials):
+        device = static.points.device
         lo, hi = bounds
         centre = (lo + hi) / 2
         radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
         self.cameras = [light_camera(li, centre, radius) for li in lights]
         self.views = [pinhole_view(c, resolution, resolution) for c in self.cameras]
-        self.raster = Rasterizer(resolution, resolution, num_static, num_dynamic, device)
+        self.raster = Rasterizer(resolution, resolution, static, dynamic, materials)
         self.maps = ShadowMaps()
         self.maps.depth = wp.zeros((len(lights), resolution * resolution), dtype=wp.float32, device=device)
         self.maps.views = wp.array(self.views, dtype=PinholeView, device=device)
@@ -44,8 +45,9 @@ class ShadowMapPass:
                                    dtype=wp.float32, device=device)
         self.maps.resolution = resolution
 
-    def render(self, static: TriangleList, dynamic: TriangleList, materials: Materials) -> ShadowMaps:
+    def render(self) -> ShadowMaps:
+        """Re-render every light's map from the lists' current vertices."""
         for i, view in enumerate(self.views):
-            g = self.raster.rasterize(view, static, dynamic, materials)
+            g = self.raster.rasterize(view)
             wp.copy(self.maps.depth[i], g.depth)
         return self.maps
