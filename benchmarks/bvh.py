@@ -29,6 +29,8 @@ from simbench import meshes
 from simbench.device import init_device
 from simbench.render.bvh import LBVH, BVHView, closest_hit, make_ray
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 def bunny_field(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """`count` bunnies on a square lattice, 0.35 m apart, each turned at random about Z."""

@@ -22,6 +22,8 @@ from simbench.physics.coupling import Simulation
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 BASELINE_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
 
 

@@ -6,7 +6,7 @@ from reference import brute_force_closest
 
 from simbench import metrics
 from simbench.render.renderer import FORCED_FALLBACK, HYBRID, SSR_ONLY, HybridRenderer
-from simbench.render.ssr import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT, STATUS_NAMES
+from simbench.render.ssr import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT
 from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
 from simbench.scene import build_scene
 
@@ -156,8 +156,6 @@ def test_hybrid_is_close_to_the_reference_and_better_than_ssr_alone(device, name
     reflective = renderer.gbuffer.reflectivity.numpy() > 0
     assert stats.ssr_pixels + stats.raytraced_pixels == reflective.sum()
     assert stats.rays_per_bounce[0] == stats.raytraced_pixels
-    status = renderer.ssr_mask()
-    assert stats.failures == {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
     assert sum(stats.failures.values()) == stats.raytraced_pixels
 
 

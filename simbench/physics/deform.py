@@ -30,6 +30,8 @@ from scipy import ndimage
 from simbench.meshes import Mesh, yaw_matrix
 from simbench.scene import Scene, quat_to_matrix
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 _KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # axis orders, one per tet
 SOLVER_ITERATIONS = 2  # per substep
 

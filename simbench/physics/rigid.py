@@ -23,6 +23,8 @@ import warp as wp
 from simbench import meshes
 from simbench.scene import Scene
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 @wp.kernel
 def _pose_vertices_kernel(

@@ -24,6 +24,8 @@ from simbench.render.bvh import (
 from simbench.render.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
 from simbench.scene import Scene
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 IMPLEMENTATIONS = ("simbench", "rebuild", "wp.Mesh")
 _LBVH = 0
 _WP_MESH = 1

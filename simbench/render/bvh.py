@@ -29,6 +29,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 STACK_SIZE = 96
 SHORT_STACK_SIZE = 32
 RAY_OFFSET = 1e-4

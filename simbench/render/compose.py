@@ -16,21 +16,26 @@ from simbench.render.raster import GBuffer
 from simbench.render.shading import Lighting, direct_shading
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 @wp.kernel
 def _direct_kernel(
     gbuffer: GBuffer,
     lighting: Lighting,
     geometry: Geometry,
-    shadow_rays: wp.array(dtype=wp.int32),
     direct: wp.array(dtype=wp.vec3),
+    shadow_rays: wp.array(dtype=wp.int32),
 ):
     pixel = wp.tid()
     if gbuffer.triangle[pixel] < 0:
         direct[pixel] = lighting.background
+        shadow_rays[pixel] = 0
         return
-    direct[pixel] = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
-                                   gbuffer.reflectivity[pixel], lighting, geometry, shadow_rays)
+    color, rays = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
+                                 gbuffer.reflectivity[pixel], lighting, geometry)
+    direct[pixel] = color
+    shadow_rays[pixel] = rays
 
 
 @wp.kernel
@@ -101,11 +106,12 @@ def _compose_kernel(
     image[pixel] = direct[pixel] + r * refl
 
 
-def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, shadow_rays: wp.array,
-                 direct: wp.array) -> None:
-    """Direct shading of every G-buffer pixel (background where nothing was drawn)."""
-    wp.launch(_direct_kernel, direct.shape[0], inputs=[gbuffer, lighting, geometry, shadow_rays],
-              outputs=[direct], device=direct.device)
+def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, direct: wp.array,
+                 shadow_rays: wp.array) -> None:
+    """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
+    rays each pixel traced."""
+    wp.launch(_direct_kernel, direct.shape[0], inputs=[gbuffer, lighting, geometry],
+              outputs=[direct, shadow_rays], device=direct.device)
 
 
 def fill_ssr_failures(status: wp.array, background: wp.vec3, reflection: wp.array) -> None:

@@ -6,6 +6,8 @@ import warp as wp
 
 from simbench.scene import Materials
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 @wp.struct
 class MaterialTable:

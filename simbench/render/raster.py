@@ -8,8 +8,8 @@ bounding box and the edge functions decide. Depth is exact and perspective-corre
 distance along d, whose component along the view axis is 1, so `depth` is view-space z.
 
 Work is spread over (triangle, 8x8 tile) pairs: a per-triangle count of the tiles its screen box
-overlaps, an exclusive scan, then a fixed grid of threads strides over all pairs (the total is read
-on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus many
+overlaps, an exclusive scan, then a fixed grid of threads strides over all (pair, tile row) items
+(the total is read on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus many
 threads' work, never one thread's. Fragments resolve by an atomic minimum on (depth bits, triangle
 id): deterministic whatever the order, nearer wins, ties go to the lower triangle id.
 
@@ -35,9 +35,11 @@ from simbench.render.triangles import (
 )
 from simbench.scene import Camera, Materials, TriangleList
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 TILE = 8
 NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped
-_PAIR_THREADS = 1 << 16
+_ITEM_THREADS = 1 << 18  # about one full wave of an H100: each thread strides over work items
 _EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
 
 
@@ -189,9 +191,10 @@ def _fragment_kernel(
     tile_offset: wp.array(dtype=wp.int32),
     fragments: wp.array(dtype=wp.uint64),
 ):
-    """Each thread strides over (triangle, tile) pairs and tests the tile's pixels."""
-    total = tile_offset[num_triangles - 1] + tile_count[num_triangles - 1]
-    for pair in range(wp.tid(), total, _PAIR_THREADS):
+    """Each thread strides over (triangle, tile, tile row) items and tests the row's pixels."""
+    total = (tile_offset[num_triangles - 1] + tile_count[num_triangles - 1]) * TILE
+    for item in range(wp.tid(), total, _ITEM_THREADS):
+        pair = item // TILE
         tri = _owner_of_pair(tile_offset, num_triangles, pair)
         box = tile_box[tri]
         k = pair - tile_offset[tri]
@@ -204,18 +207,37 @@ def _fragment_kernel(
         v0, v1, v2 = triangle_vertices(tris, tri)
         n = wp.cross(v1 - v0, v2 - v0)
         plane = wp.dot(n, v0 - view.eye)
-        for j in range(TILE):
-            py = ty * TILE + j
-            if py < view.height:
-                y = float(py) + 0.5
-                for i in range(TILE):
-                    px = tx * TILE + i
-                    x = float(px) + 0.5
-                    if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
-                        depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                        if depth > NEAR:
-                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
-                            wp.atomic_min(fragments, py * view.width + px, key)
+        py = ty * TILE + item % TILE
+        if py < view.height:
+            y = float(py) + 0.5
+            for i in range(TILE):
+                px = tx * TILE + i
+                x = float(px) + 0.5
+                if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
+                    depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
+                    if depth > NEAR:
+                        key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
+                        wp.atomic_min(fragments, py * view.width + px, key)
+
+
+@wp.func_native("""
+union { wp::uint32 u; wp::float32 f; } bits;
+bits.u = x;
+return bits.f;
+""")
+def _float_from_bits(x: wp.uint32) -> wp.float32: ...
+
+
+@wp.kernel
+def _resolve_depth_kernel(fragments: wp.array(dtype=wp.uint64), depth: wp.array(dtype=wp.float32)):
+    """Depth only (shadow maps): the nearest fragment's depth is the high half of its key."""
+    pixel = wp.tid()
+    key = fragments[pixel]
+    fragments[pixel] = _EMPTY
+    if key == _EMPTY:
+        depth[pixel] = wp.inf
+    else:
+        depth[pixel] = _float_from_bits(wp.uint32(key >> wp.uint64(32)))
 
 
 @wp.struct
@@ -273,9 +295,11 @@ def _resolve_kernel(
 
 class Rasterizer:
     """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into a
-    G-buffer of one resolution; owns the G-buffer and the per-triangle scratch."""
+    G-buffer of one resolution, or into a depth map (`depth_only`: shadow maps); owns the per-triangle
+    scratch and, unless depth_only, the G-buffer."""
 
-    def __init__(self, width: int, height: int, static: TriangleList, dynamic: TriangleList, materials: Materials):
+    def __init__(self, width: int, height: int, static: TriangleList, dynamic: TriangleList, materials: Materials,
+                 depth_only: bool = False):
         self.width, self.height = width, height
         self.device = dev = static.points.device
         self.num_static, self.num_dynamic = static.num_triangles, dynamic.num_triangles
@@ -290,28 +314,43 @@ class Rasterizer:
         self._tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self._tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
         self._fragments = wp.full(pixels, _EMPTY, dtype=wp.uint64, device=dev)
-        self.gbuffer = GBuffer()
-        self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
-        self.gbuffer.position = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-        self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-        self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-        self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
-        self.gbuffer.material = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.gbuffer = None
+        if not depth_only:
+            self.gbuffer = GBuffer()
+            self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
+            self.gbuffer.position = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+            self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+            self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+            self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
+            self.gbuffer.material = wp.zeros(pixels, dtype=wp.int32, device=dev)
+            self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
+            self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
+
+    def _draw(self, view: PinholeView) -> None:
+        """The nearest fragment of every pixel, as keys: three launches and a scan."""
+        n = self.num_static + self.num_dynamic
+        if n == 0:
+            return
+        tris = self._triangles
+        wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
+                  outputs=[self._edges, self._tile_box, self._tile_count], device=self.device)
+        wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
+        wp.launch(_fragment_kernel, _ITEM_THREADS,
+                  inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
+                  outputs=[self._fragments], device=self.device)
 
     def rasterize(self, view: PinholeView) -> GBuffer:
-        """Draw both lists into the G-buffer: four launches, no allocation, no host synchronisation."""
-        n = self.num_static + self.num_dynamic
-        tris = self._triangles
-        dev = self.device
-        if n > 0:
-            wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
-                      outputs=[self._edges, self._tile_box, self._tile_count], device=dev)
-            wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
-            wp.launch(_fragment_kernel, _PAIR_THREADS,
-                      inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
-                      outputs=[self._fragments], device=dev)
+        """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
+        if self.gbuffer is None:
+            raise ValueError("this rasterizer was made depth_only: use rasterize_depth")
+        self._draw(view)
         wp.launch(_resolve_kernel, self.width * self.height,
-                  inputs=[view, self._fragments, tris, self._materials], outputs=[self.gbuffer], device=dev)
+                  inputs=[view, self._fragments, self._triangles, self._materials], outputs=[self.gbuffer],
+                  device=self.device)
         return self.gbuffer
+
+    def rasterize_depth(self, view: PinholeView, depth: wp.array) -> None:
+        """Draw both lists' view depth into `depth` (H*W float32, inf where nothing was drawn)."""
+        self._draw(view)
+        wp.launch(_resolve_depth_kernel, self.width * self.height, inputs=[self._fragments], outputs=[depth],
+                  device=self.device)

@@ -16,6 +16,8 @@ from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_direction
 from simbench.render.shading import Lighting, direct_shading
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 @wp.func
 def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
@@ -28,18 +30,19 @@ def trace_path(
     lighting: Lighting,
     origin: wp.vec3,
     direction: wp.vec3,
-    rays: int,
-    ray_counts: wp.array(dtype=wp.int32),
-    shadow_rays: wp.array(dtype=wp.int32),
-) -> wp.vec3:
-    """What is seen along a ray, following mirror reflections for up to `rays` rays in all: each hit
-    adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees."""
+    max_rays: int,
+):
+    """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
+    hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
+    Also returns the rays traced and the shadow rays they needed (counted here, not by atomics)."""
     color = wp.vec3(0.0)
+    rays = int(0)
+    shadow_rays = int(0)
     weight = float(1.0)
     o = origin
     d = direction
-    for ray in range(rays):
-        wp.atomic_add(ray_counts, ray, 1)
+    for _ in range(max_rays):
+        rays += 1
         hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
         if hit.triangle < 0:
             color += weight * lighting.background
@@ -50,14 +53,15 @@ def trace_path(
         if wp.dot(ng, d) > 0.0:
             ng = -ng
         r = lighting.materials.reflectivity[material]
-        color += weight * direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry,
-                                         shadow_rays)
+        shade, shadows = direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry)
+        color += weight * shade
+        shadow_rays += shadows
         if r <= 0.0:
             break
         weight *= r
         d = reflect(d, ng)
         o = offset_ray_origin(hp, ng, d)
-    return color
+    return color, rays, shadow_rays
 
 
 @wp.kernel
@@ -69,11 +73,11 @@ def _fallback_kernel(
     bounces: int,
     pixels: wp.array(dtype=wp.int32),
     count: wp.array(dtype=wp.int32),
-    rays_per_bounce: wp.array(dtype=wp.int32),
-    shadow_rays: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
+    ray_counts: wp.array(dtype=wp.vec2i),
 ):
-    """Reflection rays for the compacted list of pixels SSR failed on."""
+    """Reflection rays for the listed pixels SSR failed on; ray_counts[i]: (reflection rays, shadow
+    rays) of list entry i."""
     i = wp.tid()
     if i >= count[0]:
         return
@@ -81,8 +85,10 @@ def _fallback_kernel(
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     r = reflect(d, n)
-    reflection[pixel] = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r, bounces,
-                                   rays_per_bounce, shadow_rays)
+    color, rays, shadow_rays = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
+                                          bounces)
+    reflection[pixel] = color
+    ray_counts[i] = wp.vec2i(rays, shadow_rays)
 
 
 @wp.kernel
@@ -91,27 +97,24 @@ def _reference_kernel(
     geometry: Geometry,
     lighting: Lighting,
     bounces: int,
-    ray_counts: wp.array(dtype=wp.int32),
-    shadow_rays: wp.array(dtype=wp.int32),
     image: wp.array(dtype=wp.vec3),
 ):
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    image[pixel] = trace_path(geometry, lighting, view.eye, d, bounces + 1, ray_counts, shadow_rays)
+    color, _rays, _shadow_rays = trace_path(geometry, lighting, view.eye, d, bounces + 1)
+    image[pixel] = color
 
 
 def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int,
-                   pixels: wp.array, count: wp.array, rays_per_bounce: wp.array, shadow_rays: wp.array,
-                   reflection: wp.array) -> None:
-    """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`."""
-    wp.launch(_fallback_kernel, pixels.shape[0],
-              inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count, rays_per_bounce, shadow_rays],
-              outputs=[reflection], device=pixels.device)
+                   pixels: wp.array, count: wp.array, reflection: wp.array, ray_counts: wp.array) -> None:
+    """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
+    list entry's ray counts into `ray_counts`."""
+    wp.launch(_fallback_kernel, pixels.shape[0], inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
+              outputs=[reflection, ray_counts], device=pixels.device)
 
 
-def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, ray_counts: wp.array,
-                    shadow_rays: wp.array, image: wp.array) -> None:
-    """The full ray-traced image, one primary ray per pixel centre; ray_counts[k]: rays of depth k."""
-    wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces, ray_counts, shadow_rays],
-              outputs=[image], device=image.device)
+def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:
+    """The full ray-traced image, one primary ray per pixel centre."""
+    wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
+              device=image.device)

@@ -23,12 +23,13 @@ from simbench.render.raytrace import trace_fallback, trace_reference
 from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lighting, make_lights
 from simbench.render.shadows import ShadowMapPass
 from simbench.render.ssr import (
-    COUNTS_BY_STATUS,
-    NUM_COUNTS,
-    STATUS_NAMES,
+    PYRAMID_LEVELS,
+    DepthPyramidBuffers,
+    FailureList,
     SSRParams,
-    compact_failures,
+    list_failures,
     screen_space_reflections,
+    status_counts,
 )
 from simbench.scene import Scene
 
@@ -154,18 +155,17 @@ class HybridRenderer:
         self.ssr.thickness = cfg.ssr.thickness
         self.ssr.max_distance = cfg.ssr.max_distance
         self.ssr.bounces = cfg.max_bounces
+        self.ssr.pyramid_levels = PYRAMID_LEVELS
         self.bounces = cfg.max_bounces
         self.blur_radius, self.blur_sigma = cfg.blur.radius, cfg.blur.sigma
         self.background = wp.vec3(*cfg.background)
         self.direct = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.fallback_pixels = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.pixel_counts = wp.zeros(NUM_COUNTS, dtype=wp.int32, device=dev)  # see ssr.compact_failures
-        self.rays_per_bounce = wp.zeros(max(self.bounces, 1), dtype=wp.int32, device=dev)
-        self.reference_rays = wp.zeros(self.bounces + 1, dtype=wp.int32, device=dev)  # [primary, bounce 1, ...]
-        self.shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._reference_shadow_rays = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.pyramid = DepthPyramidBuffers(self.width, self.height, dev)
+        self.failures = FailureList(pixels, dev)
+        self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=dev)  # per pixel
+        self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=dev)  # per failure: (reflection, shadow) rays
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
@@ -182,8 +182,6 @@ class HybridRenderer:
         """One hybrid frame from the scene's current vertex buffers; returns the image (H*W vec3).
 
         With timed=False no timing events are recorded, so the frame can be captured in a CUDA graph."""
-        self.rays_per_bounce.zero_()
-        self.shadow_rays.zero_()
         lap = self.timer.lap if timed else _no_lap
         if timed:
             self.timer.start()
@@ -194,17 +192,17 @@ class HybridRenderer:
         if self.shadow_pass:
             self.shadow_pass.render()
             lap("shadow_map")
-        shade_direct(g, self.lighting, self.geometry, self.shadow_rays, self.direct)
+        shade_direct(g, self.lighting, self.geometry, self.direct, self.direct_shadow_rays)
         lap("direct")
-        screen_space_reflections(g, self.view, self.ssr, self.direct, mode == FORCED_FALLBACK, self.status,
-                                 self.reflection)
-        compact_failures(self.status, self.fallback_pixels, self.pixel_counts)
+        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.direct, mode == FORCED_FALLBACK,
+                                 self.status, self.reflection)
+        list_failures(self.status, self.failures)
         lap("ssr")
         if mode == SSR_ONLY:
             fill_ssr_failures(self.status, self.background, self.reflection)
         else:
-            trace_fallback(g, self.view, self.geometry, self.lighting, self.bounces, self.fallback_pixels,
-                           self.pixel_counts, self.rays_per_bounce, self.shadow_rays, self.reflection)
+            trace_fallback(g, self.view, self.geometry, self.lighting, self.bounces, self.failures.pixels,
+                           self.failures.count, self.reflection, self.fallback_rays)
         lap("raytrace")
         compose(g, self.status, self.reflection, self.direct, self.width, self.height, self.blur_radius,
                 self.blur_sigma, self.image)
@@ -214,21 +212,19 @@ class HybridRenderer:
 
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
-        counts = self.pixel_counts.numpy()
-        failures = {name: int(counts[COUNTS_BY_STATUS + code]) for code, name in STATUS_NAMES.items()}
+        ssr_pixels, failed, failures = status_counts(self.status.numpy())
+        traced = 0 if self._last_mode == SSR_ONLY else failed
+        rays = self.fallback_rays.numpy()[:traced]
         return FrameStats(
-            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=int(counts[1]),
-            raytraced_pixels=0 if self._last_mode == SSR_ONLY else int(counts[0]),
-            rays_per_bounce=self.rays_per_bounce.numpy()[: self.bounces].tolist(),
-            shadow_rays=int(self.shadow_rays.numpy()[0]), failures=failures,
+            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, raytraced_pixels=traced,
+            rays_per_bounce=[int((rays[:, 0] > k).sum()) for k in range(self.bounces)],
+            shadow_rays=int(self.direct_shadow_rays.numpy().sum() + rays[:, 1].sum()), failures=failures,
         )
 
     def render_reference(self) -> wp.array:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""
-        self.reference_rays.zero_()
         self.accel.update()
-        trace_reference(self.view, self.geometry, self.reference_lighting, self.bounces, self.reference_rays,
-                        self._reference_shadow_rays, self.reference_image)
+        trace_reference(self.view, self.geometry, self.reference_lighting, self.bounces, self.reference_image)
         if PassTimer.trace:
             wp.synchronize_device(self.device)
             print("  reference done", file=sys.stderr, flush=True)

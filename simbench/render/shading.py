@@ -18,6 +18,8 @@ from simbench.render.material import MaterialTable
 from simbench.render.raster import PinholeView
 from simbench.scene import Light
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 LIGHT_POINT = 0
 LIGHT_DIRECTIONAL = 1
 SHADOW_MAP = 0
@@ -125,11 +127,12 @@ def direct_shading(
     reflectivity: float,
     lighting: Lighting,
     geometry: Geometry,
-    shadow_rays: wp.array(dtype=wp.int32),
-) -> wp.vec3:
-    """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included."""
+):
+    """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included; and
+    the number of shadow rays traced for it."""
     lights = lighting.lights
     irradiance = wp.vec3(lights.ambient)
+    shadow_rays = int(0)
     for i in range(lights.count):
         to_light, dist, scale = light_direction(lights, i, p)
         cos = wp.dot(n, to_light)
@@ -137,10 +140,10 @@ def direct_shading(
             visibility = float(1.0)
             if lighting.shadow_mode == SHADOW_RAYTRACE:
                 origin = offset_ray_origin(p, n, to_light)
-                wp.atomic_add(shadow_rays, 0, 1)
+                shadow_rays += 1
                 if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
                     visibility = 0.0
             else:
                 visibility = shadow_map_visibility(lighting.maps, i, p, n)
             irradiance += lights.radiance[i] * (cos * scale * visibility)
-    return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance)
+    return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_rays

@@ -37,7 +37,7 @@ class ShadowMapPass:
         radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
         self.cameras = [light_camera(li, centre, radius) for li in lights]
         self.views = [pinhole_view(c, resolution, resolution) for c in self.cameras]
-        self.raster = Rasterizer(resolution, resolution, static, dynamic, materials)
+        self.raster = Rasterizer(resolution, resolution, static, dynamic, materials, depth_only=True)
         self.maps = ShadowMaps()
         self.maps.depth = wp.zeros((len(lights), resolution * resolution), dtype=wp.float32, device=device)
         self.maps.views = wp.array(self.views, dtype=PinholeView, device=device)
@@ -48,6 +48,5 @@ class ShadowMapPass:
     def render(self) -> ShadowMaps:
         """Re-render every light's map from the lists' current vertices."""
         for i, view in enumerate(self.views):
-            g = self.raster.rasterize(view)
-            wp.copy(self.maps.depth[i], g.depth)
+            self.raster.rasterize_depth(view, self.maps.depth[i])
         return self.maps

@@ -7,6 +7,14 @@ pixels a step, at most `max_steps` steps; the ray's view depth at each step come
 depth buffer's z at that pixel, without passing more than `thickness` behind it, is a candidate hit,
 then validated.
 
+Speed without changing the answer: a depth-range pyramid (nearest and farthest depth over cells of
+4, 16, 64 pixels) lets the march jump over every sample of a cell at once when the ray's depth over
+that stretch (monotonic along the segment, so known from its two ends) is nearer than everything in
+the cell (no sample can hit), or farther than everything by more than the thickness (no sample can
+hit; every one passes behind). The samples taken, the step count and so every status and colour are those
+of the plain DDA (`pyramid_levels = 0`); most rays, which leave the screen or run into the sky, just
+cost a few cell jumps instead of hundreds of steps.
+
 Each reflective pixel ends with a status: SSR_HIT, or why SSR failed — the ray left the screen
 (OFFSCREEN), passed behind geometry and never found a valid hit (BEHIND), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
@@ -17,10 +25,13 @@ Every status but SSR_HIT sends the pixel to the ray-traced fallback.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction
 from simbench.render.raytrace import reflect
+
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 NOT_REFLECTIVE = 0
 SSR_HIT = 1
@@ -32,8 +43,7 @@ DISTANCE = 6
 INVALID = 7
 REFLECTIVE = 8
 FORCED = 9
-COUNTS_BY_STATUS = 2  # compact_failures' counts: [failures, SSR hits, then one per status code]
-NUM_COUNTS = COUNTS_BY_STATUS + FORCED + 1
+PYRAMID_LEVELS = 3  # cells of 4, 16 and 64 pixels
 STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", STEPS: "steps",
                 DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced"}
 
@@ -45,6 +55,7 @@ class SSRParams:
     thickness: float
     max_distance: float
     bounces: int  # max_bounces of the scene
+    pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
 
 
 @wp.func
@@ -54,11 +65,129 @@ def _to_screen(view: PinholeView, a: wp.vec3, z: float) -> wp.vec2:
                    (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height))
 
 
+@wp.struct
+class DepthPyramid:
+    """Nearest and farthest view depth over square cells of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0:
+    the depth buffer), clipped to the screen. Level l is `depth_range[offset[l] + cy * cells_x[l] + cx]`."""
+
+    depth_range: wp.array(dtype=wp.vec2)
+    offset: wp.vec4i
+    cells_x: wp.vec4i
+    cells_y: wp.vec4i
+
+
+@wp.func
+def pyramid_range(pyramid: DepthPyramid, level: int, px: int, py: int) -> wp.vec2:
+    """(nearest, farthest) depth in the level-`level` cell holding pixel (px, py)."""
+    shift = 2 * level
+    return pyramid.depth_range[pyramid.offset[level] + (py >> shift) * pyramid.cells_x[level] + (px >> shift)]
+
+
+@wp.func
+def _axis_exit(s0: float, d: float, lo: float, hi: float) -> float:
+    """Parameter where s0 + d t leaves [lo, hi) (the ray is inside at the current t)."""
+    if d > 0.0:
+        return (hi - s0) / d
+    if d < 0.0:
+        return (lo - s0) / d
+    return 1.0e30
+
+
+@wp.func
+def _in_cell(s0: wp.vec2, delta: wp.vec2, t: float, x0: int, y0: int, x1: int, y1: int) -> bool:
+    sp = s0 + delta * t
+    px = int(wp.floor(sp[0]))
+    py = int(wp.floor(sp[1]))
+    return px >= x0 and px < x1 and py >= y0 and py < y1
+
+
+@wp.func
+def _last_sample_in_cell(level: int, px: int, py: int, s0: wp.vec2, delta: wp.vec2, step: float, max_steps: int,
+                         width: int, height: int) -> int:
+    """Index of the last march sample (t = (k + 1) step <= 1, k < max_steps) still inside the level cell
+    of pixel (px, py), clipped to the screen; -1 if float rounding leaves that unsure. Samples are
+    computed exactly as the march computes them, and rounding is monotonic along the segment, so
+    every sample from the current one to the returned one lies in the cell."""
+    size = 1 << (2 * level)
+    x0 = (px >> (2 * level)) * size
+    y0 = (py >> (2 * level)) * size
+    x1 = wp.min(x0 + size, width)
+    y1 = wp.min(y0 + size, height)
+    t_exit = wp.min(_axis_exit(s0[0], delta[0], float(x0), float(x1)),
+                    _axis_exit(s0[1], delta[1], float(y0), float(y1)))
+    k = wp.min(int(wp.floor(wp.min(t_exit, 1.0) / step)) - 1, max_steps - 1)
+    for _ in range(2):
+        t = float(k + 1) * step
+        if k >= 0 and t <= 1.0 and _in_cell(s0, delta, t, x0, y0, x1, y1):
+            return k
+        k -= 1
+    return -1
+
+
+@wp.kernel
+def _pyramid_level_kernel(
+    depth: wp.array(dtype=wp.float32),
+    width: int,
+    height: int,
+    pyramid: DepthPyramid,
+    level: int,
+):
+    """One cell of `level`: the depth range over its 4 x 4 children (depth-buffer pixels for level 1)."""
+    cx, cy = wp.tid()
+    below = level - 1
+    nearest = float(wp.inf)
+    farthest = float(0.0)
+    for j in range(4):
+        for i in range(4):
+            x = 4 * cx + i
+            y = 4 * cy + j
+            if level == 1:
+                if x < width and y < height:
+                    z = depth[y * width + x]
+                    nearest = wp.min(nearest, z)
+                    farthest = wp.max(farthest, z)
+            elif x < pyramid.cells_x[below] and y < pyramid.cells_y[below]:
+                child = pyramid.depth_range[pyramid.offset[below] + y * pyramid.cells_x[below] + x]
+                nearest = wp.min(nearest, child[0])
+                farthest = wp.max(farthest, child[1])
+    pyramid.depth_range[pyramid.offset[level] + cy * pyramid.cells_x[level] + cx] = wp.vec2(nearest, farthest)
+
+
+class DepthPyramidBuffers:
+    """The pyramid's storage for one resolution, allocated once."""
+
+    def __init__(self, width: int, height: int, device: wp.Device):
+        self.width, self.height = width, height
+        offset, cells_x, cells_y = [0] * 4, [0] * 4, [0] * 4
+        total = 0
+        for level in range(1, PYRAMID_LEVELS + 1):
+            size = 4**level
+            cells_x[level] = (width + size - 1) // size
+            cells_y[level] = (height + size - 1) // size
+            offset[level] = total
+            total += cells_x[level] * cells_y[level]
+        self.pyramid = DepthPyramid()
+        self.pyramid.depth_range = wp.zeros(total, dtype=wp.vec2, device=device)
+        self.pyramid.offset = wp.vec4i(*offset)
+        self.pyramid.cells_x = wp.vec4i(*cells_x)
+        self.pyramid.cells_y = wp.vec4i(*cells_y)
+
+
+def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthPyramid:
+    """Depth range per cell at every level, from this frame's depth buffer."""
+    p = buffers.pyramid
+    for level in range(1, PYRAMID_LEVELS + 1):
+        wp.launch(_pyramid_level_kernel, (p.cells_x[level], p.cells_y[level]),
+                  inputs=[depth, buffers.width, buffers.height, p, level], device=depth.device)
+    return p
+
+
 @wp.kernel
 def _ssr_kernel(
     gbuffer: GBuffer,
     view: PinholeView,
     params: SSRParams,
+    pyramid: DepthPyramid,
     direct: wp.array(dtype=wp.vec3),
     force_fallback: int,
     status: wp.array(dtype=wp.int32),
@@ -90,16 +219,21 @@ def _ssr_kernel(
     span = wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
     k0 = 1.0 / z0
     k1 = 1.0 / z1
-    result = int(DISTANCE)
     if span < 1.0:
-        status[pixel] = result
+        status[pixel] = DISTANCE
         return
     step = params.stride / span  # parameter increment per step, along the screen segment
     passed_behind = int(0)
     z_prev = z0
     hit_pixel = int(-1)
-    t = float(0.0)
-    for i in range(params.max_steps):
+    result = int(STEPS)
+    i = int(0)  # the next sample: t = (i + 1) step
+    top = wp.min(params.pyramid_levels, PYRAMID_LEVELS)
+    level = top
+    for _ in range((top + 1) * params.max_steps + top):  # each pass steps or descends
+        if i >= params.max_steps:
+            result = STEPS
+            break
         t = float(i + 1) * step
         if t > 1.0:
             result = DISTANCE
@@ -110,6 +244,22 @@ def _ssr_kernel(
         if px < 0 or py < 0 or px >= view.width or py >= view.height:
             result = OFFSCREEN
             break
+        if level > 0:
+            last = _last_sample_in_cell(level, px, py, s0, delta, step, params.max_steps, view.width, view.height)
+            if last >= i:
+                z_last = 1.0 / (k0 + (k1 - k0) * float(last + 1) * step)
+                cell = pyramid_range(pyramid, level, px, py)
+                in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
+                behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
+                if in_front or behind:
+                    if behind:
+                        passed_behind = 1
+                    i = last + 1
+                    z_prev = z_last
+                    level = wp.min(level + 1, top)
+                    continue
+            level -= 1
+            continue
         z = 1.0 / (k0 + (k1 - k0) * t)
         z_lo = wp.min(z_prev, z)
         z_hi = wp.max(z_prev, z)
@@ -121,8 +271,8 @@ def _ssr_kernel(
             break
         if z_lo > scene_z + params.thickness:
             passed_behind = 1
-        if i == params.max_steps - 1:
-            result = STEPS
+        i += 1
+        level = wp.min(1, top)
     if hit_pixel < 0:
         if passed_behind != 0:  # ended without a hit after going behind something
             result = BEHIND
@@ -148,32 +298,55 @@ def _ssr_kernel(
 
 
 @wp.kernel
-def _compact_failures_kernel(
-    status: wp.array(dtype=wp.int32),
+def _failure_flag_kernel(status: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
+    s = status[wp.tid()]
+    flags[wp.tid()] = wp.where(s != NOT_REFLECTIVE and s != SSR_HIT, 1, 0)
+
+
+@wp.kernel
+def _scatter_failures_kernel(
+    flags: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
     pixels: wp.array(dtype=wp.int32),
-    counts: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
 ):
-    """Append every pixel SSR failed on to `pixels`; counts[0]: failures, counts[1]: SSR hits,
-    counts[COUNTS_BY_STATUS + s]: pixels of status s."""
     pixel = wp.tid()
-    s = status[pixel]
-    if s == SSR_HIT:
-        wp.atomic_add(counts, 1, 1)
-    elif s != NOT_REFLECTIVE:
-        pixels[wp.atomic_add(counts, 0, 1)] = pixel
-    if s != NOT_REFLECTIVE:
-        wp.atomic_add(counts, COUNTS_BY_STATUS + s, 1)
+    if flags[pixel] != 0:
+        pixels[offsets[pixel]] = pixel
+    if pixel == flags.shape[0] - 1:
+        count[0] = offsets[pixel] + flags[pixel]
 
 
-def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, direct: wp.array,
-                             force_fallback: bool, status: wp.array, reflection: wp.array) -> None:
+class FailureList:
+    """The pixels SSR failed on, in pixel order, and their number (on the device)."""
+
+    def __init__(self, num_pixels: int, device: wp.Device):
+        self._flags = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self._offsets = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self.pixels = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self.count = wp.zeros(1, dtype=wp.int32, device=device)
+
+
+def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramidBuffers,
+                             direct: wp.array, force_fallback: bool, status: wp.array, reflection: wp.array) -> None:
     """SSR colour of every reflective pixel it resolves, and every pixel's status."""
-    wp.launch(_ssr_kernel, status.shape[0], inputs=[gbuffer, view, params, direct, int(force_fallback)],
+    levels = build_depth_pyramid(gbuffer.depth, pyramid)
+    wp.launch(_ssr_kernel, status.shape[0], inputs=[gbuffer, view, params, levels, direct, int(force_fallback)],
               outputs=[status, reflection], device=status.device)
 
 
-def compact_failures(status: wp.array, pixels: wp.array, counts: wp.array) -> None:
-    """List the pixels that need the fallback (order varies; each pixel's result does not)."""
-    counts.zero_()
-    wp.launch(_compact_failures_kernel, status.shape[0], inputs=[status], outputs=[pixels, counts],
-              device=status.device)
+def list_failures(status: wp.array, failures: FailureList) -> None:
+    """Collect the pixels that need the fallback: flags, an exclusive scan, a scatter (no atomics, so
+    no contention, and the rays keep the screen order that makes neighbours trace together)."""
+    dev = status.device
+    wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures._flags], device=dev)
+    wp.utils.array_scan(failures._flags, failures._offsets, inclusive=False)
+    wp.launch(_scatter_failures_kernel, status.shape[0], inputs=[failures._flags, failures._offsets],
+              outputs=[failures.pixels, failures.count], device=dev)
+
+
+def status_counts(status: np.ndarray) -> tuple[int, int, dict[str, int]]:
+    """From a frame's status buffer: pixels SSR resolved, pixels it failed on, and failures by reason."""
+    counts = np.bincount(status.reshape(-1), minlength=FORCED + 1)
+    failures = {name: int(counts[code]) for code, name in STATUS_NAMES.items()}
+    return int(counts[SSR_HIT]), sum(failures.values()), failures

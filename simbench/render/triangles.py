@@ -7,6 +7,8 @@ import warp as wp
 
 from simbench.scene import TriangleList
 
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
 
 @wp.struct
 class SceneTriangles:

@@ -1,0 +1,84 @@
+"""SSR's acceleration and bookkeeping against plain references: the depth pyramid against numpy
+min-pooling, the pyramid-accelerated march against the plain DDA, the failure list against numpy."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from simbench.render.renderer import HYBRID, HybridRenderer
+from simbench.render.ssr import NOT_REFLECTIVE, PYRAMID_LEVELS, SSR_HIT, DepthPyramidBuffers, build_depth_pyramid
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+
+W, H = 160, 90
+
+
+def _renderer(device, name, count=None):
+    return HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=(W, H), count=count)), device))
+
+
+def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
+    rng = np.random.default_rng(3)
+    width, height = 150, 70  # not multiples of the cell sizes: edge cells are clipped
+    depth = rng.uniform(0.5, 9.0, (height, width)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = np.inf  # background
+    depth[:20, :70] = np.inf  # a cell of every level that sees only background
+    buffers = DepthPyramidBuffers(width, height, device)
+    p = build_depth_pyramid(wp.array(depth.reshape(-1), dtype=wp.float32, device=device), buffers)
+    flat = p.depth_range.numpy()
+    for level in range(1, PYRAMID_LEVELS + 1):
+        size = 4**level
+        cx, cy = p.cells_x[level], p.cells_y[level]
+        padded = np.full((cy * size, cx * size), np.nan, np.float32)  # outside the screen: ignored
+        padded[:height, :width] = depth
+        cells = padded.reshape(cy, size, cx, size)
+        got = flat[p.offset[level]: p.offset[level] + cx * cy].reshape(cy, cx, 2)
+        np.testing.assert_array_equal(got[..., 0], np.nanmin(cells, axis=(1, 3)))
+        np.testing.assert_array_equal(got[..., 1], np.nanmax(cells, axis=(1, 3)))
+
+
+@pytest.mark.parametrize(("name", "count"), [("bunnies", 30), ("teapots", 10), ("mirrors", None)])
+def test_pyramid_march_equals_the_plain_dda(device, name, count):
+    renderer = _renderer(device, name, count)
+    results = []
+    for levels in (0, PYRAMID_LEVELS):
+        renderer.ssr.pyramid_levels = levels
+        renderer.reflection.zero_()
+        renderer.render(HYBRID)
+        status = renderer.ssr_mask().copy()
+        reflection = renderer.reflection.numpy()[status.reshape(-1) == SSR_HIT]
+        results.append((status, reflection))
+    (plain_status, plain_colour), (fast_status, fast_colour) = results
+    assert (plain_status == SSR_HIT).sum() > 50  # SSR does resolve pixels here
+    np.testing.assert_array_equal(fast_status, plain_status)
+    np.testing.assert_array_equal(fast_colour, plain_colour)
+
+
+def test_failure_list_holds_exactly_the_failed_pixels_in_screen_order(device):
+    renderer = _renderer(device, "bunnies", 10)
+    renderer.render(HYBRID)
+    status = renderer.ssr_mask().reshape(-1)
+    failed = np.flatnonzero((status != NOT_REFLECTIVE) & (status != SSR_HIT))
+    assert len(failed) > 100
+    assert renderer.failures.count.numpy()[0] == len(failed)
+    np.testing.assert_array_equal(renderer.failures.pixels.numpy()[: len(failed)], failed)
+    stats = renderer.stats()
+    assert stats.raytraced_pixels == len(failed) and stats.ssr_pixels == (status == SSR_HIT).sum()
+
+
+def test_no_kernel_module_generates_adjoints():
+    """Adjoint code would only slow compiles (a renderer module took 90 s instead of 6 s for sm_90):
+    each module sets it off itself, since Warp fixes a module's options when it is imported."""
+    import importlib
+    import pkgutil
+
+    import simbench
+
+    modules = [m.name for m in pkgutil.walk_packages(simbench.__path__, "simbench.") if m.name != "simbench.__main__"]
+    with_kernels = 0
+    for name in modules:
+        module = importlib.import_module(name)
+        if any(isinstance(v, wp.Kernel) for v in vars(module).values()):
+            with_kernels += 1
+            assert wp.get_module(name).options["enable_backward"] is False, name
+    assert with_kernels >= 8
