@@ -25,15 +25,24 @@ from simbench import metrics
 from simbench.device import init_device
 from simbench.render import images
 from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
-from simbench.scenario import Overrides, load_scenario
+from simbench.scenario import SCENARIO_DIR, Overrides, scenario_from_dict, tomllib
 from simbench.scene import build_scene
 
 CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5), ("teapots", 30), ("reflective_bunnies", 12),
          ("mirrors", 4)]
 
 
-def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None) -> dict:
-    scene = build_scene(load_scenario(name, Overrides(count=count, resolution=resolution)), device)
+def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resolution: int | None):
+    """The scenario with the run's overrides (and, if given, its shadow-map resolution)."""
+    raw = tomllib.loads((SCENARIO_DIR / f"{name}.toml").read_text())
+    if shadow_map_resolution:
+        raw.setdefault("render", {})["shadow_map_resolution"] = shadow_map_resolution
+    return scenario_from_dict(raw, f"{name}.toml", Overrides(count=count, resolution=resolution))
+
+
+def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None,
+            shadow_map_resolution: int | None = None) -> dict:
+    scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
     r = HybridRenderer(scene)
     r.render(HYBRID)
     hybrid = r.to_numpy(r.render(HYBRID))
@@ -45,14 +54,16 @@ def quality(name: str, count: int, resolution: tuple[int, int], device, image_di
         images.write_png(image_dir / f"{name}{count}_hybrid.png", hybrid)
         images.write_png(image_dir / f"{name}{count}_raydist.png", images.ray_distribution(hybrid, status))
     return {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
+            "shadow_map_resolution": scene.scenario.render.shadow_map_resolution,
             "ssim": {"hybrid": metrics.ssim(hybrid, ref), "ssr_only": metrics.ssim(ssr, ref)},
             "rmse": {"hybrid": metrics.rmse(hybrid, ref), "ssr_only": metrics.rmse(ssr, ref)},
             "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
             "rays_per_bounce": stats.rays_per_bounce, "ssr_failures": stats.failures}
 
 
-def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int) -> dict:
-    scene = build_scene(load_scenario(name, Overrides(count=count, resolution=resolution)), device)
+def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int,
+           shadow_map_resolution: int | None = None) -> dict:
+    scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
     r = HybridRenderer(scene)
     for _ in range(3):
         r.render(HYBRID)
@@ -81,6 +92,8 @@ def main() -> int:
     p.add_argument("--cases", default=",".join(f"{n}:{c}" for n, c in CASES),
                    help="SCENARIO:COUNT,... whose quality is measured")
     p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
+    p.add_argument("--shadow-map-resolution", type=int, default=None,
+                   help="override the scenarios' render.shadow_map_resolution")
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
     p.add_argument("--trace", action="store_true", help="synchronise after every pass and name it on stderr")
     args = p.parse_args()
@@ -101,14 +114,14 @@ def main() -> int:
     cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",") if c]
     timing_cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.timing_cases.split(",") if c]
     for name, count in cases:
-        q = quality(name, count, qres, device, args.images)
+        q = quality(name, count, qres, device, args.images, args.shadow_map_resolution)
         result["quality"].append(q)
         save()
         print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
               f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
     for name, count in timing_cases:
-        t = timing(name, count, tres, device, args.frames)
+        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution)
         result["timing"].append(t)
         save()
         ms = t["ms_median"]

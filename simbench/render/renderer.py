@@ -154,6 +154,7 @@ class HybridRenderer:
         self.ssr.stride = cfg.ssr.stride
         self.ssr.thickness = cfg.ssr.thickness
         self.ssr.max_distance = cfg.ssr.max_distance
+        self.ssr.hit_tolerance = cfg.ssr.hit_tolerance
         self.ssr.bounces = cfg.max_bounces
         self.ssr.pyramid_levels = PYRAMID_LEVELS
         self.bounces = cfg.max_bounces

@@ -24,7 +24,9 @@ LIGHT_POINT = 0
 LIGHT_DIRECTIONAL = 1
 SHADOW_MAP = 0
 SHADOW_RAYTRACE = 1
-PCF_RADIUS = 1  # 3x3 taps
+CONSTANT_BIAS_TEXELS = 0.6
+SLOPE_BIAS_TEXELS = 1.0
+MAX_BIAS_TEXELS = 4.0
 
 
 @wp.struct
@@ -71,33 +73,37 @@ def light_direction(lights: Lights, i: int, p: wp.vec3):
 
 @wp.func
 def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> float:
-    """Fraction of 3x3 PCF taps that see p. Bias policy: p moves along its normal by 1.5 texels (at
-    its depth from the light) before the lookup, and a tap counts as lit within 1.5 texels of depth."""
+    """Bilinear PCF: the four texels around p's projection, each lit or not, weighted by distance
+    (sub-texel edges, a one-texel penumbra). Bias policy, slope-scaled: a tap counts as lit within
+    (CONSTANT + SLOPE x tan(angle to the light)) texels of depth, at most MAX_BIAS_TEXELS, a texel
+    measured at p's depth from the light."""
     view = maps.views[light]
-    z = wp.dot(p - view.eye, view.forward)
+    a = p - view.eye
+    z = wp.dot(a, view.forward)
     if z <= 0.0:
         return 1.0
     texel = maps.texel[light] * z
-    q = p + n * (1.5 * texel)
-    a = q - view.eye
-    zq = wp.dot(a, view.forward)
-    if zq <= 0.0:
-        return 1.0
+    cos = wp.clamp(wp.abs(wp.dot(n, wp.normalize(-a))), 0.05, 1.0)
+    tan = wp.sqrt(1.0 - cos * cos) / cos
+    depth_bias = texel * wp.min(CONSTANT_BIAS_TEXELS + SLOPE_BIAS_TEXELS * tan, MAX_BIAS_TEXELS)
     res = float(maps.resolution)
-    u = (wp.dot(a, view.right) / (zq * wp.length_sq(view.right)) + 1.0) * 0.5 * res
-    v = (1.0 - wp.dot(a, view.up) / (zq * wp.length_sq(view.up))) * 0.5 * res
+    fu = (wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * res - 0.5
+    fv = (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * res - 0.5
+    x0 = int(wp.floor(fu))
+    y0 = int(wp.floor(fv))
+    wx = fu - float(x0)
+    wy = fv - float(y0)
     lit = float(0.0)
-    taps = float(0.0)
-    for dy in range(-PCF_RADIUS, PCF_RADIUS + 1):
-        for dx in range(-PCF_RADIUS, PCF_RADIUS + 1):
-            x = int(wp.floor(u)) + dx
-            y = int(wp.floor(v)) + dy
-            taps += 1.0
+    for dy in range(2):
+        for dx in range(2):
+            x = x0 + dx
+            y = y0 + dy
+            w = wp.where(dx == 1, wx, 1.0 - wx) * wp.where(dy == 1, wy, 1.0 - wy)
             if x < 0 or y < 0 or x >= maps.resolution or y >= maps.resolution:
-                lit += 1.0  # outside the map: nothing there casts a shadow
-            elif zq - 1.5 * texel <= maps.depth[light, y * maps.resolution + x]:
-                lit += 1.0
-    return lit / taps
+                lit += w  # outside the map: nothing there casts a shadow
+            elif z - depth_bias <= maps.depth[light, y * maps.resolution + x]:
+                lit += w
+    return lit
 
 
 @wp.struct

@@ -18,7 +18,8 @@ cost a few cell jumps instead of hundreds of steps.
 Each reflective pixel ends with a status: SSR_HIT, or why SSR failed — the ray left the screen
 (OFFSCREEN), passed behind geometry and never found a valid hit (BEHIND), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
-surface seen there is not within `thickness` of the ray). A hit on a reflective surface while bounces
+ray meets the plane of the surface seen there farther than `hit_tolerance` pixels from the seen
+point, so the colour there is not what the ray hits). A hit on a reflective surface while bounces
 remain is REFLECTIVE: its own reflection is not in screen space, so the ray tracer continues it.
 Every status but SSR_HIT sends the pixel to the ray-traced fallback.
 """
@@ -54,6 +55,7 @@ class SSRParams:
     stride: float
     thickness: float
     max_distance: float
+    hit_tolerance: float  # pixels (at the hit's depth) between the seen surface point and where the ray meets its plane
     bounces: int  # max_bounces of the scene
     pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
 
@@ -284,10 +286,9 @@ def _ssr_kernel(
     if wp.dot(hn, rd) >= 0.0:
         status[pixel] = BACKFACE
         return
-    along = wp.dot(hp - p, rd)
-    off_ray = wp.length(hp - (p + rd * along))
-    footprint = gbuffer.depth[hit_pixel] * 2.0 * wp.length(view.dx)  # two pixels at that depth
-    if along <= 0.0 or off_ray > params.thickness + footprint:
+    along = wp.dot(hp - p, hn) / wp.dot(rd, hn)  # where the ray meets the plane of the surface seen there
+    footprint = gbuffer.depth[hit_pixel] * params.hit_tolerance * wp.length(view.dx)
+    if along <= 0.0 or wp.length(p + rd * along - hp) > footprint:
         status[pixel] = INVALID
         return
     if gbuffer.reflectivity[hit_pixel] > 0.0 and params.bounces > 1:
