@@ -94,7 +94,6 @@ class SSRConfig:
     stride: float = _bounded(1.0, 1024.0, default=1.0)  # pixels per march step
     thickness: float = _bounded(0.0, None, default=0.02)  # metres of assumed depth behind each pixel
     max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray
-    hit_tolerance: float = _bounded(0.0, 64.0, default=2.0)  # pixels between the seen point and the ray's crossing
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from simbench.render.renderer import HYBRID, HybridRenderer
+from simbench.render.renderer import FORCED_FALLBACK, HYBRID, HybridRenderer
 from simbench.render.ssr import NOT_REFLECTIVE, PYRAMID_LEVELS, SSR_HIT, DepthPyramidBuffers, build_depth_pyramid
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
@@ -49,7 +49,7 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count):
         reflection = renderer.reflection.numpy()[status.reshape(-1) == SSR_HIT]
         results.append((status, reflection))
     (plain_status, plain_colour), (fast_status, fast_colour) = results
-    assert (plain_status == SSR_HIT).sum() > 50  # SSR does resolve pixels here
+    assert (plain_status == SSR_HIT).sum() > 15  # SSR does resolve pixels here
     np.testing.assert_array_equal(fast_status, plain_status)
     np.testing.assert_array_equal(fast_colour, plain_colour)
 
@@ -82,3 +82,16 @@ def test_no_kernel_module_generates_adjoints():
             with_kernels += 1
             assert wp.get_module(name).options["enable_backward"] is False, name
     assert with_kernels >= 8
+
+
+def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
+    """Validation keeps only hits the ray really makes: where SSR resolved a pixel, the ray tracer
+    (every reflective pixel forced through it) sees the same colour there, within 0.05, on most."""
+    renderer = _renderer(device, "teapots", 30)
+    renderer.render(HYBRID)
+    resolved = renderer.ssr_mask().reshape(-1) == SSR_HIT
+    ssr = renderer.reflection.numpy()[resolved].copy()
+    renderer.render(FORCED_FALLBACK)
+    traced = renderer.reflection.numpy()[resolved]
+    assert resolved.sum() > 50
+    assert (np.abs(ssr - traced).max(axis=1) < 0.05).mean() >= 0.85

@@ -154,7 +154,6 @@ class HybridRenderer:
         self.ssr.stride = cfg.ssr.stride
         self.ssr.thickness = cfg.ssr.thickness
         self.ssr.max_distance = cfg.ssr.max_distance
-        self.ssr.hit_tolerance = cfg.ssr.hit_tolerance
         self.ssr.bounces = cfg.max_bounces
         self.ssr.pyramid_levels = PYRAMID_LEVELS
         self.bounces = cfg.max_bounces
@@ -195,8 +194,8 @@ class HybridRenderer:
             lap("shadow_map")
         shade_direct(g, self.lighting, self.geometry, self.direct, self.direct_shadow_rays)
         lap("direct")
-        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.direct, mode == FORCED_FALLBACK,
-                                 self.status, self.reflection)
+        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.geometry, self.direct,
+                                 mode == FORCED_FALLBACK, self.status, self.reflection)
         list_failures(self.status, self.failures)
         lap("ssr")
         if mode == SSR_ONLY:

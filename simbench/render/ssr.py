@@ -18,8 +18,10 @@ cost a few cell jumps instead of hundreds of steps.
 Each reflective pixel ends with a status: SSR_HIT, or why SSR failed — the ray left the screen
 (OFFSCREEN), passed behind geometry and never found a valid hit (BEHIND), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
-ray meets the plane of the surface seen there farther than `hit_tolerance` pixels from the seen
-point, so the colour there is not what the ray hits). A hit on a reflective surface while bounces
+ray misses the triangle seen at that pixel, so the colour there is not what it hits). A valid hit
+takes the colour of the pixel where the exact hit point projects, when that pixel shows the same
+triangle. The ray starts where the fallback would start it (`offset_ray_origin`), so both techniques
+trace the same ray. A hit on a reflective surface while bounces
 remain is REFLECTIVE: its own reflection is not in screen space, so the ray tracer continues it.
 Every status but SSR_HIT sends the pixel to the ray-traced fallback.
 """
@@ -29,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.render.accel import Geometry, scene_triangle
+from simbench.render.bvh import intersect_triangle, make_ray, offset_ray_origin
 from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction
 from simbench.render.raytrace import reflect
 
@@ -55,7 +59,6 @@ class SSRParams:
     stride: float
     thickness: float
     max_distance: float
-    hit_tolerance: float  # pixels (at the hit's depth) between the seen surface point and where the ray meets its plane
     bounces: int  # max_bounces of the scene
     pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
 
@@ -184,12 +187,30 @@ def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthP
     return p
 
 
+@wp.func
+def _seen_pixel(view: PinholeView, gbuffer: GBuffer, x: wp.vec3, triangle: int, fallback: int) -> int:
+    """The pixel the point x (on `triangle`) projects to, if that pixel shows the same triangle;
+    else `fallback`."""
+    a = x - view.eye
+    z = wp.dot(a, view.forward)
+    s = _to_screen(view, a, z)
+    px = int(wp.floor(s[0]))
+    py = int(wp.floor(s[1]))
+    if px < 0 or py < 0 or px >= view.width or py >= view.height:
+        return fallback
+    q = py * view.width + px
+    if gbuffer.triangle[q] != triangle:
+        return fallback
+    return q
+
+
 @wp.kernel
 def _ssr_kernel(
     gbuffer: GBuffer,
     view: PinholeView,
     params: SSRParams,
     pyramid: DepthPyramid,
+    geometry: Geometry,
     direct: wp.array(dtype=wp.vec3),
     force_fallback: int,
     status: wp.array(dtype=wp.int32),
@@ -206,7 +227,7 @@ def _ssr_kernel(
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     rd = reflect(d, n)
-    p = gbuffer.position[pixel] + n * (1.0e-3 * wp.max(1.0, gbuffer.depth[pixel]))
+    p = offset_ray_origin(gbuffer.position[pixel], n, rd)  # where the fallback would start the same ray
     a0 = p - view.eye
     z0 = wp.dot(a0, view.forward)
     length = params.max_distance
@@ -282,15 +303,15 @@ def _ssr_kernel(
         return
     # validate the candidate: a front face, lying on the ray
     hn = gbuffer.normal[hit_pixel]
-    hp = gbuffer.position[hit_pixel]
     if wp.dot(hn, rd) >= 0.0:
         status[pixel] = BACKFACE
         return
-    along = wp.dot(hp - p, hn) / wp.dot(rd, hn)  # where the ray meets the plane of the surface seen there
-    footprint = gbuffer.depth[hit_pixel] * params.hit_tolerance * wp.length(view.dx)
-    if along <= 0.0 or wp.length(p + rd * along - hp) > footprint:
+    v0, v1, v2, _material = scene_triangle(geometry, gbuffer.triangle[hit_pixel])
+    crosses, along, _u, _v = intersect_triangle(make_ray(p, rd), v0, v1, v2, 1.0e30)
+    if not crosses:  # the ray misses the triangle seen there: that colour is not what it hits
         status[pixel] = INVALID
         return
+    hit_pixel = _seen_pixel(view, gbuffer, p + rd * along, gbuffer.triangle[hit_pixel], hit_pixel)
     if gbuffer.reflectivity[hit_pixel] > 0.0 and params.bounces > 1:
         status[pixel] = REFLECTIVE
         return
@@ -329,10 +350,12 @@ class FailureList:
 
 
 def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramidBuffers,
-                             direct: wp.array, force_fallback: bool, status: wp.array, reflection: wp.array) -> None:
+                             geometry: Geometry, direct: wp.array, force_fallback: bool, status: wp.array,
+                             reflection: wp.array) -> None:
     """SSR colour of every reflective pixel it resolves, and every pixel's status."""
     levels = build_depth_pyramid(gbuffer.depth, pyramid)
-    wp.launch(_ssr_kernel, status.shape[0], inputs=[gbuffer, view, params, levels, direct, int(force_fallback)],
+    wp.launch(_ssr_kernel, status.shape[0],
+              inputs=[gbuffer, view, params, levels, geometry, direct, int(force_fallback)],
               outputs=[status, reflection], device=status.device)
 
 
