@@ -193,6 +193,8 @@ def _seen_pixel(view: PinholeView, gbuffer: GBuffer, x: wp.vec3, triangle: int, 
     else `fallback`."""
     a = x - view.eye
     z = wp.dot(a, view.forward)
+    if z < NEAR:
+        return fallback
     s = _to_screen(view, a, z)
     px = int(wp.floor(s[0]))
     py = int(wp.floor(s[1]))
@@ -204,51 +206,19 @@ def _seen_pixel(view: PinholeView, gbuffer: GBuffer, x: wp.vec3, triangle: int, 
     return q
 
 
-@wp.kernel
-def _ssr_kernel(
-    gbuffer: GBuffer,
-    view: PinholeView,
-    params: SSRParams,
-    pyramid: DepthPyramid,
-    geometry: Geometry,
-    direct: wp.array(dtype=wp.vec3),
-    force_fallback: int,
-    status: wp.array(dtype=wp.int32),
-    reflection: wp.array(dtype=wp.vec3),
-):
-    pixel = wp.tid()
-    r = gbuffer.reflectivity[pixel]
-    if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
-        status[pixel] = NOT_REFLECTIVE
-        return
-    if force_fallback != 0:
-        status[pixel] = FORCED
-        return
-    d = wp.normalize(pixel_direction(view, pixel))
-    n = gbuffer.normal[pixel]
-    rd = reflect(d, n)
-    p = offset_ray_origin(gbuffer.position[pixel], n, rd)  # where the fallback would start the same ray
-    a0 = p - view.eye
-    z0 = wp.dot(a0, view.forward)
-    length = params.max_distance
-    rz = wp.dot(rd, view.forward)
-    if z0 + rz * length < NEAR:  # cut the segment at the near plane
-        length = (z0 - NEAR) / (-rz) * 0.999
-    a1 = a0 + rd * length
-    z1 = wp.dot(a1, view.forward)
-    s0 = _to_screen(view, a0, z0)
-    s1 = _to_screen(view, a1, z1)
-    delta = s1 - s0
+@wp.func
+def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramid, s0: wp.vec2,
+           delta: wp.vec2, z0: float, z1: float):
+    """Walk the screen segment s0 -> s0 + delta (view depths z0 -> z1) over the depth buffer.
+    Returns (status, candidate pixel); the pixel is -1 unless a sample reached the depth buffer."""
     span = wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
+    if span < 1.0:
+        return DISTANCE, -1
     k0 = 1.0 / z0
     k1 = 1.0 / z1
-    if span < 1.0:
-        status[pixel] = DISTANCE
-        return
     step = params.stride / span  # parameter increment per step, along the screen segment
     passed_behind = int(0)
     z_prev = z0
-    hit_pixel = int(-1)
     result = int(STEPS)
     i = int(0)  # the next sample: t = (i + 1) step
     top = wp.min(params.pyramid_levels, PYRAMID_LEVELS)
@@ -290,33 +260,71 @@ def _ssr_kernel(
         q = py * view.width + px
         scene_z = gbuffer.depth[q]
         if z_hi >= scene_z and z_lo <= scene_z + params.thickness:
-            hit_pixel = q
-            break
+            return SSR_HIT, q
         if z_lo > scene_z + params.thickness:
             passed_behind = 1
         i += 1
         level = wp.min(1, top)
-    if hit_pixel < 0:
-        if passed_behind != 0:  # ended without a hit after going behind something
-            result = BEHIND
-        status[pixel] = result
-        return
-    # validate the candidate: a front face, lying on the ray
-    hn = gbuffer.normal[hit_pixel]
-    if wp.dot(hn, rd) >= 0.0:
-        status[pixel] = BACKFACE
-        return
-    v0, v1, v2, _material = scene_triangle(geometry, gbuffer.triangle[hit_pixel])
+    if passed_behind != 0:  # ended without a hit after going behind something
+        result = BEHIND
+    return result, -1
+
+
+@wp.func
+def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec3, rd: wp.vec3, candidate: int):
+    """A candidate counts if it is a front face the ray really crosses. Returns (status, the pixel
+    whose colour the reflection takes)."""
+    if wp.dot(gbuffer.normal[candidate], rd) >= 0.0:
+        return BACKFACE, candidate
+    triangle = gbuffer.triangle[candidate]
+    v0, v1, v2, _material = scene_triangle(geometry, triangle)
     crosses, along, _u, _v = intersect_triangle(make_ray(p, rd), v0, v1, v2, 1.0e30)
     if not crosses:  # the ray misses the triangle seen there: that colour is not what it hits
-        status[pixel] = INVALID
+        return INVALID, candidate
+    return SSR_HIT, _seen_pixel(view, gbuffer, p + rd * along, triangle, candidate)
+
+
+@wp.kernel
+def _ssr_kernel(
+    gbuffer: GBuffer,
+    view: PinholeView,
+    params: SSRParams,
+    pyramid: DepthPyramid,
+    geometry: Geometry,
+    direct: wp.array(dtype=wp.vec3),
+    force_fallback: int,
+    status: wp.array(dtype=wp.int32),
+    reflection: wp.array(dtype=wp.vec3),
+):
+    pixel = wp.tid()
+    r = gbuffer.reflectivity[pixel]
+    if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
+        status[pixel] = NOT_REFLECTIVE
         return
-    hit_pixel = _seen_pixel(view, gbuffer, p + rd * along, gbuffer.triangle[hit_pixel], hit_pixel)
-    if gbuffer.reflectivity[hit_pixel] > 0.0 and params.bounces > 1:
-        status[pixel] = REFLECTIVE
+    if force_fallback != 0:
+        status[pixel] = FORCED
         return
-    status[pixel] = SSR_HIT
-    reflection[pixel] = direct[hit_pixel]
+    d = wp.normalize(pixel_direction(view, pixel))
+    n = gbuffer.normal[pixel]
+    rd = reflect(d, n)
+    p = offset_ray_origin(gbuffer.position[pixel], n, rd)  # where the fallback would start the same ray
+    a0 = p - view.eye
+    z0 = wp.dot(a0, view.forward)
+    length = params.max_distance
+    rz = wp.dot(rd, view.forward)
+    if z0 + rz * length < NEAR:  # cut the segment at the near plane
+        length = (z0 - NEAR) / (-rz) * 0.999
+    a1 = a0 + rd * length
+    z1 = wp.dot(a1, view.forward)
+    s0 = _to_screen(view, a0, z0)
+    result, candidate = _march(gbuffer, view, params, pyramid, s0, _to_screen(view, a1, z1) - s0, z0, z1)
+    if candidate >= 0:
+        result, candidate = _validate(gbuffer, view, geometry, p, rd, candidate)
+    if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
+        result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
+    status[pixel] = result
+    if result == SSR_HIT:
+        reflection[pixel] = direct[candidate]
 
 
 @wp.kernel
