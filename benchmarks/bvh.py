@@ -121,24 +121,28 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
             for k, (o, d) in ray_sets.items()}
     out = {"bunnies": count, "triangles": len(f) // 3}
 
-    ours = LBVH(points, indices)
-    res = {"build_ms": _median(wall_samples(ours.rebuild, device, repeats)),
-           "refit_ms": _median(device_samples(ours.refit, device, repeats)),
-           "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
-           "sah_cost": ours.sah_cost(), "depth": ours.depth()}
     hits = {}
-    for name, (o, d) in rays.items():
-        t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
-        tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
+    for key, builder in (("ours", "karras"), ("ours_ploc", "ploc")):
+        ours = LBVH(points, indices, builder=builder)
+        res = {"build_ms": _median(wall_samples(ours.rebuild, device, repeats)),
+               "refit_ms": _median(device_samples(ours.refit, device, repeats)),
+               "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
+               "sah_cost": ours.sah_cost(), "depth": ours.depth()}
+        for name, (o, d) in rays.items():
+            t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
+            tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
 
-        def trace(o=o, d=d, t_out=t_out, tri_out=tri_out):
-            wp.launch(_trace_lbvh_kernel, o.shape[0], inputs=[ours.view, o, d], outputs=[t_out, tri_out],
-                      device=device)
+            def trace(o=o, d=d, t_out=t_out, tri_out=tri_out, ours=ours):
+                wp.launch(_trace_lbvh_kernel, o.shape[0], inputs=[ours.view, o, d], outputs=[t_out, tri_out],
+                          device=device)
 
-        ms = _median(device_samples(trace, device, repeats))
-        res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
-        hits[name] = t_out.numpy()
-    out["ours"] = res
+            ms = _median(device_samples(trace, device, repeats))
+            res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
+            if name in hits:  # the same hits as the Karras tree's
+                res[f"{name}_t_agreement"] = float(np.isclose(t_out.numpy(), hits[name], rtol=1e-4).mean())
+            else:
+                hits[name] = t_out.numpy()
+        out[key] = res
 
     constructors = ["lbvh", "sah"]
     for constructor in constructors:
@@ -192,13 +196,15 @@ def main() -> int:
     for count in (int(c) for c in args.sizes.split(",")):
         row = bench_size(count, device, (width, height), args.random_rays, args.repeats)
         result["sizes"].append(row)
-        o, m = row["ours"], row["wp_mesh_lbvh"]
+        o, m, pl = row["ours"], row["wp_mesh_lbvh"], row["ours_ploc"]
         print(f"{row['triangles']:>9,} tris | build {o['build_ms']:.3f} ms (wp.Mesh lbvh {m['build_ms']:.3f}, "
               f"sah {row['wp_mesh_sah']['build_ms']:.3f}) | refit {o['refit_ms']:.3f} ms "
               f"(wp.Mesh {m['refit_ms']:.3f}) | coherent {o['coherent_mrays_per_s']:.0f} Mrays/s "
               f"(wp.Mesh lbvh {m['coherent_mrays_per_s']:.0f}, sah {row['wp_mesh_sah']['coherent_mrays_per_s']:.0f})"
               f" | incoherent {o['incoherent_mrays_per_s']:.0f} (lbvh {m['incoherent_mrays_per_s']:.0f}, "
-              f"sah {row['wp_mesh_sah']['incoherent_mrays_per_s']:.0f}) | agree {m['coherent_t_agreement']:.4f}",
+              f"sah {row['wp_mesh_sah']['incoherent_mrays_per_s']:.0f}) | agree {m['coherent_t_agreement']:.4f}"
+              f" | ploc: build {pl['build_ms']:.3f} ms, SAH {pl['sah_cost']:.1f} (karras {o['sah_cost']:.1f}), "
+              f"coherent {pl['coherent_mrays_per_s']:.0f}, incoherent {pl['incoherent_mrays_per_s']:.0f} Mrays/s",
               flush=True)
         if args.out:
             write_json(args.out, result)

@@ -4,13 +4,13 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh import LBVH, RAY_OFFSET, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
+from simbench.render.bvh import BUILDERS, LBVH, RAY_OFFSET, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
 
 
-def _bvh(vertices, faces, device):
+def _bvh(vertices, faces, device, builder="karras"):
     pts = wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3, device=device)
     idx = wp.array(np.asarray(faces, np.int32).reshape(-1), dtype=wp.int32, device=device)
-    return LBVH(pts, idx)
+    return LBVH(pts, idx, builder=builder)
 
 
 def _soup(rng, n):
@@ -59,9 +59,15 @@ def _assert_matches_brute_force(vertices, faces, bvh, o, d, max_t=np.inf):
     same = (tri == btri) | np.isclose(t, bt, rtol=1e-5)  # same triangle, or an equal-t tie
     assert np.all((both_miss | same)[clear])
     hit = clear & (btri >= 0)
-    # 1e-5 relative; very short hits also get the absolute error of float32 inputs (a few ulps of |o|)
+    # 1e-5 relative; very short hits also get the absolute error of float32 inputs (a few ulps of |o|);
+    # both grow as 1 / cos of the angle between ray and triangle (t of a grazing ray is ill-conditioned)
     floor = 8 * np.finfo(np.float32).eps * np.abs(o[hit]).max(axis=1)
-    assert np.all(np.abs(t[hit] - bt[hit]) <= np.maximum(1e-5 * bt[hit], floor))
+    tv = vertices[np.asarray(faces)[btri[hit]]]
+    normal = np.cross(tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0])
+    cos = np.abs(np.einsum("ij,ij->i", normal, d[hit])) / np.maximum(
+        np.linalg.norm(normal, axis=1) * np.linalg.norm(d[hit], axis=1), 1e-300)
+    tolerance = np.maximum(1e-5 * bt[hit], floor) / np.maximum(cos, 1e-2)
+    assert np.all(np.abs(t[hit] - bt[hit]) <= tolerance)
     return t, tri
 
 
@@ -70,8 +76,9 @@ def rng():
     return np.random.default_rng(12345)
 
 
+@pytest.mark.parametrize("builder", BUILDERS)
 @pytest.mark.parametrize("mesh_name", ["bunny", "teapot", "soup"])
-def test_closest_hit_equals_brute_force(device, rng, mesh_name):
+def test_closest_hit_equals_brute_force(device, rng, mesh_name, builder):
     if mesh_name == "bunny":
         m = meshes.load_bunny()
         v, f = m.vertices, m.faces
@@ -80,7 +87,7 @@ def test_closest_hit_equals_brute_force(device, rng, mesh_name):
         v, f = m.vertices, m.faces
     else:
         v, f = _soup(rng, 800)
-    bvh = _bvh(v, f, device)
+    bvh = _bvh(v, f, device, builder)
     o, d = _aimed_rays(rng, v, 25_000)
     t, _ = _assert_matches_brute_force(v, f, bvh, o, d)
     assert np.isfinite(t).mean() > 0.2  # the rays do reach the geometry
@@ -119,11 +126,12 @@ def test_any_hit_agrees_with_closest_hit(device, rng):
     assert np.array_equal(bvh.occluded(o, d, max_t), t < max_t)
 
 
-def test_refit_answers_like_a_fresh_build(device, rng):
+@pytest.mark.parametrize("builder", BUILDERS)
+def test_refit_answers_like_a_fresh_build(device, rng, builder):
     m = meshes.load_bunny()
     f = m.faces
     v0 = m.vertices
-    bvh = _bvh(v0, f, device)
+    bvh = _bvh(v0, f, device, builder)
     sah_built = bvh.sah_cost()
     # Move every vertex: a twist plus noise, so boxes change shape and order.
     angle = 2.0 * v0[:, 2]
@@ -132,7 +140,7 @@ def test_refit_answers_like_a_fresh_build(device, rng):
     v1 += rng.normal(scale=0.01, size=v1.shape)
     moved = wp.array(v1.astype(np.float32), dtype=wp.vec3, device=device)
     bvh.refit(moved)
-    fresh = _bvh(v1, f, device)
+    fresh = _bvh(v1, f, device, builder)
     o, d = _aimed_rays(rng, v1, 20_000)
     t_refit, tri_refit = _assert_matches_brute_force(v1, f, bvh, o, d)
     t_fresh, tri_fresh, _, _ = fresh.intersect(o, d)
@@ -178,25 +186,27 @@ def _check_invariants(bvh, vertices, faces):
     assert np.allclose(root_lo, vertices.min(0), atol=1e-6) and np.allclose(root_hi, vertices.max(0), atol=1e-6)
 
 
+@pytest.mark.parametrize("builder", BUILDERS)
 @pytest.mark.parametrize("mesh_name", ["bunny", "soup"])
-def test_structure_invariants(device, rng, mesh_name):
+def test_structure_invariants(device, rng, mesh_name, builder):
     if mesh_name == "bunny":
         m = meshes.load_bunny()
         v, f = m.vertices, m.faces
     else:
         v, f = _soup(rng, 500)
-    bvh = _bvh(v, f, device)
+    bvh = _bvh(v, f, device, builder)
     _check_invariants(bvh, v, f)
     assert bvh.depth() <= STACK_SIZE
 
 
-def test_coincident_centroids_stay_within_the_stack(device, rng):
+@pytest.mark.parametrize("builder", BUILDERS)
+def test_coincident_centroids_stay_within_the_stack(device, rng, builder):
     """Every triangle with the same centroid: all Morton codes equal, order comes from the index bits."""
     n = 3000
     base = rng.normal(size=(n, 3, 3)) * 0.1
     base -= base.mean(axis=1, keepdims=True)
     v, f = base.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3)
-    bvh = _bvh(v, f, device)
+    bvh = _bvh(v, f, device, builder)
     _check_invariants(bvh, v, f)
     assert bvh.depth() <= STACK_SIZE
     o, d = _aimed_rays(rng, v, 3000)
@@ -224,11 +234,12 @@ def test_deepest_trees_use_the_full_stack(device, rng):
     _assert_matches_brute_force(v, f, bvh, np.concatenate([o, o2]), np.concatenate([dirs, d2]))
 
 
+@pytest.mark.parametrize("builder", BUILDERS)
 @pytest.mark.parametrize("n", [0, 1, 2, 3])
-def test_tiny_trees(device, rng, n):
+def test_tiny_trees(device, rng, n, builder):
     v, f = _soup(rng, 40)
     v, f = v[: 3 * n], f[:n]
-    bvh = _bvh(v.reshape(-1, 3) if n else np.zeros((0, 3)), f if n else np.zeros((0, 3), np.int32), device)
+    bvh = _bvh(v.reshape(-1, 3) if n else np.zeros((0, 3)), f if n else np.zeros((0, 3), np.int32), device, builder)
     o, d = _aimed_rays(rng, v if n else np.array([[0.0, 0, 0], [1, 1, 1]]), 2000)
     t, tri, _, _ = bvh.intersect(o, d)
     if n == 0:
@@ -270,3 +281,26 @@ def test_barycentrics_reconstruct_the_hit_point(device, rng):
     q = (1 - u[hit] - v[hit])[:, None] * m.vertices[f[:, 0]] + u[hit, None] * m.vertices[f[:, 1]]
     q += v[hit, None] * m.vertices[f[:, 2]]
     assert np.allclose(p, q, atol=1e-5)
+
+
+def test_ploc_trees_cost_less_than_karras_trees_on_the_scenes(device):
+    """The reason to have PLOC: a lower SAH cost for the lists of the paper's scenes."""
+    from simbench.scenario import Overrides, load_scenario
+    from simbench.scene import build_scene
+
+    for name in ("bunnies", "teapots"):
+        scene = build_scene(load_scenario(name, Overrides(count=30)), device)
+        for triangles in (scene.static, scene.dynamic):
+            karras = LBVH(triangles.points, triangles.indices, builder="karras").sah_cost()
+            ploc = LBVH(triangles.points, triangles.indices, builder="ploc").sah_cost()
+            assert ploc < 0.9 * karras, (name, karras, ploc)
+
+
+def test_a_ploc_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, monkeypatch):
+    from simbench.render import bvh as bvh_module
+
+    v, f = _soup(rng, 300)
+    karras = _bvh(v, f, device, "karras")
+    monkeypatch.setattr(bvh_module, "STACK_SIZE", 4)  # no tree over 300 leaves is that shallow
+    fallback = _bvh(v, f, device, "ploc")
+    assert np.array_equal(fallback.child.numpy(), karras.child.numpy())

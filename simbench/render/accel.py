@@ -1,7 +1,8 @@
 """The ray tracer's acceleration structures, three ways, behind one device interface.
 
 - `simbench` (the paper's method): our LBVH of the static list built once, our LBVH of the dynamic
-  list refit every frame; traversed separately, nearest hit wins.
+  list refit every frame; traversed separately, nearest hit wins. Both are built once, so by PLOC
+  clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes.
 - `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids).
 - `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer.
 
@@ -119,8 +120,9 @@ class SceneAccel:
         g.dynamic_mesh = wp.uint64(0)
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
         if implementation == "simbench":
-            self.static_bvh = LBVH(s.points, s.indices)  # built once
-            self.dynamic_bvh = LBVH(d.points, d.indices)  # refit every frame
+            # both built once, so by clustering (a better tree than Karras'); the dynamic one is then refit
+            self.static_bvh = LBVH(s.points, s.indices, builder="ploc")
+            self.dynamic_bvh = LBVH(d.points, d.indices, builder="ploc")
             g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.static_bvh.view, self.dynamic_bvh.view
         elif implementation == "rebuild":
             self.union_points = wp.zeros(s.num_vertices + d.num_vertices, dtype=wp.vec3, device=dev)

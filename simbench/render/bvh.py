@@ -29,6 +29,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
+
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 STACK_SIZE = 96
@@ -528,15 +530,24 @@ def _depth_kernel(
     wp.atomic_max(depth, 0, d)
 
 
+BUILDERS = ("karras", "ploc")
+
+
 class LBVH:
     """A Linear BVH over the triangles of a vertex buffer (vec3) and a flat int32 index buffer.
 
-    Buffers are allocated once per topology; `refit` and `rebuild` reuse them.
+    `builder` makes the hierarchy over the Morton-ordered leaves: "karras" (one launch, no host
+    synchronisation: for rebuilding every frame) or "ploc" (clustering rounds, a lower SAH cost: for
+    a list built once; see ploc.py). Buffers are allocated once per topology; `refit` and `rebuild`
+    reuse them.
     """
 
-    def __init__(self, points: wp.array, indices: wp.array):
+    def __init__(self, points: wp.array, indices: wp.array, builder: str = "karras"):
         if indices.dtype != wp.int32 or indices.ndim != 1 or indices.shape[0] % 3:
             raise ValueError("indices must be a flat int32 array, 3 per triangle")
+        if builder not in BUILDERS:
+            raise ValueError(f"builder must be one of {BUILDERS}, not {builder!r}")
+        self.builder = builder
         self.device = points.device
         self.points = points
         self.indices = indices
@@ -569,6 +580,7 @@ class LBVH:
         self.view.leaf_v2 = self.leaf_v2
         self.view.depth = self._depth
         self.view.num_leaves = n
+        self._ploc = PLOCBuffers(n, dev) if builder == "ploc" else None
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -583,12 +595,28 @@ class LBVH:
         wp.launch(_morton_kernel, n, inputs=[self.points, self.indices, self._bounds, self._keys, self._values],
                   device=dev)
         wp.utils.radix_sort_pairs(self._keys, self._values, n, 0, 63)
-        if n > 1:
-            wp.launch(_hierarchy_kernel, n - 1, inputs=[self._keys, n],
-                      outputs=[self.child, self.internal_slot, self.leaf_slot], device=dev)
-        self._depth.zero_()
-        wp.launch(_depth_kernel, n, inputs=[self.leaf_slot, self.internal_slot], outputs=[self._depth], device=dev)
+        if n > 1 and self._ploc is not None:
+            build_ploc_hierarchy(self.points, self.indices, self.leaf_triangle, self._ploc, self.child,
+                                 self.internal_slot, self.leaf_slot)
+            self._measure_depth()
+            if self.depth() > STACK_SIZE:  # clustering has no depth bound: keep the one Karras guarantees
+                self._karras_hierarchy()
+        elif n > 1:
+            self._karras_hierarchy()
+        else:
+            self._measure_depth()
         self.refit()
+
+    def _karras_hierarchy(self) -> None:
+        n = self.num_triangles
+        wp.launch(_hierarchy_kernel, n - 1, inputs=[self._keys, n],
+                  outputs=[self.child, self.internal_slot, self.leaf_slot], device=self.device)
+        self._measure_depth()
+
+    def _measure_depth(self) -> None:
+        self._depth.zero_()
+        wp.launch(_depth_kernel, self.num_triangles, inputs=[self.leaf_slot, self.internal_slot],
+                  outputs=[self._depth], device=self.device)
 
     def refit(self, points: wp.array | None = None) -> None:
         """Recompute every box from `points` (same topology; default: the current buffer), in place."""
