@@ -209,7 +209,8 @@ def _cmd_table(args: argparse.Namespace) -> int:
     device = init_device(args.device)
     table = run_table(args.scenario, Overrides(resolution=args.resolution, seed=args.seed), args.counts,
                       args.frames or 300, args.warmup, [s.strip() for s in args.implementations.split(",")],
-                      device, Path(args.out), args.resume, args.reference_every)
+                      device, Path(args.out), args.resume, args.reference_every,
+                      render_graph=not args.per_pass_events)
     print(f"wrote {args.out}/table.md, table.csv, table.json, plot.png ({len(table['rows'])} rows)")
     for r in table["rows"]:
         vs = "" if r["speedup_vs_cuda"] is None else (f"  {r['speedup_vs_cuda']:.1f}x paper CUDA, "
@@ -277,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-every", type=int, default=50, metavar="K",
                    help="SSIM/RMSE against the reference every K measured frames (0: never; default 50)")
     p.add_argument("--resume", action="store_true", help="keep the rows already in OUT/table.json")
+    p.add_argument("--per-pass-events", action="store_true",
+                   help="time each frame pass by pass (CUDA events between launches, host gaps included) "
+                        "instead of replaying it as one captured graph")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(run=_cmd_table)
 

@@ -33,9 +33,9 @@ CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "mean_ms
 
 
 def measure_row(scenario: Scenario, device: wp.Device, implementation: str, frames: int, warmup: int,
-                reference_every: int, progress=None) -> dict:
+                reference_every: int, progress=None, render_graph: bool = True) -> dict:
     scene = build_scene(scenario, device)
-    sim = Simulation(scene, implementation)
+    sim = Simulation(scene, implementation, render_graph=render_graph)
     for _ in range(warmup):
         sim.step()
         if progress:
@@ -104,7 +104,8 @@ def markdown(table: dict) -> str:
         "",
         f"{meta['device']}, Warp {meta['warp']}, {meta['resolution'][0]}x{meta['resolution'][1]}, "
         f"{meta['frames']} frames after {meta['warmup']} warm-up, {meta['date']}. Time: the frame's rendering "
-        "including the refit (the paper's column); physics apart. Paper: " + paper.CITATION + ".",
+        f"including the refit (the paper's column; timed by {meta.get('render_timing', 'per-pass events')}); "
+        "physics apart. Paper: " + paper.CITATION + ".",
         "",
         "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | time mean +- std (ms) | time min, max (ms) "
         "| implementation | physics (ms) | SSIM mean / min | speed-up vs paper CUDA / OptiX |",
@@ -171,7 +172,7 @@ def write_outputs(table: dict, out: Path) -> None:
 
 def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, warmup: int,
               implementations: list[str], device: wp.Device, out: Path, resume: bool = False,
-              reference_every: int = 0, progress: bool = True) -> dict:
+              reference_every: int = 0, progress: bool = True, render_graph: bool = True) -> dict:
     for impl in implementations:
         if impl not in IMPLEMENTATIONS:
             raise InputError("--implementations", "",
@@ -180,7 +181,8 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
             "warp": wp.config.version, "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
-            "date": datetime.date.today().isoformat(), "paper": paper.CITATION}
+            "date": datetime.date.today().isoformat(), "paper": paper.CITATION,
+            "render_timing": "graph replay" if render_graph else "per-pass events"}
     table = {"meta": meta, "rows": []}
     path = out / "table.json"
     if resume and path.exists():
@@ -188,7 +190,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
             old = json.loads(path.read_text())
         except (json.JSONDecodeError, OSError) as exc:
             raise InputError(str(path), "", f"cannot resume from it ({exc})") from None
-        for key in ("scenario", "device", "resolution", "frames", "warmup"):
+        for key in ("scenario", "device", "resolution", "frames", "warmup", "render_timing"):
             if old.get("meta", {}).get(key) != meta[key]:
                 raise InputError(str(path), f"meta.{key}",
                                  f"expected {meta[key]!r} to resume, got {old.get('meta', {}).get(key)!r}")
@@ -204,7 +206,8 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
         for count, impl in todo:
             scenario = load_scenario(name, Overrides(count=count, resolution=overrides.resolution,
                                                      frames=overrides.frames, seed=overrides.seed))
-            table["rows"].append(measure_row(scenario, device, impl, frames, warmup, reference_every, bar))
+            table["rows"].append(measure_row(scenario, device, impl, frames, warmup, reference_every, bar,
+                                             render_graph))
             table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
             write_outputs(table, out)
     finally:

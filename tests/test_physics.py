@@ -231,3 +231,39 @@ def test_simulation_runs_deformable_teapots(device, tmp_path):
     scene = build_scene(load_scenario("teapots", Overrides(count=2, resolution=(48, 27))), device)
     report = run(Simulation(scene), 3, tmp_path / "t", progress=False)
     assert report["status"] == "complete" and report["frames"][-1]["ms"]["physics"] >= 0
+
+
+def test_captured_substeps_replay_exactly_the_launched_ones(device):
+    """The FEM step as a captured graph (Warp's CPU capture here, a CUDA graph on a GPU) gives the
+    very state the plain launches give: same kernels, same buffers, same order."""
+    states = []
+    for use_graph in (False, True):
+        raw = tomllib.loads((SCENARIO_DIR / "teapots.toml").read_text())
+        raw["dynamic"].update(count=3, spawn_min=[-0.4, -0.4, 0.2], spawn_max=[0.4, 0.4, 0.5])
+        scene = build_scene(scenario_from_dict(raw, "teapots.toml"), device)
+        solver = DeformableSolver(scene, use_graph=use_graph)
+        for _ in range(12):
+            solver.step()
+        states.append((solver.x.numpy().copy(), solver.v.numpy().copy()))
+    (x_plain, v_plain), (x_graph, v_graph) = states
+    assert np.abs(x_plain - x_plain[0]).max() > 0.01  # they moved
+    np.testing.assert_array_equal(x_graph, x_plain)
+    np.testing.assert_array_equal(v_graph, v_plain)
+
+
+@pytest.mark.parametrize("name", ["bunnies", "teapots"])
+def test_graph_rendered_frames_equal_launched_ones(device, name):
+    """Frames replayed from the captured render graph see each frame's new vertices: the images of a
+    moving scene equal those rendered pass by pass."""
+    images = []
+    for render_graph in (False, True):
+        scene = build_scene(load_scenario(name, Overrides(count=4, resolution=(48, 27))), device)
+        sim = Simulation(scene, render_graph=render_graph)
+        frames = []
+        for _ in range(4):
+            sim.step()
+            frames.append(sim.renderer.to_numpy(sim.renderer.image).copy())
+        images.append(frames)
+    assert not np.array_equal(images[0][0], images[0][-1])  # the scene moved
+    for plain, replayed in zip(*images):
+        np.testing.assert_array_equal(replayed, plain)

@@ -27,10 +27,11 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         assert r["paper_cuda_ms"] == {5: 15.2, 10: 18.4}[r["objects"]]
         assert r["speedup_vs_optix"] == pytest.approx(r["paper_optix_ms"] / r["mean_ms"])
         assert 0.9 < r["ssim_min"] <= 1.0
-    # same physics and images whatever the structure: equal quality figures per count
+    # same physics and images whatever the structure (but where two structures break a hit tie between
+    # triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
     for count in (5, 10):
-        ssims = {round(r["ssim_mean"], 4) for r in rows if r["objects"] == count}
-        assert len(ssims) == 1
+        ssims = [r["ssim_mean"] for r in rows if r["objects"] == count]
+        assert max(ssims) - min(ssims) < 2e-3
     with open(tmp_path / "table.csv") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS and len(list(reader)) == 6

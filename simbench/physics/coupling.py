@@ -18,8 +18,12 @@ RUNAWAY_DISTANCE = 1.0e3  # metres from the origin: a body this far away has exp
 
 
 class Simulation:
-    def __init__(self, scene: Scene, implementation: str = "simbench"):
+    """`render_graph`: render each frame by replaying a captured graph (`HybridRenderer.render_graph`):
+    no host launch cost, but the render is timed as a whole, without per-pass times."""
+
+    def __init__(self, scene: Scene, implementation: str = "simbench", render_graph: bool = False):
         self.scene = scene
+        self.render_graph = render_graph
         self.physics = RigidSolver(scene) if scene.dynamic.kind == "bunny" else DeformableSolver(scene)
         self.renderer = HybridRenderer(scene, implementation=implementation)
         self.timer = PassTimer(scene.device)
@@ -32,7 +36,10 @@ class Simulation:
         self.timer.lap("physics")  # MuJoCo's host time, or the FEM's device time
         self.physics.write_vertices()
         self.timer.lap("vertices")
-        self.renderer.render(HYBRID)
+        if self.render_graph:
+            self.renderer.render_graph()
+        else:
+            self.renderer.render(HYBRID)
         ms = self.timer.milliseconds()
         del ms["frame"]
         self.stats = self.renderer.stats()  # counters and pass times (read back after the frame)

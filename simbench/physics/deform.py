@@ -426,8 +426,10 @@ def obstacles_of(scene: Scene) -> Obstacles:
 class DeformableSolver:
     """All deformable objects of a scene, on the device; `step()` advances one rendered frame."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, use_graph: bool = True):
         self.scene = scene
+        self.use_graph = use_graph
+        self._graph = None
         cfg = scene.scenario.physics
         dev = scene.device
         dyn = scene.dynamic
@@ -489,12 +491,27 @@ class DeformableSolver:
         self.friction = cfg.rigid.friction
 
     def step(self) -> tuple[int, str] | None:
-        """One rendered frame: `substeps` XPBD substeps, all on the device (problems show in check())."""
+        """One rendered frame: `substeps` XPBD substeps, all on the device (problems show in check()).
+
+        With `use_graph` the substeps' few hundred launches are captured once (a CUDA graph, or
+        Warp's CPU capture) and replayed: the same kernels on the same buffers, without the host's
+        per-launch cost, which otherwise bounds a frame on a GPU."""
+        if self.x.shape[0] == 0:
+            return None
+        self.grid.build(self.x, self.contact_radius)  # outside the graph: it may grow its buffers
+        if not self.use_graph:
+            self._substeps()
+            return None
+        if self._graph is None:
+            with wp.ScopedCapture(self.scene.device) as capture:
+                self._substeps()
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
+        return None
+
+    def _substeps(self) -> None:
         dev = self.scene.device
         n = self.x.shape[0]
-        if n == 0:
-            return None
-        self.grid.build(self.x, self.contact_radius)
         for _ in range(self.substeps):
             wp.launch(_predict_kernel, n, inputs=[self.model.inverse_mass, self.gravity, self.damping, self.dt],
                       outputs=[self.x, self.v, self.x_prev], device=dev)
@@ -512,7 +529,6 @@ class DeformableSolver:
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_apply_contacts_kernel, n, inputs=[self.x, self._delta, self._count], device=dev)
             wp.launch(_velocity_kernel, n, inputs=[self.dt, self.x, self.x_prev], outputs=[self.v], device=dev)
-        return None
 
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""

@@ -169,6 +169,7 @@ class HybridRenderer:
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
+        self._graph = None  # render_graph's capture
         maps = self.shadow_pass.maps if self.shadow_pass else self.no_maps
         self.lighting = make_lighting(self.materials, self.lights, self.shadow_mode, maps, self.background)
         self.reference_lighting = make_lighting(self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
@@ -208,6 +209,22 @@ class HybridRenderer:
                 self.blur_sigma, self.image)
         lap("compose")
         self._last_mode = mode
+        return self.image
+
+    def render_graph(self, timed: bool = True) -> wp.array:
+        """A hybrid frame replayed from a graph captured on first use (a CUDA graph, or Warp's CPU
+        capture): the same passes on the same buffers, without the host's per-launch cost. Timed as
+        a whole: `stats().ms` holds "graph" and "frame" only."""
+        if self._graph is None:
+            with wp.ScopedCapture(self.device) as capture:
+                self.render(HYBRID, timed=False)
+            self._graph = capture.graph
+        if timed:
+            self.timer.start()
+        wp.capture_launch(self._graph)
+        if timed:
+            self.timer.lap("graph")
+        self._last_mode = HYBRID
         return self.image
 
     def stats(self) -> FrameStats:
