@@ -267,3 +267,33 @@ def test_graph_rendered_frames_equal_launched_ones(device, name):
     assert not np.array_equal(images[0][0], images[0][-1])  # the scene moved
     for plain, replayed in zip(*images):
         np.testing.assert_array_equal(replayed, plain)
+
+
+def test_teapot_dropped_on_a_static_bunny_rests_on_it(device):
+    """Static bunnies and teapots are thin-shell obstacles for the FEM. Reference: rays cast straight
+    down (brute force) give the bunny's top surface under each teapot vertex; almost no vertex gets
+    below it, where without the obstacle the teapot falls through to the floor."""
+    import warp as wp
+    from reference import brute_force_closest
+
+    results = {}
+    for with_bunny in (True, False):
+        bunny = {"kind": "bunny", "material": "floor", "position": [0.0, 0.0, 0.0], "scale": 3.0}  # 0.75 m tall
+        scene, solver = _teapot_solver(device, static=[{"kind": "floor", "material": "floor", "size": [4.0, 4.0]},
+                                                       bunny], spawn_z=(0.95, 0.95))
+        if not with_bunny:
+            solver.obstacles.meshes = wp.zeros(0, dtype=wp.uint64, device=device)
+        points = scene.static.points.numpy().astype(np.float64)
+        faces = scene.static.indices.numpy().reshape(-1, 3)[scene.static.triangle_object.numpy() == 1]
+        below = 0.0
+        for _ in range(35):
+            solver.step()
+            solver.write_vertices()
+            v = scene.dynamic.points.numpy().astype(np.float64)
+            above = v.copy()
+            above[:, 2] = 5.0
+            t, *_ = brute_force_closest(points, faces, above, np.tile([0.0, 0.0, -1.0], (len(v), 1)), np.inf)
+            below = max(below, float((np.isfinite(t) & (v[:, 2] < 5.0 - t - 0.01)).mean()))
+        results[with_bunny] = below, v[:, 2].min()
+    assert results[True][0] < 0.1 and results[True][1] > 0.3  # on the bunny (0.75 m tall)
+    assert results[False][0] > 0.5 and results[False][1] < 0.2  # through it, down towards the floor

@@ -241,14 +241,35 @@ class Obstacles:
     panel_right: wp.array(dtype=wp.vec3)
     panel_normal: wp.array(dtype=wp.vec3)
     panel_size: wp.array(dtype=wp.vec2)  # half width, height
+    meshes: wp.array(dtype=wp.uint64)  # wp.Mesh ids of static bunnies and teapots (thin shells)
 
 
 WALL_SLAB = 0.03  # metres behind a panel's front face that still count as inside it
+MESH_MARGIN = 0.005  # metres a surface vertex keeps from a static mesh, on the side it came from
 
 
 @wp.func
-def _obstacle_correction(obstacles: Obstacles, p: wp.vec3) -> wp.vec3:
+def _mesh_correction(mesh: wp.uint64, p: wp.vec3, p_prev: wp.vec3) -> wp.vec3:
+    """A static mesh as a thin shell: a point closer than MESH_MARGIN to it, or past it, goes back to
+    MESH_MARGIN on the side of the nearest face where it was at the start of the substep."""
+    reach = MESH_MARGIN + wp.length(p - p_prev)
+    q = wp.mesh_query_point_no_sign(mesh, p, reach)
+    if not q.result:
+        return wp.vec3(0.0)
+    c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+    n = wp.mesh_eval_face_normal(mesh, q.face)
+    side = wp.where(wp.dot(p_prev - c, n) >= 0.0, 1.0, -1.0)
+    gap = side * wp.dot(p - c, n)
+    if gap >= MESH_MARGIN:
+        return wp.vec3(0.0)
+    return n * (side * (MESH_MARGIN - gap))
+
+
+@wp.func
+def _obstacle_correction(obstacles: Obstacles, p: wp.vec3, p_prev: wp.vec3) -> wp.vec3:
     correction = wp.vec3(0.0)
+    for m in range(obstacles.meshes.shape[0]):
+        correction += _mesh_correction(obstacles.meshes[m], p, p_prev)
     for s in range(obstacles.sphere_centre.shape[0]):
         d = p - obstacles.sphere_centre[s]
         dist = wp.length(d)
@@ -275,20 +296,20 @@ def _surface_contacts_kernel(
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
 ):
-    """Surface vertices against floors, spheres and walls; a vertex's correction goes to its tet's nodes
+    """Surface vertices against floors, spheres, walls and static meshes; a vertex's correction goes to its tet's nodes
     weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
     tet, w = _embedding_of(embedding, wp.tid())
     p = _embedded(tet, w, x)
+    q = _embedded(tet, w, x_prev)
     correction = wp.vec3(0.0)
     depth = obstacles.floor_height - p[2]
     if depth > 0.0:
         correction += wp.vec3(0.0, 0.0, depth)
-        q = _embedded(tet, w, x_prev)
         slide = wp.vec3(p[0] - q[0], p[1] - q[1], 0.0)
         slip = wp.length(slide)
         if slip > 0.0:  # Coulomb: friction removes up to friction x depth of the slide
             correction -= slide * (wp.min(friction * depth, slip) / slip)
-    correction += _obstacle_correction(obstacles, p)
+    correction += _obstacle_correction(obstacles, p, q)
     if wp.length_sq(correction) > 0.0:
         scale = 1.0 / wp.dot(w, w)
         for k in range(4):
@@ -387,8 +408,9 @@ def colour_tets(tets: np.ndarray) -> list[np.ndarray]:
     return [np.array(c, np.int64) for c in colours]
 
 
-def obstacles_of(scene: Scene) -> Obstacles:
-    """Floors, spheres and wall panels of the static list (static bunnies and teapots do not collide)."""
+def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
+    """Floors, spheres and wall panels of the static list, and a wp.Mesh per static bunny or teapot
+    (for its closest-point queries; the caller keeps the meshes alive)."""
     dev = scene.device
     statics = scene.scenario.static
     floors = [o.position[2] for o in statics if o.kind == "floor"]
@@ -420,7 +442,18 @@ def obstacles_of(scene: Scene) -> Obstacles:
     out.panel_normal = column(2, wp.vec3, 3)
     out.panel_size = wp.array(np.array([(p[3], p[4]) for p in panels], np.float32).reshape(-1, 2), dtype=wp.vec2,
                               device=dev)
-    return out
+    points = scene.static.points.numpy()
+    faces = scene.static.indices.numpy().reshape(-1, 3)
+    objects = scene.static.triangle_object.numpy()
+    meshes = []
+    for obj_id, o in enumerate(statics):
+        if o.kind in ("bunny", "teapot"):
+            used = faces[objects == obj_id]
+            vertices, local = np.unique(used.reshape(-1), return_inverse=True)
+            meshes.append(wp.Mesh(points=wp.array(points[vertices], dtype=wp.vec3, device=dev),
+                                  indices=wp.array(local.astype(np.int32), dtype=wp.int32, device=dev)))
+    out.meshes = wp.array(np.array([m.id for m in meshes], np.uint64), dtype=wp.uint64, device=dev)
+    return out, meshes
 
 
 class DeformableSolver:
@@ -481,7 +514,7 @@ class DeformableSolver:
         self.embedding.vertex_instance = dyn.vertex_instance
         self.embedding.vertex_local = dyn.vertex_local
         self.embedding.tets_per_object = nt
-        self.obstacles = obstacles_of(scene)
+        self.obstacles, self._obstacle_meshes = obstacles_of(scene)
         self.contact_radius = cfg.deformable.cell_size
         self.grid = wp.HashGrid(64, 64, 64, device=dev)
         self.dt = cfg.timestep
