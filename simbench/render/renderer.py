@@ -31,7 +31,7 @@ from simbench.render.ssr import (
     screen_space_reflections,
     status_counts,
 )
-from simbench.scene import Scene
+from simbench.scene import Scene, TriangleList
 
 HYBRID = "hybrid"
 SSR_ONLY = "ssr_only"
@@ -97,6 +97,21 @@ def _no_lap(name: str) -> None:
     pass
 
 
+def static_casters(scene: Scene) -> TriangleList:
+    """The static list without its floors: what the shadow maps draw. A floor shadows nothing above
+    it, and left out it neither fills the maps' fragment work nor shadows itself (no acne)."""
+    static = scene.static
+    objects = static.triangle_object.numpy()
+    keep = np.array([obj.kind != "floor" for obj in scene.scenario.static], bool)[objects] if len(objects) else \
+        np.zeros(0, bool)
+    dev = static.points.device
+    faces = static.indices.numpy().reshape(-1, 3)[keep]
+    return TriangleList(points=static.points,
+                        indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=dev),
+                        triangle_material=wp.array(static.triangle_material.numpy()[keep], dtype=wp.int32, device=dev),
+                        triangle_object=wp.array(objects[keep], dtype=wp.int32, device=dev))
+
+
 def shadow_caster_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """Where shadow casters can be: the static objects but floors (a floor shadows nothing above it)
     and the dynamic objects' spawn box grown by their size, down to the lowest static point. A shadow
@@ -142,7 +157,7 @@ class HybridRenderer:
         self.shadow_pass = None
         if self.shadow_mode == SHADOW_MAP:
             self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene), cfg.shadow_map_resolution,
-                                             scene.static, scene.dynamic, scene.materials)
+                                             static_casters(scene), scene.dynamic, scene.materials)
         self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
         self.no_maps.depth = wp.zeros((1, 1), dtype=wp.float32, device=dev)
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)

@@ -17,13 +17,34 @@ from simbench.render.shading import ShadowMaps
 from simbench.scene import Camera, Light, Materials, TriangleList
 
 
-def light_camera(light: Light, centre: np.ndarray, radius: float) -> Camera:
-    if light.kind == "point":
-        dist = float(np.linalg.norm(centre - light.position))
-        fov = 150.0 if dist <= radius * 1.05 else min(150.0, 2 * math.degrees(math.asin(radius / dist)) * 1.05)
-        return Camera(light.position, centre, np.array([0.0, 0.0, 1.0]), fov)
-    eye = centre - light.direction * 3 * radius
-    return Camera(eye, centre, np.array([0.0, 0.0, 1.0]), 2 * math.degrees(math.asin(1 / 3)) * 1.05)
+def _square_frustum(eye: np.ndarray, target: np.ndarray, corners: np.ndarray) -> Camera | None:
+    """The camera at `eye` aimed at `target` with the narrowest square frustum holding every corner
+    (2% margin); None if a corner is not in front of it."""
+    aim = Camera(eye, target, np.array([0.0, 0.0, 1.0]), 90.0)
+    right, up, forward = aim.basis()
+    rel = corners - eye
+    depth = rel @ forward
+    if np.any(depth <= 1e-6):
+        return None
+    tan_half = float(np.max(np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / depth)) * 1.02
+    return Camera(eye, target, aim.up, 2 * math.degrees(math.atan(tan_half)))
+
+
+def light_camera(light: Light, lo: np.ndarray, hi: np.ndarray) -> Camera:
+    """The light's view of the box [lo, hi]: the narrower of two square frusta holding all eight
+    corners, aimed at the box centre or along the mean direction to the corners (at most 150 degrees,
+    e.g. for a light inside the box)."""
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
+    eye = light.position if light.kind == "point" else centre - light.direction * 3 * radius
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    to_corners = corners - eye
+    mean_direction = (to_corners / np.linalg.norm(to_corners, axis=1, keepdims=True)).mean(0)
+    candidates = [_square_frustum(eye, target, corners) for target in (centre, eye + mean_direction)]
+    fitted = [c for c in candidates if c is not None and c.fov_deg < 150.0]
+    if not fitted:
+        return Camera(eye, centre, np.array([0.0, 0.0, 1.0]), 150.0)
+    return min(fitted, key=lambda c: c.fov_deg)
 
 
 class ShadowMapPass:
@@ -32,10 +53,7 @@ class ShadowMapPass:
     def __init__(self, lights: list[Light], bounds: tuple[np.ndarray, np.ndarray], resolution: int,
                  static: TriangleList, dynamic: TriangleList, materials: Materials):
         device = static.points.device
-        lo, hi = bounds
-        centre = (lo + hi) / 2
-        radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
-        self.cameras = [light_camera(li, centre, radius) for li in lights]
+        self.cameras = [light_camera(li, *bounds) for li in lights]
         self.views = [pinhole_view(c, resolution, resolution) for c in self.cameras]
         self.raster = Rasterizer(resolution, resolution, static, dynamic, materials, depth_only=True)
         self.maps = ShadowMaps()
