@@ -206,3 +206,22 @@ def test_the_three_implementations_render_the_same_images(device):
         for a, b in zip(ours, images[implementation]):
             # equal but where two structures break a hit tie between triangles differently
             assert (np.abs(a - b).max(axis=2) > 2e-3).mean() < 0.003, implementation
+
+
+@pytest.mark.parametrize("kind", ["point", "directional"])
+def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
+    from simbench.render.shadows import light_camera
+    from simbench.scene import Light
+
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([1.5, 2.0, 1.2])
+    light = Light(kind=kind, position=np.array([2.0, -2.5, 4.0]), direction=np.array([-0.3, 0.4, -1.0]) / np.sqrt(1.25),
+                  radiance=np.ones(3))
+    camera = light_camera(light, lo, hi)
+    right, up, forward = camera.basis()
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rel = corners - camera.position
+    depth = rel @ forward
+    assert np.all(depth > 0)
+    extent = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / depth / np.tan(np.radians(camera.fov_deg) / 2)
+    assert extent.max() <= 1.0  # every corner inside the square frustum
+    assert extent.max() > 0.95  # and the frustum no wider than its 2% margin
