@@ -109,6 +109,27 @@ def _median(samples: list[float] | None) -> float | None:
     return None if samples is None else statistics.median(samples)
 
 
+def _trace_rates(kernel, structure, rays: dict, device, repeats: int) -> tuple[dict, dict]:
+    """Closest-hit throughput of `kernel` over each ray set (Mrays/s), and the hit distances."""
+    rates, hits = {}, {}
+    for name, (o, d) in rays.items():
+        t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
+        tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
+
+        def trace(o=o, d=d, t_out=t_out, tri_out=tri_out):
+            wp.launch(kernel, o.shape[0], inputs=[structure, o, d], outputs=[t_out, tri_out], device=device)
+
+        rates[f"{name}_mrays_per_s"] = o.shape[0] / _median(device_samples(trace, device, repeats)) / 1e3
+        hits[name] = t_out.numpy()
+    return rates, hits
+
+
+def _agreement(hits: dict, reference: dict) -> dict:
+    """Fraction of rays whose hit distance matches the reference's (misses count as 1e30)."""
+    return {f"{name}_t_agreement": float(np.isclose(np.minimum(t, 1e30), np.minimum(reference[name], 1e30),
+                                                    rtol=1e-4).mean()) for name, t in hits.items()}
+
+
 def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, repeats: int) -> dict:
     v, f = bunny_field(count)
     points = wp.array(v, dtype=wp.vec3, device=device)
@@ -121,31 +142,22 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
             for k, (o, d) in ray_sets.items()}
     out = {"bunnies": count, "triangles": len(f) // 3}
 
-    hits = {}
+    karras_hits = None
     for key, builder in (("ours", "karras"), ("ours_ploc", "ploc")):
         ours = LBVH(points, indices, builder=builder)
         res = {"build_ms": _median(wall_samples(ours.rebuild, device, repeats)),
                "refit_ms": _median(device_samples(ours.refit, device, repeats)),
                "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
                "sah_cost": ours.sah_cost(), "depth": ours.depth()}
-        for name, (o, d) in rays.items():
-            t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
-            tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
-
-            def trace(o=o, d=d, t_out=t_out, tri_out=tri_out, ours=ours):
-                wp.launch(_trace_lbvh_kernel, o.shape[0], inputs=[ours.view, o, d], outputs=[t_out, tri_out],
-                          device=device)
-
-            ms = _median(device_samples(trace, device, repeats))
-            res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
-            if name in hits:  # the same hits as the Karras tree's
-                res[f"{name}_t_agreement"] = float(np.isclose(t_out.numpy(), hits[name], rtol=1e-4).mean())
-            else:
-                hits[name] = t_out.numpy()
+        rates, hits = _trace_rates(_trace_lbvh_kernel, ours.view, rays, device, repeats)
+        res.update(rates)
+        if karras_hits is None:
+            karras_hits = hits
+        else:  # the same hits as the Karras tree's
+            res.update(_agreement(hits, karras_hits))
         out[key] = res
 
-    constructors = ["lbvh", "sah"]
-    for constructor in constructors:
+    for constructor in ("lbvh", "sah"):
         def construct(constructor=constructor):
             return wp.Mesh(points=points, indices=indices, bvh_constructor=constructor)
 
@@ -153,20 +165,9 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
         res = {"build_ms": _median(wall_samples(construct, device, repeats)),
                "refit_ms": _median(device_samples(mesh.refit, device, repeats)),
                "refit_graph_ms": _median(graph_samples(mesh.refit, device, repeats))}
-        for name, (o, d) in rays.items():
-            t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
-            tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
-
-            def trace(o=o, d=d, t_out=t_out, tri_out=tri_out, mesh=mesh):
-                wp.launch(_trace_wp_mesh_kernel, o.shape[0], inputs=[mesh.id, o, d], outputs=[t_out, tri_out],
-                          device=device)
-
-            ms = _median(device_samples(trace, device, repeats))
-            res[f"{name}_mrays_per_s"] = o.shape[0] / ms / 1e3
-            theirs = t_out.numpy()
-            mine = hits[name]
-            agree = np.isclose(np.minimum(mine, 1e30), np.minimum(theirs, 1e30), rtol=1e-4)
-            res[f"{name}_t_agreement"] = float(agree.mean())
+        rates, hits = _trace_rates(_trace_wp_mesh_kernel, mesh.id, rays, device, repeats)
+        res.update(rates)
+        res.update(_agreement(hits, karras_hits))
         out[f"wp_mesh_{constructor}"] = res
     return out
 

@@ -225,3 +225,23 @@ def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
     extent = np.maximum(np.abs(rel @ right), np.abs(rel @ up)) / depth / np.tan(np.radians(camera.fov_deg) / 2)
     assert extent.max() <= 1.0  # every corner inside the square frustum
     assert extent.max() > 0.95  # and the frustum no wider than its 2% margin
+
+
+def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
+    """stats() reduces on the device; numpy over the same per-pixel buffers is the reference."""
+    from simbench.render.ssr import STATUS_NAMES
+
+    raw = tomllib.loads((SCENARIO_DIR / "mirrors.toml").read_text())
+    raw["render"]["shadow"] = "raytrace"  # so that shadow rays are counted too
+    renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "mirrors", Overrides(resolution=(W, H))), device))
+    renderer.render(HYBRID)
+    stats = renderer.stats()
+    status = renderer.status.numpy()
+    traced = renderer.failures.count.numpy()[0]
+    rays = renderer.fallback_rays.numpy()[:traced]
+    assert stats.ssr_pixels == (status == SSR_HIT).sum()
+    assert stats.failures == {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
+    assert stats.raytraced_pixels == traced
+    assert stats.rays_per_bounce == [int((rays[:, 0] > k).sum()) for k in range(renderer.bounces)]
+    assert stats.rays_per_bounce[1] > 0  # mirrors see mirrors: second bounces happen
+    assert stats.shadow_rays == renderer.direct_shadow_rays.numpy().sum() + rays[:, 1].sum() > 0

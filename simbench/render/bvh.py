@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
+from simbench.render.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -357,7 +358,8 @@ def _centroid_bounds_kernel(
     lo = wp.vec3(1.0e30)
     hi = wp.vec3(-1.0e30)
     for tri in range(chunk * _BOUNDS_CHUNK, wp.min((chunk + 1) * _BOUNDS_CHUNK, num_triangles)):
-        c = (points[indices[3 * tri]] + points[indices[3 * tri + 1]] + points[indices[3 * tri + 2]]) / 3.0
+        v0, v1, v2 = indexed_triangle(points, indices, tri)
+        c = (v0 + v1 + v2) / 3.0
         lo = wp.min(lo, c)
         hi = wp.max(hi, c)
     for a in range(3):
@@ -395,7 +397,8 @@ def _morton_kernel(
     values: wp.array(dtype=wp.int32),
 ):
     tri = wp.tid()
-    c = (points[indices[3 * tri]] + points[indices[3 * tri + 1]] + points[indices[3 * tri + 2]]) / 3.0
+    v0, v1, v2 = indexed_triangle(points, indices, tri)
+    c = (v0 + v1 + v2) / 3.0
     x = _spread_bits(_quantize(c[0], bounds[0], bounds[3]))
     y = _spread_bits(_quantize(c[1], bounds[1], bounds[4]))
     z = _spread_bits(_quantize(c[2], bounds[2], bounds[5]))
@@ -483,9 +486,7 @@ def _refit_kernel(
 ):
     leaf = wp.tid()
     tri = leaf_triangle[leaf]
-    v0 = points[indices[3 * tri]]
-    v1 = points[indices[3 * tri + 1]]
-    v2 = points[indices[3 * tri + 2]]
+    v0, v1, v2 = indexed_triangle(points, indices, tri)
     leaf_v0[leaf] = v0
     leaf_v1[leaf] = v1
     leaf_v2[leaf] = v2

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from simbench.render.triangles import indexed_triangle
+
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 RADIUS = 16  # clusters searched on each side: the paper's quality/speed sweet spot
@@ -41,9 +43,7 @@ def _leaf_clusters_kernel(
 ):
     leaf = wp.tid()
     tri = leaf_triangle[leaf]
-    v0 = points[indices[3 * tri]]
-    v1 = points[indices[3 * tri + 1]]
-    v2 = points[indices[3 * tri + 2]]
+    v0, v1, v2 = indexed_triangle(points, indices, tri)
     cluster[leaf] = ~leaf
     lower[leaf] = wp.min(wp.min(v0, v1), v2)
     upper[leaf] = wp.max(wp.max(v0, v1), v2)

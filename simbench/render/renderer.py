@@ -17,6 +17,7 @@ import warp as wp
 
 from simbench.render.accel import SceneAccel
 from simbench.render.compose import compose, fill_ssr_failures, shade_direct
+from simbench.render.counters import FrameCounters
 from simbench.render.material import material_table
 from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
 from simbench.render.raytrace import trace_fallback, trace_reference
@@ -29,7 +30,6 @@ from simbench.render.ssr import (
     SSRParams,
     list_failures,
     screen_space_reflections,
-    status_counts,
 )
 from simbench.scene import Scene, TriangleList
 
@@ -102,8 +102,7 @@ def static_casters(scene: Scene) -> TriangleList:
     it, and left out it neither fills the maps' fragment work nor shadows itself (no acne)."""
     static = scene.static
     objects = static.triangle_object.numpy()
-    keep = np.array([obj.kind != "floor" for obj in scene.scenario.static], bool)[objects] if len(objects) else \
-        np.zeros(0, bool)
+    keep = np.array([obj.kind != "floor" for obj in scene.scenario.static], bool)[objects]
     dev = static.points.device
     faces = static.indices.numpy().reshape(-1, 3)[keep]
     return TriangleList(points=static.points,
@@ -112,15 +111,12 @@ def static_casters(scene: Scene) -> TriangleList:
                         triangle_object=wp.array(objects[keep], dtype=wp.int32, device=dev))
 
 
-def shadow_caster_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Where shadow casters can be: the static objects but floors (a floor shadows nothing above it)
-    and the dynamic objects' spawn box grown by their size, down to the lowest static point. A shadow
-    map need cover no more: every shadowed point lies on a light ray through a caster."""
+def shadow_caster_bounds(scene: Scene, casters: TriangleList) -> tuple[np.ndarray, np.ndarray]:
+    """Where shadow casters can be: the static `casters` (see static_casters) and the dynamic
+    objects' spawn box grown by their size, down to the lowest static point. A shadow map need cover
+    no more: every shadowed point lies on a light ray through a caster."""
     points = scene.static.points.numpy()
-    objects = scene.static.triangle_object.numpy()
-    faces = scene.static.indices.numpy().reshape(-1, 3)
-    caster = np.array([obj.kind != "floor" for obj in scene.scenario.static])[objects]
-    used = points[faces[caster].reshape(-1)] if caster.any() else points[:0]
+    used = points[casters.indices.numpy()]
     lowest = points[:, 2].min() if len(points) else 0.0
     dyn = scene.scenario.dynamic
     template = scene.dynamic.template.vertices
@@ -156,8 +152,9 @@ class HybridRenderer:
         self.shadow_mode = SHADOW_MAP if cfg.shadow == "map" else SHADOW_RAYTRACE
         self.shadow_pass = None
         if self.shadow_mode == SHADOW_MAP:
-            self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene), cfg.shadow_map_resolution,
-                                             static_casters(scene), scene.dynamic, scene.materials)
+            casters = static_casters(scene)
+            self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene, casters),
+                                             cfg.shadow_map_resolution, casters, scene.dynamic, scene.materials)
         self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
         self.no_maps.depth = wp.zeros((1, 1), dtype=wp.float32, device=dev)
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
@@ -181,6 +178,7 @@ class HybridRenderer:
         self.failures = FailureList(pixels, dev)
         self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=dev)  # per pixel
         self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=dev)  # per failure: (reflection, shadow) rays
+        self.counters = FrameCounters(dev)
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
@@ -244,13 +242,13 @@ class HybridRenderer:
 
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
-        ssr_pixels, failed, failures = status_counts(self.status.numpy())
-        traced = 0 if self._last_mode == SSR_ONLY else failed
-        rays = self.fallback_rays.numpy()[:traced]
+        traced = self._last_mode != SSR_ONLY
+        ssr_pixels, failed, failures, rays_per_bounce, shadow_rays = self.counters.read(
+            self.status, self.direct_shadow_rays, self.fallback_rays, self.failures.count, traced, self.bounces)
         return FrameStats(
-            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, raytraced_pixels=traced,
-            rays_per_bounce=[int((rays[:, 0] > k).sum()) for k in range(self.bounces)],
-            shadow_rays=int(self.direct_shadow_rays.numpy().sum() + rays[:, 1].sum()), failures=failures,
+            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels,
+            raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,
+            failures=failures,
         )
 
     def render_reference(self) -> wp.array:

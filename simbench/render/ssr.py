@@ -28,7 +28,6 @@ Every status but SSR_HIT sends the pixel to the ray-traced fallback.
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
 from simbench.render.accel import Geometry, scene_triangle
@@ -375,10 +374,3 @@ def list_failures(status: wp.array, failures: FailureList) -> None:
     wp.utils.array_scan(failures._flags, failures._offsets, inclusive=False)
     wp.launch(_scatter_failures_kernel, status.shape[0], inputs=[failures._flags, failures._offsets],
               outputs=[failures.pixels, failures.count], device=dev)
-
-
-def status_counts(status: np.ndarray) -> tuple[int, int, dict[str, int]]:
-    """From a frame's status buffer: pixels SSR resolved, pixels it failed on, and failures by reason."""
-    counts = np.bincount(status.reshape(-1), minlength=FORCED + 1)
-    failures = {name: int(counts[code]) for code, name in STATUS_NAMES.items()}
-    return int(counts[SSR_HIT]), sum(failures.values()), failures

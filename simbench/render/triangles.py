@@ -34,15 +34,18 @@ def scene_triangles(static: TriangleList, dynamic: TriangleList) -> SceneTriangl
 
 
 @wp.func
+def indexed_triangle(points: wp.array(dtype=wp.vec3), indices: wp.array(dtype=wp.int32), tri: int):
+    """The three vertices of triangle `tri` of one vertex buffer and its flat index buffer."""
+    i = 3 * tri
+    return points[indices[i]], points[indices[i + 1]], points[indices[i + 2]]
+
+
+@wp.func
 def triangle_vertices(tris: SceneTriangles, tri: int):
     """The three vertices of global triangle `tri`."""
     if tri < tris.num_static:
-        i = 3 * tri
-        return (tris.static_points[tris.static_indices[i]], tris.static_points[tris.static_indices[i + 1]],
-                tris.static_points[tris.static_indices[i + 2]])
-    i = 3 * (tri - tris.num_static)
-    return (tris.dynamic_points[tris.dynamic_indices[i]], tris.dynamic_points[tris.dynamic_indices[i + 1]],
-            tris.dynamic_points[tris.dynamic_indices[i + 2]])
+        return indexed_triangle(tris.static_points, tris.static_indices, tri)
+    return indexed_triangle(tris.dynamic_points, tris.dynamic_indices, tri - tris.num_static)
 
 
 @wp.func

@@ -1,0 +1,67 @@
+"""A frame's counters, reduced on the device so that `stats()` reads back a few integers, not the
+per-pixel buffers: pixels per SSR status, fallback rays reaching each bounce, shadow rays.
+
+The passes write counts per pixel (or per fallback list entry) without atomics; here a fixed grid of
+threads sums strided ranges locally and adds its totals once, so few atomics meet on one address.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from simbench.render.ssr import FORCED, SSR_HIT, STATUS_NAMES
+
+wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+
+MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
+_RAYS = FORCED + 1  # counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays]
+_SHADOW = _RAYS + MAX_BOUNCES
+_NUM_COUNTS = _SHADOW + 1
+_THREADS = 4096
+_Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int32)
+
+
+@wp.kernel
+def _frame_counts_kernel(
+    status: wp.array(dtype=wp.int32),
+    direct_shadow_rays: wp.array(dtype=wp.int32),
+    fallback_rays: wp.array(dtype=wp.vec2i),
+    fallback_count: wp.array(dtype=wp.int32),
+    include_fallback: int,
+    counts: wp.array(dtype=wp.int32),
+):
+    t = wp.tid()
+    local = _Counts()
+    for pixel in range(t, status.shape[0], _THREADS):
+        local[status[pixel]] += 1
+        local[_SHADOW] += direct_shadow_rays[pixel]
+    traced = wp.where(include_fallback != 0, fallback_count[0], 0)
+    for i in range(t, traced, _THREADS):
+        rays = fallback_rays[i]
+        for k in range(wp.min(rays[0], MAX_BOUNCES)):
+            local[_RAYS + k] += 1
+        local[_SHADOW] += rays[1]
+    for j in range(_NUM_COUNTS):
+        if local[j] != 0:
+            wp.atomic_add(counts, j, local[j])
+
+
+class FrameCounters:
+    """The reduction's output buffer, allocated once."""
+
+    def __init__(self, device: wp.Device):
+        self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
+
+    def read(self, status: wp.array, direct_shadow_rays: wp.array, fallback_rays: wp.array, fallback_count: wp.array,
+             include_fallback: bool, bounces: int) -> tuple[int, int, dict[str, int], list[int], int]:
+        """(SSR-resolved pixels, failed pixels, failures by reason, fallback rays per bounce, shadow
+        rays) of the last frame; one small read-back."""
+        self._counts.zero_()
+        wp.launch(_frame_counts_kernel, _THREADS,
+                  inputs=[status, direct_shadow_rays, fallback_rays, fallback_count, int(include_fallback)],
+                  outputs=[self._counts], device=status.device)
+        c = self._counts.numpy().astype(np.int64)
+        failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
+        return (int(c[SSR_HIT]), sum(failures.values()), failures, [int(x) for x in c[_RAYS: _RAYS + bounces]],
+                int(c[_SHADOW]))
