@@ -1,8 +1,8 @@
 """`simbench bench`: regression benchmarks on fixed small scenarios and seeds.
 
 Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays per bounce, SSIM to 3
-decimals) must equal the baseline's. Times are compared as ratios to a calibration kernel timed in the
-same run, so a slower machine is no regression; a ratio more than `threshold` above the baseline's is.
+decimals) must equal the baseline's. Times are compared as ratios to a calibration kernel timed right
+after each case, so a slower machine is no regression; a ratio more than `threshold` above the baseline's is.
 """
 
 from __future__ import annotations
@@ -97,7 +97,9 @@ def run_suite(suite: str, device: wp.Device) -> dict:
     cases = {}
     for case in SUITES[suite]:
         result = run_case(case, device)
-        result["time_ratio"] = result["frame_ms"] / calibration
+        # calibrated again right after each case: a machine whose speed drifts (load, clocks) drifts in both
+        result["calibration_ms"] = calibration_ms(device)
+        result["time_ratio"] = result["frame_ms"] / result["calibration_ms"]
         cases[case.name] = result
     return {"suite": suite, "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,
             "calibration_ms": calibration, "cases": cases}
