@@ -61,8 +61,22 @@ def quality(name: str, count: int, resolution: tuple[int, int], device, image_di
             "rays_per_bounce": stats.rays_per_bounce, "ssr_failures": stats.failures}
 
 
+def kernel_profile(render, frames: int) -> dict[str, dict[str, float]]:
+    """Per kernel: device ms per frame and launches per frame, from Warp's activity timing."""
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    for _ in range(frames):
+        render()
+    results = wp.timing_end()
+    kernels: dict[str, dict[str, float]] = {}
+    for r in results:
+        k = kernels.setdefault(r.name, {"ms_per_frame": 0.0, "launches_per_frame": 0.0})
+        k["ms_per_frame"] += r.elapsed / frames
+        k["launches_per_frame"] += 1 / frames
+    return dict(sorted(kernels.items(), key=lambda kv: -kv[1]["ms_per_frame"]))
+
+
 def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int,
-           shadow_map_resolution: int | None = None) -> dict:
+           shadow_map_resolution: int | None = None, kernels: bool = False) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
     r = HybridRenderer(scene)
     for _ in range(3):
@@ -78,6 +92,8 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
     graph = graph_samples(lambda: r.render(HYBRID, timed=False), device, frames)
     if graph is not None:
         out["graph_frame_ms"] = summary(graph)
+    if kernels and device.is_cuda:
+        out["kernels"] = kernel_profile(lambda: r.render(HYBRID, timed=False), frames)
     return out
 
 
@@ -95,6 +111,7 @@ def main() -> int:
     p.add_argument("--shadow-map-resolution", type=int, default=None,
                    help="override the scenarios' render.shadow_map_resolution")
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
+    p.add_argument("--kernels", action="store_true", help="also time every kernel (Warp's activity timing)")
     p.add_argument("--trace", action="store_true", help="synchronise after every pass and name it on stderr")
     args = p.parse_args()
     device = init_device(args.device)
@@ -121,7 +138,7 @@ def main() -> int:
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
               f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
     for name, count in timing_cases:
-        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution)
+        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels)
         result["timing"].append(t)
         save()
         ms = t["ms_median"]
@@ -129,6 +146,8 @@ def main() -> int:
         print(f"{name} x{count} {tres[0]}x{tres[1]}: frame {ms['frame']:.3f} ms median"
               + (f", as a CUDA graph {graph:.3f} ms" if graph else "") + " | "
               + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame"), flush=True)
+        for kernel, k in list(t.get("kernels", {}).items())[:25]:
+            print(f"  {k['ms_per_frame']:8.4f} ms  {k['launches_per_frame']:5.1f}x  {kernel}", flush=True)
     return 0
 
 
