@@ -17,7 +17,7 @@ case "$stage" in
         --resume --out "$out/table_$s"
     done ;;
   large)  # past the paper: up to a million dynamic triangles
-    python3 -m simbench table bunnies --counts 100,300,1000,2000 --device cuda --resolution $res --frames 300 \
+    python3 -m simbench table bunnies --counts 100,300,1000,2000 --device cuda --resolution $res --frames 100 \
       --reference-every 100 --resume --out "$out/table_bunnies_large" ;;
   bench)  # the gpu regression suite's baseline
     python3 -m simbench bench --suite gpu --baseline "$out/baseline_gpu.json" --update-baseline ;;
