@@ -13,7 +13,7 @@ case "$stage" in
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json" ;;
   tables)  # the paper's Tables I and II
     for s in bunnies teapots; do
-      python3 -m simbench table "$s" --device cuda --resolution $res --frames 300 --reference-every 100 \
+      python3 -m simbench table "$s" --device cuda --resolution $res --frames 300 --reference-every 150 \
         --resume --out "$out/table_$s"
     done ;;
   large)  # past the paper: up to a million dynamic triangles
