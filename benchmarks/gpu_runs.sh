@@ -15,8 +15,8 @@ case "$stage" in
     s=$([ "$stage" = table1 ] && echo bunnies || echo teapots)
     python3 -m simbench table "$s" --device cuda --resolution $res --frames 300 --reference-every 150 \
       --resume --out "$out/table_$s" ;;
-  large)  # past the paper: up to a million dynamic triangles
-    python3 -m simbench table bunnies --counts 100,300,1000,2000 --device cuda --resolution $res --frames 100 \
+  large)  # past the paper: up to a million dynamic triangles, the largest first
+    python3 -m simbench table bunnies --counts 2000,1000,300,100 --device cuda --resolution $res --frames 100 \
       --reference-every 100 --resume --out "$out/table_bunnies_large" ;;
   bench)  # the gpu regression suite's baseline
     python3 -m simbench bench --suite gpu --baseline "$out/baseline_gpu.json" --update-baseline ;;
