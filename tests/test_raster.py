@@ -101,3 +101,32 @@ def test_shared_edges_leave_no_holes_and_frames_repeat(device):
     assert len(np.unique(first)) == 16
     again = r.rasterize(pinhole_view(camera, 64, 64)).triangle.numpy()
     assert np.array_equal(first, again)
+
+
+def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part(device):
+    """A triangle reaching behind the camera is boxed by its part in front of the near plane: beside
+    the view it gets no tiles; below the view (a floor under the camera) it gets fewer than the
+    screen's, and still covers exactly what brute-force ray casting sees."""
+    from simbench.scene import TriangleList
+
+    v = np.array([[5.0, -1.0, 0.0], [5.0, 1.0, 0.2], [6.0, 1.0, -0.2],  # beside the view, across the eye plane
+                  [-3.0, -1.0, -0.5], [3.0, -1.0, -0.5], [0.0, 4.0, -0.5]])  # a floor under the camera
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    static = TriangleList(wp.array(v.astype(np.float32), dtype=wp.vec3, device=device),
+                          wp.array(f.reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
+                          wp.zeros(2, dtype=wp.int32, device=device), wp.zeros(2, dtype=wp.int32, device=device))
+    empty = TriangleList(wp.zeros(0, dtype=wp.vec3, device=device), wp.zeros(0, dtype=wp.int32, device=device),
+                         wp.zeros(0, dtype=wp.int32, device=device), wp.zeros(0, dtype=wp.int32, device=device))
+    scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
+    camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
+    r = Rasterizer(W, H, static, empty, scene.materials)
+    g = r.rasterize(pinhole_view(camera, W, H))
+    tiles = r._tile_count.numpy()
+    assert tiles[0] == 0
+    assert 0 < tiles[1] < 0.75 * r.tiles_x * r.tiles_y
+    o, d = _pixel_rays(camera, W, H)
+    _t, tri, _, _, margin = brute_force_closest(v, f, o.astype(np.float32).astype(np.float64),
+                                               d.astype(np.float32).astype(np.float64))
+    clear = margin > 1e-4
+    assert (tri[clear] == 1).sum() > 0.2 * W * H
+    np.testing.assert_array_equal(g.triangle.numpy()[clear], tri[clear])

@@ -3,8 +3,10 @@
 Method: homogeneous (2D-homogeneous, Olano & Greer 1997) edge functions. For the pinhole ray through
 pixel centre (x, y), d(x, y) = D0 + x Dx + y Dy, each edge (a_i, a_j) of a triangle (vertices relative
 to the eye) gives E = d . (a_i x a_j), affine in (x, y); a pixel is covered when all three agree in
-sign. This needs no near-plane clipping: a triangle reaching behind the camera gets a full-screen
-bounding box and the edge functions decide. Depth is exact and perspective-correct: the ray-plane
+sign. Coverage needs no near-plane clipping: the edge functions decide. Only the screen box of a
+triangle reaching behind the near plane comes from its part in front (its corners there and where
+its edges cross the plane), so it spans the tiles that part can cover, not the whole screen: a
+triangle crossing the plane beside the view gets no tiles at all. Depth is exact and perspective-correct: the ray-plane
 distance along d, whose component along the view axis is 1, so `depth` is view-space z.
 
 Work is spread over (triangle, 8x8 tile) pairs: a per-triangle count of the tiles its screen box
@@ -105,6 +107,29 @@ def _inside(e: wp.vec3, x: float, y: float) -> bool:
     return e[0] > 0.0 or (e[0] == 0.0 and e[1] > 0.0)  # top-left rule
 
 
+@wp.func
+def _grow_to_point(view: PinholeView, box: wp.vec4, a: wp.vec3, z: float) -> wp.vec4:
+    """`box` (x0, y0, x1, y1, pixels) grown to hold the projection of eye-relative a at view depth z > 0."""
+    x = (wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * float(view.width)
+    y = (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height)
+    return wp.vec4(wp.min(box[0], x), wp.min(box[1], y), wp.max(box[2], x), wp.max(box[3], y))
+
+
+@wp.func
+def _grow_by_corner(view: PinholeView, box: wp.vec4, a: wp.vec3, z: float) -> wp.vec4:
+    if z < NEAR:
+        return box
+    return _grow_to_point(view, box, a, z)
+
+
+@wp.func
+def _grow_by_near_crossing(view: PinholeView, box: wp.vec4, a: wp.vec3, za: float, b: wp.vec3, zb: float) -> wp.vec4:
+    """Grow by the point where edge a-b crosses the near plane, if it does."""
+    if (za < NEAR) == (zb < NEAR):
+        return box
+    return _grow_to_point(view, box, a + (b - a) * ((NEAR - za) / (zb - za)), NEAR)
+
+
 @wp.kernel
 def _setup_kernel(
     view: PinholeView,
@@ -132,22 +157,18 @@ def _setup_kernel(
     edges[tri, 0] = _edge(view, a1, a2, sign)  # zero on edge v1-v2: weight of v0
     edges[tri, 1] = _edge(view, a2, a0, sign)
     edges[tri, 2] = _edge(view, a0, a1, sign)
-    x0 = float(0.0)
-    y0 = float(0.0)
-    x1 = float(view.width)
-    y1 = float(view.height)
-    if z0 > NEAR and z1 > NEAR and z2 > NEAR:  # else: the edge functions clip; keep the whole screen
-        rx = wp.length_sq(view.right)
-        uy = wp.length_sq(view.up)
-        p0 = wp.vec2((wp.dot(a0, view.right) / (z0 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a0, view.up) / (z0 * uy)) * 0.5)
-        p1 = wp.vec2((wp.dot(a1, view.right) / (z1 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a1, view.up) / (z1 * uy)) * 0.5)
-        p2 = wp.vec2((wp.dot(a2, view.right) / (z2 * rx) + 1.0) * 0.5, (1.0 - wp.dot(a2, view.up) / (z2 * uy)) * 0.5)
-        lo = wp.min(wp.min(p0, p1), p2)
-        hi = wp.max(wp.max(p0, p1), p2)
-        x0 = wp.max(lo[0] * float(view.width), 0.0)
-        y0 = wp.max(lo[1] * float(view.height), 0.0)
-        x1 = wp.min(hi[0] * float(view.width), float(view.width))
-        y1 = wp.min(hi[1] * float(view.height), float(view.height))
+    # screen box of the part in front of the near plane: its corners, and where edges cross the plane
+    box = wp.vec4(wp.inf, wp.inf, -wp.inf, -wp.inf)
+    box = _grow_by_corner(view, box, a0, z0)
+    box = _grow_by_corner(view, box, a1, z1)
+    box = _grow_by_corner(view, box, a2, z2)
+    box = _grow_by_near_crossing(view, box, a0, z0, a1, z1)
+    box = _grow_by_near_crossing(view, box, a1, z1, a2, z2)
+    box = _grow_by_near_crossing(view, box, a2, z2, a0, z0)
+    x0 = wp.max(box[0], 0.0)
+    y0 = wp.max(box[1], 0.0)
+    x1 = wp.min(box[2], float(view.width))
+    y1 = wp.min(box[3], float(view.height))
     if x0 >= x1 or y0 >= y1:
         return
     tx0 = int(x0) // TILE
