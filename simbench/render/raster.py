@@ -6,8 +6,9 @@ to the eye) gives E = d . (a_i x a_j), affine in (x, y); a pixel is covered when
 sign. Coverage needs no near-plane clipping: the edge functions decide. Only the screen box of a
 triangle reaching behind the near plane comes from its part in front (its corners there and where
 its edges cross the plane), so it spans the tiles that part can cover, not the whole screen: a
-triangle crossing the plane beside the view gets no tiles at all. Depth is exact and perspective-correct: the ray-plane
-distance along d, whose component along the view axis is 1, so `depth` is view-space z.
+triangle crossing the plane beside the view gets no tiles at all. Depth is exact and
+perspective-correct: the ray-plane distance along d, whose component along the view axis is 1, so
+`depth` is view-space z.
 
 Work is spread over (triangle, 8x8 tile) pairs: a per-triangle count of the tiles its screen box
 overlaps, an exclusive scan, then a fixed grid of threads strides over all (pair, tile row) items
