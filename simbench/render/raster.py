@@ -109,11 +109,17 @@ def _inside(e: wp.vec3, x: float, y: float) -> bool:
 
 
 @wp.func
+def screen_point(view: PinholeView, a: wp.vec3, z: float) -> wp.vec2:
+    """Screen position (pixels) of the eye-relative point a at view depth z > 0."""
+    return wp.vec2((wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * float(view.width),
+                   (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height))
+
+
+@wp.func
 def _grow_to_point(view: PinholeView, box: wp.vec4, a: wp.vec3, z: float) -> wp.vec4:
     """`box` (x0, y0, x1, y1, pixels) grown to hold the projection of eye-relative a at view depth z > 0."""
-    x = (wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * float(view.width)
-    y = (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height)
-    return wp.vec4(wp.min(box[0], x), wp.min(box[1], y), wp.max(box[2], x), wp.max(box[3], y))
+    s = screen_point(view, a, z)
+    return wp.vec4(wp.min(box[0], s[0]), wp.min(box[1], s[1]), wp.max(box[2], s[0]), wp.max(box[3], s[1]))
 
 
 @wp.func

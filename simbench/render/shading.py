@@ -15,7 +15,7 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_any_hit
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable
-from simbench.render.raster import PinholeView
+from simbench.render.raster import PinholeView, screen_point
 from simbench.scene import Light
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -86,9 +86,9 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
     cos = wp.clamp(wp.abs(wp.dot(n, wp.normalize(-a))), 0.05, 1.0)
     tan = wp.sqrt(1.0 - cos * cos) / cos
     depth_bias = texel * wp.min(CONSTANT_BIAS_TEXELS + SLOPE_BIAS_TEXELS * tan, MAX_BIAS_TEXELS)
-    res = float(maps.resolution)
-    fu = (wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * res - 0.5
-    fv = (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * res - 0.5
+    s = screen_point(view, a, z)  # in texels: a map's view is resolution x resolution
+    fu = s[0] - 0.5
+    fv = s[1] - 0.5
     x0 = int(wp.floor(fu))
     y0 = int(wp.floor(fv))
     wx = fu - float(x0)

@@ -32,7 +32,7 @@ import warp as wp
 
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle, make_ray, offset_ray_origin
-from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction
+from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction, screen_point
 from simbench.render.raytrace import reflect
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -60,13 +60,6 @@ class SSRParams:
     max_distance: float
     bounces: int  # max_bounces of the scene
     pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
-
-
-@wp.func
-def _to_screen(view: PinholeView, a: wp.vec3, z: float) -> wp.vec2:
-    """Screen position (pixels) of the eye-relative point a at view depth z > 0."""
-    return wp.vec2((wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * float(view.width),
-                   (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height))
 
 
 @wp.struct
@@ -194,7 +187,7 @@ def _seen_pixel(view: PinholeView, gbuffer: GBuffer, x: wp.vec3, triangle: int, 
     z = wp.dot(a, view.forward)
     if z < NEAR:
         return fallback
-    s = _to_screen(view, a, z)
+    s = screen_point(view, a, z)
     px = int(wp.floor(s[0]))
     py = int(wp.floor(s[1]))
     if px < 0 or py < 0 or px >= view.width or py >= view.height:
@@ -315,8 +308,8 @@ def _ssr_kernel(
         length = (z0 - NEAR) / (-rz) * 0.999
     a1 = a0 + rd * length
     z1 = wp.dot(a1, view.forward)
-    s0 = _to_screen(view, a0, z0)
-    result, candidate = _march(gbuffer, view, params, pyramid, s0, _to_screen(view, a1, z1) - s0, z0, z1)
+    s0 = screen_point(view, a0, z0)
+    result, candidate = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0, z1)
     if candidate >= 0:
         result, candidate = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
