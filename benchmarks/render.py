@@ -57,7 +57,8 @@ def quality(name: str, count: int, resolution: tuple[int, int], device, image_di
             "shadow_map_resolution": scene.scenario.render.shadow_map_resolution,
             "ssim": {"hybrid": metrics.ssim(hybrid, ref), "ssr_only": metrics.ssim(ssr, ref)},
             "rmse": {"hybrid": metrics.rmse(hybrid, ref), "ssr_only": metrics.rmse(ssr, ref)},
-            "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
+            "ssr_pixels": stats.ssr_pixels, "ssr_sky_pixels": stats.ssr_sky_pixels,
+            "raytraced_pixels": stats.raytraced_pixels,
             "rays_per_bounce": stats.rays_per_bounce, "ssr_failures": stats.failures}
 
 

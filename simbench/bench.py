@@ -84,6 +84,7 @@ def run_case(case: Case, device: wp.Device) -> dict:
         "figures": {
             "triangles": scene.num_triangles,
             "ssr_pixels": stats.ssr_pixels,
+            "ssr_sky_pixels": stats.ssr_sky_pixels,
             "raytraced_pixels": stats.raytraced_pixels,
             "rays_per_bounce": stats.rays_per_bounce,
             "ssim": round(metrics.ssim(image, reference), 3),

@@ -152,7 +152,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
           f"{renderer.width}x{renderer.height} on {info['device']}")
     print(f"hybrid frame {ms['frame']:.3f} ms (" + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame")
           + ")")
-    print(f"pixels: SSR {hybrid_stats.ssr_pixels}, ray traced {hybrid_stats.raytraced_pixels}; "
+    print(f"pixels: SSR {hybrid_stats.ssr_pixels} ({hybrid_stats.ssr_sky_pixels} of them the background), "
+          f"ray traced {hybrid_stats.raytraced_pixels}; "
           f"rays per bounce {hybrid_stats.rays_per_bounce}; shadow rays {hybrid_stats.shadow_rays}")
     print(f"SSIM hybrid {report['ssim']['hybrid']:.4f}, SSR alone {report['ssim']['ssr_only']:.4f}; "
           f"RMSE hybrid {report['rmse']['hybrid']:.4f}, SSR alone {report['rmse']['ssr_only']:.4f}")

@@ -87,7 +87,8 @@ def run(
             ms = sim.step()
             stats = sim.stats
             record = {"frame": frame, "ms": ms, "ssr_pixels": stats.ssr_pixels,
-                      "raytraced_pixels": stats.raytraced_pixels, "rays_per_bounce": stats.rays_per_bounce,
+                      "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
+                      "rays_per_bounce": stats.rays_per_bounce,
                       "shadow_rays": stats.shadow_rays}
             image = renderer.to_numpy(renderer.image)
             images.write_png(out / "frames" / f"frame_{frame:04d}.png", image)

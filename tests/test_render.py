@@ -229,7 +229,7 @@ def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
 
 def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     """stats() reduces on the device; numpy over the same per-pixel buffers is the reference."""
-    from simbench.render.ssr import STATUS_NAMES
+    from simbench.render.ssr import SSR_SKY, STATUS_NAMES
 
     raw = tomllib.loads((SCENARIO_DIR / "mirrors.toml").read_text())
     raw["render"]["shadow"] = "raytrace"  # so that shadow rays are counted too
@@ -239,7 +239,8 @@ def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     status = renderer.status.numpy()
     traced = renderer.failures.count.numpy()[0]
     rays = renderer.fallback_rays.numpy()[:traced]
-    assert stats.ssr_pixels == (status == SSR_HIT).sum()
+    assert stats.ssr_pixels == ((status == SSR_HIT) | (status == SSR_SKY)).sum()
+    assert stats.ssr_sky_pixels == (status == SSR_SKY).sum()
     assert stats.failures == {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
     assert stats.raytraced_pixels == traced
     assert stats.rays_per_bounce == [int((rays[:, 0] > k).sum()) for k in range(renderer.bounces)]

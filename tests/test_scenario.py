@@ -127,7 +127,7 @@ def test_random_edits_never_raise_anything_but_input_error(data, name):
 
 
 def test_random_edit_through_the_cli_has_no_traceback(tmp_path):
-    text = (SCENARIO_DIR / "bunnies.toml").read_text().replace("max_steps = 256", "max_steps = 'many'")
+    text = (SCENARIO_DIR / "bunnies.toml").read_text().replace("max_steps = 2048", "max_steps = 'many'")
     path = Path(tmp_path / "edited.toml")
     path.write_text(text)
     result = _cli("scene", str(path))

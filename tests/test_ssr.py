@@ -6,7 +6,14 @@ import pytest
 import warp as wp
 
 from simbench.render.renderer import FORCED_FALLBACK, HYBRID, HybridRenderer
-from simbench.render.ssr import NOT_REFLECTIVE, PYRAMID_LEVELS, SSR_HIT, DepthPyramidBuffers, build_depth_pyramid
+from simbench.render.ssr import (
+    NOT_REFLECTIVE,
+    PYRAMID_LEVELS,
+    SSR_HIT,
+    SSR_SKY,
+    DepthPyramidBuffers,
+    build_depth_pyramid,
+)
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -58,12 +65,14 @@ def test_failure_list_holds_exactly_the_failed_pixels_in_screen_order(device):
     renderer = _renderer(device, "bunnies", 10)
     renderer.render(HYBRID)
     status = renderer.ssr_mask().reshape(-1)
-    failed = np.flatnonzero((status != NOT_REFLECTIVE) & (status != SSR_HIT))
+    resolved = (status == SSR_HIT) | (status == SSR_SKY)
+    failed = np.flatnonzero((status != NOT_REFLECTIVE) & ~resolved)
     assert len(failed) > 100
     assert renderer.failures.count.numpy()[0] == len(failed)
     np.testing.assert_array_equal(renderer.failures.pixels.numpy()[: len(failed)], failed)
     stats = renderer.stats()
-    assert stats.raytraced_pixels == len(failed) and stats.ssr_pixels == (status == SSR_HIT).sum()
+    assert stats.raytraced_pixels == len(failed) and stats.ssr_pixels == resolved.sum()
+    assert stats.ssr_sky_pixels == (status == SSR_SKY).sum() > 100
 
 
 def test_no_kernel_module_generates_adjoints():
@@ -95,3 +104,42 @@ def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
     traced = renderer.reflection.numpy()[resolved]
     assert resolved.sum() > 50
     assert (np.abs(ssr - traced).max(axis=1) < 0.05).mean() >= 0.85
+
+
+def test_scene_bounds_hold_every_vertex_as_the_dynamic_list_moves(device):
+    renderer = _renderer(device, "bunnies", 10)
+    accel, dynamic = renderer.accel, renderer.scene.dynamic
+    rng = np.random.default_rng(5)
+    moved = dynamic.points.numpy() + rng.normal(0.0, 2.0, (dynamic.num_vertices, 3)).astype(np.float32)
+    dynamic.points.assign(wp.array(moved, dtype=wp.vec3, device=device))
+    accel.update()
+    every = np.concatenate([renderer.scene.static.points.numpy(), moved])
+    lo, hi = renderer.geometry.bounds.numpy()
+    margin = 1e-3 * max(1.0, np.abs(every).max())  # the rounding margin round the exact box
+    np.testing.assert_allclose(lo, every.min(0) - margin, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(hi, every.max(0) + margin, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize(("name", "count", "found"),
+                         [("bunnies", 10, 0.5), ("teapots", 10, 0.5), ("mirrors", None, 0.05)])
+def test_sky_pixels_are_those_whose_traced_reflection_misses_everything(device, name, count, found):
+    """SSR_SKY claims the reflected ray leaves the scene without hitting anything; the ray tracer,
+    tracing the same ray through every triangle, is the reference. (In `mirrors` most rays that miss
+    come back towards the camera and leave the screen first: SSR cannot vouch for those.)"""
+    renderer = _renderer(device, name, count)
+    renderer.render(HYBRID)
+    status = renderer.ssr_mask().reshape(-1).copy()
+    sky_colour = renderer.reflection.numpy()[status == SSR_SKY]
+    renderer.render(FORCED_FALLBACK)
+    traced = renderer.reflection.numpy()
+    background = np.array(renderer.scene.scenario.render.background, np.float32)
+    traced_misses = np.all(np.abs(traced - background) < 1e-6, axis=1)
+    sky = status == SSR_SKY
+    assert sky.sum() > 50
+    np.testing.assert_array_equal(sky_colour, np.broadcast_to(background, sky_colour.shape))
+    assert traced_misses[sky].mean() > 0.99  # sub-pixel grazes, which SSR's depth samples cannot see, aside
+    assert sky.sum() > found * traced_misses[status != NOT_REFLECTIVE].sum()
+
+    renderer.ssr.resolve_sky = 0  # the paper's SSR: those pixels go to the ray tracer
+    renderer.render(HYBRID)
+    assert not np.any(renderer.ssr_mask() == SSR_SKY)

@@ -12,6 +12,7 @@ return are global: static ids first, then num_static + dynamic id.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from simbench.render.bvh import (
@@ -42,6 +43,7 @@ class Geometry:
     static_mesh: wp.uint64  # wp.Mesh ids (backend wp.Mesh); 0: empty list
     dynamic_mesh: wp.uint64
     triangles: SceneTriangles
+    bounds: wp.array(dtype=wp.vec3)  # [lo, hi]: a box round every vertex of this frame (SSR stops rays there)
 
 
 @wp.func
@@ -104,6 +106,49 @@ def _union_indices_kernel(src: wp.array(dtype=wp.int32), vertex_offset: int, ind
     dst[index_offset + i] = src[i] + vertex_offset
 
 
+_BOUNDS_THREADS = 1024
+
+
+@wp.kernel
+def _partial_bounds_kernel(points: wp.array(dtype=wp.vec3), partial: wp.array2d(dtype=wp.vec3)):
+    """Thread t's box over points t, t + T, t + 2T, ... (T = _BOUNDS_THREADS)."""
+    t = wp.tid()
+    lo = wp.vec3(wp.inf)
+    hi = wp.vec3(-wp.inf)
+    for i in range(t, points.shape[0], _BOUNDS_THREADS):
+        lo = wp.min(lo, points[i])
+        hi = wp.max(hi, points[i])
+    partial[0, t] = lo
+    partial[1, t] = hi
+
+
+@wp.kernel
+def _merge_bounds_kernel(start: wp.array(dtype=wp.vec3), partial: wp.array2d(dtype=wp.vec3),
+                         bounds: wp.array(dtype=wp.vec3)):
+    """`start`'s box grown by every partial box, then by a margin that keeps surface points (and the
+    rays offset from them) inside it despite rounding."""
+    lo = start[0]
+    hi = start[1]
+    for t in range(_BOUNDS_THREADS):
+        lo = wp.min(lo, partial[0, t])
+        hi = wp.max(hi, partial[1, t])
+    if lo[0] <= hi[0]:  # not empty
+        extent = wp.max(wp.max(wp.abs(lo[0]), wp.abs(lo[1])), wp.abs(lo[2]))
+        extent = wp.max(wp.max(extent, wp.abs(hi[0])), wp.max(wp.abs(hi[1]), wp.abs(hi[2])))
+        margin = wp.vec3(1.0e-3 * wp.max(1.0, extent))
+        lo -= margin
+        hi += margin
+    bounds[0] = lo
+    bounds[1] = hi
+
+
+def grow_bounds(start: wp.array, points: wp.array, partial: wp.array, bounds: wp.array) -> None:
+    """bounds = the box `start` ([lo, hi]) grown to hold every point (and a rounding margin); two
+    launches, no atomics, no read-back."""
+    wp.launch(_partial_bounds_kernel, _BOUNDS_THREADS, inputs=[points], outputs=[partial], device=points.device)
+    wp.launch(_merge_bounds_kernel, 1, inputs=[start, partial], outputs=[bounds], device=points.device)
+
+
 class SceneAccel:
     """Builds one implementation for a scene; `update()` runs once per frame, before tracing."""
 
@@ -118,6 +163,11 @@ class SceneAccel:
         g.triangles = scene_triangles(s, d)
         g.static_mesh = wp.uint64(0)
         g.dynamic_mesh = wp.uint64(0)
+        self._bounds_partial = wp.zeros((2, _BOUNDS_THREADS), dtype=wp.vec3, device=dev)
+        self._static_bounds = wp.array([[np.inf] * 3, [-np.inf] * 3], dtype=wp.vec3, device=dev)
+        grow_bounds(wp.clone(self._static_bounds), s.points, self._bounds_partial, self._static_bounds)
+        g.bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
+        self._update_bounds()
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
         if implementation == "simbench":
             # both built once, so by clustering (a better tree than Karras'); the dynamic one is then refit
@@ -151,8 +201,13 @@ class SceneAccel:
             wp.launch(_copy_into_kernel, d.num_vertices, inputs=[d.points, self.scene.static.num_vertices],
                       outputs=[self.union_points], device=self.scene.device)
 
+    def _update_bounds(self) -> None:
+        grow_bounds(self._static_bounds, self.scene.dynamic.points, self._bounds_partial, self.geometry.bounds)
+
     def update(self) -> None:
-        """Bring the structure up to the dynamic list's current vertices (no allocation, no sync)."""
+        """Bring the structure and the scene's box up to the dynamic list's current vertices (no
+        allocation, no sync)."""
+        self._update_bounds()
         if self.implementation == "simbench":
             self.dynamic_bvh.refit(self.scene.dynamic.points)
         elif self.implementation == "rebuild":

@@ -14,7 +14,7 @@ import warp as wp
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
 from simbench.render.shading import Lighting, direct_shading
-from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
+from simbench.render.ssr import NOT_REFLECTIVE, ssr_failed, ssr_resolved
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -42,14 +42,13 @@ def _direct_kernel(
 def _fill_failures_kernel(status: wp.array(dtype=wp.int32), background: wp.vec3, reflection: wp.array(dtype=wp.vec3)):
     """SSR alone: a pixel SSR failed on reflects the background (what an SSR-only renderer shows)."""
     pixel = wp.tid()
-    s = status[pixel]
-    if s != NOT_REFLECTIVE and s != SSR_HIT:
+    if ssr_failed(status[pixel]):
         reflection[pixel] = background
 
 
 @wp.func
 def _from_ssr(status: wp.array(dtype=wp.int32), pixel: int) -> int:
-    return wp.where(status[pixel] == SSR_HIT, 1, 0)
+    return wp.where(ssr_resolved(status[pixel]), 1, 0)
 
 
 SEAM_COLOR_SIGMA = 0.1  # RGB distance at which a neighbour's weight falls to exp(-1/2)

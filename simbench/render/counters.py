@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.ssr import FORCED, SSR_HIT, STATUS_NAMES
+from simbench.render.ssr import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
-_RAYS = FORCED + 1  # counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays]
+_RAYS = NUM_STATUSES  # counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays]
 _SHADOW = _RAYS + MAX_BOUNCES
 _NUM_COUNTS = _SHADOW + 1
 _THREADS = 4096
@@ -54,14 +54,15 @@ class FrameCounters:
         self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
 
     def read(self, status: wp.array, direct_shadow_rays: wp.array, fallback_rays: wp.array, fallback_count: wp.array,
-             include_fallback: bool, bounces: int) -> tuple[int, int, dict[str, int], list[int], int]:
-        """(SSR-resolved pixels, failed pixels, failures by reason, fallback rays per bounce, shadow
-        rays) of the last frame; one small read-back."""
+             include_fallback: bool, bounces: int) -> tuple[int, int, int, dict[str, int], list[int], int]:
+        """(SSR-resolved pixels, of them those that see the background, failed pixels, failures by
+        reason, fallback rays per bounce, shadow rays) of the last frame; one small read-back."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
                   inputs=[status, direct_shadow_rays, fallback_rays, fallback_count, int(include_fallback)],
                   outputs=[self._counts], device=status.device)
         c = self._counts.numpy().astype(np.int64)
         failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
-        return (int(c[SSR_HIT]), sum(failures.values()), failures, [int(x) for x in c[_RAYS: _RAYS + bounces]],
+        return (int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
+                [int(x) for x in c[_RAYS: _RAYS + bounces]],
                 int(c[_SHADOW]))

@@ -8,7 +8,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT
+from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
 
 RAYTRACED_PINK = np.array([1.0, 0.35, 0.7])
 SSR_BLUE = np.array([0.25, 0.5, 1.0])
@@ -19,7 +19,7 @@ def ray_distribution(image: np.ndarray, status: np.ndarray, raytraced: bool = Tr
     blue: SSR). With raytraced=False (SSR alone) failed pixels stay grey."""
     grey = image @ np.array([0.299, 0.587, 0.114])
     out = np.repeat(grey[..., None], 3, axis=2)
-    ssr = status == SSR_HIT
+    ssr = (status == SSR_HIT) | (status == SSR_SKY)
     rt = (status != NOT_REFLECTIVE) & ~ssr
     out[ssr] = 0.35 * out[ssr] + 0.65 * SSR_BLUE
     if raytraced:

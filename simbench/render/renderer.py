@@ -81,14 +81,15 @@ class PassTimer:
 class FrameStats:
     mode: str
     ms: dict[str, float]
-    ssr_pixels: int
+    ssr_pixels: int  # resolved by SSR: hits, and rays that left the scene (see ssr_sky_pixels)
+    ssr_sky_pixels: int  # resolved by SSR as the background (ssr.SSR_SKY)
     raytraced_pixels: int
     rays_per_bounce: list[int]
     shadow_rays: int
     failures: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels,
+        return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
                 "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
                 "shadow_rays": self.shadow_rays, "ssr_failures": self.failures}
 
@@ -168,6 +169,7 @@ class HybridRenderer:
         self.ssr.max_distance = cfg.ssr.max_distance
         self.ssr.bounces = cfg.max_bounces
         self.ssr.pyramid_levels = PYRAMID_LEVELS
+        self.ssr.resolve_sky = int(cfg.ssr.resolve_sky)
         self.bounces = cfg.max_bounces
         self.blur_radius, self.blur_sigma = cfg.blur.radius, cfg.blur.sigma
         self.background = wp.vec3(*cfg.background)
@@ -208,7 +210,7 @@ class HybridRenderer:
             lap("shadow_map")
         shade_direct(g, self.lighting, self.geometry, self.direct, self.direct_shadow_rays)
         lap("direct")
-        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.geometry, self.direct,
+        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.geometry, self.direct, self.background,
                                  mode == FORCED_FALLBACK, self.status, self.reflection)
         list_failures(self.status, self.failures)
         lap("ssr")
@@ -243,10 +245,10 @@ class HybridRenderer:
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
-        ssr_pixels, failed, failures, rays_per_bounce, shadow_rays = self.counters.read(
+        ssr_pixels, sky_pixels, failed, failures, rays_per_bounce, shadow_rays = self.counters.read(
             self.status, self.direct_shadow_rays, self.fallback_rays, self.failures.count, traced, self.bounces)
         return FrameStats(
-            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels,
+            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, ssr_sky_pixels=sky_pixels,
             raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,
             failures=failures,
         )

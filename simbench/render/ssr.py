@@ -15,7 +15,13 @@ hit; every one passes behind). The samples taken, the step count and so every st
 of the plain DDA (`pyramid_levels = 0`); most rays, which leave the screen or run into the sky, just
 cost a few cell jumps instead of hundreds of steps.
 
-Each reflective pixel ends with a status: SSR_HIT, or why SSR failed — the ray left the screen
+Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
+there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
+end on screen, in front of every depth sample (and of the plane of the surface seen at the end
+pixel), crossed nothing the depth buffer shows and nothing hidden behind it, so it sees the
+background: SSR_SKY, resolved without the ray tracer. On a reflective floor most rays are such rays.
+
+Each reflective pixel ends with a status: SSR_HIT, SSR_SKY, or why SSR failed — the ray left the screen
 (OFFSCREEN), passed behind geometry and never found a valid hit (BEHIND), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
 ray misses the triangle seen at that pixel, so the colour there is not what it hits). A valid hit
@@ -23,7 +29,7 @@ takes the colour of the pixel where the exact hit point projects, when that pixe
 triangle. The ray starts where the fallback would start it (`offset_ray_origin`), so both techniques
 trace the same ray. A hit on a reflective surface while bounces
 remain is REFLECTIVE: its own reflection is not in screen space, so the ray tracer continues it.
-Every status but SSR_HIT sends the pixel to the ray-traced fallback.
+Every status but SSR_HIT and SSR_SKY sends the pixel to the ray-traced fallback.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import warp as wp
 
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle, make_ray, offset_ray_origin
-from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction, screen_point
+from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction, pixel_ray_direction, screen_point
 from simbench.render.raytrace import reflect
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -47,9 +53,25 @@ DISTANCE = 6
 INVALID = 7
 REFLECTIVE = 8
 FORCED = 9
+SSR_SKY = 10  # resolved: the ray left the scene's box in front of the depth buffer, so it sees the background
+NUM_STATUSES = 11
 PYRAMID_LEVELS = 3  # cells of 4, 16 and 64 pixels
 STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", STEPS: "steps",
                 DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced"}
+
+
+@wp.func
+def ssr_resolved(status: int) -> bool:
+    """SSR found this pixel's reflection (a hit, or the background)."""
+    if status == SSR_HIT:
+        return True
+    return status == SSR_SKY
+
+
+@wp.func
+def ssr_failed(status: int) -> bool:
+    """A reflective pixel whose reflection SSR did not resolve: the fallback traces it."""
+    return status != NOT_REFLECTIVE and not ssr_resolved(status)
 
 
 @wp.struct
@@ -60,6 +82,7 @@ class SSRParams:
     max_distance: float
     bounces: int  # max_bounces of the scene
     pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
+    resolve_sky: int  # 1: a ray that leaves the scene's box unobstructed on screen is SSR_SKY (0: the paper's SSR)
 
 
 @wp.struct
@@ -199,10 +222,29 @@ def _seen_pixel(view: PinholeView, gbuffer: GBuffer, x: wp.vec3, triangle: int, 
 
 
 @wp.func
+def _behind_surface_plane(gbuffer: GBuffer, view: PinholeView, q: int, sp: wp.vec2, z: float) -> bool:
+    """Is the point at screen position sp, view depth z, behind the plane of the surface seen at
+    pixel q (its G-buffer position and normal)? Exact within the pixel where that surface is flat."""
+    if gbuffer.triangle[q] < 0:
+        return False
+    w = pixel_ray_direction(view, sp[0], sp[1])  # unit view-axis component: the point is eye + z w
+    n = gbuffer.normal[q]
+    facing = wp.dot(n, w)
+    if facing == 0.0:
+        return False
+    plane_z = wp.dot(n, gbuffer.position[q] - view.eye) / facing
+    return plane_z > 0.0 and z > plane_z
+
+
+@wp.func
 def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramid, s0: wp.vec2,
-           delta: wp.vec2, z0: float, z1: float):
+           delta: wp.vec2, z0: float, z1: float, ends_outside_scene: int):
     """Walk the screen segment s0 -> s0 + delta (view depths z0 -> z1) over the depth buffer.
-    Returns (status, candidate pixel); the pixel is -1 unless a sample reached the depth buffer."""
+    Returns (status, candidate pixel); the pixel is -1 unless a sample reached the depth buffer.
+    A walk that reaches the segment's end in front of every sample is DISTANCE, or SSR_SKY if that end
+    lies on the scene's box (`ends_outside_scene`): then the end itself is sampled too, and must also
+    lie in front of the plane of the surface seen there (the pixel's centre depth alone misses a ray
+    that slips under a surface seen at a grazing angle within its last pixel)."""
     span = wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
     if span < 1.0:
         return DISTANCE, -1
@@ -210,19 +252,23 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     k1 = 1.0 / z1
     step = params.stride / span  # parameter increment per step, along the screen segment
     passed_behind = int(0)
+    end_under_surface = int(0)
     z_prev = z0
     result = int(STEPS)
     i = int(0)  # the next sample: t = (i + 1) step
     top = wp.min(params.pyramid_levels, PYRAMID_LEVELS)
     level = top
-    for _ in range((top + 1) * params.max_steps + top):  # each pass steps or descends
+    for _ in range((top + 1) * (params.max_steps + 1) + top):  # each pass steps or descends
         if i >= params.max_steps:
             result = STEPS
             break
         t = float(i + 1) * step
         if t > 1.0:
-            result = DISTANCE
-            break
+            if ends_outside_scene != 0 and t - step < 1.0:
+                t = 1.0  # one more sample, at the end itself: what lies before the box's face must be seen
+            else:
+                result = wp.where(ends_outside_scene != 0 and end_under_surface == 0, SSR_SKY, DISTANCE)
+                break
         sp = s0 + delta * t
         px = int(wp.floor(sp[0]))
         py = int(wp.floor(sp[1]))
@@ -255,11 +301,25 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             return SSR_HIT, q
         if z_lo > scene_z + params.thickness:
             passed_behind = 1
+        if ends_outside_scene != 0 and t == 1.0 and _behind_surface_plane(gbuffer, view, q, sp, z):
+            end_under_surface = 1
         i += 1
         level = wp.min(1, top)
-    if passed_behind != 0:  # ended without a hit after going behind something
+    if passed_behind != 0:  # ended without a hit after going behind something (maybe hidden geometry)
         result = BEHIND
     return result, -1
+
+
+@wp.func
+def _box_exit_distance(p: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> float:
+    """Distance along the ray p + t d (p inside) to where it leaves the box [lo, hi]; 1e30 if never."""
+    t = float(1.0e30)
+    for k in range(3):
+        if d[k] > 0.0:
+            t = wp.min(t, (hi[k] - p[k]) / d[k])
+        elif d[k] < 0.0:
+            t = wp.min(t, (lo[k] - p[k]) / d[k])
+    return wp.max(t, 0.0)
 
 
 @wp.func
@@ -284,6 +344,7 @@ def _ssr_kernel(
     pyramid: DepthPyramid,
     geometry: Geometry,
     direct: wp.array(dtype=wp.vec3),
+    background: wp.vec3,
     force_fallback: int,
     status: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
@@ -303,13 +364,21 @@ def _ssr_kernel(
     a0 = p - view.eye
     z0 = wp.dot(a0, view.forward)
     length = params.max_distance
+    ends_outside_scene = int(0)
+    if params.resolve_sky != 0:  # past the scene's box there is nothing to hit: stop the march there
+        exit_distance = _box_exit_distance(p, rd, geometry.bounds[0], geometry.bounds[1])
+        if exit_distance < length:
+            length = exit_distance
+            ends_outside_scene = 1
     rz = wp.dot(rd, view.forward)
     if z0 + rz * length < NEAR:  # cut the segment at the near plane
         length = (z0 - NEAR) / (-rz) * 0.999
+        ends_outside_scene = 0
     a1 = a0 + rd * length
     z1 = wp.dot(a1, view.forward)
     s0 = screen_point(view, a0, z0)
-    result, candidate = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0, z1)
+    result, candidate = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0, z1,
+                               ends_outside_scene)
     if candidate >= 0:
         result, candidate = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
@@ -317,12 +386,14 @@ def _ssr_kernel(
     status[pixel] = result
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
+    elif result == SSR_SKY:
+        reflection[pixel] = background
 
 
 @wp.kernel
 def _failure_flag_kernel(status: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
     s = status[wp.tid()]
-    flags[wp.tid()] = wp.where(s != NOT_REFLECTIVE and s != SSR_HIT, 1, 0)
+    flags[wp.tid()] = wp.where(ssr_failed(s), 1, 0)
 
 
 @wp.kernel
@@ -350,12 +421,12 @@ class FailureList:
 
 
 def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramidBuffers,
-                             geometry: Geometry, direct: wp.array, force_fallback: bool, status: wp.array,
-                             reflection: wp.array) -> None:
+                             geometry: Geometry, direct: wp.array, background: wp.vec3, force_fallback: bool,
+                             status: wp.array, reflection: wp.array) -> None:
     """SSR colour of every reflective pixel it resolves, and every pixel's status."""
     levels = build_depth_pyramid(gbuffer.depth, pyramid)
     wp.launch(_ssr_kernel, status.shape[0],
-              inputs=[gbuffer, view, params, levels, geometry, direct, int(force_fallback)],
+              inputs=[gbuffer, view, params, levels, geometry, direct, background, int(force_fallback)],
               outputs=[status, reflection], device=status.device)
 
 
