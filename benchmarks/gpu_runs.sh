@@ -9,7 +9,7 @@ mkdir -p "$out"
 res=1920x1080
 case "$stage" in
   render)  # per-pass, whole-frame (graph) and per-kernel times
-    python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" \
+    python3 benchmarks/render.py --device cuda --frames 100 --kernels --compare-resolve-sky --cases "" \
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json" ;;
   table1|table2)  # the paper's Table I (rigid bunnies) or Table II (deformable teapots)
     s=$([ "$stage" = table1 ] && echo bunnies || echo teapots)

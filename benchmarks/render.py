@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import statistics
 import sys
 from pathlib import Path
@@ -77,9 +78,10 @@ def kernel_profile(render, frames: int) -> dict[str, dict[str, float]]:
 
 
 def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int,
-           shadow_map_resolution: int | None = None, kernels: bool = False) -> dict:
+           shadow_map_resolution: int | None = None, kernels: bool = False, resolve_sky: bool = True) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
     r = HybridRenderer(scene)
+    r.ssr.resolve_sky = int(resolve_sky)
     for _ in range(3):
         r.render(HYBRID)
     per_pass: dict[str, list[float]] = {}
@@ -87,7 +89,9 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
         r.render(HYBRID)
         for k, v in r.stats().ms.items():
             per_pass.setdefault(k, []).append(v)
+    stats = r.stats()
     out = {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
+           "resolve_sky": resolve_sky, "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
            "ms_median": {k: statistics.median(v) for k, v in per_pass.items()},
            "frame_ms_min": min(per_pass["frame"]), "frame_ms_max": max(per_pass["frame"])}
     graph = graph_samples(lambda: r.render(HYBRID, timed=False), device, frames)
@@ -113,6 +117,8 @@ def main() -> int:
                    help="override the scenarios' render.shadow_map_resolution")
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
     p.add_argument("--kernels", action="store_true", help="also time every kernel (Warp's activity timing)")
+    p.add_argument("--compare-resolve-sky", action="store_true",
+                   help="time every timing case also with render.ssr.resolve_sky off (the paper's SSR)")
     p.add_argument("--trace", action="store_true", help="synchronise after every pass and name it on stderr")
     args = p.parse_args()
     device = init_device(args.device)
@@ -138,13 +144,15 @@ def main() -> int:
         print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
               f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
-    for name, count in timing_cases:
-        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels)
+    variants = (True, False) if args.compare_resolve_sky else (True,)
+    for (name, count), resolve_sky in itertools.product(timing_cases, variants):
+        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels, resolve_sky)
         result["timing"].append(t)
         save()
         ms = t["ms_median"]
         graph = t.get("graph_frame_ms", {}).get("median")
-        print(f"{name} x{count} {tres[0]}x{tres[1]}: frame {ms['frame']:.3f} ms median"
+        print(f"{name} x{count} {tres[0]}x{tres[1]}{'' if resolve_sky else ' (resolve_sky off)'}: "
+              f"SSR {t['ssr_pixels']} px, RT {t['raytraced_pixels']} px, frame {ms['frame']:.3f} ms median"
               + (f", as a CUDA graph {graph:.3f} ms" if graph else "") + " | "
               + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame"), flush=True)
         for kernel, k in list(t.get("kernels", {}).items())[:25]:
