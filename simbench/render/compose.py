@@ -14,7 +14,7 @@ import warp as wp
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
 from simbench.render.shading import Lighting, direct_shading
-from simbench.render.ssr import NOT_REFLECTIVE, ssr_failed, ssr_resolved
+from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, ssr_failed
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -48,7 +48,9 @@ def _fill_failures_kernel(status: wp.array(dtype=wp.int32), background: wp.vec3,
 
 @wp.func
 def _from_ssr(status: wp.array(dtype=wp.int32), pixel: int) -> int:
-    return wp.where(ssr_resolved(status[pixel]), 1, 0)
+    """1 where the reflection is SSR's approximation. SSR_SKY is not: its background is exactly what
+    the ray tracer returns, so there is no seam to hide between it and traced pixels."""
+    return wp.where(status[pixel] == SSR_HIT, 1, 0)
 
 
 SEAM_COLOR_SIGMA = 0.1  # RGB distance at which a neighbour's weight falls to exp(-1/2)
