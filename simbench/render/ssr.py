@@ -15,7 +15,8 @@ hit; every one passes behind). The samples taken, the step count and so every st
 of the plain DDA (`pyramid_levels = 0`); most rays, which leave the screen or run into the sky, just
 cost a few cell jumps instead of hundreds of steps. A cell is tried at most once per level until the
 march leaves it, and the cells holding the origin's pixel never (they hold the origin's own depth):
-a second try of a failed cell almost never passes, and at 1080p this halves the failed tries.
+a second try of a failed cell almost never passes (bunnies x30 at 1080p: 58 -> 40 loop passes per
+reflective pixel, the same samples).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
