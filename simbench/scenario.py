@@ -90,7 +90,7 @@ class DynamicConfig:
 
 @dataclass(frozen=True)
 class SSRConfig:
-    max_steps: int = _bounded(1, 100_000, default=256)
+    max_steps: int = _bounded(1, 100_000, default=2048)  # enough for a ray to cross a 1080p screen at stride 1
     stride: float = _bounded(1.0, 1024.0, default=1.0)  # pixels per march step
     thickness: float = _bounded(0.0, None, default=0.02)  # metres of assumed depth behind each pixel
     max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray

@@ -25,7 +25,8 @@ pixel), crossed nothing the depth buffer shows and nothing hidden behind it, so 
 background: SSR_SKY, resolved without the ray tracer. On a reflective floor most rays are such rays.
 
 Each reflective pixel ends with a status: SSR_HIT, SSR_SKY, or why SSR failed — the ray left the screen
-(OFFSCREEN), passed behind geometry and never found a valid hit (BEHIND), hit a back face (BACKFACE),
+(OFFSCREEN), passed behind geometry (BEHIND: what it passed behind may hide what it would hit first,
+so a later candidate is not trusted), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
 ray misses the triangle seen at that pixel, so the colour there is not what it hits). A valid hit
 takes the colour of the pixel where the exact hit point projects, when that pixel shows the same
@@ -310,6 +311,8 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         q = py * view.width + px
         scene_z = gbuffer.depth[q]
         if z_hi >= scene_z and z_lo <= scene_z + params.thickness:
+            if passed_behind != 0:  # what the ray passed behind may hide what it hits first
+                return BEHIND, -1
             return SSR_HIT, q
         if z_lo > scene_z + params.thickness:
             passed_behind = 1
