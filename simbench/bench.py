@@ -37,8 +37,8 @@ class Case:
 
 
 SUITES = {
-    "ci": [Case("bunnies-5", "bunnies", 5, (128, 72), 4), Case("teapots-2", "teapots", 2, (128, 72), 3),
-           Case("mirrors", "mirrors", 4, (128, 72), 2)],
+    "ci": [Case("bunnies-5", "bunnies", 5, (128, 72), 8), Case("teapots-2", "teapots", 2, (128, 72), 6),
+           Case("mirrors", "mirrors", 4, (128, 72), 8)],  # the fastest of several frames: a 2-core VM is noisy
     "gpu": [Case("bunnies-30-1080p", "bunnies", 30, (1920, 1080), 30),
             Case("teapots-30-1080p", "teapots", 30, (1920, 1080), 30),
             Case("bunnies-2000-1080p", "bunnies", 2000, (1920, 1080), 10)],
