@@ -65,17 +65,10 @@ STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", 
 
 
 @wp.func
-def ssr_resolved(status: int) -> bool:
-    """SSR found this pixel's reflection (a hit, or the background)."""
-    if status == SSR_HIT:
-        return True
-    return status == SSR_SKY
-
-
-@wp.func
 def ssr_failed(status: int) -> bool:
-    """A reflective pixel whose reflection SSR did not resolve: the fallback traces it."""
-    return status != NOT_REFLECTIVE and not ssr_resolved(status)
+    """A reflective pixel whose reflection SSR did not resolve (neither a hit nor the background): the
+    fallback traces it."""
+    return status != NOT_REFLECTIVE and status != SSR_HIT and status != SSR_SKY
 
 
 @wp.struct
