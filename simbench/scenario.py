@@ -119,6 +119,9 @@ class RenderConfig:
 class RigidConfig:
     density: float = _bounded(1e-6, None, default=1000.0)  # kg/m^3
     friction: float = _bounded(0.0, None, default=0.8)
+    # MuJoCo's constraint solver; auto: Newton up to 100 free bodies, CG past them (physics.rigid)
+    solver: Literal["auto", "newton", "cg", "pgs"] = "auto"
+    iterations: int = _bounded(1, 10_000, default=100)  # MuJoCo's opt.iterations (its default)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from simbench.errors import SimulationError
+from simbench.physics import rigid
 from simbench.physics.coupling import Simulation
 from simbench.physics.deform import DeformableSolver, colour_tets
 from simbench.physics.rigid import RigidSolver
@@ -16,13 +17,18 @@ from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_f
 from simbench.scene import build_scene, posed_vertices
 
 
-def _solver(device, count=10, seed=1):
-    scene = build_scene(load_scenario("bunnies", Overrides(count=count, seed=seed)), device)
+def _solver(device, count=10, seed=1, rigid=None):
+    raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
+    raw["physics"]["rigid"] = rigid or {}
+    scenario = scenario_from_dict(raw, "bunnies.toml", Overrides(count=count, seed=seed))
+    scene = build_scene(scenario, device)
     return scene, RigidSolver(scene)
 
 
-def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device):
-    scene, solver = _solver(device)
+@pytest.mark.parametrize("constraint_solver", ["newton", "cg"])
+def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device, constraint_solver):
+    scene, solver = _solver(device, rigid={"solver": constraint_solver})
+    assert solver.world.model.opt.solver == rigid.SOLVERS[constraint_solver]
     e0 = solver.energy()
     energies = []
     for _ in range(150):  # 150 frames x 8 substeps x 2 ms = 2.4 s
@@ -39,6 +45,13 @@ def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device):
     assert max(energies) <= e0 + 0.01 * abs(e0)  # contacts add no energy
     assert energies[-1] < 0.5 * e0  # and take some away
     assert solver.check(1e3) is None
+
+
+def test_auto_solver_is_newton_up_to_a_hundred_bodies_then_cg_and_iterations_reach_mujoco(device):
+    assert [rigid.constraint_solver("auto", n) for n in (1, 100, 101, 2000)] == ["newton", "newton", "cg", "cg"]
+    assert rigid.constraint_solver("pgs", 5) == "pgs"
+    _, solver = _solver(device, count=3, rigid={"solver": "pgs", "iterations": 7})
+    assert (solver.world.model.opt.solver, solver.world.model.opt.iterations) == (mujoco.mjtSolver.mjSOL_PGS, 7)
 
 
 def test_device_vertices_equal_poses_times_template_and_mujocos_own_geometry(device):

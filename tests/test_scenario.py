@@ -41,6 +41,7 @@ def test_overrides_replace_the_files_values():
         (lambda d: d["render"].update(resolution=[1280, "720"]), "render.resolution", "expected an integer"),
         (lambda d: d["render"].update(resolution=[1280]), "render.resolution", "array of 2 integers"),
         (lambda d: d["render"].update(shadow="soft"), "render.shadow", "'map', 'raytrace'"),
+        (lambda d: d["physics"].update(rigid={"solver": "lcp"}), "physics.rigid.solver", "'auto', 'newton', 'cg'"),
         (lambda d: d["materials"]["floor"].update(reflectivity=1.5), "materials.floor.reflectivity", "in [0, 1]"),
         (lambda d: d["camera"].update(fov=True), "camera.fov", "a finite number"),
         (lambda d: d["camera"].pop("position"), "camera.position", "missing"),

@@ -51,6 +51,21 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
               device=poses.device)
 
 
+# Newton factorizes the constraint Hessian of each island: in a pile of hundreds of bodies that fills in
+# (2,000 bunnies: 40 s a frame on a 2-core CPU once they pile up, CG 1 s; 300 bunnies over 300 frames:
+# Newton 44 s, CG 21 s; 100 bunnies: 1.5 s both).
+AUTO_NEWTON_BODIES = 100
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
+            "pgs": mujoco.mjtSolver.mjSOL_PGS}
+
+
+def constraint_solver(choice: str, bodies: int) -> str:
+    """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies."""
+    if choice != "auto":
+        return choice
+    return "newton" if bodies <= AUTO_NEWTON_BODIES else "cg"
+
+
 @dataclass
 class RigidWorld:
     model: mujoco.MjModel
@@ -66,6 +81,8 @@ def build_model(scene: Scene) -> RigidWorld:
     spec.option.timestep = phys.timestep
     spec.option.gravity = list(phys.gravity)
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
+    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count)]
+    spec.option.iterations = phys.rigid.iterations
     friction = [phys.rigid.friction, 0.005, 0.0001]
     world = spec.worldbody
     for i, obj in enumerate(scenario.static):

@@ -106,6 +106,7 @@ def _union_indices_kernel(src: wp.array(dtype=wp.int32), vertex_offset: int, ind
     dst[index_offset + i] = src[i] + vertex_offset
 
 
+_MERGE_BLOCK = 256  # threads of the block that merges the partial boxes
 _BOUNDS_THREADS = 1024
 
 
@@ -125,20 +126,18 @@ def _partial_bounds_kernel(points: wp.array(dtype=wp.vec3), partial: wp.array2d(
 @wp.kernel
 def _merge_bounds_kernel(start: wp.array(dtype=wp.vec3), partial: wp.array2d(dtype=wp.vec3),
                          bounds: wp.array(dtype=wp.vec3)):
-    """`start`'s box grown by every partial box, then by a margin that keeps surface points (and the
+    """`start`'s box grown by every partial box (one block reduces them together: a single thread
+    reading all of them took 80 us on an H100), then by a margin that keeps surface points (and the
     rays offset from them) inside it despite rounding."""
-    lo = start[0]
-    hi = start[1]
-    for t in range(_BOUNDS_THREADS):
-        lo = wp.min(lo, partial[0, t])
-        hi = wp.max(hi, partial[1, t])
+    lo = wp.min(start[0], wp.tile_reduce(wp.min, wp.tile_load(partial[0], shape=_BOUNDS_THREADS))[0])
+    hi = wp.max(start[1], wp.tile_reduce(wp.max, wp.tile_load(partial[1], shape=_BOUNDS_THREADS))[0])
     if lo[0] <= hi[0]:  # not empty
         extent = wp.max(wp.max(wp.abs(lo[0]), wp.abs(lo[1])), wp.abs(lo[2]))
         extent = wp.max(wp.max(extent, wp.abs(hi[0])), wp.max(wp.abs(hi[1]), wp.abs(hi[2])))
         margin = wp.vec3(1.0e-3 * wp.max(1.0, extent))
         lo -= margin
         hi += margin
-    bounds[0] = lo
+    bounds[0] = lo  # every thread of the block writes the same box
     bounds[1] = hi
 
 
@@ -146,7 +145,8 @@ def grow_bounds(start: wp.array, points: wp.array, partial: wp.array, bounds: wp
     """bounds = the box `start` ([lo, hi]) grown to hold every point (and a rounding margin); two
     launches, no atomics, no read-back."""
     wp.launch(_partial_bounds_kernel, _BOUNDS_THREADS, inputs=[points], outputs=[partial], device=points.device)
-    wp.launch(_merge_bounds_kernel, 1, inputs=[start, partial], outputs=[bounds], device=points.device)
+    wp.launch_tiled(_merge_bounds_kernel, dim=[1], inputs=[start, partial], outputs=[bounds], block_dim=_MERGE_BLOCK,
+                    device=points.device)
 
 
 class SceneAccel:
