@@ -1,11 +1,12 @@
 """`simbench table`: the paper's scalability tables (and past them), for several implementations.
 
-For each object count and implementation the scenario runs `warmup` frames, then `frames` measured
-frames; a row holds the paper's columns — objects, triangles (x10^3), dynamic triangles (x10^3), frame
-time mean +- std, min and max (the frame's rendering including the refit, as the paper's time column)
-— plus physics time, SSIM/RMSE against the ray-traced reference on sampled frames, the paper's CUDA
-and OptiX rows and our speed-up over each. Every finished row is saved at once (table.json, .csv,
-.md, plot.png, written atomically); `resume` skips rows already in table.json.
+For each object count the scenario runs `warmup` frames, then `frames` measured frames: the physics
+once, every implementation rendering each frame. A row (one per count and implementation) holds the
+paper's columns — objects, triangles (x10^3), dynamic triangles (x10^3), frame time mean +- std, min
+and max (the frame's rendering including the refit, as the paper's time column) — plus physics time,
+SSIM/RMSE against the ray-traced reference on sampled frames, the paper's CUDA and OptiX rows and our
+speed-up over each. Every finished count's rows are saved at once (table.json, .csv, .md, plot.png,
+written atomically); `resume` skips rows already in table.json.
 """
 
 from __future__ import annotations
@@ -18,40 +19,58 @@ import os
 import statistics
 from pathlib import Path
 
+import numpy as np
 import warp as wp
 
 from simbench import metrics, paper
 from simbench.errors import InputError
 from simbench.physics.coupling import Simulation
 from simbench.render.accel import IMPLEMENTATIONS
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
-from simbench.scene import build_scene
+from simbench.scene import Scene, build_scene
 
 CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "mean_ms", "std_ms", "min_ms", "max_ms",
                "physics_ms", "ssim_mean", "ssim_min", "rmse_mean", "rmse_max", "paper_cuda_ms", "paper_optix_ms",
                "speedup_vs_cuda", "speedup_vs_optix"]
 
 
-def measure_row(scenario: Scenario, device: wp.Device, implementation: str, frames: int, warmup: int,
-                reference_every: int, progress=None, render_graph: bool = True) -> dict:
+def measure_count(scenario: Scenario, device: wp.Device, implementations: list[str], frames: int, warmup: int,
+                  reference_every: int, progress=None, render_graph: bool = True) -> list[dict]:
+    """One row per implementation, all drawing the same simulated frames: the physics runs once per frame
+    and each implementation's renderer (its own acceleration structure over the same vertex buffers) then
+    renders it, in an order that rotates every frame so that none always goes first."""
     scene = build_scene(scenario, device)
-    sim = Simulation(scene, implementation, render_graph=render_graph)
-    for _ in range(warmup):
-        sim.step()
+    sim = Simulation(scene, implementations[0], render_graph=render_graph)
+    renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
+    render = [[] for _ in implementations]
+    ssim = [[] for _ in implementations]
+    rmse = [[] for _ in implementations]
+    physics = []
+    for f in range(warmup + frames):
+        ms = sim.advance()
+        measured = f >= warmup
+        for k in (np.arange(len(renderers)) + f) % len(renderers):
+            stats = sim.render(renderers[k])
+            if not measured:
+                continue
+            render[k].append(stats.ms["frame"])
+            if reference_every and (f - warmup) % reference_every == 0:
+                image = renderers[k].to_numpy(renderers[k].image)
+                reference = renderers[k].to_numpy(renderers[k].render_reference())
+                ssim[k].append(metrics.ssim(image, reference))
+                rmse[k].append(metrics.rmse(image, reference))
+        sim.end_frame()
+        if measured:
+            physics.append(ms["physics"])
         if progress:
             progress.update(1)
-    render, physics, ssim, rmse = [], [], [], []
-    for i in range(frames):
-        ms = sim.step()
-        render.append(ms["render"])
-        physics.append(ms["physics"])
-        if reference_every and i % reference_every == 0:
-            image = sim.renderer.to_numpy(sim.renderer.image)
-            reference = sim.renderer.to_numpy(sim.renderer.render_reference())
-            ssim.append(metrics.ssim(image, reference))
-            rmse.append(metrics.rmse(image, reference))
-        if progress:
-            progress.update(1)
+    return [_row(scene, impl, render[k], statistics.fmean(physics), ssim[k], rmse[k])
+            for k, impl in enumerate(implementations)]
+
+
+def _row(scene: Scene, implementation: str, render: list[float], physics_ms: float, ssim: list[float],
+         rmse: list[float]) -> dict:
     kind = scene.dynamic.kind
     count = scene.dynamic.count
     cuda = paper.paper_row(kind, "CUDA", count)
@@ -66,7 +85,7 @@ def measure_row(scenario: Scenario, device: wp.Device, implementation: str, fram
         "std_ms": statistics.pstdev(render),
         "min_ms": min(render),
         "max_ms": max(render),
-        "physics_ms": statistics.fmean(physics),
+        "physics_ms": physics_ms,
         "ssim_mean": statistics.fmean(ssim) if ssim else None,
         "ssim_min": min(ssim) if ssim else None,
         "rmse_mean": statistics.fmean(rmse) if rmse else None,
@@ -196,18 +215,19 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
                                  f"expected {meta[key]!r} to resume, got {old.get('meta', {}).get(key)!r}")
         table["rows"] = old["rows"]
     done = {(r["objects"], r["implementation"]) for r in table["rows"]}
-    todo = [(c, i) for c in counts for i in implementations if (c, i) not in done]
+    todo = [(c, [i for i in implementations if (c, i) not in done]) for c in counts]
+    todo = [(c, impls) for c, impls in todo if impls]
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo) * (frames + warmup), unit="frame", desc=f"table {base.name}")
     try:
-        for count, impl in todo:
+        for count, impls in todo:
             scenario = load_scenario(name, Overrides(count=count, resolution=overrides.resolution,
                                                      frames=overrides.frames, seed=overrides.seed))
-            table["rows"].append(measure_row(scenario, device, impl, frames, warmup, reference_every, bar,
-                                             render_graph))
+            table["rows"] += measure_count(scenario, device, impls, frames, warmup, reference_every, bar,
+                                           render_graph)
             table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
             write_outputs(table, out)
     finally:

@@ -57,6 +57,28 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
     assert np.array_equal(g.material.numpy()[drawn], tri_mat[got[drawn]])
 
 
+@pytest.mark.parametrize("name", ["bunnies", "mirrors"])
+def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device, name):
+    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
+    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
+    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
+                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
+    o, d = _pixel_rays(scene.camera, W, H)
+    t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
+                                               d.astype(np.float32).astype(np.float64))
+    clear = margin > 1e-4
+    r = Rasterizer(W, H, scene.static, scene.dynamic, scene.materials, depth_only=True)
+    depth_bits = wp.zeros(W * H, dtype=wp.uint32, device=device)
+    for _ in range(2):  # the second draw must not keep the first one's depths: the map is cleared first
+        r.rasterize_depth(pinhole_view(scene.camera, W, H), depth_bits)
+        depth = depth_bits.numpy().view(np.float32)
+        hit = clear & (tri >= 0)
+        assert hit.mean() > 0.2
+        assert np.allclose(depth[hit], t[hit], rtol=2e-5)
+        assert np.all(np.isinf(depth[clear & (tri < 0)]))
+        depth_bits.fill_(0)  # a stale map nearer than everything
+
+
 def test_checker_albedo_follows_world_position(device):
     scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=0)), device)
     _, g = _render(scene)

@@ -32,6 +32,7 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
     for count in (5, 10):
         ssims = [r["ssim_mean"] for r in rows if r["objects"] == count]
         assert max(ssims) - min(ssims) < 2e-3
+        assert len({r["physics_ms"] for r in rows if r["objects"] == count}) == 1  # one physics for all three
     with open(tmp_path / "table.csv") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS and len(list(reader)) == 6
@@ -48,6 +49,15 @@ def test_resume_skips_finished_rows(device, tmp_path):
     again = _table(device, tmp_path, [5, 10], resume=True)
     assert again["rows"][:3] == first["rows"]  # kept as measured, not measured again
     assert [r["objects"] for r in again["rows"]] == [5, 5, 5, 10, 10, 10]
+
+
+def test_resume_adds_missing_implementations_of_a_count(device, tmp_path):
+    run_table("bunnies", Overrides(resolution=(32, 18)), [5], frames=2, warmup=1, implementations=["wp.Mesh"],
+              device=device, out=tmp_path, progress=False)
+    first = json.loads((tmp_path / "table.json").read_text())["rows"]
+    again = _table(device, tmp_path, [5], resume=True)
+    assert [r["implementation"] for r in again["rows"]] == ["simbench", "rebuild", "wp.Mesh"]
+    assert again["rows"][2] == first[0]
 
 
 def test_resume_refuses_a_different_setup(device, tmp_path):

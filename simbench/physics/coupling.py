@@ -11,7 +11,7 @@ from __future__ import annotations
 from simbench.errors import SimulationError
 from simbench.physics.deform import DeformableSolver
 from simbench.physics.rigid import RigidSolver
-from simbench.render.renderer import HYBRID, HybridRenderer, PassTimer
+from simbench.render.renderer import HYBRID, FrameStats, HybridRenderer, PassTimer
 from simbench.scene import Scene
 
 RUNAWAY_DISTANCE = 1.0e3  # metres from the origin: a body this far away has exploded
@@ -31,25 +31,39 @@ class Simulation:
 
     def step(self) -> dict[str, float]:
         """Simulate and render one frame; returns the time of each stage in ms."""
+        ms = self.advance()
+        self.stats = self.render()
+        ms.update({k: v for k, v in self.stats.ms.items() if k != "frame"})
+        ms["render"] = self.stats.ms["frame"]
+        ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
+        self.end_frame()
+        return ms
+
+    def advance(self) -> dict[str, float]:
+        """The next frame's physics and vertex buffers, before any render; their times in ms."""
         self.timer.start()
         self._raise(self.physics.step())
         self.timer.lap("physics")  # MuJoCo's host time, or the FEM's device time
         self.physics.write_vertices()
         self.timer.lap("vertices")
-        if self.render_graph:
-            self.renderer.render_graph()
-        else:
-            self.renderer.render(HYBRID)
         ms = self.timer.milliseconds()
         del ms["frame"]
-        self.stats = self.renderer.stats()  # counters and pass times (read back after the frame)
-        render = self.stats.ms
-        ms.update({k: v for k, v in render.items() if k != "frame"})
-        ms["render"] = render["frame"]
-        ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
-        self._raise(self.physics.check(RUNAWAY_DISTANCE))  # after the frame: a read-back of the state
-        self.frame += 1
         return ms
+
+    def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
+        """Render the current state with `renderer` (this simulation's own by default: several renderers
+        may draw the same frame); its counters and pass times, read back after the frame."""
+        renderer = renderer or self.renderer
+        if self.render_graph:
+            renderer.render_graph()
+        else:
+            renderer.render(HYBRID)
+        return renderer.stats()
+
+    def end_frame(self) -> None:
+        """After the frame's renders: the state check (a read-back), then the frame counter."""
+        self._raise(self.physics.check(RUNAWAY_DISTANCE))
+        self.frame += 1
 
     def _raise(self, problem: tuple[int, str] | None) -> None:
         if problem:

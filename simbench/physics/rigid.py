@@ -52,8 +52,8 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
 
 
 # Newton factorizes the constraint Hessian of each island: in a pile of hundreds of bodies that fills in
-# (2,000 bunnies: 40 s a frame on a 2-core CPU once they pile up, CG 1 s; 300 bunnies over 300 frames:
-# Newton 44 s, CG 21 s; 100 bunnies: 1.5 s both).
+# (benchmarks/rigid_solvers.py, 2-core CPU: 2,000 bunnies' worst frame of 72 took Newton 38.6 s, CG 0.8 s;
+# 300 bunnies over 300 frames 38 s against 20 s; 100 bunnies 1.4 s against 1.3 s).
 AUTO_NEWTON_BODIES = 100
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
             "pgs": mujoco.mjtSolver.mjSOL_PGS}

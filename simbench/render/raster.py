@@ -44,6 +44,7 @@ TILE = 8
 NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped
 _ITEM_THREADS = 1 << 18  # about one full wave of an H100: each thread strides over work items
 _EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
+_INF_BITS = wp.uint32(0x7F800000)  # +inf as float32 bits: an empty depth-map texel
 
 
 @wp.struct
@@ -194,6 +195,17 @@ return bits.u;
 def _float_bits(x: wp.float32) -> wp.uint32: ...
 
 
+@wp.func_native("""
+union { wp::uint32 u; wp::float32 f; } bits;
+bits.u = x;
+return bits.f;
+""")
+def float_from_bits(x: wp.uint32) -> wp.float32:
+    """The float32 whose bits are x (depth maps keep depths as bits: for positive floats the unsigned
+    order is the float order, so an atomic minimum of the bits is the nearest depth)."""
+    ...
+
+
 @wp.func
 def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> int:
     """The triangle whose range of pairs holds `pair` (last offset <= pair), by binary search."""
@@ -217,9 +229,12 @@ def _fragment_kernel(
     tile_box: wp.array(dtype=wp.vec4i),
     tile_count: wp.array(dtype=wp.int32),
     tile_offset: wp.array(dtype=wp.int32),
+    depth_only: int,
     fragments: wp.array(dtype=wp.uint64),
+    depth_bits: wp.array(dtype=wp.uint32),
 ):
-    """Each thread strides over (triangle, tile, tile row) items and tests the row's pixels."""
+    """Each thread strides over (triangle, tile, tile row) items and tests the row's pixels; a fragment
+    goes into `fragments` as a (depth, triangle) key or, `depth_only`, into `depth_bits` as its depth."""
     total = (tile_offset[num_triangles - 1] + tile_count[num_triangles - 1]) * TILE
     for item in range(wp.tid(), total, _ITEM_THREADS):
         pair = item // TILE
@@ -243,29 +258,16 @@ def _fragment_kernel(
                 x = float(px) + 0.5
                 if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
                     depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                    if depth > NEAR:
+                    if depth > NEAR and depth_only != 0:
+                        wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
+                    elif depth > NEAR:
                         key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
                         wp.atomic_min(fragments, py * view.width + px, key)
 
 
-@wp.func_native("""
-union { wp::uint32 u; wp::float32 f; } bits;
-bits.u = x;
-return bits.f;
-""")
-def _float_from_bits(x: wp.uint32) -> wp.float32: ...
-
-
 @wp.kernel
-def _resolve_depth_kernel(fragments: wp.array(dtype=wp.uint64), depth: wp.array(dtype=wp.float32)):
-    """Depth only (shadow maps): the nearest fragment's depth is the high half of its key."""
-    pixel = wp.tid()
-    key = fragments[pixel]
-    fragments[pixel] = _EMPTY
-    if key == _EMPTY:
-        depth[pixel] = wp.inf
-    else:
-        depth[pixel] = _float_from_bits(wp.uint32(key >> wp.uint64(32)))
+def _clear_depth_kernel(depth_bits: wp.array(dtype=wp.uint32)):
+    depth_bits[wp.tid()] = _INF_BITS
 
 
 @wp.struct
@@ -341,7 +343,9 @@ class Rasterizer:
         self._tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
         self._tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self._tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
-        self._fragments = wp.full(pixels, _EMPTY, dtype=wp.uint64, device=dev)
+        # (depth, triangle) keys, reset by the G-buffer resolve; a depth-only rasterizer writes its target
+        self._fragments = wp.full(0 if depth_only else pixels, _EMPTY, dtype=wp.uint64, device=dev)
+        self._no_depth = wp.zeros(0, dtype=wp.uint32, device=dev)
         self.gbuffer = None
         if not depth_only:
             self.gbuffer = GBuffer()
@@ -354,8 +358,9 @@ class Rasterizer:
             self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
-    def _draw(self, view: PinholeView) -> None:
-        """The nearest fragment of every pixel, as keys: three launches and a scan."""
+    def _draw(self, view: PinholeView, depth_bits: wp.array | None = None) -> None:
+        """The nearest fragment of every pixel, as keys (or as depth bits into `depth_bits`): three
+        launches and a scan."""
         n = self.num_static + self.num_dynamic
         if n == 0:
             return
@@ -363,9 +368,11 @@ class Rasterizer:
         wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
                   outputs=[self._edges, self._tile_box, self._tile_count], device=self.device)
         wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
+        depth_only = depth_bits is not None
         wp.launch(_fragment_kernel, _ITEM_THREADS,
-                  inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset],
-                  outputs=[self._fragments], device=self.device)
+                  inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset,
+                          int(depth_only)],
+                  outputs=[self._fragments, depth_bits if depth_only else self._no_depth], device=self.device)
 
     def rasterize(self, view: PinholeView) -> GBuffer:
         """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
@@ -377,8 +384,8 @@ class Rasterizer:
                   device=self.device)
         return self.gbuffer
 
-    def rasterize_depth(self, view: PinholeView, depth: wp.array) -> None:
-        """Draw both lists' view depth into `depth` (H*W float32, inf where nothing was drawn)."""
-        self._draw(view)
-        wp.launch(_resolve_depth_kernel, self.width * self.height, inputs=[self._fragments], outputs=[depth],
-                  device=self.device)
+    def rasterize_depth(self, view: PinholeView, depth_bits: wp.array) -> None:
+        """Draw both lists' view depth into `depth_bits` (H*W uint32: float32 bits, +inf where nothing was
+        drawn; read with `float_from_bits`). The atomic minimum writes the map itself: no resolve pass."""
+        wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[depth_bits], device=self.device)
+        self._draw(view, depth_bits)

@@ -157,7 +157,7 @@ class HybridRenderer:
             self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene, casters),
                                              cfg.shadow_map_resolution, casters, scene.dynamic, scene.materials)
         self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
-        self.no_maps.depth = wp.zeros((1, 1), dtype=wp.float32, device=dev)
+        self.no_maps.depth_bits = wp.zeros((1, 1), dtype=wp.uint32, device=dev)
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
         self.no_maps.texel = wp.zeros(1, dtype=wp.float32, device=dev)
         self.no_maps.resolution = 1

@@ -15,7 +15,7 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_any_hit
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable
-from simbench.render.raster import PinholeView, screen_point
+from simbench.render.raster import PinholeView, float_from_bits, screen_point
 from simbench.scene import Light
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -43,7 +43,7 @@ class Lights:
 class ShadowMaps:
     """One square depth map per light, rendered from the light (see shadows.py)."""
 
-    depth: wp.array2d(dtype=wp.float32)  # [light, pixel]: view-space z from the light, inf: empty
+    depth_bits: wp.array2d(dtype=wp.uint32)  # [light, pixel]: view-space z from the light as float32 bits, inf: empty
     views: wp.array(dtype=PinholeView)
     texel: wp.array(dtype=wp.float32)  # world size of one texel at unit depth
     resolution: int
@@ -101,7 +101,7 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
             w = wp.where(dx == 1, wx, 1.0 - wx) * wp.where(dy == 1, wy, 1.0 - wy)
             if x < 0 or y < 0 or x >= maps.resolution or y >= maps.resolution:
                 lit += w  # outside the map: nothing there casts a shadow
-            elif z - depth_bias <= maps.depth[light, y * maps.resolution + x]:
+            elif z - depth_bias <= float_from_bits(maps.depth_bits[light, y * maps.resolution + x]):
                 lit += w
     return lit
 

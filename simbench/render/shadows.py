@@ -57,7 +57,7 @@ class ShadowMapPass:
         self.views = [pinhole_view(c, resolution, resolution) for c in self.cameras]
         self.raster = Rasterizer(resolution, resolution, static, dynamic, materials, depth_only=True)
         self.maps = ShadowMaps()
-        self.maps.depth = wp.zeros((len(lights), resolution * resolution), dtype=wp.float32, device=device)
+        self.maps.depth_bits = wp.zeros((len(lights), resolution * resolution), dtype=wp.uint32, device=device)
         self.maps.views = wp.array(self.views, dtype=PinholeView, device=device)
         self.maps.texel = wp.array([2 * math.tan(math.radians(c.fov_deg) / 2) / resolution for c in self.cameras],
                                    dtype=wp.float32, device=device)
@@ -66,5 +66,5 @@ class ShadowMapPass:
     def render(self) -> ShadowMaps:
         """Re-render every light's map from the lists' current vertices."""
         for i, view in enumerate(self.views):
-            self.raster.rasterize_depth(view, self.maps.depth[i])
+            self.raster.rasterize_depth(view, self.maps.depth_bits[i])
         return self.maps

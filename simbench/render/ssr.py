@@ -150,7 +150,7 @@ def _pyramid_level_kernel(
     level: int,
 ):
     """One cell of `level`: the depth range over its 4 x 4 children (depth-buffer pixels for level 1)."""
-    cx, cy = wp.tid()
+    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
     below = level - 1
     nearest = float(wp.inf)
     farthest = float(0.0)
@@ -194,7 +194,7 @@ def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthP
     """Depth range per cell at every level, from this frame's depth buffer."""
     p = buffers.pyramid
     for level in range(1, PYRAMID_LEVELS + 1):
-        wp.launch(_pyramid_level_kernel, (p.cells_x[level], p.cells_y[level]),
+        wp.launch(_pyramid_level_kernel, (p.cells_y[level], p.cells_x[level]),
                   inputs=[depth, buffers.width, buffers.height, p, level], device=depth.device)
     return p
 
