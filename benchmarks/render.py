@@ -59,8 +59,13 @@ def quality(name: str, count: int, resolution: tuple[int, int], device, image_di
             "ssim": {"hybrid": metrics.ssim(hybrid, ref), "ssr_only": metrics.ssim(ssr, ref)},
             "rmse": {"hybrid": metrics.rmse(hybrid, ref), "ssr_only": metrics.rmse(ssr, ref)},
             "ssr_pixels": stats.ssr_pixels, "ssr_sky_pixels": stats.ssr_sky_pixels,
-            "raytraced_pixels": stats.raytraced_pixels,
+            "raytraced_pixels": stats.raytraced_pixels, "ssr_march_passes_per_reflective_pixel": march_passes(stats),
             "rays_per_bounce": stats.rays_per_bounce, "ssr_failures": stats.failures}
+
+
+def march_passes(stats) -> float:
+    """SSR's work: loop passes of its march per reflective pixel."""
+    return stats.ssr_march_passes / max(stats.ssr_pixels + stats.raytraced_pixels, 1)
 
 
 def kernel_profile(render, frames: int) -> dict[str, dict[str, float]]:
@@ -92,6 +97,7 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
     stats = r.stats()
     out = {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
            "resolve_sky": resolve_sky, "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
+           "ssr_march_passes_per_reflective_pixel": march_passes(stats),
            "ms_median": {k: statistics.median(v) for k, v in per_pass.items()},
            "frame_ms_min": min(per_pass["frame"]), "frame_ms_max": max(per_pass["frame"])}
     graph = graph_samples(lambda: r.render(HYBRID, timed=False), device, frames)
@@ -143,7 +149,8 @@ def main() -> int:
         save()
         print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
-              f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px", flush=True)
+              f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px, "
+              f"{q['ssr_march_passes_per_reflective_pixel']:.2f} SSR march passes per reflective pixel", flush=True)
     variants = (True, False) if args.compare_resolve_sky else (True,)
     for (name, count), resolve_sky in itertools.product(timing_cases, variants):
         t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels, resolve_sky)

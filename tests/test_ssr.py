@@ -54,11 +54,15 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count):
         renderer.render(HYBRID)
         status = renderer.ssr_mask().copy()
         reflection = renderer.reflection.numpy()[status.reshape(-1) == SSR_HIT]
-        results.append((status, reflection))
-    (plain_status, plain_colour), (fast_status, fast_colour) = results
+        passes = renderer.march_passes.numpy()
+        assert renderer.stats().ssr_march_passes == passes.sum()  # the device reduction counts them all
+        assert np.all(passes[status.reshape(-1) == NOT_REFLECTIVE] == 0)
+        results.append((status, reflection, passes.sum()))
+    (plain_status, plain_colour, plain_passes), (fast_status, fast_colour, fast_passes) = results
     assert (plain_status == SSR_HIT).sum() > 15  # SSR does resolve pixels here
     np.testing.assert_array_equal(fast_status, plain_status)
     np.testing.assert_array_equal(fast_colour, plain_colour)
+    assert fast_passes < 0.5 * plain_passes  # the same samples for less work
 
 
 def test_failure_list_holds_exactly_the_failed_pixels_in_screen_order(device):

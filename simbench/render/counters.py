@@ -1,5 +1,5 @@
 """A frame's counters, reduced on the device so that `stats()` reads back a few integers, not the
-per-pixel buffers: pixels per SSR status, fallback rays reaching each bounce, shadow rays.
+per-pixel buffers: pixels per SSR status, SSR march passes, fallback rays reaching each bounce, shadow rays.
 
 The passes write counts per pixel (or per fallback list entry) without atomics; here a fixed grid of
 threads sums strided ranges locally and adds its totals once, so few atomics meet on one address.
@@ -15,9 +15,11 @@ from simbench.render.ssr import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
-_RAYS = NUM_STATUSES  # counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays]
+# counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays][SSR march passes]
+_RAYS = NUM_STATUSES
 _SHADOW = _RAYS + MAX_BOUNCES
-_NUM_COUNTS = _SHADOW + 1
+_MARCH = _SHADOW + 1
+_NUM_COUNTS = _MARCH + 1
 _THREADS = 4096
 _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int32)
 
@@ -25,6 +27,7 @@ _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int32)
 @wp.kernel
 def _frame_counts_kernel(
     status: wp.array(dtype=wp.int32),
+    march_passes: wp.array(dtype=wp.int32),
     direct_shadow_rays: wp.array(dtype=wp.int32),
     fallback_rays: wp.array(dtype=wp.vec2i),
     fallback_count: wp.array(dtype=wp.int32),
@@ -35,6 +38,7 @@ def _frame_counts_kernel(
     local = _Counts()
     for pixel in range(t, status.shape[0], _THREADS):
         local[status[pixel]] += 1
+        local[_MARCH] += march_passes[pixel]
         local[_SHADOW] += direct_shadow_rays[pixel]
     traced = wp.where(include_fallback != 0, fallback_count[0], 0)
     for i in range(t, traced, _THREADS):
@@ -53,16 +57,19 @@ class FrameCounters:
     def __init__(self, device: wp.Device):
         self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
 
-    def read(self, status: wp.array, direct_shadow_rays: wp.array, fallback_rays: wp.array, fallback_count: wp.array,
-             include_fallback: bool, bounces: int) -> tuple[int, int, int, dict[str, int], list[int], int]:
+    def read(self, status: wp.array, march_passes: wp.array, direct_shadow_rays: wp.array, fallback_rays: wp.array,
+             fallback_count: wp.array, include_fallback: bool,
+             bounces: int) -> tuple[int, int, int, dict[str, int], list[int], int, int]:
         """(SSR-resolved pixels, of them those that see the background, failed pixels, failures by
-        reason, fallback rays per bounce, shadow rays) of the last frame; one small read-back."""
+        reason, fallback rays per bounce, shadow rays, SSR march passes) of the last frame; one small
+        read-back."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
-                  inputs=[status, direct_shadow_rays, fallback_rays, fallback_count, int(include_fallback)],
+                  inputs=[status, march_passes, direct_shadow_rays, fallback_rays, fallback_count,
+                          int(include_fallback)],
                   outputs=[self._counts], device=status.device)
         c = self._counts.numpy().astype(np.int64)
         failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
         return (int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
                 [int(x) for x in c[_RAYS: _RAYS + bounces]],
-                int(c[_SHADOW]))
+                int(c[_SHADOW]), int(c[_MARCH]))

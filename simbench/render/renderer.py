@@ -87,11 +87,13 @@ class FrameStats:
     rays_per_bounce: list[int]
     shadow_rays: int
     failures: dict[str, int] = field(default_factory=dict)
+    ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell skips, descents): SSR's work
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
                 "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
-                "shadow_rays": self.shadow_rays, "ssr_failures": self.failures}
+                "shadow_rays": self.shadow_rays, "ssr_failures": self.failures,
+                "ssr_march_passes": self.ssr_march_passes}
 
 
 def _no_lap(name: str) -> None:
@@ -176,6 +178,7 @@ class HybridRenderer:
         self.direct = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=dev)
+        self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=dev)  # SSR's loop passes per pixel: its work
         self.pyramid = DepthPyramidBuffers(self.width, self.height, dev)
         self.failures = FailureList(pixels, dev)
         self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=dev)  # per pixel
@@ -211,7 +214,7 @@ class HybridRenderer:
         shade_direct(g, self.lighting, self.geometry, self.direct, self.direct_shadow_rays)
         lap("direct")
         screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.geometry, self.direct, self.background,
-                                 mode == FORCED_FALLBACK, self.status, self.reflection)
+                                 mode == FORCED_FALLBACK, self.status, self.reflection, self.march_passes)
         list_failures(self.status, self.failures)
         lap("ssr")
         if mode == SSR_ONLY:
@@ -245,12 +248,13 @@ class HybridRenderer:
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
-        ssr_pixels, sky_pixels, failed, failures, rays_per_bounce, shadow_rays = self.counters.read(
-            self.status, self.direct_shadow_rays, self.fallback_rays, self.failures.count, traced, self.bounces)
+        ssr_pixels, sky_pixels, failed, failures, rays_per_bounce, shadow_rays, march_passes = self.counters.read(
+            self.status, self.march_passes, self.direct_shadow_rays, self.fallback_rays, self.failures.count, traced,
+            self.bounces)
         return FrameStats(
             mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, ssr_sky_pixels=sky_pixels,
             raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,
-            failures=failures,
+            failures=failures, ssr_march_passes=march_passes,
         )
 
     def render_reference(self) -> wp.array:

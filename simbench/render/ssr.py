@@ -15,8 +15,11 @@ hit; every one passes behind). The samples taken, the step count and so every st
 of the plain DDA (`pyramid_levels = 0`); most rays, which leave the screen or run into the sky, just
 cost a few cell jumps instead of hundreds of steps. A cell is tried at most once per level until the
 march leaves it, and the cells holding the origin's pixel never (they hold the origin's own depth):
-a second try of a failed cell almost never passes (bunnies x30 at 1080p: 58 -> 40 loop passes per
-reflective pixel, the same samples).
+a second try of a failed cell almost never passes. A cell that fails still lets the march skip the
+samples before the ray's depth reaches the cell's nearest, and the march stops at the first sample
+that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
+(`march_passes`; bunnies x30 at 1080p: 58 -> 40 -> 23 loop passes per reflective pixel, the same
+samples).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
@@ -116,6 +119,23 @@ def _in_cell(s0: wp.vec2, delta: wp.vec2, t: float, x0: int, y0: int, x1: int, y
     px = int(wp.floor(sp[0]))
     py = int(wp.floor(sp[1]))
     return px >= x0 and px < x1 and py >= y0 and py < y1
+
+
+@wp.func
+def _last_sample_in_front(k0: float, k1: float, step: float, i: int, last: int, z_prev: float, nearest: float) -> int:
+    """Where the ray's depth grows along the segment: the last sample from i on (at most `last`) still
+    nearer than `nearest`, computed as the march computes it, so every sample before it is nearer too;
+    -1 if there is none."""
+    if k1 >= k0 or z_prev >= nearest:
+        return -1
+    k = wp.min(int(wp.floor((k0 - 1.0 / nearest) / (k0 - k1) / step)) - 1, last)
+    for _ in range(3):  # the formula's rounding: step back to a sample the march's own arithmetic puts in front
+        if k < i:
+            return -1
+        if 1.0 / (k0 + (k1 - k0) * float(k + 1) * step) < nearest:
+            return k
+        k -= 1
+    return -1
 
 
 @wp.func
@@ -237,18 +257,18 @@ def _behind_surface_plane(gbuffer: GBuffer, view: PinholeView, q: int, sp: wp.ve
 def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramid, s0: wp.vec2,
            delta: wp.vec2, z0: float, z1: float, ends_outside_scene: int):
     """Walk the screen segment s0 -> s0 + delta (view depths z0 -> z1) over the depth buffer.
-    Returns (status, candidate pixel); the pixel is -1 unless a sample reached the depth buffer.
+    Returns (status, candidate pixel, loop passes); the pixel is -1 unless a sample reached the depth
+    buffer; the passes (each a sample, a cell skip or a descent) are the march's work.
     A walk that reaches the segment's end in front of every sample is DISTANCE, or SSR_SKY if that end
     lies on the scene's box (`ends_outside_scene`): then the end itself is sampled too, and must also
     lie in front of the plane of the surface seen there (the pixel's centre depth alone misses a ray
     that slips under a surface seen at a grazing angle within its last pixel)."""
     span = wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
     if span < 1.0:
-        return DISTANCE, -1
+        return DISTANCE, -1, 0
     k0 = 1.0 / z0
     k1 = 1.0 / z1
     step = params.stride / span  # parameter increment per step, along the screen segment
-    passed_behind = int(0)
     end_under_surface = int(0)
     z_prev = z0
     result = int(STEPS)
@@ -259,7 +279,9 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     oy = int(wp.floor(s0[1]))
     failed_x = wp.vec4i(ox, ox >> 2, ox >> 4, ox >> 6)  # per level, the last cell whose test failed
     failed_y = wp.vec4i(oy, oy >> 2, oy >> 4, oy >> 6)
+    passes = int(0)
     for _ in range((top + 1) * (params.max_steps + 1) + top):  # each pass steps or descends
+        passes += 1
         if i >= params.max_steps:
             result = STEPS
             break
@@ -286,13 +308,17 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
                 cell = pyramid_range(pyramid, level, px, py)
                 in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
                 behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
-                if in_front or behind:
-                    if behind:
-                        passed_behind = 1
+                if behind:  # every sample passes behind: whatever follows, the answer is BEHIND
+                    return BEHIND, -1, passes
+                if in_front:
                     i = last + 1
                     z_prev = z_last
                     level = wp.min(level + 1, top)
                     continue
+                front = _last_sample_in_front(k0, k1, step, i, last, z_prev, cell[0])
+                if front >= i:  # the samples before the ray reaches the cell's nearest depth cannot hit
+                    z_prev = 1.0 / (k0 + (k1 - k0) * float(front + 1) * step)
+                    i = front + 1
             failed_x[level] = px >> (2 * level)
             failed_y[level] = py >> (2 * level)
             level -= 1
@@ -304,18 +330,14 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         q = py * view.width + px
         scene_z = gbuffer.depth[q]
         if z_hi >= scene_z and z_lo <= scene_z + params.thickness:
-            if passed_behind != 0:  # what the ray passed behind may hide what it hits first
-                return BEHIND, -1
-            return SSR_HIT, q
-        if z_lo > scene_z + params.thickness:
-            passed_behind = 1
+            return SSR_HIT, q, passes
+        if z_lo > scene_z + params.thickness:  # what the ray passes behind may hide what it hits first
+            return BEHIND, -1, passes
         if ends_outside_scene != 0 and t == 1.0 and _behind_surface_plane(gbuffer, view, q, sp, z):
             end_under_surface = 1
         i += 1
         level = wp.min(1, top)
-    if passed_behind != 0:  # ended without a hit after going behind something (maybe hidden geometry)
-        result = BEHIND
-    return result, -1
+    return result, -1, passes
 
 
 @wp.func
@@ -356,14 +378,17 @@ def _ssr_kernel(
     force_fallback: int,
     status: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
+    march_passes: wp.array(dtype=wp.int32),
 ):
     pixel = wp.tid()
     r = gbuffer.reflectivity[pixel]
     if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
         status[pixel] = NOT_REFLECTIVE
+        march_passes[pixel] = 0
         return
     if force_fallback != 0:
         status[pixel] = FORCED
+        march_passes[pixel] = 0
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
@@ -385,13 +410,14 @@ def _ssr_kernel(
     a1 = a0 + rd * length
     z1 = wp.dot(a1, view.forward)
     s0 = screen_point(view, a0, z0)
-    result, candidate = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0, z1,
-                               ends_outside_scene)
+    result, candidate, passes = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0,
+                                       z1, ends_outside_scene)
     if candidate >= 0:
         result, candidate = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
         result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
     status[pixel] = result
+    march_passes[pixel] = passes
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
     elif result == SSR_SKY:
@@ -430,12 +456,12 @@ class FailureList:
 
 def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramidBuffers,
                              geometry: Geometry, direct: wp.array, background: wp.vec3, force_fallback: bool,
-                             status: wp.array, reflection: wp.array) -> None:
-    """SSR colour of every reflective pixel it resolves, and every pixel's status."""
+                             status: wp.array, reflection: wp.array, march_passes: wp.array) -> None:
+    """SSR colour of every reflective pixel it resolves, every pixel's status and its march's loop passes."""
     levels = build_depth_pyramid(gbuffer.depth, pyramid)
     wp.launch(_ssr_kernel, status.shape[0],
               inputs=[gbuffer, view, params, levels, geometry, direct, background, int(force_fallback)],
-              outputs=[status, reflection], device=status.device)
+              outputs=[status, reflection, march_passes], device=status.device)
 
 
 def list_failures(status: wp.array, failures: FailureList) -> None:
