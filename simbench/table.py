@@ -19,7 +19,6 @@ import os
 import statistics
 from pathlib import Path
 
-import numpy as np
 import warp as wp
 
 from simbench import metrics, paper
@@ -48,9 +47,9 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
     rmse = [[] for _ in implementations]
     physics = []
     for f in range(warmup + frames):
-        ms = sim.advance()
+        sim.advance()
         measured = f >= warmup
-        for k in (np.arange(len(renderers)) + f) % len(renderers):
+        for k in [(j + f) % len(renderers) for j in range(len(renderers))]:
             stats = sim.render(renderers[k])
             if not measured:
                 continue
@@ -60,7 +59,7 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
                 reference = renderers[k].to_numpy(renderers[k].render_reference())
                 ssim[k].append(metrics.ssim(image, reference))
                 rmse[k].append(metrics.rmse(image, reference))
-        sim.end_frame()
+        ms = sim.end_frame()
         if measured:
             physics.append(ms["physics"])
         if progress:

@@ -20,6 +20,18 @@ def _pixel_rays(camera: Camera, width: int, height: int):
     return np.broadcast_to(camera.position, (width * height, 3)), d.reshape(-1, 3)
 
 
+def _brute_force_pixels(scene):
+    """Each pixel's ray (origin, direction), its nearest hit over every triangle of both lists (distance,
+    triangle, -1: none), and whether it is clear of ties and edges (margin over 1e-4)."""
+    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
+    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
+                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
+    o, d = _pixel_rays(scene.camera, W, H)
+    t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
+                                               d.astype(np.float32).astype(np.float64))
+    return o, d, t, tri, margin > 1e-4
+
+
 def _render(scene, width=W, height=H):
     r = Rasterizer(width, height, scene.static, scene.dynamic, scene.materials)
     return r, r.rasterize(pinhole_view(scene.camera, width, height))
@@ -29,13 +41,7 @@ def _render(scene, width=W, height=H):
 def test_visibility_equals_brute_force_ray_casting(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
     _, g = _render(scene)
-    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
-    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
-                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
-    o, d = _pixel_rays(scene.camera, W, H)
-    t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
-                                               d.astype(np.float32).astype(np.float64))
-    clear = margin > 1e-4
+    o, d, t, tri, clear = _brute_force_pixels(scene)
     assert clear.mean() > 0.97
     got = g.triangle.numpy()
     same = (got == tri) | np.isclose(g.depth.numpy(), t, rtol=1e-5)  # equal-depth ties may go either way
@@ -60,13 +66,7 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
 @pytest.mark.parametrize("name", ["bunnies", "mirrors"])
 def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
-    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
-    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
-                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
-    o, d = _pixel_rays(scene.camera, W, H)
-    t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
-                                               d.astype(np.float32).astype(np.float64))
-    clear = margin > 1e-4
+    _, _, t, tri, clear = _brute_force_pixels(scene)
     r = Rasterizer(W, H, scene.static, scene.dynamic, scene.materials, depth_only=True)
     depth_bits = wp.zeros(W * H, dtype=wp.uint32, device=device)
     for _ in range(2):  # the second draw must not keep the first one's depths: the map is cleared first

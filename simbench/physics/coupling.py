@@ -31,24 +31,22 @@ class Simulation:
 
     def step(self) -> dict[str, float]:
         """Simulate and render one frame; returns the time of each stage in ms."""
-        ms = self.advance()
+        self.advance()
         self.stats = self.render()
+        ms = self.end_frame()
         ms.update({k: v for k, v in self.stats.ms.items() if k != "frame"})
         ms["render"] = self.stats.ms["frame"]
         ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
-        self.end_frame()
         return ms
 
-    def advance(self) -> dict[str, float]:
-        """The next frame's physics and vertex buffers, before any render; their times in ms."""
+    def advance(self) -> None:
+        """The next frame's physics and vertex buffers, before any render (timed, read at `end_frame`:
+        no synchronisation here)."""
         self.timer.start()
         self._raise(self.physics.step())
         self.timer.lap("physics")  # MuJoCo's host time, or the FEM's device time
         self.physics.write_vertices()
         self.timer.lap("vertices")
-        ms = self.timer.milliseconds()
-        del ms["frame"]
-        return ms
 
     def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
         """Render the current state with `renderer` (this simulation's own by default: several renderers
@@ -60,10 +58,14 @@ class Simulation:
             renderer.render(HYBRID)
         return renderer.stats()
 
-    def end_frame(self) -> None:
-        """After the frame's renders: the state check (a read-back), then the frame counter."""
+    def end_frame(self) -> dict[str, float]:
+        """After the frame's renders: the physics and vertex times in ms, the state check (a read-back),
+        then the frame counter."""
+        ms = self.timer.milliseconds()
+        del ms["frame"]
         self._raise(self.physics.check(RUNAWAY_DISTANCE))
         self.frame += 1
+        return ms
 
     def _raise(self, problem: tuple[int, str] | None) -> None:
         if problem:

@@ -258,11 +258,12 @@ def _fragment_kernel(
                 x = float(px) + 0.5
                 if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
                     depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                    if depth > NEAR and depth_only != 0:
-                        wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
-                    elif depth > NEAR:
-                        key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
-                        wp.atomic_min(fragments, py * view.width + px, key)
+                    if depth > NEAR:
+                        if depth_only != 0:
+                            wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
+                        else:
+                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
+                            wp.atomic_min(fragments, py * view.width + px, key)
 
 
 @wp.kernel

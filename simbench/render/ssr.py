@@ -122,6 +122,13 @@ def _in_cell(s0: wp.vec2, delta: wp.vec2, t: float, x0: int, y0: int, x1: int, y
 
 
 @wp.func
+def _depth_along(k0: float, k1: float, t: float) -> float:
+    """View depth at parameter t of the screen segment whose ends have 1/z = k0, k1 (1/z is linear in
+    screen space)."""
+    return 1.0 / (k0 + (k1 - k0) * t)
+
+
+@wp.func
 def _last_sample_in_front(k0: float, k1: float, step: float, i: int, last: int, z_prev: float, nearest: float) -> int:
     """Where the ray's depth grows along the segment: the last sample from i on (at most `last`) still
     nearer than `nearest`, computed as the march computes it, so every sample before it is nearer too;
@@ -132,7 +139,7 @@ def _last_sample_in_front(k0: float, k1: float, step: float, i: int, last: int, 
     for _ in range(3):  # the formula's rounding: step back to a sample the march's own arithmetic puts in front
         if k < i:
             return -1
-        if 1.0 / (k0 + (k1 - k0) * float(k + 1) * step) < nearest:
+        if _depth_along(k0, k1, float(k + 1) * step) < nearest:
             return k
         k -= 1
     return -1
@@ -304,7 +311,7 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         if level > 0:
             last = _last_sample_in_cell(level, px, py, s0, delta, step, params.max_steps, view.width, view.height)
             if last >= i:
-                z_last = 1.0 / (k0 + (k1 - k0) * float(last + 1) * step)
+                z_last = _depth_along(k0, k1, float(last + 1) * step)
                 cell = pyramid_range(pyramid, level, px, py)
                 in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
                 behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
@@ -317,13 +324,13 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
                     continue
                 front = _last_sample_in_front(k0, k1, step, i, last, z_prev, cell[0])
                 if front >= i:  # the samples before the ray reaches the cell's nearest depth cannot hit
-                    z_prev = 1.0 / (k0 + (k1 - k0) * float(front + 1) * step)
+                    z_prev = _depth_along(k0, k1, float(front + 1) * step)
                     i = front + 1
             failed_x[level] = px >> (2 * level)
             failed_y[level] = py >> (2 * level)
             level -= 1
             continue
-        z = 1.0 / (k0 + (k1 - k0) * t)
+        z = _depth_along(k0, k1, t)
         z_lo = wp.min(z_prev, z)
         z_hi = wp.max(z_prev, z)
         z_prev = z
