@@ -35,11 +35,11 @@ def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
     flat = p.depth_range.numpy()
     for level in range(1, PYRAMID_LEVELS + 1):
         size = 4**level
-        cx, cy = p.cells_x[level], p.cells_y[level]
+        cx, cy = buffers.cells_x[level], buffers.cells_y[level]
         padded = np.full((cy * size, cx * size), np.nan, np.float32)  # outside the screen: ignored
         padded[:height, :width] = depth
         cells = padded.reshape(cy, size, cx, size)
-        got = flat[p.offset[level]: p.offset[level] + cx * cy].reshape(cy, cx, 2)
+        got = flat[buffers.offset[level]: buffers.offset[level] + cx * cy].reshape(cy, cx, 2)
         np.testing.assert_array_equal(got[..., 0], np.nanmin(cells, axis=(1, 3)))
         np.testing.assert_array_equal(got[..., 1], np.nanmax(cells, axis=(1, 3)))
 

@@ -13,29 +13,37 @@ import warp as wp
 
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
-from simbench.render.shading import Lighting, direct_shading
+from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, Lighting
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, ssr_failed
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 
-@wp.kernel
-def _direct_kernel(
-    gbuffer: GBuffer,
-    lighting: Lighting,
-    geometry: Geometry,
-    direct: wp.array(dtype=wp.vec3),
-    shadow_rays: wp.array(dtype=wp.int32),
-):
-    pixel = wp.tid()
-    if gbuffer.triangle[pixel] < 0:
-        direct[pixel] = lighting.background
-        shadow_rays[pixel] = 0
-        return
-    color, rays = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
-                                 gbuffer.reflectivity[pixel], lighting, geometry)
-    direct[pixel] = color
-    shadow_rays[pixel] = rays
+def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
+    direct_shading = DIRECT_SHADING[shadow_mode]
+
+    @wp.kernel
+    def _direct_kernel(
+        gbuffer: GBuffer,
+        lighting: Lighting,
+        geometry: Geometry,
+        direct: wp.array(dtype=wp.vec3),
+        shadow_rays: wp.array(dtype=wp.int32),
+    ):
+        pixel = wp.tid()
+        if gbuffer.triangle[pixel] < 0:
+            direct[pixel] = lighting.background
+            shadow_rays[pixel] = 0
+            return
+        color, rays = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
+                                     gbuffer.reflectivity[pixel], lighting, geometry)
+        direct[pixel] = color
+        shadow_rays[pixel] = rays
+
+    return _direct_kernel
+
+
+_DIRECT_KERNELS = {mode: _direct_kernel_for(mode) for mode in SHADOW_MODES}
 
 
 @wp.kernel
@@ -111,7 +119,7 @@ def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, direc
                  shadow_rays: wp.array) -> None:
     """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
     rays each pixel traced."""
-    wp.launch(_direct_kernel, direct.shape[0], inputs=[gbuffer, lighting, geometry],
+    wp.launch(_DIRECT_KERNELS[lighting.shadow_mode], direct.shape[0], inputs=[gbuffer, lighting, geometry],
               outputs=[direct, shadow_rays], device=direct.device)
 
 

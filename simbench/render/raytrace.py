@@ -14,7 +14,7 @@ from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_direction
-from simbench.render.shading import Lighting, direct_shading
+from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, Lighting
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -24,97 +24,107 @@ def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
     return d - 2.0 * wp.dot(d, n) * n
 
 
-@wp.func
-def trace_path(
-    geometry: Geometry,
-    lighting: Lighting,
-    origin: wp.vec3,
-    direction: wp.vec3,
-    max_rays: int,
-):
-    """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
-    hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
-    Also returns the rays traced and the shadow rays they needed (counted here, not by atomics)."""
-    color = wp.vec3(0.0)
-    rays = int(0)
-    shadow_rays = int(0)
-    weight = float(1.0)
-    o = origin
-    d = direction
-    for _ in range(max_rays):
-        rays += 1
-        hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
-        if hit.triangle < 0:
-            color += weight * lighting.background
-            break
-        v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
-        hp = o + hit.t * d
-        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
-        if wp.dot(ng, d) > 0.0:
-            ng = -ng
-        r = lighting.materials.reflectivity[material]
-        shade, shadows = direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry)
-        color += weight * shade
-        shadow_rays += shadows
-        if r <= 0.0:
-            break
-        weight *= r
-        d = reflect(d, ng)
-        o = offset_ray_origin(hp, ng, d)
-    return color, rays, shadow_rays
+def _tracers_for(shadow_mode: int):
+    """The path tracer and its two kernels for one shadow mode, fixed when compiled (see
+    shading.DIRECT_SHADING: with shadow maps, no shadow-ray traversal holds registers)."""
+    direct_shading = DIRECT_SHADING[shadow_mode]
+
+    @wp.func
+    def trace_path(
+        geometry: Geometry,
+        lighting: Lighting,
+        origin: wp.vec3,
+        direction: wp.vec3,
+        max_rays: int,
+    ):
+        """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
+        hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
+        Also returns the rays traced and the shadow rays they needed (counted here, not by atomics)."""
+        color = wp.vec3(0.0)
+        rays = int(0)
+        shadow_rays = int(0)
+        weight = float(1.0)
+        o = origin
+        d = direction
+        for _ in range(max_rays):
+            rays += 1
+            hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
+            if hit.triangle < 0:
+                color += weight * lighting.background
+                break
+            v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
+            hp = o + hit.t * d
+            ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+            if wp.dot(ng, d) > 0.0:
+                ng = -ng
+            r = lighting.materials.reflectivity[material]
+            shade, shadows = direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry)
+            color += weight * shade
+            shadow_rays += shadows
+            if r <= 0.0:
+                break
+            weight *= r
+            d = reflect(d, ng)
+            o = offset_ray_origin(hp, ng, d)
+        return color, rays, shadow_rays
+
+    @wp.kernel
+    def _fallback_kernel(
+        gbuffer: GBuffer,
+        view: PinholeView,
+        geometry: Geometry,
+        lighting: Lighting,
+        bounces: int,
+        pixels: wp.array(dtype=wp.int32),
+        count: wp.array(dtype=wp.int32),
+        reflection: wp.array(dtype=wp.vec3),
+        ray_counts: wp.array(dtype=wp.vec2i),
+    ):
+        """Reflection rays for the listed pixels SSR failed on; ray_counts[i]: (reflection rays, shadow
+        rays) of list entry i."""
+        i = wp.tid()
+        if i >= count[0]:
+            return
+        pixel = pixels[i]
+        d = wp.normalize(pixel_direction(view, pixel))
+        n = gbuffer.normal[pixel]
+        r = reflect(d, n)
+        color, rays, shadow_rays = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
+                                              bounces)
+        reflection[pixel] = color
+        ray_counts[i] = wp.vec2i(rays, shadow_rays)
+
+    @wp.kernel
+    def _reference_kernel(
+        view: PinholeView,
+        geometry: Geometry,
+        lighting: Lighting,
+        bounces: int,
+        image: wp.array(dtype=wp.vec3),
+    ):
+        """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
+        pixel = wp.tid()
+        d = wp.normalize(pixel_direction(view, pixel))
+        color, _rays, _shadow_rays = trace_path(geometry, lighting, view.eye, d, bounces + 1)
+        image[pixel] = color
+
+    return _fallback_kernel, _reference_kernel
 
 
-@wp.kernel
-def _fallback_kernel(
-    gbuffer: GBuffer,
-    view: PinholeView,
-    geometry: Geometry,
-    lighting: Lighting,
-    bounces: int,
-    pixels: wp.array(dtype=wp.int32),
-    count: wp.array(dtype=wp.int32),
-    reflection: wp.array(dtype=wp.vec3),
-    ray_counts: wp.array(dtype=wp.vec2i),
-):
-    """Reflection rays for the listed pixels SSR failed on; ray_counts[i]: (reflection rays, shadow
-    rays) of list entry i."""
-    i = wp.tid()
-    if i >= count[0]:
-        return
-    pixel = pixels[i]
-    d = wp.normalize(pixel_direction(view, pixel))
-    n = gbuffer.normal[pixel]
-    r = reflect(d, n)
-    color, rays, shadow_rays = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
-                                          bounces)
-    reflection[pixel] = color
-    ray_counts[i] = wp.vec2i(rays, shadow_rays)
-
-
-@wp.kernel
-def _reference_kernel(
-    view: PinholeView,
-    geometry: Geometry,
-    lighting: Lighting,
-    bounces: int,
-    image: wp.array(dtype=wp.vec3),
-):
-    """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
-    pixel = wp.tid()
-    d = wp.normalize(pixel_direction(view, pixel))
-    color, _rays, _shadow_rays = trace_path(geometry, lighting, view.eye, d, bounces + 1)
-    image[pixel] = color
+_TRACERS = {mode: _tracers_for(mode) for mode in SHADOW_MODES}  # shadow mode -> (fallback, reference) kernels
 
 
 def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int,
                    pixels: wp.array, count: wp.array, reflection: wp.array, ray_counts: wp.array) -> None:
     """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
     list entry's ray counts into `ray_counts`."""
-    wp.launch(_fallback_kernel, pixels.shape[0], inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
+    fallback_kernel, _ = _TRACERS[lighting.shadow_mode]
+    wp.launch(fallback_kernel, pixels.shape[0], inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
               outputs=[reflection, ray_counts], device=pixels.device)
 
 
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:
     """The full ray-traced image, one primary ray per pixel centre."""
-    wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
+    _, reference_kernel = _TRACERS[lighting.shadow_mode]
+    wp.launch(reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
               device=image.device)

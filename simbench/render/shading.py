@@ -125,31 +125,43 @@ def make_lighting(materials: MaterialTable, lights: Lights, shadow_mode: int, ma
     return out
 
 
-@wp.func
-def direct_shading(
-    p: wp.vec3,
-    n: wp.vec3,
-    albedo: wp.vec3,
-    reflectivity: float,
-    lighting: Lighting,
-    geometry: Geometry,
-):
-    """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included; and
-    the number of shadow rays traced for it."""
-    lights = lighting.lights
-    irradiance = wp.vec3(lights.ambient)
-    shadow_rays = int(0)
-    for i in range(lights.count):
-        to_light, dist, scale = light_direction(lights, i, p)
-        cos = wp.dot(n, to_light)
-        if cos > 0.0:
-            visibility = float(1.0)
-            if lighting.shadow_mode == SHADOW_RAYTRACE:
-                origin = offset_ray_origin(p, n, to_light)
-                shadow_rays += 1
-                if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
-                    visibility = 0.0
-            else:
-                visibility = shadow_map_visibility(lighting.maps, i, p, n)
-            irradiance += lights.radiance[i] * (cos * scale * visibility)
-    return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_rays
+def _direct_shading_for(shadow_mode: int):
+    """`direct_shading` with its shadow technique fixed when the kernel is compiled: code that could
+    trace a shadow ray holds the BVH traversal's registers even where it reads a shadow map (the
+    direct pass took 131 registers, a quarter of what a full GPU occupancy allows)."""
+
+    @wp.func
+    def direct_shading(
+        p: wp.vec3,
+        n: wp.vec3,
+        albedo: wp.vec3,
+        reflectivity: float,
+        lighting: Lighting,
+        geometry: Geometry,
+    ):
+        """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included;
+        and the number of shadow rays traced for it."""
+        lights = lighting.lights
+        irradiance = wp.vec3(lights.ambient)
+        shadow_rays = int(0)
+        for i in range(lights.count):
+            to_light, dist, scale = light_direction(lights, i, p)
+            cos = wp.dot(n, to_light)
+            if cos > 0.0:
+                visibility = float(1.0)
+                if wp.static(shadow_mode == SHADOW_RAYTRACE):
+                    origin = offset_ray_origin(p, n, to_light)
+                    shadow_rays += 1
+                    if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
+                        visibility = 0.0
+                else:
+                    visibility = shadow_map_visibility(lighting.maps, i, p, n)
+                irradiance += lights.radiance[i] * (cos * scale * visibility)
+        return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_rays
+
+    return direct_shading
+
+
+SHADOW_MODES = (SHADOW_MAP, SHADOW_RAYTRACE)
+# per shadow mode (Lighting.shadow_mode): the shading function kernels of that mode call
+DIRECT_SHADING = {mode: _direct_shading_for(mode) for mode in SHADOW_MODES}

@@ -88,66 +88,111 @@ class SSRParams:
 @wp.struct
 class DepthPyramid:
     """Nearest and farthest view depth over square cells of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0:
-    the depth buffer), clipped to the screen. Level l is `depth_range[offset[l] + cy * cells_x[l] + cx]`."""
+    the depth buffer), clipped to the screen: one array, level after level, each row-major. A cell's
+    index is arithmetic on the level: a small vector indexed by a run-time level would live in local
+    memory (the GPU's slow, per-thread memory), and the march looks cells up on every pass."""
 
     depth_range: wp.array(dtype=wp.vec2)
-    offset: wp.vec4i
-    cells_x: wp.vec4i
-    cells_y: wp.vec4i
+    width: int  # of the depth buffer
+    offset_2: int  # where level 2 starts (level 1 at 0)
+    offset_3: int
 
 
 @wp.func
-def pyramid_range(pyramid: DepthPyramid, level: int, px: int, py: int) -> wp.vec2:
-    """(nearest, farthest) depth in the level-`level` cell holding pixel (px, py)."""
+def pyramid_cell(pyramid: DepthPyramid, level: int, px: int, py: int) -> int:
+    """Index in `depth_range` of the level-`level` cell (1..3) holding pixel (px, py)."""
     shift = 2 * level
-    return pyramid.depth_range[pyramid.offset[level] + (py >> shift) * pyramid.cells_x[level] + (px >> shift)]
+    cells_x = (pyramid.width + (1 << shift) - 1) >> shift
+    offset = wp.where(level == 1, 0, wp.where(level == 2, pyramid.offset_2, pyramid.offset_3))
+    return offset + (py >> shift) * cells_x + (px >> shift)
+
+
+@wp.struct
+class _Segment:
+    """A reflected ray's screen segment s0 -> s0 + delta, with what every march pass needs of it
+    precomputed: the passes' estimates multiply by these reciprocals instead of dividing (an exact
+    float division is a long chain of dependent instructions on the GPU), and each estimate is then
+    checked with the march's own arithmetic, so they only choose how far to skip, never a sample."""
+
+    s0: wp.vec2
+    delta: wp.vec2
+    inv_delta: wp.vec2  # 0 on an axis the segment does not move along
+    k0: float  # 1/z at the ends: 1/z is linear in screen space
+    k1: float
+    step: float  # parameter increment per sample
+    inv_step: float
+    inv_k_per_sample: float  # 1 / ((k0 - k1) step), 0 unless the depth grows along the segment
 
 
 @wp.func
-def _axis_exit(s0: float, d: float, lo: float, hi: float) -> float:
-    """Parameter where s0 + d t leaves [lo, hi) (the ray is inside at the current t)."""
-    if d > 0.0:
-        return (hi - s0) / d
-    if d < 0.0:
-        return (lo - s0) / d
+def _reciprocal_or_zero(x: float) -> float:
+    return wp.where(wp.abs(x) > 1.0e-20, 1.0 / x, 0.0)
+
+
+@wp.func
+def _segment(s0: wp.vec2, delta: wp.vec2, z0: float, z1: float, stride: float) -> _Segment:
+    seg = _Segment()
+    seg.s0 = s0
+    seg.delta = delta
+    seg.inv_delta = wp.vec2(_reciprocal_or_zero(delta[0]), _reciprocal_or_zero(delta[1]))
+    seg.k0 = 1.0 / z0
+    seg.k1 = 1.0 / z1
+    seg.step = stride / wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
+    seg.inv_step = 1.0 / seg.step
+    seg.inv_k_per_sample = wp.where(seg.k1 < seg.k0, _reciprocal_or_zero((seg.k0 - seg.k1) * seg.step), 0.0)
+    return seg
+
+
+@wp.func
+def _axis_exit(s0: float, inv_d: float, lo: float, hi: float) -> float:
+    """Parameter, about, where s0 + t / inv_d leaves [lo, hi) (the ray is inside at the current t)."""
+    if inv_d > 0.0:
+        return (hi - s0) * inv_d
+    if inv_d < 0.0:
+        return (lo - s0) * inv_d
     return 1.0e30
 
 
 @wp.func
-def _in_cell(s0: wp.vec2, delta: wp.vec2, t: float, x0: int, y0: int, x1: int, y1: int) -> bool:
-    sp = s0 + delta * t
+def _in_cell(seg: _Segment, t: float, x0: int, y0: int, x1: int, y1: int) -> bool:
+    sp = seg.s0 + seg.delta * t
     px = int(wp.floor(sp[0]))
     py = int(wp.floor(sp[1]))
     return px >= x0 and px < x1 and py >= y0 and py < y1
 
 
 @wp.func
-def _depth_along(k0: float, k1: float, t: float) -> float:
-    """View depth at parameter t of the screen segment whose ends have 1/z = k0, k1 (1/z is linear in
-    screen space)."""
-    return 1.0 / (k0 + (k1 - k0) * t)
+def _depth_along(seg: _Segment, t: float) -> float:
+    """View depth at parameter t of the segment: the march's one formula for it."""
+    return 1.0 / (seg.k0 + (seg.k1 - seg.k0) * t)
 
 
 @wp.func
-def _last_sample_in_front(k0: float, k1: float, step: float, i: int, last: int, z_prev: float, nearest: float) -> int:
+def _sample_index(x: float, last: int) -> int:
+    """floor(x) - 1, at most `last` (x >= 0; clamped first, so a huge x cannot overflow the int)."""
+    return wp.min(int(wp.floor(wp.min(x, float(last + 1)))) - 1, last)
+
+
+@wp.func
+def _last_sample_in_front(seg: _Segment, i: int, last: int, z_prev: float, nearest: float) -> int:
     """Where the ray's depth grows along the segment: the last sample from i on (at most `last`) still
     nearer than `nearest`, computed as the march computes it, so every sample before it is nearer too;
     -1 if there is none."""
-    if k1 >= k0 or z_prev >= nearest:
+    if seg.inv_k_per_sample == 0.0 or z_prev >= nearest:
         return -1
-    k = wp.min(int(wp.floor((k0 - 1.0 / nearest) / (k0 - k1) / step)) - 1, last)
-    for _ in range(3):  # the formula's rounding: step back to a sample the march's own arithmetic puts in front
+    k = _sample_index((seg.k0 - 1.0 / nearest) * seg.inv_k_per_sample, last)
+    for _ in range(3):  # the estimate's rounding: step back to a sample the march's own arithmetic puts in front
         if k < i:
             return -1
-        if _depth_along(k0, k1, float(k + 1) * step) < nearest:
+        if _depth_along(seg, float(k + 1) * seg.step) < nearest:
             return k
         k -= 1
     return -1
 
 
 @wp.func
-def _last_sample_in_cell(level: int, px: int, py: int, s0: wp.vec2, delta: wp.vec2, step: float, max_steps: int,
-                         width: int, height: int) -> int:
+def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps: int, width: int,
+                         height: int) -> int:
     """Index of the last march sample (t = (k + 1) step <= 1, k < max_steps) still inside the level cell
     of pixel (px, py), clipped to the screen; -1 if float rounding leaves that unsure. Samples are
     computed exactly as the march computes them, and rounding is monotonic along the segment, so
@@ -157,73 +202,97 @@ def _last_sample_in_cell(level: int, px: int, py: int, s0: wp.vec2, delta: wp.ve
     y0 = (py >> (2 * level)) * size
     x1 = wp.min(x0 + size, width)
     y1 = wp.min(y0 + size, height)
-    t_exit = wp.min(_axis_exit(s0[0], delta[0], float(x0), float(x1)),
-                    _axis_exit(s0[1], delta[1], float(y0), float(y1)))
-    k = wp.min(int(wp.floor(wp.min(t_exit, 1.0) / step)) - 1, max_steps - 1)
-    for _ in range(2):
-        t = float(k + 1) * step
-        if k >= 0 and t <= 1.0 and _in_cell(s0, delta, t, x0, y0, x1, y1):
+    t_exit = wp.min(_axis_exit(seg.s0[0], seg.inv_delta[0], float(x0), float(x1)),
+                    _axis_exit(seg.s0[1], seg.inv_delta[1], float(y0), float(y1)))
+    k = _sample_index(wp.min(t_exit, 1.0) * seg.inv_step, max_steps - 1)
+    for _ in range(3):  # the estimate's rounding: step back to a sample the march's own arithmetic puts inside
+        t = float(k + 1) * seg.step
+        if k >= 0 and t <= 1.0 and _in_cell(seg, t, x0, y0, x1, y1):
             return k
         k -= 1
     return -1
 
 
 @wp.kernel
-def _pyramid_level_kernel(
+def _pyramid_base_kernel(
     depth: wp.array(dtype=wp.float32),
     width: int,
     height: int,
-    pyramid: DepthPyramid,
-    level: int,
+    cells_x: int,
+    depth_range: wp.array(dtype=wp.vec2),
 ):
-    """One cell of `level`: the depth range over its 4 x 4 children (depth-buffer pixels for level 1)."""
-    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
-    below = level - 1
+    """One level-1 cell: the depth range over its 4 x 4 depth-buffer pixels."""
+    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring pixels of the same rows
     nearest = float(wp.inf)
     farthest = float(0.0)
     for j in range(4):
         for i in range(4):
             x = 4 * cx + i
             y = 4 * cy + j
-            if level == 1:
-                if x < width and y < height:
-                    z = depth[y * width + x]
-                    nearest = wp.min(nearest, z)
-                    farthest = wp.max(farthest, z)
-            elif x < pyramid.cells_x[below] and y < pyramid.cells_y[below]:
-                child = pyramid.depth_range[pyramid.offset[below] + y * pyramid.cells_x[below] + x]
+            if x < width and y < height:
+                z = depth[y * width + x]
+                nearest = wp.min(nearest, z)
+                farthest = wp.max(farthest, z)
+    depth_range[cy * cells_x + cx] = wp.vec2(nearest, farthest)
+
+
+@wp.kernel
+def _pyramid_level_kernel(
+    depth_range: wp.array(dtype=wp.vec2),
+    child_offset: int,
+    child_cells_x: int,
+    child_cells_y: int,
+    offset: int,
+    cells_x: int,
+):
+    """One cell of a level above the first: the depth range over its 4 x 4 children."""
+    cy, cx = wp.tid()
+    nearest = float(wp.inf)
+    farthest = float(0.0)
+    for j in range(4):
+        for i in range(4):
+            x = 4 * cx + i
+            y = 4 * cy + j
+            if x < child_cells_x and y < child_cells_y:
+                child = depth_range[child_offset + y * child_cells_x + x]
                 nearest = wp.min(nearest, child[0])
                 farthest = wp.max(farthest, child[1])
-    pyramid.depth_range[pyramid.offset[level] + cy * pyramid.cells_x[level] + cx] = wp.vec2(nearest, farthest)
+    depth_range[offset + cy * cells_x + cx] = wp.vec2(nearest, farthest)
 
 
 class DepthPyramidBuffers:
-    """The pyramid's storage for one resolution, allocated once."""
+    """The pyramid's storage for one resolution, allocated once; `cells_x[l]`, `cells_y[l]` and
+    `offset[l]` (l = 1..PYRAMID_LEVELS) say where level l lies in it."""
 
     def __init__(self, width: int, height: int, device: wp.Device):
         self.width, self.height = width, height
-        offset, cells_x, cells_y = [0] * 4, [0] * 4, [0] * 4
+        self.offset, self.cells_x, self.cells_y = [0] * 4, [0] * 4, [0] * 4
         total = 0
         for level in range(1, PYRAMID_LEVELS + 1):
             size = 4**level
-            cells_x[level] = (width + size - 1) // size
-            cells_y[level] = (height + size - 1) // size
-            offset[level] = total
-            total += cells_x[level] * cells_y[level]
+            self.cells_x[level] = (width + size - 1) // size
+            self.cells_y[level] = (height + size - 1) // size
+            self.offset[level] = total
+            total += self.cells_x[level] * self.cells_y[level]
         self.pyramid = DepthPyramid()
         self.pyramid.depth_range = wp.zeros(total, dtype=wp.vec2, device=device)
-        self.pyramid.offset = wp.vec4i(*offset)
-        self.pyramid.cells_x = wp.vec4i(*cells_x)
-        self.pyramid.cells_y = wp.vec4i(*cells_y)
+        self.pyramid.width = width
+        self.pyramid.offset_2 = self.offset[2]
+        self.pyramid.offset_3 = self.offset[3]
 
 
 def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthPyramid:
     """Depth range per cell at every level, from this frame's depth buffer."""
-    p = buffers.pyramid
-    for level in range(1, PYRAMID_LEVELS + 1):
-        wp.launch(_pyramid_level_kernel, (p.cells_y[level], p.cells_x[level]),
-                  inputs=[depth, buffers.width, buffers.height, p, level], device=depth.device)
-    return p
+    b, dev = buffers, depth.device
+    ranges = b.pyramid.depth_range
+    wp.launch(_pyramid_base_kernel, (b.cells_y[1], b.cells_x[1]), inputs=[depth, b.width, b.height, b.cells_x[1]],
+              outputs=[ranges], device=dev)
+    for level in range(2, PYRAMID_LEVELS + 1):
+        below = level - 1
+        wp.launch(_pyramid_level_kernel, (b.cells_y[level], b.cells_x[level]),
+                  inputs=[ranges, b.offset[below], b.cells_x[below], b.cells_y[below], b.offset[level],
+                          b.cells_x[level]], device=dev)
+    return b.pyramid
 
 
 @wp.func
@@ -270,12 +339,9 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     lies on the scene's box (`ends_outside_scene`): then the end itself is sampled too, and must also
     lie in front of the plane of the surface seen there (the pixel's centre depth alone misses a ray
     that slips under a surface seen at a grazing angle within its last pixel)."""
-    span = wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
-    if span < 1.0:
+    if wp.max(wp.abs(delta[0]), wp.abs(delta[1])) < 1.0:
         return DISTANCE, -1, 0
-    k0 = 1.0 / z0
-    k1 = 1.0 / z1
-    step = params.stride / span  # parameter increment per step, along the screen segment
+    seg = _segment(s0, delta, z0, z1, params.stride)
     end_under_surface = int(0)
     z_prev = z0
     result = int(STEPS)
@@ -284,17 +350,19 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     level = top
     ox = int(wp.floor(s0[0]))
     oy = int(wp.floor(s0[1]))
-    failed_x = wp.vec4i(ox, ox >> 2, ox >> 4, ox >> 6)  # per level, the last cell whose test failed
-    failed_y = wp.vec4i(oy, oy >> 2, oy >> 4, oy >> 6)
+    # per level, the last cell whose test failed (as its index in the pyramid): at first the origin's
+    failed_1 = pyramid_cell(pyramid, 1, ox, oy)
+    failed_2 = pyramid_cell(pyramid, 2, ox, oy)
+    failed_3 = pyramid_cell(pyramid, 3, ox, oy)
     passes = int(0)
     for _ in range((top + 1) * (params.max_steps + 1) + top):  # each pass steps or descends
         passes += 1
         if i >= params.max_steps:
             result = STEPS
             break
-        t = float(i + 1) * step
+        t = float(i + 1) * seg.step
         if t > 1.0:
-            if ends_outside_scene != 0 and t - step < 1.0:
+            if ends_outside_scene != 0 and t - seg.step < 1.0:
                 t = 1.0  # one more sample, at the end itself: what lies before the box's face must be seen
             else:
                 result = wp.where(ends_outside_scene != 0 and end_under_surface == 0, SSR_SKY, DISTANCE)
@@ -306,13 +374,17 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             result = OFFSCREEN
             break
         # not a cell that failed at this level already (or holds the origin); trying fewer cells keeps the samples
-        while level > 0 and (px >> (2 * level)) == failed_x[level] and (py >> (2 * level)) == failed_y[level]:
+        cell_index = int(-1)
+        while level > 0:
+            cell_index = pyramid_cell(pyramid, level, px, py)
+            if cell_index != wp.where(level == 1, failed_1, wp.where(level == 2, failed_2, failed_3)):
+                break
             level -= 1
         if level > 0:
-            last = _last_sample_in_cell(level, px, py, s0, delta, step, params.max_steps, view.width, view.height)
+            last = _last_sample_in_cell(seg, level, px, py, params.max_steps, view.width, view.height)
             if last >= i:
-                z_last = _depth_along(k0, k1, float(last + 1) * step)
-                cell = pyramid_range(pyramid, level, px, py)
+                z_last = _depth_along(seg, float(last + 1) * seg.step)
+                cell = pyramid.depth_range[cell_index]
                 in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
                 behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
                 if behind:  # every sample passes behind: whatever follows, the answer is BEHIND
@@ -322,15 +394,19 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
                     z_prev = z_last
                     level = wp.min(level + 1, top)
                     continue
-                front = _last_sample_in_front(k0, k1, step, i, last, z_prev, cell[0])
+                front = _last_sample_in_front(seg, i, last, z_prev, cell[0])
                 if front >= i:  # the samples before the ray reaches the cell's nearest depth cannot hit
-                    z_prev = _depth_along(k0, k1, float(front + 1) * step)
+                    z_prev = _depth_along(seg, float(front + 1) * seg.step)
                     i = front + 1
-            failed_x[level] = px >> (2 * level)
-            failed_y[level] = py >> (2 * level)
+            if level == 1:
+                failed_1 = cell_index
+            elif level == 2:
+                failed_2 = cell_index
+            else:
+                failed_3 = cell_index
             level -= 1
             continue
-        z = _depth_along(k0, k1, t)
+        z = _depth_along(seg, t)
         z_lo = wp.min(z_prev, z)
         z_hi = wp.max(z_prev, z)
         z_prev = z
