@@ -214,39 +214,18 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
 
 
 @wp.kernel
-def _pyramid_base_kernel(
-    depth: wp.array(dtype=wp.float32),
-    width: int,
-    height: int,
-    cells_x: int,
-    depth_range: wp.array(dtype=wp.vec2),
-):
-    """One level-1 cell: the depth range over its 4 x 4 depth-buffer pixels."""
-    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring pixels of the same rows
-    nearest = float(wp.inf)
-    farthest = float(0.0)
-    for j in range(4):
-        for i in range(4):
-            x = 4 * cx + i
-            y = 4 * cy + j
-            if x < width and y < height:
-                z = depth[y * width + x]
-                nearest = wp.min(nearest, z)
-                farthest = wp.max(farthest, z)
-    depth_range[cy * cells_x + cx] = wp.vec2(nearest, farthest)
-
-
-@wp.kernel
 def _pyramid_level_kernel(
-    depth_range: wp.array(dtype=wp.vec2),
+    depth: wp.array(dtype=wp.float32),
     child_offset: int,
     child_cells_x: int,
     child_cells_y: int,
     offset: int,
     cells_x: int,
+    depth_range: wp.array(dtype=wp.vec2),
 ):
-    """One cell of a level above the first: the depth range over its 4 x 4 children."""
-    cy, cx = wp.tid()
+    """One cell: the depth range over its 4 x 4 children, the depth buffer's pixels (child_offset < 0:
+    level 1) or the cells of the level below, at `child_offset` in `depth_range`."""
+    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
     nearest = float(wp.inf)
     farthest = float(0.0)
     for j in range(4):
@@ -254,7 +233,12 @@ def _pyramid_level_kernel(
             x = 4 * cx + i
             y = 4 * cy + j
             if x < child_cells_x and y < child_cells_y:
-                child = depth_range[child_offset + y * child_cells_x + x]
+                child = wp.vec2()
+                if child_offset < 0:
+                    z = depth[y * child_cells_x + x]
+                    child = wp.vec2(z, z)
+                else:
+                    child = depth_range[child_offset + y * child_cells_x + x]
                 nearest = wp.min(nearest, child[0])
                 farthest = wp.max(farthest, child[1])
     depth_range[offset + cy * cells_x + cx] = wp.vec2(nearest, farthest)
@@ -283,15 +267,13 @@ class DepthPyramidBuffers:
 
 def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthPyramid:
     """Depth range per cell at every level, from this frame's depth buffer."""
-    b, dev = buffers, depth.device
-    ranges = b.pyramid.depth_range
-    wp.launch(_pyramid_base_kernel, (b.cells_y[1], b.cells_x[1]), inputs=[depth, b.width, b.height, b.cells_x[1]],
-              outputs=[ranges], device=dev)
-    for level in range(2, PYRAMID_LEVELS + 1):
+    b = buffers
+    for level in range(1, PYRAMID_LEVELS + 1):
         below = level - 1
+        children = (-1, b.width, b.height) if level == 1 else (b.offset[below], b.cells_x[below], b.cells_y[below])
         wp.launch(_pyramid_level_kernel, (b.cells_y[level], b.cells_x[level]),
-                  inputs=[ranges, b.offset[below], b.cells_x[below], b.cells_y[below], b.offset[level],
-                          b.cells_x[level]], device=dev)
+                  inputs=[depth, *children, b.offset[level], b.cells_x[level]], outputs=[b.pyramid.depth_range],
+                  device=depth.device)
     return b.pyramid
 
 
