@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
-#   bash benchmarks/gpu_runs.sh STAGE OUT_DIR      STAGE: render | table1 | table2 | large | bench | bvh
+#   bash benchmarks/gpu_runs.sh STAGE OUT_DIR      STAGE: render | table1 | table2 | large | bench | bvh | tuning
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
 set -euo pipefail
 stage=$1
@@ -22,5 +22,7 @@ case "$stage" in
     python3 -m simbench bench --suite gpu --baseline "$out/baseline_gpu.json" --update-baseline ;;
   bvh)  # our LBVH (Karras, PLOC) against wp.Mesh
     python3 benchmarks/bvh.py --device cuda --out "$out/bvh.json" ;;
-  *) echo "gpu_runs.sh: unknown stage '$stage' (expected render, table1, table2, large, bench or bvh)" >&2; exit 2 ;;
+  tuning)  # register caps and block sizes of the heaviest kernels
+    python3 benchmarks/kernel_tuning.py --device cuda --out "$out/kernel_tuning.json" ;;
+  *) echo "gpu_runs.sh: unknown stage '$stage' (expected render, table1, table2, large, bench, bvh or tuning)" >&2; exit 2 ;;
 esac

@@ -119,7 +119,10 @@ def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, ligh
     """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
     list entry's ray counts into `ray_counts`."""
     fallback_kernel, _ = _TRACERS[lighting.shadow_mode]
-    wp.launch(fallback_kernel, pixels.shape[0], inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
+    # blocks of 128: at 136 registers a thread, 3 blocks (12 warps) fit an H100 SM where one of 256 (8
+    # warps) did; 28% less time (a register cap of 96-128 instead: 21-27%)
+    wp.launch(fallback_kernel, pixels.shape[0], block_dim=128,
+              inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
               outputs=[reflection, ray_counts], device=pixels.device)
 
 

@@ -431,7 +431,10 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
     return SSR_HIT, _seen_pixel(view, gbuffer, p + rd * along, triangle, candidate)
 
 
-@wp.kernel
+# At most 48 registers (77 uncapped): 5 blocks of 256 threads fit an H100 SM instead of 3, and a march
+# waits on memory, so more resident warps hide more of it: 27% less time (5 and 30 bunnies, 5 teapots at
+# 1080p; 64 registers: 20% less).
+@wp.kernel(cuda_max_registers=48)
 def _ssr_kernel(
     gbuffer: GBuffer,
     view: PinholeView,

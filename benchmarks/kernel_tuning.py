@@ -1,0 +1,115 @@
+"""Benchmark: the heaviest per-frame kernels (SSR, direct shading, the ray-traced fallback) as they
+are, against copies compiled with a register cap or launched in blocks of 128 instead of 256, on the
+buffers of a real frame. Each variant's launch is captured 20 times in a CUDA graph; best of 5 replays.
+
+How the register caps and block sizes in `ssr.py`, `compose.py` and `raytrace.py` were chosen (the
+fastest variant summed over the scenes, where it beat the kernel as it was by 3% or more):
+
+    python3 benchmarks/kernel_tuning.py --device cuda --out benchmarks/results/kernel_tuning_h100.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import sys
+import time
+from pathlib import Path
+
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from measure import write_json
+
+from simbench.device import init_device
+from simbench.render import compose, raytrace, ssr
+from simbench.render.renderer import HYBRID, HybridRenderer
+from simbench.render.shading import SHADOW_MAP
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+
+CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5)]
+BLOCK = 256  # Warp's default block size
+
+
+def capped(kernel: wp.Kernel, registers: int) -> wp.Kernel:
+    """The same kernel compiled with at most `registers` registers a thread."""
+    return wp.Kernel(func=kernel.func, key=f"{kernel.key}_regs{registers}", module=kernel.module,
+                     options={"cuda_max_registers": registers})
+
+
+def variants(kernel: wp.Kernel, caps: tuple[int, ...]) -> list[tuple[str, wp.Kernel, int]]:
+    return ([("as is", kernel, BLOCK)] + [(f"regs<={c}", capped(kernel, c), BLOCK) for c in caps]
+            + [("block128", kernel, 128)])
+
+
+def graph_ms(device: wp.Device, launch, reps: int = 20) -> float:
+    """Best of 5 replays of a graph of `reps` launches, per launch (on the CPU, of one launch: a
+    check that the variants run, not a figure)."""
+    launch()  # compiles and loads the module before capture
+    if not device.is_cuda:
+        start = time.perf_counter()
+        launch()
+        wp.synchronize_device(device)
+        return (time.perf_counter() - start) * 1e3
+    with wp.ScopedCapture(device) as capture:
+        for _ in range(reps):
+            launch()
+    start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+    best = float("inf")
+    for _ in range(5):
+        wp.record_event(start)
+        wp.capture_launch(capture.graph)
+        wp.record_event(end)
+        wp.synchronize_device(device)
+        best = min(best, wp.get_event_elapsed_time(start, end) / reps)
+    return best
+
+
+def launches(r: HybridRenderer):
+    """Per kernel, a launch of a given kernel object and block size on the renderer's buffers."""
+    g, dev = r.gbuffer, r.device
+    return {
+        "ssr": lambda k, b: wp.launch(
+            k, r.status.shape[0], inputs=[g, r.view, r.ssr, r.pyramid.pyramid, r.geometry, r.direct, r.background, 0],
+            outputs=[r.status, r.reflection, r.march_passes], device=dev, block_dim=b),
+        "direct": lambda k, b: wp.launch(k, r.direct.shape[0], inputs=[g, r.lighting, r.geometry],
+                                         outputs=[r.direct, r.direct_shadow_rays], device=dev, block_dim=b),
+        "fallback": lambda k, b: wp.launch(
+            k, r.failures.pixels.shape[0],
+            inputs=[g, r.view, r.geometry, r.lighting, r.bounces, r.failures.pixels, r.failures.count],
+            outputs=[r.reflection, r.fallback_rays], device=dev, block_dim=b),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--resolution", default="1920x1080")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args()
+    device = init_device(args.device)
+    resolution = tuple(int(v) for v in args.resolution.split("x"))
+    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48)),  # shadow maps: the scenarios' mode
+               "direct": variants(compose._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
+               "fallback": variants(raytrace._TRACERS[SHADOW_MAP][0], (128, 96, 80, 64))}
+    out = {"benchmark": "kernel_tuning", "device": device.name, "warp": wp.config.version,
+           "date": datetime.date.today().isoformat(), "resolution": list(resolution), "results": []}
+    for name, count in CASES:
+        r = HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=resolution, count=count)), device))
+        for _ in range(3 if device.is_cuda else 1):
+            r.render(HYBRID, timed=False)
+        launch = launches(r)
+        for kernel, options in kernels.items():
+            for label, k, block in options:
+                ms = graph_ms(device, functools.partial(launch[kernel], k, block))
+                out["results"].append({"scenario": name, "count": count, "kernel": kernel, "variant": label, "ms": ms})
+                print(f"{name} x{count:<3} {kernel:9s} {label:9s} {ms:.4f} ms", flush=True)
+        write_json(args.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
