@@ -94,7 +94,7 @@ def main() -> int:
     resolution = tuple(int(v) for v in args.resolution.split("x"))
     kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48)),  # shadow maps: the scenarios' mode
                "direct": variants(compose._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
-               "fallback": variants(raytrace._TRACERS[SHADOW_MAP][0], (128, 96, 80, 64))}
+               "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (128, 96, 80, 64))}
     out = {"benchmark": "kernel_tuning", "device": device.name, "warp": wp.config.version,
            "date": datetime.date.today().isoformat(), "resolution": list(resolution), "results": []}
     for name, count in CASES:

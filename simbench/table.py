@@ -51,12 +51,13 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
         measured = f >= warmup
         for k in [(j + f) % len(renderers) for j in range(len(renderers))]:
             stats = sim.render(renderers[k])
-            if not measured:
-                continue
-            render[k].append(stats.ms["frame"])
-            if reference_every and (f - warmup) % reference_every == 0:
-                image = renderers[k].to_numpy(renderers[k].image)
-                reference = renderers[k].to_numpy(renderers[k].render_reference())
+            if measured:
+                render[k].append(stats.ms["frame"])
+        if measured and reference_every and (f - warmup) % reference_every == 0:
+            # one reference for the frame: every implementation's image is compared with the same one
+            reference = sim.renderer.to_numpy(sim.renderer.render_reference())
+            for k, r in enumerate(renderers):
+                image = r.to_numpy(r.image)
                 ssim[k].append(metrics.ssim(image, reference))
                 rmse[k].append(metrics.rmse(image, reference))
         ms = sim.end_frame()

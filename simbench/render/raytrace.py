@@ -14,7 +14,7 @@ from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_direction
-from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, Lighting
+from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, SHADOW_RAYTRACE, Lighting
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -24,9 +24,9 @@ def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
     return d - 2.0 * wp.dot(d, n) * n
 
 
-def _tracers_for(shadow_mode: int):
-    """The path tracer and its two kernels for one shadow mode, fixed when compiled (see
-    shading.DIRECT_SHADING: with shadow maps, no shadow-ray traversal holds registers)."""
+def _path_tracer_for(shadow_mode: int):
+    """`trace_path` for one shadow mode, fixed when compiled (see shading.DIRECT_SHADING: with shadow
+    maps, no shadow-ray traversal holds registers)."""
     direct_shading = DIRECT_SHADING[shadow_mode]
 
     @wp.func
@@ -68,6 +68,15 @@ def _tracers_for(shadow_mode: int):
             o = offset_ray_origin(hp, ng, d)
         return color, rays, shadow_rays
 
+    return trace_path
+
+
+_TRACE_PATH = {mode: _path_tracer_for(mode) for mode in SHADOW_MODES}
+
+
+def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
+    trace_path = _TRACE_PATH[shadow_mode]
+
     @wp.kernel
     def _fallback_kernel(
         gbuffer: GBuffer,
@@ -94,40 +103,41 @@ def _tracers_for(shadow_mode: int):
         reflection[pixel] = color
         ray_counts[i] = wp.vec2i(rays, shadow_rays)
 
-    @wp.kernel
-    def _reference_kernel(
-        view: PinholeView,
-        geometry: Geometry,
-        lighting: Lighting,
-        bounces: int,
-        image: wp.array(dtype=wp.vec3),
-    ):
-        """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
-        pixel = wp.tid()
-        d = wp.normalize(pixel_direction(view, pixel))
-        color, _rays, _shadow_rays = trace_path(geometry, lighting, view.eye, d, bounces + 1)
-        image[pixel] = color
-
-    return _fallback_kernel, _reference_kernel
+    return _fallback_kernel
 
 
-_TRACERS = {mode: _tracers_for(mode) for mode in SHADOW_MODES}  # shadow mode -> (fallback, reference) kernels
+_FALLBACK_KERNELS = {mode: _fallback_kernel_for(mode) for mode in SHADOW_MODES}
+_trace_path_traced_shadows = _TRACE_PATH[SHADOW_RAYTRACE]  # the reference traces every shadow ray
+
+
+@wp.kernel
+def _reference_kernel(
+    view: PinholeView,
+    geometry: Geometry,
+    lighting: Lighting,
+    bounces: int,
+    image: wp.array(dtype=wp.vec3),
+):
+    """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
+    pixel = wp.tid()
+    d = wp.normalize(pixel_direction(view, pixel))
+    color, _rays, _shadow_rays = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1)
+    image[pixel] = color
 
 
 def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int,
                    pixels: wp.array, count: wp.array, reflection: wp.array, ray_counts: wp.array) -> None:
     """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
     list entry's ray counts into `ray_counts`."""
-    fallback_kernel, _ = _TRACERS[lighting.shadow_mode]
     # blocks of 128: at 136 registers a thread, 3 blocks (12 warps) fit an H100 SM where one of 256 (8
     # warps) did; 28% less time (a register cap of 96-128 instead: 21-27%)
-    wp.launch(fallback_kernel, pixels.shape[0], block_dim=128,
+    wp.launch(_FALLBACK_KERNELS[lighting.shadow_mode], pixels.shape[0], block_dim=128,
               inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
               outputs=[reflection, ray_counts], device=pixels.device)
 
 
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:
-    """The full ray-traced image, one primary ray per pixel centre."""
-    _, reference_kernel = _TRACERS[lighting.shadow_mode]
-    wp.launch(reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
+    """The full ray-traced image, one primary ray per pixel centre; its shadows are always traced,
+    whatever `lighting.shadow_mode` says."""
+    wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
               device=image.device)
