@@ -26,14 +26,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from measure import write_json
 
 from simbench.device import init_device
-from simbench.physics.rigid import SOLVERS, RigidSolver
+from simbench.physics.rigid import SOLVERS, MujocoSolver
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 
 def time_frames(count: int, solver: str, frames: int, budget_s: float, device: wp.Device) -> dict:
     scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1)), device)
-    physics = RigidSolver(scene)
+    physics = MujocoSolver(scene)
     physics.world.model.opt.solver = SOLVERS[solver]
     frame_s, contacts = [], []
     start = time.perf_counter()

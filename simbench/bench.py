@@ -18,9 +18,9 @@ import warp as wp
 
 from simbench import metrics
 from simbench.errors import InputError
-from simbench.physics.coupling import Simulation
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
+from simbench.simulation import Simulation
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 

@@ -32,6 +32,13 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, help="frames to simulate (overrides frames)")
     p.add_argument("--seed", type=int, help="spawn seed (overrides dynamic.seed)")
     p.add_argument("--device", help="Warp device: cpu, cuda, cuda:N (default: CUDA if present, else CPU)")
+    _add_set_arg(p)
+
+
+def _add_set_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override any scenario key, checked like the file (repeatable), e.g. "
+                        "physics.rigid.backend=mujoco_warp")
 
 
 def _load(args: argparse.Namespace):
@@ -39,17 +46,22 @@ def _load(args: argparse.Namespace):
 
     return load_scenario(
         args.scenario,
-        Overrides(count=args.count, resolution=args.resolution, frames=args.frames, seed=args.seed),
+        Overrides(count=args.count, resolution=args.resolution, frames=args.frames, seed=args.seed,
+                  sets=tuple(args.set)),
     )
 
 
 def _cmd_scene(args: argparse.Namespace) -> int:
     from simbench.device import init_device
     from simbench.scene import build_scene
+    from simbench.simulation import backend_name, check_limits
 
     scenario = _load(args)
-    scene = build_scene(scenario, init_device(args.device))
+    device = init_device(args.device)
+    check_limits(scenario, device)
+    scene = build_scene(scenario, device)
     info = scene.summary()
+    info["physics"] = backend_name(scenario, device)
     if args.json:
         print(json.dumps(info))
         return 0
@@ -63,6 +75,7 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     print(f"lights     {', '.join(info['lights'])}")
     r = info["resolution"]
     print(f"render     {r[0]}x{r[1]}, {scenario.render.max_bounces} bounces, shadows {scenario.render.shadow}")
+    print(f"physics    {info['physics']}")
     print(f"device     {info['device']}")
     return 0
 
@@ -99,6 +112,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from simbench.render import images
     from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
     from simbench.scene import build_scene
+    from simbench.simulation import check_limits
 
     scenario = _load(args)
     out = Path(args.out)
@@ -106,7 +120,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(str(out), "--out", f"expected a writable folder ({exc.strerror})") from None
-    scene = build_scene(scenario, init_device(args.device))
+    device = init_device(args.device)
+    check_limits(scenario, device)
+    scene = build_scene(scenario, device)
     renderer = HybridRenderer(scene)
     renderer.render(HYBRID)  # warm-up: the first launch of each kernel compiles or loads it
     renderer.render(HYBRID)
@@ -165,20 +181,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from simbench.device import init_device
-    from simbench.physics.coupling import Simulation
     from simbench.runner import run
     from simbench.scene import build_scene
+    from simbench.simulation import Simulation, check_limits
 
     if args.reference_every < 0:
         raise InputError("--reference-every", "", f"expected an integer >= 0, got {args.reference_every}")
     scenario = _load(args)
-    scene = build_scene(scenario, init_device(args.device))
+    device = init_device(args.device)
+    check_limits(scenario, device)
+    scene = build_scene(scenario, device)
     sim = Simulation(scene)
-    report = run(sim, scenario.frames, Path(args.out), args.reference_every, args.video, progress=True)
+    try:
+        report = run(sim, scenario.frames, Path(args.out), args.reference_every, args.video, progress=True)
+    finally:
+        sim.close()
     s = report["summary"]
     print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {len(report['frames'])} frames at "
-          f"{sim.renderer.width}x{sim.renderer.height} on {report['device']}")
-    print(f"frame {s['frame_ms']['mean']:.2f} ± {s['frame_ms']['std']:.2f} ms (render {s['render_ms']['mean']:.2f} ms)"
+          f"{sim.renderer.width}x{sim.renderer.height} on {report['device']}, physics {sim.backend}")
+    print(f"frame {s['frame_ms']['mean']:.2f} ± {s['frame_ms']['std']:.2f} ms (physics {s['physics_ms']['mean']:.2f}, "
+          f"vertices {s['vertices_ms']['mean']:.2f}, render {s['render_ms']['mean']:.2f} ms)"
           + (f"; SSIM mean {s['ssim']['mean']:.4f} min {s['ssim']['min']:.4f}, RMSE mean {s['rmse']['mean']:.4f}"
              if "ssim" in s else ""))
     print(f"wrote {args.out}/frames/, metrics.json" + (", raydist/" if args.reference_every else "")
@@ -208,7 +230,8 @@ def _cmd_table(args: argparse.Namespace) -> int:
     if args.warmup < 0 or args.reference_every < 0:
         raise InputError("--warmup" if args.warmup < 0 else "--reference-every", "", "expected an integer >= 0")
     device = init_device(args.device)
-    table = run_table(args.scenario, Overrides(resolution=args.resolution, seed=args.seed), args.counts,
+    table = run_table(args.scenario, Overrides(resolution=args.resolution, seed=args.seed, sets=tuple(args.set)),
+                      args.counts,
                       args.frames or 300, args.warmup, [s.strip() for s in args.implementations.split(",")],
                       device, Path(args.out), args.resume, args.reference_every,
                       render_graph=not args.per_pass_events)
@@ -283,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time each frame pass by pass (CUDA events between launches, host gaps included) "
                         "instead of replaying it as one captured graph")
     p.add_argument("--out", required=True, help="output folder")
+    _add_set_arg(p)
     p.set_defaults(run=_cmd_table)
 
     p = sub.add_parser("bench", help="regression benchmarks against a recorded baseline")

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from simbench import metrics
 from simbench.errors import InputError, SimulationError
-from simbench.physics.coupling import Simulation
 from simbench.render import images
+from simbench.simulation import Simulation
 
 
 def summarize(values: list[float]) -> dict[str, float]:
@@ -26,9 +26,9 @@ def summarize(values: list[float]) -> dict[str, float]:
 
 def _summary(records: list[dict]) -> dict:
     out = {}
-    if records:
-        out["frame_ms"] = summarize([r["ms"]["frame"] for r in records])
-        out["render_ms"] = summarize([r["ms"]["render"] for r in records])
+    for stage in ("frame", "physics", "vertices", "render"):
+        if records:
+            out[f"{stage}_ms"] = summarize([r["ms"][stage] for r in records])
     ssim = [r["ssim"] for r in records if "ssim" in r]
     rmse = [r["rmse"] for r in records if "rmse" in r]
     if ssim:
@@ -71,6 +71,7 @@ def run(
         "device": info["device"],
         "resolution": [renderer.width, renderer.height],
         "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
+        "physics": sim.backend,
         "status": "running",
         "frames": [],
         "summary": {},

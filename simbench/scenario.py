@@ -119,9 +119,17 @@ class RenderConfig:
 class RigidConfig:
     density: float = _bounded(1e-6, None, default=1000.0)  # kg/m^3
     friction: float = _bounded(0.0, None, default=0.8)
+    # who steps the bodies: MuJoCo C on the host, MJWarp on the render's device, or auto (physics.rigid)
+    backend: Literal["auto", "mujoco", "mujoco_warp"] = "auto"
     # MuJoCo's constraint solver; auto: Newton up to 100 free bodies, CG past them (physics.rigid)
     solver: Literal["auto", "newton", "cg", "pgs"] = "auto"
     iterations: int = _bounded(1, 10_000, default=100)  # MuJoCo's opt.iterations (its default)
+    tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
+    maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
+    sleep: bool = False  # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped
+    threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's thread pool; 0: the machine's cores - 1; 1: none
+    nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
+    njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,9 @@ class DeformableConfig:
     density: float = _bounded(1e-6, None, default=500.0)  # kg/m^3
     damping: float = _bounded(0.0, None, default=0.01)
     cell_size: float = _bounded(1e-4, None, default=0.04)  # embedding lattice spacing, metres
+    # jacobi: every tetrahedron at once (two launches a pass); gauss_seidel: one launch per colour a pass
+    solver: Literal["jacobi", "gauss_seidel"] = "jacobi"
+    iterations: int = _bounded(0, 1000, default=0)  # solver passes per substep; 0: the solver's own default
 
 
 @dataclass(frozen=True)
@@ -138,6 +149,7 @@ class PhysicsConfig:
     timestep: float = _bounded(1e-6, 1.0, default=1.0 / 600.0)  # seconds
     substeps: int = _bounded(1, 10_000, default=10)  # physics steps per rendered frame
     gravity: Vec3 = (0.0, 0.0, -9.81)
+    dynamics: Literal["rigid", "deformable"] = "rigid"  # how the dynamic objects move (physics.*)
     rigid: RigidConfig = field(default_factory=RigidConfig)
     deformable: DeformableConfig = field(default_factory=DeformableConfig)
 
@@ -165,6 +177,21 @@ class Overrides:
     resolution: tuple[int, int] | None = None
     frames: int | None = None
     seed: int | None = None
+    sets: tuple[str, ...] = ()  # "KEY.PATH=VALUE" (--set), VALUE a TOML value or a bare string
+
+
+def parse_set(text: str) -> tuple[list[str], Any]:
+    """`physics.rigid.backend=mujoco_warp` -> (["physics", "rigid", "backend"], "mujoco_warp"); the value is
+    read as TOML (numbers, booleans, arrays, quoted strings), else taken as a bare string."""
+    key, sep, value = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or not all(re.fullmatch(r"[A-Za-z0-9_-]+", p) for p in path):
+        raise InputError("--set", text, "expected KEY.PATH=VALUE, such as physics.rigid.iterations=20")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return path, parsed
 
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -207,6 +234,15 @@ def scenario_from_dict(raw: dict[str, Any], source: str, overrides: Overrides | 
 
 def _apply_overrides(raw: dict[str, Any], ov: Overrides) -> dict[str, Any]:
     raw = dict(raw)
+    for text in ov.sets:
+        path, value = parse_set(text)
+        table = raw
+        for i, key in enumerate(path[:-1]):
+            if not isinstance(table.get(key, {}), dict):
+                raise InputError("--set", ".".join(path[: i + 1]), "expected a table to set a key in")
+            table[key] = dict(table.get(key, {}))
+            table = table[key]
+        table[path[-1]] = value
     if ov.frames is not None:
         raw["frames"] = ov.frames
     if ov.resolution is not None:

@@ -12,26 +12,30 @@ written atomically); `resume` skips rows already in table.json.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import io
 import json
 import os
 import statistics
+import subprocess
+import sys
 from pathlib import Path
 
 import warp as wp
 
 from simbench import metrics, paper
 from simbench.errors import InputError
-from simbench.physics.coupling import Simulation
 from simbench.render.accel import IMPLEMENTATIONS
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
 from simbench.scene import Scene, build_scene
+from simbench.simulation import Simulation, check_limits
 
-CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "mean_ms", "std_ms", "min_ms", "max_ms",
-               "physics_ms", "ssim_mean", "ssim_min", "rmse_mean", "rmse_max", "paper_cuda_ms", "paper_optix_ms",
-               "speedup_vs_cuda", "speedup_vs_optix"]
+CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "mean_ms", "std_ms", "min_ms",
+               "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min", "rmse_mean",
+               "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
+               "frame_speedup_vs_cuda", "frame_speedup_vs_optix"]
 
 
 def measure_count(scenario: Scenario, device: wp.Device, implementations: list[str], frames: int, warmup: int,
@@ -39,13 +43,14 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
     """One row per implementation, all drawing the same simulated frames: the physics runs once per frame
     and each implementation's renderer (its own acceleration structure over the same vertex buffers) then
     renders it, in an order that rotates every frame so that none always goes first."""
+    check_limits(scenario, device)
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
     render = [[] for _ in implementations]
     ssim = [[] for _ in implementations]
     rmse = [[] for _ in implementations]
-    physics = []
+    physics, vertices = [], []
     for f in range(warmup + frames):
         sim.advance()
         measured = f >= warmup
@@ -63,29 +68,37 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
         ms = sim.end_frame()
         if measured:
             physics.append(ms["physics"])
+            vertices.append(ms["vertices"])
         if progress:
             progress.update(1)
-    return [_row(scene, impl, render[k], statistics.fmean(physics), ssim[k], rmse[k])
+    sim.close()
+    return [_row(scene, impl, sim.backend, render[k], physics, vertices, ssim[k], rmse[k])
             for k, impl in enumerate(implementations)]
 
 
-def _row(scene: Scene, implementation: str, render: list[float], physics_ms: float, ssim: list[float],
-         rmse: list[float]) -> dict:
+def _row(scene: Scene, implementation: str, backend: str, render: list[float], physics: list[float],
+         vertices: list[float], ssim: list[float], rmse: list[float]) -> dict:
     kind = scene.dynamic.kind
     count = scene.dynamic.count
     cuda = paper.paper_row(kind, "CUDA", count)
     optix = paper.paper_row(kind, "OptiX", count)
     mean = statistics.fmean(render)
+    frames = [p + v + r for p, v, r in zip(physics, vertices, render)]
+    frame = statistics.fmean(frames)
     return {
         "objects": count,
         "triangles_k": scene.num_triangles / 1e3,
         "dynamic_k": scene.dynamic.num_triangles / 1e3,
         "implementation": implementation,
+        "physics": backend,
         "mean_ms": mean,
         "std_ms": statistics.pstdev(render),
         "min_ms": min(render),
         "max_ms": max(render),
-        "physics_ms": physics_ms,
+        "physics_ms": statistics.fmean(physics),
+        "vertices_ms": statistics.fmean(vertices),
+        "frame_ms": frame,
+        "frame_std_ms": statistics.pstdev(frames),
         "ssim_mean": statistics.fmean(ssim) if ssim else None,
         "ssim_min": min(ssim) if ssim else None,
         "rmse_mean": statistics.fmean(rmse) if rmse else None,
@@ -94,7 +107,38 @@ def _row(scene: Scene, implementation: str, render: list[float], physics_ms: flo
         "paper_optix_ms": optix["mean_ms"] if optix else None,
         "speedup_vs_cuda": cuda["mean_ms"] / mean if cuda else None,
         "speedup_vs_optix": optix["mean_ms"] / mean if optix else None,
+        "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda else None,
+        "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix else None,
     }
+
+
+def physics_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {}
+    for key, dist in (("mujoco", "mujoco"), ("mujoco_warp", "mujoco-warp")):
+        try:
+            out[key] = md.version(dist)
+        except md.PackageNotFoundError:
+            out[key] = None
+    return out
+
+
+def commit() -> str | None:
+    """The checkout's commit (with '+dirty' for uncommitted changes), or None outside git."""
+    if os.environ.get("SIMBENCH_COMMIT"):  # set where the tree travels without its .git (the GPU machine)
+        return os.environ["SIMBENCH_COMMIT"]
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if head.returncode:
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def _atomic_write(path: Path, text: str | bytes) -> None:
@@ -122,25 +166,37 @@ def markdown(table: dict) -> str:
         f"# {meta['scenario']}: {title}, reproduced",
         "",
         f"{meta['device']}, Warp {meta['warp']}, {meta['resolution'][0]}x{meta['resolution'][1]}, "
-        f"{meta['frames']} frames after {meta['warmup']} warm-up, {meta['date']}. Time: the frame's rendering "
-        f"including the refit (the paper's column; timed by {meta.get('render_timing', 'per-pass events')}); "
-        "physics apart. Paper: " + paper.CITATION + ".",
+        f"{meta['frames']} frames after {meta['warmup']} warm-up, {meta['date']}, {_versions(meta)}.",
         "",
-        "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | time mean +- std (ms) | time min, max (ms) "
-        "| implementation | physics (ms) | SSIM mean / min | speed-up vs paper CUDA / OptiX |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Columns: *render* is the frame's rendering including the refit (the paper's time column; timed by "
+        f"{meta.get('render_timing', 'per-pass events')}); *physics* the backend's frame (MuJoCo C: host time; "
+        "MJWarp and the FEM: device time) and *vertices* the kernel that writes the dynamic vertex buffer, "
+        "each timed where it runs; *frame* = physics + vertices + render (the stages run one after another). "
+        "The speed-ups divide the paper's time by our render, then by our whole frame. Paper: "
+        + paper.CITATION + ".",
+        "",
+        "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | render mean +- std (ms) | render min, max (ms) "
+        "| implementation | physics | physics (ms) | vertices (ms) | frame (ms) | SSIM mean / min "
+        "| render speed-up vs paper CUDA / OptiX | frame speed-up vs paper CUDA / OptiX |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table["rows"]:
         lines.append(
             f"| {r['objects']} | {r['triangles_k']:.1f} | {r['dynamic_k']:.1f} | {r['mean_ms']:.3f} +- "
-            f"{r['std_ms']:.3f} | {r['min_ms']:.3f}, {r['max_ms']:.3f} | {r['implementation']} | "
-            f"{r['physics_ms']:.2f} | {_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
-            f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} |")
+            f"{r['std_ms']:.3f} | {r['min_ms']:.3f}, {r['max_ms']:.3f} | {r['implementation']} | {r['physics']} | "
+            f"{r['physics_ms']:.3f} | {r['vertices_ms']:.3f} | {r['frame_ms']:.3f} | "
+            f"{_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
+            f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} | "
+            f"{_speedup(r['frame_speedup_vs_cuda'])} / {_speedup(r['frame_speedup_vs_optix'])} |")
     for impl, rows in paper.paper_table(kind).items():
         for p in rows:
             lines.append(f"| {p['objects']} | {p['triangles_k']} | {p['dynamic_k']} | {p['mean_ms']} +- {p['std_ms']} "
-                         f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – |")
+                         f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – | – | – | – | – |")
     return "\n".join(lines) + "\n"
+
+
+def _versions(meta: dict) -> str:
+    return ", ".join(f"{k} {meta[k]}" for k in ("mujoco", "mujoco_warp") if meta.get(k))
 
 
 def csv_text(table: dict) -> str:
@@ -148,7 +204,7 @@ def csv_text(table: dict) -> str:
     writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS)
     writer.writeheader()
     for r in table["rows"]:
-        writer.writerow({k: r[k] for k in CSV_COLUMNS})
+        writer.writerow({k: r.get(k) for k in CSV_COLUMNS})
     return buf.getvalue()
 
 
@@ -199,9 +255,11 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
     base = load_scenario(name, overrides)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
-            "warp": wp.config.version, "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
-            "date": datetime.date.today().isoformat(), "paper": paper.CITATION,
-            "render_timing": "graph replay" if render_graph else "per-pass events"}
+            "warp": wp.config.version, **physics_versions(), "resolution": list(base.render.resolution),
+            "frames": frames, "warmup": warmup, "date": datetime.date.today().isoformat(), "paper": paper.CITATION,
+            "render_timing": "graph replay" if render_graph else "per-pass events", "settings": list(overrides.sets),
+            "command": " ".join(["simbench", *sys.argv[1:]]) if sys.argv[0].endswith(("simbench", "__main__.py"))
+            else None, "commit": commit()}
     table = {"meta": meta, "rows": []}
     path = out / "table.json"
     if resume and path.exists():
@@ -209,7 +267,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
             old = json.loads(path.read_text())
         except (json.JSONDecodeError, OSError) as exc:
             raise InputError(str(path), "", f"cannot resume from it ({exc})") from None
-        for key in ("scenario", "device", "resolution", "frames", "warmup", "render_timing"):
+        for key in ("scenario", "device", "resolution", "frames", "warmup", "render_timing", "settings"):
             if old.get("meta", {}).get(key) != meta[key]:
                 raise InputError(str(path), f"meta.{key}",
                                  f"expected {meta[key]!r} to resume, got {old.get('meta', {}).get(key)!r}")
@@ -224,8 +282,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
         bar = tqdm(total=len(todo) * (frames + warmup), unit="frame", desc=f"table {base.name}")
     try:
         for count, impls in todo:
-            scenario = load_scenario(name, Overrides(count=count, resolution=overrides.resolution,
-                                                     frames=overrides.frames, seed=overrides.seed))
+            scenario = load_scenario(name, dataclasses.replace(overrides, count=count))
             table["rows"] += measure_count(scenario, device, impls, frames, warmup, reference_every, bar,
                                            render_graph)
             table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))

@@ -9,12 +9,12 @@ from scipy.spatial import cKDTree
 
 from simbench.errors import SimulationError
 from simbench.physics import rigid
-from simbench.physics.coupling import Simulation
 from simbench.physics.deform import DeformableSolver, colour_tets
-from simbench.physics.rigid import RigidSolver
+from simbench.physics.rigid import MujocoSolver
 from simbench.runner import run
 from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
 from simbench.scene import build_scene, posed_vertices
+from simbench.simulation import Simulation
 
 
 def _solver(device, count=10, seed=1, rigid=None):
@@ -22,7 +22,7 @@ def _solver(device, count=10, seed=1, rigid=None):
     raw["physics"]["rigid"] = rigid or {}
     scenario = scenario_from_dict(raw, "bunnies.toml", Overrides(count=count, seed=seed))
     scene = build_scene(scenario, device)
-    return scene, RigidSolver(scene)
+    return scene, MujocoSolver(scene)
 
 
 @pytest.mark.parametrize("constraint_solver", ["newton", "cg"])
@@ -76,7 +76,7 @@ def test_device_vertices_equal_poses_times_template_and_mujocos_own_geometry(dev
 
 def test_mujoco_geoms_match_the_rendered_static_list(device):
     scene = build_scene(load_scenario("mirrors"), device)
-    m = RigidSolver(scene).world.model
+    m = MujocoSolver(scene).world.model
     sphere = next(o for o in scene.scenario.static if o.kind == "sphere")
     g = next(i for i in range(m.ngeom) if m.geom_type[i] == mujoco.mjtGeom.mjGEOM_SPHERE)
     assert m.geom_size[g][0] == pytest.approx(sphere.radius)
@@ -102,6 +102,10 @@ def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
     assert {"scenario", "count", "device", "resolution", "triangles", "frames", "summary"} <= set(saved)
     rec = saved["frames"][0]
     assert {"physics", "vertices", "refit", "raster", "ssr", "raytrace", "compose", "render", "frame"} <= set(rec["ms"])
+    for r in saved["frames"]:  # the whole frame: no less than its slowest stage, no more than all of them
+        stages = [r["ms"][k] for k in ("physics", "vertices", "render")]
+        assert max(stages) <= r["ms"]["frame"] <= sum(stages) * (1 + 1e-9)
+    assert saved["physics"] == "mujoco" and {"physics_ms", "vertices_ms", "render_ms"} <= set(saved["summary"])
     assert "ssim" in rec and "ssim" not in saved["frames"][1]
     assert set(saved["summary"]["frame_ms"]) == {"mean", "std", "min", "max"}
     assert saved["summary"]["ssim"]["min"] > 0.98
@@ -128,6 +132,27 @@ def test_injected_nan_stops_with_a_clear_error_and_keeps_the_metrics(device, tmp
     assert len(list((tmp_path / "nan" / "frames").iterdir())) == 2
 
 
+def test_cli_run_past_mujocos_body_limit_is_one_line_and_exit_2_before_building(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "simbench", "run", "bunnies", "--count", "100000", "--frames", "1",
+                             "--device", "cpu", "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("simbench: error: ") and "bunnies.toml: dynamic.count" in lines[-1]
+    assert "at most 65532" in lines[-1] and not (tmp_path / "out").exists()
+
+
+def test_mujoco_thread_pool_gives_the_single_threaded_state(device):
+    states = []
+    for threads in (1, 3):
+        _, solver = _solver(device, count=12, rigid={"threads": threads})
+        assert solver.threads == threads
+        for _ in range(40):
+            solver.step()
+        states.append(solver.world.data.qpos.copy())
+    np.testing.assert_array_equal(states[0], states[1])
+
+
 def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
     raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
     path = tmp_path / "boom.toml"
@@ -144,9 +169,10 @@ def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"].startswith("stopped")
 
 
-def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1):
+def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1, solver="jacobi"):
     raw = tomllib.loads((SCENARIO_DIR / "teapots.toml").read_text())
     raw["dynamic"].update(count=count, spawn_min=[-0.2, -0.2, spawn_z[0]], spawn_max=[0.2, 0.2, spawn_z[1]])
+    raw["physics"]["deformable"]["solver"] = solver
     raw["static"] = static or [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}]
     scene = build_scene(scenario_from_dict(raw, "teapots.toml"), device)
     return scene, DeformableSolver(scene)
@@ -178,8 +204,9 @@ def test_lattice_embeds_the_surface_exactly(device):
         scene.dynamic.template.vertices, scene.dynamic.spawn_positions, scene.dynamic.spawn_quaternions), atol=1e-5)
 
 
-def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device):
-    scene, solver = _teapot_solver(device, spawn_z=(0.3, 0.3))
+@pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
+def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device, fem_solver):
+    scene, solver = _teapot_solver(device, spawn_z=(0.3, 0.3), solver=fem_solver)
     template = scene.dynamic.template.vertices
     height = template[:, 2].max()
     peak = 0.0
@@ -195,8 +222,9 @@ def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device):
     assert solver.check(1e3) is None
 
 
-def test_teapot_resting_on_the_floor_stays_still(device):
-    scene, solver = _teapot_solver(device, spawn_z=(0.0, 0.0))
+@pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
+def test_teapot_resting_on_the_floor_stays_still(device, fem_solver):
+    scene, solver = _teapot_solver(device, spawn_z=(0.0, 0.0), solver=fem_solver)
     solver.write_vertices()
     start = scene.dynamic.points.numpy().copy()
     lowest = start[:, 2].min()
@@ -229,6 +257,37 @@ def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
         solver.step()
     solver.write_vertices()
     assert scene.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
+
+
+def _launches_of_one_frame(solver, monkeypatch) -> int:
+    """Kernel launches and memsets of one frame, counted at wp.launch and wp.array.zero_ themselves."""
+    import warp as wp
+
+    calls = []
+    launch, zero = wp.launch, wp.array.zero_
+
+    def counted_launch(*args, **kwargs):
+        calls.append(args[0])
+        return launch(*args, **kwargs)
+
+    def counted_zero(self):
+        calls.append("zero_")
+        return zero(self)
+
+    monkeypatch.setattr(wp, "launch", counted_launch)
+    monkeypatch.setattr(wp.array, "zero_", counted_zero)
+    solver.use_graph = False
+    solver.step()
+    monkeypatch.undo()
+    return len(calls)
+
+
+def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, monkeypatch):
+    """Jacobi: 2 launches per pass + 4 per substep; Gauss-Seidel: one per colour per pass."""
+    _, jacobi = _teapot_solver(device)
+    _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
+    assert _launches_of_one_frame(jacobi, monkeypatch) == jacobi.substeps * (4 + 2 * jacobi.iterations) == 128
+    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 128
 
 
 def test_teapots_collide_with_each_other(device):

@@ -27,20 +27,27 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         assert r["paper_cuda_ms"] == {5: 15.2, 10: 18.4}[r["objects"]]
         assert r["speedup_vs_optix"] == pytest.approx(r["paper_optix_ms"] / r["mean_ms"])
         assert 0.9 < r["ssim_min"] <= 1.0
+        # the whole frame: no less than its slowest stage, no more than the stages one after another
+        stages = (r["physics_ms"], r["vertices_ms"], r["mean_ms"])
+        assert max(stages) <= r["frame_ms"] <= sum(stages) * (1 + 1e-9)
+        assert r["frame_speedup_vs_cuda"] == pytest.approx(r["paper_cuda_ms"] / r["frame_ms"])
+        assert r["frame_speedup_vs_cuda"] < r["speedup_vs_cuda"] and r["physics"] == "mujoco"
     # same physics and images whatever the structure (but where two structures break a hit tie between
     # triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
     for count in (5, 10):
         ssims = [r["ssim_mean"] for r in rows if r["objects"] == count]
         assert max(ssims) - min(ssims) < 2e-3
         assert len({r["physics_ms"] for r in rows if r["objects"] == count}) == 1  # one physics for all three
+        assert len({r["vertices_ms"] for r in rows if r["objects"] == count}) == 1
     with open(tmp_path / "table.csv") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS and len(list(reader)) == 6
     md = (tmp_path / "table.md").read_text()
-    assert "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | time mean +- std (ms)" in md
+    assert "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | render mean +- std (ms)" in md
+    assert "| physics (ms) | vertices (ms) | frame (ms) |" in md and "*frame* = physics + vertices + render" in md
     assert "paper CUDA" in md and "paper OptiX" in md
     meta = json.loads((tmp_path / "table.json").read_text())["meta"]
-    assert {"device", "warp", "resolution", "date"} <= set(meta)
+    assert {"device", "warp", "mujoco", "mujoco_warp", "resolution", "date", "commit"} <= set(meta)
     assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

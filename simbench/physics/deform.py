@@ -1,4 +1,4 @@
-"""Deformable dynamic objects: a Warp FEM (stable Neo-Hookean tetrahedra, XPBD) with the render
+"""Deformable dynamic objects: a Warp FEM (fixed co-rotated tetrahedra, XPBD) with the render
 surface embedded in a coarse lattice.
 
 The teapot is an open surface in three pieces, so it is not meshed itself: the lattice cells of
@@ -10,13 +10,20 @@ surface from the lattice nodes straight into the dynamic vertex buffer.
 Material: fixed co-rotated elasticity (Stomakhin et al. 2012), energy V (mu |F - R|^2 + lambda/2 (J - 1)^2)
 with R the rotation of F's polar decomposition (from wp.svd3), as two XPBD constraints per tetrahedron:
 C_dev = |F - R|_F with compliance 1/(2 mu V) and C_vol = det F - 1 with compliance 1/(lambda V). Both
-vanish at rest, so an object at rest stays exactly at rest whatever the iteration count. Solved
-Gauss-Seidel by colour: the template's tetrahedra are greedily coloured so that no two of a colour
-share a node, and each colour is one launch that moves its nodes directly. Each substep:
-predict under gravity with velocity damping, solve, resolve contacts (floors and spheres of the static
-list; nodes of other objects through a wp.HashGrid), and derive velocities from positions.
-"""
+vanish at rest, so an object at rest stays exactly at rest whatever the iteration count.
 
+Two solvers of the same constraints (`physics.deformable.solver`):
+- jacobi (the default): each pass, one launch projects every tetrahedron against the same positions,
+  its nodes' masses split among the tetrahedra that share them (tet_splits: so that the moves summed
+  at a node do not overshoot), and writes its 4 node moves; a second launch gathers them per node (no
+  atomics: the same sums in the same order on every run). Two launches a pass, whatever the mesh.
+- gauss_seidel: the tetrahedra are greedily coloured so that no two of a colour share a node, and
+  each colour is one launch that moves its nodes directly: converges in fewer passes, but a pass is
+  one launch per colour (33 for the teapot's lattice), which bounds a frame on a GPU.
+Each substep: predict under gravity with velocity damping, solve, resolve contacts (floors, spheres,
+walls and static meshes of the static list; nodes of other objects through a wp.HashGrid), and derive
+velocities from positions. A frame's substeps are captured once as a graph and replayed.
+"""
 from __future__ import annotations
 
 import itertools
@@ -27,13 +34,21 @@ import numpy as np
 import warp as wp
 from scipy import ndimage
 
+from simbench.errors import InputError
 from simbench.meshes import Mesh, yaw_matrix
-from simbench.scene import Scene, quat_to_matrix
+from simbench.scenario import Scenario
+from simbench.scene import Scene, quat_to_matrix, template_mesh
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 _KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]  # axis orders, one per tet
-SOLVER_ITERATIONS = 2  # per substep
+DEFAULT_ITERATIONS = {"jacobi": 6, "gauss_seidel": 2}  # passes per substep when the scenario says 0
+# A Jacobi pass's over-relaxation: what stayed stable (benchmarks/fem_solvers.py) for a stiff material
+# and for one whose compliance dominates (tet_splits blends them).
+OMEGA_STIFF = 1.0
+OMEGA_SOFT = 3.0
+MAX_INDEX = 2**31 - 1  # lattice nodes, tetrahedra and their corners are indexed by int32
+BYTES_PER_TET = 4 * 16 + 36 + 4 + 8 + 4 * 12 + 4  # tets, Dm^-1, volume, multipliers, corrections, colour
 
 
 @dataclass(frozen=True)
@@ -205,6 +220,111 @@ def _corotated_kernel(
     multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
 
 
+@wp.func
+def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam: wp.vec2, split: float,
+                          x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, x3: wp.vec3):
+    """Both constraints of tetrahedron t, one after the other, on local copies of its nodes: the
+    moves of its 4 nodes and the multipliers' increments. The XPBD update of _project, with the
+    nodes' inverse masses divided by `split` (their mass shared among the tetrahedra that move them
+    in the same pass): a constraint softer than that moves as in Gauss-Seidel, a stiffer one by a
+    1/split share of its full projection."""
+    rest_inverse = model.rest_inverse[t]
+    volume = model.rest_volume[t]
+    w = wp.vec4(model.inverse_mass[tet[0]], model.inverse_mass[tet[1]], model.inverse_mass[tet[2]],
+                model.inverse_mass[tet[3]])
+    f = wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * rest_inverse
+    diff = f - _rotation(f)
+    norm = wp.sqrt(wp.ddot(diff, diff))
+    d0 = wp.vec3(0.0)
+    d1 = wp.vec3(0.0)
+    d2 = wp.vec3(0.0)
+    d3 = wp.vec3(0.0)
+    d_h = float(0.0)
+    if norm > 1.0e-9:
+        g = (diff / norm) * wp.transpose(rest_inverse)
+        g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
+        g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
+        g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
+        g0 = -(g1 + g2 + g3)
+        compliance = 1.0 / (2.0 * model.mu * volume * dt * dt)
+        denom = w[0] * wp.dot(g0, g0) + w[1] * wp.dot(g1, g1) + w[2] * wp.dot(g2, g2) + w[3] * wp.dot(g3, g3)
+        if denom + compliance > 1.0e-20:
+            d_h = (-norm - compliance * lam[0]) / (split * denom + compliance)
+            d0 = w[0] * d_h * g0
+            d1 = w[1] * d_h * g1
+            d2 = w[2] * d_h * g2
+            d3 = w[3] * d_h * g3
+    y0 = x0 + d0
+    y1 = x1 + d1
+    y2 = x2 + d2
+    y3 = x3 + d3
+    f = wp.matrix_from_cols(y1 - y0, y2 - y0, y3 - y0) * rest_inverse
+    f0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
+    f1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
+    f2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
+    g = wp.matrix_from_cols(wp.cross(f1, f2), wp.cross(f2, f0), wp.cross(f0, f1)) * wp.transpose(rest_inverse)
+    g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
+    g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
+    g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
+    g0 = -(g1 + g2 + g3)
+    compliance = 1.0 / (model.lam * volume * dt * dt)
+    denom = w[0] * wp.dot(g0, g0) + w[1] * wp.dot(g1, g1) + w[2] * wp.dot(g2, g2) + w[3] * wp.dot(g3, g3)
+    d_d = float(0.0)
+    if denom + compliance > 1.0e-20:
+        d_d = (-(wp.determinant(f) - 1.0) - compliance * lam[1]) / (split * denom + compliance)
+        d0 += w[0] * d_d * g0
+        d1 += w[1] * d_d * g1
+        d2 += w[2] * d_d * g2
+        d3 += w[3] * d_d * g3
+    return d0, d1, d2, d3, wp.vec2(d_h, d_d)
+
+
+@wp.kernel
+def _corotated_jacobi_kernel(
+    # Model:
+    model: TetModel,
+    tet_split: wp.array(dtype=wp.float32),
+    dt: float,
+    first_pass: int,
+    # Data in:
+    x: wp.array(dtype=wp.vec3),
+    # Data out:
+    multipliers: wp.array(dtype=wp.vec2),
+    corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, in its node order
+):
+    """Every tetrahedron against the same positions: its 4 node moves and its multipliers (reset on a
+    substep's first pass, so no separate clearing launch is needed)."""
+    t = wp.tid()
+    tet = model.tets[t]
+    lam = wp.vec2(0.0)
+    if first_pass == 0:
+        lam = multipliers[t]
+    d0, d1, d2, d3, d_lam = _corotated_projection(model, tet, t, dt, lam, tet_split[t], x[tet[0]], x[tet[1]],
+                                                  x[tet[2]], x[tet[3]])
+    multipliers[t] = lam + d_lam
+    corrections[4 * t + 0] = d0
+    corrections[4 * t + 1] = d1
+    corrections[4 * t + 2] = d2
+    corrections[4 * t + 3] = d3
+
+
+@wp.kernel
+def _gather_corrections_kernel(
+    # Model:
+    node_first: wp.array(dtype=wp.int32),  # CSR: node i's corners are node_corners[node_first[i]:node_first[i+1]]
+    node_corners: wp.array(dtype=wp.int32),  # 4 * tetrahedron + corner
+    # Data in:
+    corrections: wp.array(dtype=wp.vec3),
+    # Data out:
+    x: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    total = wp.vec3(0.0)
+    for k in range(node_first[i], node_first[i + 1]):
+        total += corrections[node_corners[k]]
+    x[i] = x[i] + total
+
+
 @wp.struct
 class Embedding:
     """Where each render vertex lives: a tetrahedron of its object's lattice and 4 weights."""
@@ -345,21 +465,25 @@ def _object_contacts_kernel(
 
 
 @wp.kernel
-def _apply_contacts_kernel(x: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
-                           count: wp.array(dtype=wp.int32)):
+def _apply_contacts_kernel(
+    dt: float,
+    x_prev: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    v: wp.array(dtype=wp.vec3),
+):
+    """The substep's end: the average of each node's contact corrections, then its velocity from its
+    move (XPBD's v = (x - x_prev) / dt); clears the contact sums for the next substep."""
     i = wp.tid()
     c = count[i]
+    p = x[i]
     if c > 0:
-        x[i] = x[i] + delta[i] / float(c)
+        p = p + delta[i] / float(c)
+        x[i] = p
+    v[i] = (p - x_prev[i]) / dt
     delta[i] = wp.vec3(0.0)
     count[i] = 0
-
-
-@wp.kernel
-def _velocity_kernel(dt: float, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
-                     v: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    v[i] = (x[i] - x_prev[i]) / dt
 
 
 @wp.kernel
@@ -456,6 +580,48 @@ def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
     return out, meshes
 
 
+def node_corners(tets: np.ndarray, num_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR of the corners (4 * tetrahedron + k) at each node, in increasing order: (first, corners)."""
+    corners = np.argsort(tets.reshape(-1), kind="stable")
+    first = np.zeros(num_nodes + 1, np.int64)
+    np.cumsum(np.bincount(tets.reshape(-1), minlength=num_nodes), out=first[1:])
+    return first, corners
+
+
+def tet_splits(tets: np.ndarray, rest_inverse: np.ndarray, inverse_mass: np.ndarray, compliance: np.ndarray
+               ) -> np.ndarray:
+    """How many ways a Jacobi pass splits each tetrahedron's nodes' masses: the most tetrahedra at any
+    of its nodes, over an over-relaxation that is OMEGA_STIFF for a constraint far stiffer than its
+    nodes' masses and up to OMEGA_SOFT for one dominated by its compliance (whose own compliance
+    already damps it). `compliance` is the stiffer constraint's, per tetrahedron, times 1/dt^2."""
+    valence = np.bincount(tets.reshape(-1), minlength=len(inverse_mass))
+    g = np.transpose(rest_inverse, (0, 2, 1))  # at rest dC/dF = I for the volume: dC/dx_k = Dm^-T's rows
+    g = np.concatenate([-g.sum(axis=1, keepdims=True), g], axis=1)
+    stiffness = (inverse_mass[tets] * (g**2).sum(axis=2)).sum(axis=1)
+    soft = compliance / (stiffness + compliance)
+    omega = OMEGA_STIFF + (OMEGA_SOFT - OMEGA_STIFF) * soft
+    return valence[tets].max(axis=1) / omega
+
+
+def check_limits(scenario: Scenario, device: wp.Device) -> None:
+    """The FEM's sizes, from the scenario alone, before anything is built (InputError: exit 2)."""
+    dyn, cfg = scenario.dynamic, scenario.physics.deformable
+    template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
+    extent = template.vertices.max(axis=0) - template.vertices.min(axis=0)
+    cells = float(np.prod(np.ceil(extent / cfg.cell_size) + 4))  # the lattice's box: an upper bound
+    tets = 6 * cells * dyn.count
+    if 4 * tets > MAX_INDEX:
+        raise InputError(scenario.source, "physics.deformable.cell_size",
+                         f"expected a lattice of under {MAX_INDEX // 4} tetrahedra in all, got up to {tets:.3g} "
+                         f"({dyn.count} objects at cell size {cfg.cell_size:g} m): raise the cell size or lower "
+                         "dynamic.count")
+    if device.is_cuda and tets * BYTES_PER_TET > device.total_memory:
+        raise InputError(scenario.source, "physics.deformable.cell_size",
+                         f"expected a lattice that fits {device.name}'s {device.total_memory / 2**30:.0f} GiB, got "
+                         f"up to {tets * BYTES_PER_TET / 2**30:.0f} GiB of tetrahedra: raise the cell size or "
+                         "lower dynamic.count")
+
+
 class DeformableSolver:
     """All deformable objects of a scene, on the device; `step()` advances one rendered frame."""
 
@@ -496,15 +662,28 @@ class DeformableSolver:
         self._delta = wp.zeros_like(self.x)
         self._count = wp.zeros(len(x0), dtype=wp.int32, device=dev)
         self._multipliers = wp.zeros(len(tets), dtype=wp.vec2, device=dev)
-        # Colour one template's tets and repeat for every instance (instances share no nodes).
-        ranges, order = [], []
-        for colour in colour_tets(lat.tets):
-            members = (colour[None] + (np.arange(n_obj) * nt)[:, None]).reshape(-1)
-            ranges.append((sum(len(o) for o in order), len(members)))
-            order.append(members)
-        self._colour_tets = wp.array(np.concatenate(order).astype(np.int32) if order else np.zeros(0, np.int32),
-                                     dtype=wp.int32, device=dev)
-        self._colour_ranges = ranges
+        self.solver = cfg.deformable.solver
+        self.iterations = cfg.deformable.iterations or DEFAULT_ITERATIONS[self.solver]
+        if self.solver == "jacobi":
+            first, corners = node_corners(tets, len(x0))
+            self._node_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
+            self._node_corners = wp.array(corners.astype(np.int32), dtype=wp.int32, device=dev)
+            stiffer = max(2 * self.model.mu, self.model.lam)
+            compliance = 1.0 / (stiffer * np.tile(volume, n_obj) * cfg.timestep**2)
+            splits = tet_splits(tets, np.tile(np.linalg.inv(dm), (n_obj, 1, 1)), np.tile(1.0 / mass, n_obj),
+                                compliance)
+            self._tet_split = wp.array(splits.astype(np.float32), dtype=wp.float32, device=dev)
+            self._corrections = wp.zeros(4 * len(tets), dtype=wp.vec3, device=dev)
+        else:
+            # Colour one template's tets and repeat for every instance (instances share no nodes).
+            ranges, order = [], []
+            for colour in colour_tets(lat.tets):
+                members = (colour[None] + (np.arange(n_obj) * nt)[:, None]).reshape(-1)
+                ranges.append((sum(len(o) for o in order), len(members)))
+                order.append(members)
+            self._colour_tets = wp.array(np.concatenate(order).astype(np.int32) if order else np.zeros(0, np.int32),
+                                         dtype=wp.int32, device=dev)
+            self._colour_ranges = ranges
         self._strain = wp.zeros(len(tets), dtype=wp.float32, device=dev)
         self._bad = wp.zeros(1, dtype=wp.int32, device=dev)
         self.embedding = Embedding()
@@ -526,9 +705,9 @@ class DeformableSolver:
     def step(self) -> tuple[int, str] | None:
         """One rendered frame: `substeps` XPBD substeps, all on the device (problems show in check()).
 
-        With `use_graph` the substeps' few hundred launches are captured once (a CUDA graph, or
-        Warp's CPU capture) and replayed: the same kernels on the same buffers, without the host's
-        per-launch cost, which otherwise bounds a frame on a GPU."""
+        With `use_graph` the substeps' launches are captured once (a CUDA graph, or Warp's CPU
+        capture) and replayed: the same kernels on the same buffers, without the host's per-launch
+        cost."""
         if self.x.shape[0] == 0:
             return None
         self.grid.build(self.x, self.contact_radius)  # outside the graph: it may grow its buffers
@@ -542,17 +721,31 @@ class DeformableSolver:
         wp.capture_launch(self._graph)
         return None
 
+    def _solve(self) -> None:
+        """The elastic constraints: `iterations` passes of the scenario's solver."""
+        dev = self.scene.device
+        if self.solver == "jacobi":
+            for k in range(self.iterations):
+                wp.launch(_corotated_jacobi_kernel, self.model.tets.shape[0],
+                          inputs=[self.model, self._tet_split, self.dt, int(k == 0), self.x],
+                          outputs=[self._multipliers, self._corrections], device=dev)
+                wp.launch(_gather_corrections_kernel, self.x.shape[0],
+                          inputs=[self._node_first, self._node_corners, self._corrections], outputs=[self.x],
+                          device=dev)
+            return
+        self._multipliers.zero_()
+        for _ in range(self.iterations):
+            for first, size in self._colour_ranges:
+                wp.launch(_corotated_kernel, size, inputs=[self.model, self._colour_tets, first, self.dt],
+                          outputs=[self._multipliers, self.x], device=dev)
+
     def _substeps(self) -> None:
         dev = self.scene.device
         n = self.x.shape[0]
         for _ in range(self.substeps):
             wp.launch(_predict_kernel, n, inputs=[self.model.inverse_mass, self.gravity, self.damping, self.dt],
                       outputs=[self.x, self.v, self.x_prev], device=dev)
-            self._multipliers.zero_()
-            for _ in range(SOLVER_ITERATIONS):
-                for first, size in self._colour_ranges:
-                    wp.launch(_corotated_kernel, size, inputs=[self.model, self._colour_tets, first, self.dt],
-                              outputs=[self._multipliers, self.x], device=dev)
+            self._solve()
             dyn = self.scene.dynamic
             wp.launch(_surface_contacts_kernel, dyn.num_vertices,
                       inputs=[self.embedding, self.obstacles, self.friction, self.x_prev, self.x],
@@ -560,8 +753,8 @@ class DeformableSolver:
             wp.launch(_object_contacts_kernel, n,
                       inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
                       outputs=[self._delta, self._count], device=dev)
-            wp.launch(_apply_contacts_kernel, n, inputs=[self.x, self._delta, self._count], device=dev)
-            wp.launch(_velocity_kernel, n, inputs=[self.dt, self.x, self.x_prev], outputs=[self.v], device=dev)
+            wp.launch(_apply_contacts_kernel, n, inputs=[self.dt, self.x_prev, self.x, self._delta, self._count],
+                      outputs=[self.v], device=dev)
 
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""
@@ -589,3 +782,7 @@ class DeformableSolver:
         wp.launch(_strain_kernel, self.model.tets.shape[0], inputs=[self.model, self.x], outputs=[self._strain],
                   device=self.scene.device)
         return self._strain.numpy()
+
+    def close(self) -> None:
+        """Drop the captured graph (it holds the buffers' addresses) before the buffers go."""
+        self._graph = None

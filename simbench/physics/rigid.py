@@ -1,19 +1,21 @@
-"""Rigid dynamic objects stepped by MuJoCo; their vertices written on the device.
+"""Rigid dynamic objects: the MuJoCo model of a scene, and MuJoCo C stepping it on the host.
 
 The MuJoCo model is generated from the scenario with MjSpec: each dynamic object a free body whose
 geom is the template mesh (MuJoCo collides its convex hull), mass from the scenario's density; the
 static list's floors, spheres, walls, curved walls and meshes as static geoms matching what is
 rendered (a floor is a plane; a curved wall is a row of thin boxes, one per rendered facet).
 
-Each frame: `substeps` mj_step calls, then the body poses (N x 7 floats, MuJoCo's `xpos`/`xquat`)
-go to the device once, and one kernel writes every object's world vertices, x = R(q) v + p, into the
-dynamic vertex buffer. The body frame is the template's frame, so MuJoCo's own re-centring of the
-mesh on its inertial frame never reaches the renderer.
+`MujocoSolver` (backend "mujoco"): each frame `substeps` mj_step calls, on MuJoCo's thread pool
+when `physics.rigid.threads` allows, then the body poses (N x 7 floats, `xpos`/`xquat`) go to the
+device once, and one kernel writes every object's world vertices, x = R(q) v + p, into the dynamic
+vertex buffer. The body frame is the template's frame, so MuJoCo's own re-centring of the mesh on its
+inertial frame never reaches the renderer. The MJWarp backend (rigid_warp.py) steps the same model.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -21,6 +23,8 @@ import numpy as np
 import warp as wp
 
 from simbench import meshes
+from simbench.errors import InputError
+from simbench.scenario import Scenario
 from simbench.scene import Scene
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -51,10 +55,10 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
               device=poses.device)
 
 
-# Newton factorizes the constraint Hessian of each island: in a pile of hundreds of bodies that fills in
-# (benchmarks/rigid_solvers.py, 2-core CPU: 2,000 bunnies' worst frame of 72 took Newton 38.6 s, CG 0.8 s;
-# 300 bunnies over 300 frames 38 s against 20 s; 100 bunnies 1.4 s against 1.3 s).
+# Newton factorizes the constraint Hessian of each island, which fills in once hundreds of bodies pile up
+# (benchmarks/rigid_solvers.py).
 AUTO_NEWTON_BODIES = 100
+MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
             "pgs": mujoco.mjtSolver.mjSOL_PGS}
 
@@ -64,6 +68,19 @@ def constraint_solver(choice: str, bodies: int) -> str:
     if choice != "auto":
         return choice
     return "newton" if bodies <= AUTO_NEWTON_BODIES else "cg"
+
+
+def check_limits(scenario: Scenario) -> None:
+    """MuJoCo's own limits, checked before anything is built (InputError: one line, exit 2)."""
+    count = scenario.dynamic.count
+    if count > MAX_BODIES:
+        raise InputError(scenario.source, "dynamic.count",
+                         f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
+
+
+def thread_count(threads: int) -> int:
+    """Threads of MuJoCo's pool for `physics.rigid.threads` (0: the machine's cores - 1)."""
+    return threads if threads else max(1, (os.cpu_count() or 1) - 1)
 
 
 @dataclass
@@ -83,6 +100,10 @@ def build_model(scene: Scene) -> RigidWorld:
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count)]
     spec.option.iterations = phys.rigid.iterations
+    spec.option.tolerance = phys.rigid.tolerance
+    if phys.rigid.sleep:
+        spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
+    maxhullvert = phys.rigid.maxhullvert or -1  # MuJoCo's -1: no cap
     friction = [phys.rigid.friction, 0.005, 0.0001]
     world = spec.worldbody
     for i, obj in enumerate(scenario.static):
@@ -103,13 +124,13 @@ def build_model(scene: Scene) -> RigidWorld:
         else:  # a static bunny or teapot: its convex hull
             template = meshes.load_bunny() if obj.kind == "bunny" else meshes.teapot(obj.segments)
             spec.add_mesh(name=f"{name}_mesh", uservert=(template.vertices * obj.scale).reshape(-1).tolist(),
-                          userface=template.faces.reshape(-1).tolist())
+                          userface=template.faces.reshape(-1).tolist(), maxhullvert=maxhullvert)
             world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
                            pos=list(obj.position), quat=_yaw_quat(obj.yaw), friction=friction)
     dyn = scene.dynamic
     if dyn.count:
         spec.add_mesh(name="template", uservert=dyn.template.vertices.reshape(-1).tolist(),
-                      userface=dyn.template.faces.reshape(-1).tolist())
+                      userface=dyn.template.faces.reshape(-1).tolist(), maxhullvert=maxhullvert)
     for i in range(dyn.count):
         body = world.add_body(name=f"object{i}", pos=dyn.spawn_positions[i].tolist(),
                               quat=dyn.spawn_quaternions[i].tolist())
@@ -145,13 +166,16 @@ def _add_curved_wall(world, name: str, obj, friction) -> None:
 _BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
 
 
-class RigidSolver:
-    """Steps MuJoCo and streams the poses to the device (the frame loop's one host round-trip)."""
+class MujocoSolver:
+    """Steps MuJoCo C and streams the poses to the device (the frame loop's one host round-trip)."""
 
     def __init__(self, scene: Scene):
         self.scene = scene
         self.world = build_model(scene)
         self.substeps = scene.scenario.physics.substeps
+        self.threads = thread_count(scene.scenario.physics.rigid.threads)
+        if self.threads > 1:
+            mujoco.mju_threadpool(self.world.data, self.threads)
         n = scene.dynamic.count
         # staging buffer (pinned on a GPU machine) and its device copy: the frame loop allocates nothing
         self._staging = wp.zeros((max(n, 1), 7), dtype=wp.float32, device="cpu", pinned=scene.device.is_cuda)
@@ -206,3 +230,6 @@ class RigidSolver:
         mujoco.mj_energyPos(self.world.model, self.world.data)
         mujoco.mj_energyVel(self.world.model, self.world.data)
         return float(self.world.data.energy.sum())
+
+    def close(self) -> None:
+        """Nothing to release: MuJoCo's data (and its thread pool) go with this object."""

@@ -1,0 +1,158 @@
+"""Benchmark: the physics backends and their settings — time per frame and what they do to the pile.
+
+Physics and the vertex kernel only (no render), `physics.substeps` steps per frame, each case from the
+same spawn. Rigid cases (bunnies): a backend (MuJoCo C on 1 thread or its pool, MJWarp) and scenario
+keys (`--set` syntax); recorded per case: frame time (median of the frames after `--warmup`, and of the
+last 10, once the pile has formed), contacts, floor penetration (lowest vertex under the floor, in
+bunny heights), mean body height and energy at the end. FEM cases (teapots): the solver and its
+passes; recorded: frame time, kernel launches per frame (counted at wp.launch) and the drop test's
+figures (peak and final median strain, rest-shape error).
+
+    python3 benchmarks/physics_backends.py --device cuda --rigid-counts 30,300,2000 --out FILE
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from measure import write_json
+
+from simbench.device import init_device
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+from simbench.simulation import make_physics
+from simbench.table import commit, physics_versions
+
+RIGID_CASES = {  # name: --set keys
+    "mujoco-1thread": ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"],
+    "mujoco-pool": ["physics.rigid.backend=mujoco"],
+    "mujoco_warp": ["physics.rigid.backend=mujoco_warp"],
+    "mujoco_warp-it20": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20"],
+    "mujoco_warp-it20-hull32": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20",
+                                "physics.rigid.maxhullvert=32"],
+    "mujoco_warp-it20-hull32-sleep": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20",
+                                      "physics.rigid.maxhullvert=32", "physics.rigid.sleep=true"],
+    "mujoco_warp-it5-hull32": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=5",
+                               "physics.rigid.maxhullvert=32"],
+}
+FEM_CASES = {
+    "gauss_seidel-2": ["physics.deformable.solver=gauss_seidel", "physics.deformable.iterations=2"],
+    "jacobi-4": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=4"],
+    "jacobi-6": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=6"],
+    "jacobi-8": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=8"],
+}
+
+
+def _frame_ms(physics, device: wp.Device) -> float:
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    physics.step()
+    physics.write_vertices()
+    wp.synchronize_device(device)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def count_launches(physics) -> int:
+    """Kernel launches of one frame (ungraphed), counted at wp.launch."""
+    calls = [0]
+    launch = wp.launch
+
+    def counted(*args, **kwargs):
+        calls[0] += 1
+        return launch(*args, **kwargs)
+
+    use_graph = physics.use_graph
+    physics.use_graph = False
+    wp.launch = counted
+    try:
+        physics.step()
+    finally:
+        wp.launch = launch
+        physics.use_graph = use_graph
+    return calls[0]
+
+
+def rigid_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
+    scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
+    scene = build_scene(scenario, device)
+    physics = make_physics(scene)
+    ms = [_frame_ms(physics, device) for _ in range(frames)]
+    problem = physics.check(1e3)
+    points = scene.dynamic.points.numpy()
+    height = float(np.ptp(scene.dynamic.template.vertices[:, 2]))
+    poses = physics.body_poses()
+    out = {"count": count, "settings": sets, "frames": frames, "median_ms": statistics.median(ms[warmup:]),
+           "last10_ms": statistics.fmean(ms[-10:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
+           "penetration_heights": float(max(0.0, -points[:, 2].min()) / height),
+           "mean_body_height_m": float(poses[:, 2].mean()), "energy_j": physics.energy(),
+           "problem": problem[1] if problem else None}
+    physics.close()
+    return out
+
+
+def fem_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
+    scenario = load_scenario("teapots", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
+    scene = build_scene(scenario, device)
+    physics = make_physics(scene)
+    launches = count_launches(physics)
+    ms, strain = [], []
+    for _ in range(frames):
+        ms.append(_frame_ms(physics, device))
+        strain.append(float(np.median(physics.strain())))
+    out = {"count": count, "settings": sets, "frames": frames, "launches_per_frame": launches,
+           "median_ms": statistics.median(ms[warmup:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
+           "peak_median_strain": max(strain), "final_median_strain": strain[-1]}
+    physics.close()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--rigid-counts", default="30,300,2000")
+    parser.add_argument("--rigid-cases", default=",".join(RIGID_CASES))
+    parser.add_argument("--rigid-frames", type=int, default=120)
+    parser.add_argument("--fem-counts", default="30")
+    parser.add_argument("--fem-cases", default=",".join(FEM_CASES))
+    parser.add_argument("--fem-frames", type=int, default=60)
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    device = init_device(args.device)
+    result = {"benchmark": "physics_backends", "command": " ".join(["python3", *sys.argv]), "commit": commit(),
+              "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version, **physics_versions(),
+              "date": datetime.date.today().isoformat(), "fem": [], "rigid": []}
+    for count in (int(c) for c in args.fem_counts.split(",") if c):
+        for name in (c for c in args.fem_cases.split(",") if c):
+            r = {"case": name, **fem_case(count, FEM_CASES[name], args.fem_frames, args.warmup, device)}
+            result["fem"].append(r)
+            print(f"{count:>5} teapots {name:<16} {r['median_ms']:8.3f} ms/frame, {r['launches_per_frame']} launches, "
+                  f"strain peak {r['peak_median_strain']:.3f} final {r['final_median_strain']:.3f}", flush=True)
+            write_json(args.out, result)
+    for count in (int(c) for c in args.rigid_counts.split(",") if c):
+        for name in (c for c in args.rigid_cases.split(",") if c):
+            frames = args.rigid_frames
+            if name.startswith("mujoco-") and count >= 1000:
+                frames = min(frames, 12)  # MuJoCo C: most of a second a frame there (the brief's figures)
+            t0 = time.perf_counter()
+            r = {"case": name, **rigid_case(count, RIGID_CASES[name], frames, min(args.warmup, frames - 1), device)}
+            r["wall_s"] = time.perf_counter() - t0
+            result["rigid"].append(r)
+            print(f"{count:>5} bunnies {name:<30} {r['median_ms']:9.2f} ms/frame (last 10 {r['last10_ms']:9.2f}), "
+                  f"penetration {r['penetration_heights']:.4f} h, mean z {r['mean_body_height_m']:.3f} m, "
+                  f"E {r['energy_j']:.1f} J{'; ' + r['problem'] if r['problem'] else ''}", flush=True)
+            write_json(args.out, result)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""MJWarp (physics.rigid.backend = "mujoco_warp") against MuJoCo C on the same model, on Warp's CPU device."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from simbench.physics.rigid import MujocoSolver
+from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes
+from simbench.scenario import SCENARIO_DIR, Overrides, scenario_from_dict, tomllib
+from simbench.scene import build_scene
+from simbench.simulation import Simulation, backend_name
+
+
+def _scenario(count=4, **rigid):
+    raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
+    raw["dynamic"].update(count=count, spawn_min=[-0.6, -0.6, 0.6], spawn_max=[0.6, 0.6, 0.9], seed=2)
+    raw["physics"]["rigid"] = rigid
+    return scenario_from_dict(raw, "bunnies.toml")
+
+
+def _quat_distance(a, b):
+    return np.minimum(np.abs(a - b).max(axis=1), np.abs(a + b).max(axis=1))  # q and -q are one rotation
+
+
+@pytest.fixture(scope="module")
+def dropped(device):
+    """Both backends from the same spawn: poses in free fall (frames 1-15) and after 150 frames."""
+    scenario = _scenario()
+    c_scene, w_scene = build_scene(scenario, device), build_scene(scenario, device)
+    c, w = MujocoSolver(c_scene), MujocoWarpSolver(w_scene, far=1e3)
+    falling = []
+    for frame in range(1, 151):
+        c.step()
+        w.step()
+        if frame <= 15:
+            falling.append((c.body_poses(), w.body_poses()))
+        assert w.check(1e3) is None
+    c.write_vertices()
+    w.write_vertices()
+    return c_scene, w_scene, c, w, falling
+
+
+def test_free_fall_agrees_with_mujoco_c(dropped):
+    *_, falling = dropped
+    for c_pose, w_pose in falling:  # no contact yet: only float32 against float64 rounding differs
+        assert np.abs(c_pose[:, :3] - w_pose[:, :3]).max() < 1e-5
+        assert _quat_distance(c_pose[:, 3:], w_pose[:, 3:]).max() < 1e-5
+    assert falling[-1][0][:, 2].max() < falling[0][0][:, 2].max() - 0.1  # they did fall
+
+
+def test_after_contact_both_settle_alike(dropped):
+    """After impact the two contact pipelines (MJWarp's convex collision, C's) find different contact
+    points, so the bunnies tumble differently and poses diverge (a few cm): compared are what both
+    must share — the energy (potential and kinetic) within 1%, every bunny on the floor, penetrating
+    under 2% of its height, and none far from where C puts it."""
+    c_scene, w_scene, c, w, _ = dropped
+    assert w.energy() == pytest.approx(c.energy(), rel=0.01)
+    height = np.ptp(c_scene.dynamic.template.vertices[:, 2])
+    for scene in (c_scene, w_scene):
+        assert scene.dynamic.points.numpy()[:, 2].min() > -0.02 * height
+    assert np.abs(c.body_poses()[:, :2] - w.body_poses()[:, :2]).max() < 0.3 * height
+
+
+def test_device_vertices_follow_mjwarps_poses(dropped):
+    from simbench.scene import posed_vertices
+
+    _, w_scene, _, w, _ = dropped
+    poses = w.body_poses()
+    expected = posed_vertices(w_scene.dynamic.template.vertices, poses[:, :3], poses[:, 3:])
+    assert np.allclose(w_scene.dynamic.points.numpy(), expected, atol=1e-5)
+
+
+def test_buffers_are_sized_from_the_scene_or_the_keys():
+    assert buffer_sizes(2000, 0, 0) == (64 + 12 * 2000, 4 * (64 + 12 * 2000))
+    assert buffer_sizes(10, 500, 0) == (500, 2000)
+    assert buffer_sizes(10, 500, 123) == (500, 123)
+
+
+def test_auto_backend_is_mujoco_c_on_the_cpu_and_for_few_bodies(device):
+    import warp as wp
+
+    class FakeCuda:
+        is_cuda = True
+
+    assert backend_name(_scenario(count=5000), device) == "mujoco"  # no GPU: MuJoCo C
+    assert backend_name(_scenario(count=30), FakeCuda()) == "mujoco"
+    assert backend_name(_scenario(count=2000), FakeCuda()) == "mujoco_warp"
+    assert backend_name(_scenario(count=30, backend="mujoco_warp"), wp.get_device("cpu")) == "mujoco_warp"
+
+
+def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
+    text = (SCENARIO_DIR / "bunnies.toml").read_text()
+    path = tmp_path / "tight.toml"
+    path.write_text(text + '\n[physics.rigid]\nbackend = "mujoco_warp"\nnconmax = 2\n')
+    assert tomllib.loads(path.read_text())["physics"]["rigid"]["nconmax"] == 2
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, "-m", "simbench", "run", str(path), "--count", "6", "--frames", "40",
+                             "--resolution", "32x18", "--device", "cpu", "--out", str(out)],
+                            capture_output=True, text=True)
+    assert result.returncode == 3, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
+    assert len(lines) == 1 and "Traceback" not in result.stderr
+    assert "contact buffer overflowed" in lines[0] and "physics.rigid.nconmax" in lines[0]
+    assert str(path) in lines[0]
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["status"].startswith("stopped") and saved["physics"] == "mujoco_warp"
+    assert 0 < len(saved["frames"]) < 40  # the frames before the overflow are kept
+
+
+def test_simulation_runs_mjwarp_with_whole_frame_times(device):
+    raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
+    raw["physics"]["rigid"] = {"backend": "mujoco_warp"}
+    scenario = scenario_from_dict(raw, "bunnies.toml", Overrides(count=3, resolution=(32, 18)))
+    sim = Simulation(build_scene(scenario, device))
+    assert sim.backend == "mujoco_warp"
+    for _ in range(3):
+        ms = sim.step()
+        assert max(ms["physics"], ms["vertices"], ms["render"]) <= ms["frame"]
+        assert ms["frame"] == pytest.approx(ms["physics"] + ms["vertices"] + ms["render"])
+    sim.close()
