@@ -63,16 +63,20 @@ SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL
             "pgs": mujoco.mjtSolver.mjSOL_PGS}
 
 
-def constraint_solver(choice: str, bodies: int) -> str:
-    """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies."""
+def constraint_solver(choice: str, bodies: int, sleep: bool = False) -> str:
+    """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies (sleeping
+    islands need Newton: MJWarp refuses them otherwise)."""
     if choice != "auto":
         return choice
-    return "newton" if bodies <= AUTO_NEWTON_BODIES else "cg"
+    return "newton" if bodies <= AUTO_NEWTON_BODIES or sleep else "cg"
 
 
 def check_limits(scenario: Scenario) -> None:
     """MuJoCo's own limits, checked before anything is built (InputError: one line, exit 2)."""
-    count = scenario.dynamic.count
+    count, rigid = scenario.dynamic.count, scenario.physics.rigid
+    if rigid.sleep and rigid.solver not in ("auto", "newton"):
+        raise InputError(scenario.source, "physics.rigid.solver",
+                         f"expected 'auto' or 'newton' with physics.rigid.sleep = true, got {rigid.solver!r}")
     if count > MAX_BODIES:
         raise InputError(scenario.source, "dynamic.count",
                          f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
@@ -98,7 +102,7 @@ def build_model(scene: Scene) -> RigidWorld:
     spec.option.timestep = phys.timestep
     spec.option.gravity = list(phys.gravity)
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
-    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count)]
+    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count, phys.rigid.sleep)]
     spec.option.iterations = phys.rigid.iterations
     spec.option.tolerance = phys.rigid.tolerance
     if phys.rigid.sleep:
