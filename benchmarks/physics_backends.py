@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import statistics
 import sys
 import time
@@ -35,7 +36,7 @@ from simbench.table import commit, physics_versions
 
 RIGID_CASES = {  # name: --set keys
     "mujoco-1thread": ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"],
-    "mujoco-pool": ["physics.rigid.backend=mujoco"],
+    "mujoco-pool": ["physics.rigid.backend=mujoco", f"physics.rigid.threads={max(2, (os.cpu_count() or 1) - 1)}"],
     "mujoco_warp": ["physics.rigid.backend=mujoco_warp"],
     "mujoco_warp-it20": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20"],
     "mujoco_warp-it20-hull32": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20",

@@ -127,7 +127,7 @@ class RigidConfig:
     tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
     sleep: bool = False  # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped
-    threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's thread pool; 0: the machine's cores - 1; 1: none
+    threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
     njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
 

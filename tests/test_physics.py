@@ -151,6 +151,7 @@ def test_mujoco_thread_pool_gives_the_single_threaded_state(device):
             solver.step()
         states.append(solver.world.data.qpos.copy())
     np.testing.assert_array_equal(states[0], states[1])
+    assert rigid.thread_count(0, 30) == 1 and rigid.thread_count(4, 30) == 4  # auto: no pool for a few bodies
 
 
 def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):

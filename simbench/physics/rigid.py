@@ -58,6 +58,7 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
 # Newton factorizes the constraint Hessian of each island, which fills in once hundreds of bodies pile up
 # (benchmarks/rigid_solvers.py).
 AUTO_NEWTON_BODIES = 100
+AUTO_POOL_BODIES = 100  # benchmarks/physics_backends.py: the pool loses at 30 bunnies, wins at 300
 MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
             "pgs": mujoco.mjtSolver.mjSOL_PGS}
@@ -82,9 +83,12 @@ def check_limits(scenario: Scenario) -> None:
                          f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
 
 
-def thread_count(threads: int) -> int:
-    """Threads of MuJoCo's pool for `physics.rigid.threads` (0: the machine's cores - 1)."""
-    return threads if threads else max(1, (os.cpu_count() or 1) - 1)
+def thread_count(threads: int, bodies: int) -> int:
+    """Threads of MuJoCo's pool for `physics.rigid.threads` (0: the machine's cores - 1 from
+    AUTO_POOL_BODIES bodies up, none below, where the pool's hand-offs cost more than they save)."""
+    if threads:
+        return threads
+    return max(1, (os.cpu_count() or 1) - 1) if bodies >= AUTO_POOL_BODIES else 1
 
 
 @dataclass
@@ -177,7 +181,7 @@ class MujocoSolver:
         self.scene = scene
         self.world = build_model(scene)
         self.substeps = scene.scenario.physics.substeps
-        self.threads = thread_count(scene.scenario.physics.rigid.threads)
+        self.threads = thread_count(scene.scenario.physics.rigid.threads, scene.dynamic.count)
         if self.threads > 1:
             mujoco.mju_threadpool(self.world.data, self.threads)
         n = scene.dynamic.count
