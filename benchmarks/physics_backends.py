@@ -83,6 +83,24 @@ def count_launches(physics) -> int:
     return calls[0]
 
 
+def kernel_ms(physics, device: wp.Device) -> dict[str, float]:
+    """GPU time of one frame's launches (ungraphed), summed per kernel: where a frame's time goes."""
+    if not device.is_cuda:
+        return {}
+    use_graph = physics.use_graph
+    physics.use_graph = False
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    try:
+        physics.step()
+    finally:
+        results = wp.timing_end()
+        physics.use_graph = use_graph
+    out: dict[str, float] = {}
+    for r in results:
+        out[r.name] = out.get(r.name, 0.0) + r.elapsed
+    return out
+
+
 def rigid_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
     scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
     scene = build_scene(scenario, device)
@@ -106,11 +124,12 @@ def fem_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.D
     scene = build_scene(scenario, device)
     physics = make_physics(scene)
     launches = count_launches(physics)
+    kernels = kernel_ms(physics, device)
     ms, strain = [], []
     for _ in range(frames):
         ms.append(_frame_ms(physics, device))
         strain.append(float(np.median(physics.strain())))
-    out = {"count": count, "settings": sets, "frames": frames, "launches_per_frame": launches,
+    out = {"count": count, "settings": sets, "frames": frames, "launches_per_frame": launches, "kernel_ms": kernels,
            "median_ms": statistics.median(ms[warmup:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
            "peak_median_strain": max(strain), "final_median_strain": strain[-1]}
     physics.close()
@@ -138,7 +157,9 @@ def main() -> None:
             r = {"case": name, **fem_case(count, FEM_CASES[name], args.fem_frames, args.warmup, device)}
             result["fem"].append(r)
             print(f"{count:>5} teapots {name:<16} {r['median_ms']:8.3f} ms/frame, {r['launches_per_frame']} launches, "
-                  f"strain peak {r['peak_median_strain']:.3f} final {r['final_median_strain']:.3f}", flush=True)
+                  f"strain peak {r['peak_median_strain']:.3f} final {r['final_median_strain']:.3f}; kernels (ms): "
+                  + ", ".join(f"{k} {v:.3f}" for k, v in sorted(r["kernel_ms"].items(), key=lambda kv: -kv[1])[:4]),
+                  flush=True)
             write_json(args.out, result)
     for count in (int(c) for c in args.rigid_counts.split(",") if c):
         for name in (c for c in args.rigid_cases.split(",") if c):
