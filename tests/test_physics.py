@@ -284,11 +284,11 @@ def _launches_of_one_frame(solver, monkeypatch) -> int:
 
 
 def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, monkeypatch):
-    """Jacobi: 2 launches per pass + 3 per substep; Gauss-Seidel: one per colour per pass."""
+    """Jacobi: 2 launches per pass + 4 per substep; Gauss-Seidel: one per colour per pass."""
     _, jacobi = _teapot_solver(device)
     _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
-    assert _launches_of_one_frame(jacobi, monkeypatch) == jacobi.substeps * (3 + 2 * jacobi.iterations) == 120
-    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 120
+    assert _launches_of_one_frame(jacobi, monkeypatch) == jacobi.substeps * (4 + 2 * jacobi.iterations) == 128
+    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 128
 
 
 def test_teapots_collide_with_each_other(device):

@@ -15,9 +15,8 @@ vanish at rest, so an object at rest stays exactly at rest whatever the iteratio
 Two solvers of the same constraints (`physics.deformable.solver`):
 - jacobi (the default): each pass, one launch projects every tetrahedron against the same positions,
   its nodes' masses split among the tetrahedra that share them (tet_splits: so that the moves summed
-  at a node do not overshoot) and F's rotation refined from the last pass's (_rotation_from), and
-  writes its 4 node moves; a second launch gathers them per node (no atomics: the same sums in the
-  same order on every run). Two launches a pass, whatever the mesh.
+  at a node do not overshoot), and writes its 4 node moves; a second launch gathers them per node (no
+  atomics: the same sums in the same order on every run). Two launches a pass, whatever the mesh.
 - gauss_seidel: the tetrahedra are greedily coloured so that no two of a colour share a node, and
   each colour is one launch that moves its nodes directly: converges in fewer passes, but a pass is
   one launch per colour (33 for the teapot's lattice), which bounds a frame on a GPU.
@@ -48,7 +47,6 @@ DEFAULT_ITERATIONS = {"jacobi": 6, "gauss_seidel": 2}  # passes per substep when
 # and for one whose compliance dominates (tet_splits blends them).
 OMEGA_STIFF = 1.0
 OMEGA_SOFT = 3.0
-ROTATION_ITERATIONS = 2  # per Jacobi pass, warm-started (_rotation_from)
 MAX_INDEX = 2**31 - 1  # lattice nodes, tetrahedra and their corners are indexed by int32
 BYTES_PER_TET = 4 * 16 + 36 + 4 + 8 + 4 * 12 + 4  # tets, Dm^-1, volume, multipliers, corrections, colour
 
@@ -192,28 +190,6 @@ def _rotation(f: wp.mat33) -> wp.mat33:
     return u * wp.transpose(v)
 
 
-@wp.func
-def _rotation_from(f: wp.mat33, q: wp.quat) -> wp.quat:
-    """F's rotation, refined from the estimate q by ROTATION_ITERATIONS steps of Mueller et al.'s
-    extraction ("A robust method to extract the rotational part of deformations", MIG 2016): each step
-    turns q about the axis that best aligns its columns with F's. Far cheaper than wp.svd3; warm-started
-    from the last pass's rotation, it tracks F's as the lattice deforms."""
-    a0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
-    a1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
-    a2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
-    for _ in range(ROTATION_ITERATIONS):
-        r = wp.quat_to_matrix(q)
-        r0 = wp.vec3(r[0, 0], r[1, 0], r[2, 0])
-        r1 = wp.vec3(r[0, 1], r[1, 1], r[2, 1])
-        r2 = wp.vec3(r[0, 2], r[1, 2], r[2, 2])
-        omega = (wp.cross(r0, a0) + wp.cross(r1, a1) + wp.cross(r2, a2)) / (
-            wp.abs(wp.dot(r0, a0) + wp.dot(r1, a1) + wp.dot(r2, a2)) + 1.0e-9)
-        angle = wp.length(omega)
-        if angle > 1.0e-9:
-            q = wp.normalize(wp.quat_from_axis_angle(omega / angle, angle) * q)
-    return q
-
-
 @wp.kernel
 def _corotated_kernel(
     model: TetModel,
@@ -246,18 +222,18 @@ def _corotated_kernel(
 
 @wp.func
 def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam: wp.vec2, split: float,
-                          rotation: wp.mat33, x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, x3: wp.vec3):
+                          x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, x3: wp.vec3):
     """Both constraints of tetrahedron t, one after the other, on local copies of its nodes: the
     moves of its 4 nodes and the multipliers' increments. The XPBD update of _project, with the
     nodes' inverse masses divided by `split` (their mass shared among the tetrahedra that move them
     in the same pass): a constraint softer than that moves as in Gauss-Seidel, a stiffer one by a
-    1/split share of its full projection. `rotation`: F's, from _rotation_from."""
+    1/split share of its full projection."""
     rest_inverse = model.rest_inverse[t]
     volume = model.rest_volume[t]
     w = wp.vec4(model.inverse_mass[tet[0]], model.inverse_mass[tet[1]], model.inverse_mass[tet[2]],
                 model.inverse_mass[tet[3]])
     f = wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * rest_inverse
-    diff = f - rotation
+    diff = f - _rotation(f)
     norm = wp.sqrt(wp.ddot(diff, diff))
     d0 = wp.vec3(0.0)
     d1 = wp.vec3(0.0)
@@ -313,7 +289,6 @@ def _corotated_jacobi_kernel(
     # Data in:
     x: wp.array(dtype=wp.vec3),
     # Data out:
-    rotations: wp.array(dtype=wp.quat),  # each tetrahedron's F's, refined in place pass after pass
     multipliers: wp.array(dtype=wp.vec2),
     corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, in its node order
 ):
@@ -324,14 +299,8 @@ def _corotated_jacobi_kernel(
     lam = wp.vec2(0.0)
     if first_pass == 0:
         lam = multipliers[t]
-    x0 = x[tet[0]]
-    x1 = x[tet[1]]
-    x2 = x[tet[2]]
-    x3 = x[tet[3]]
-    q = _rotation_from(wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * model.rest_inverse[t], rotations[t])
-    rotations[t] = q
-    d0, d1, d2, d3, d_lam = _corotated_projection(model, tet, t, dt, lam, tet_split[t], wp.quat_to_matrix(q), x0,
-                                                  x1, x2, x3)
+    d0, d1, d2, d3, d_lam = _corotated_projection(model, tet, t, dt, lam, tet_split[t], x[tet[0]], x[tet[1]],
+                                                  x[tet[2]], x[tet[3]])
     multipliers[t] = lam + d_lam
     corrections[4 * t + 0] = d0
     corrections[4 * t + 1] = d1
@@ -437,13 +406,19 @@ def _obstacle_correction(obstacles: Obstacles, p: wp.vec3, p_prev: wp.vec3) -> w
     return correction
 
 
-@wp.func
-def _surface_contact(embedding: Embedding, obstacles: Obstacles, friction: float, v: int,
-                     x_prev: wp.array(dtype=wp.vec3), x: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
-                     count: wp.array(dtype=wp.int32)):
-    """Surface vertex v against floors, spheres, walls and static meshes; its correction goes to its tet's
-    nodes weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
-    tet, w = _embedding_of(embedding, v)
+@wp.kernel
+def _surface_contacts_kernel(
+    embedding: Embedding,
+    obstacles: Obstacles,
+    friction: float,
+    x_prev: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    """Surface vertices against floors, spheres, walls and static meshes; a vertex's correction goes to its tet's nodes
+    weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
+    tet, w = _embedding_of(embedding, wp.tid())
     p = _embedded(tet, w, x)
     q = _embedded(tet, w, x_prev)
     correction = wp.vec3(0.0)
@@ -462,10 +437,17 @@ def _surface_contact(embedding: Embedding, obstacles: Obstacles, friction: float
             wp.atomic_add(count, tet[k], 1)
 
 
-@wp.func
-def _node_contact(grid: wp.uint64, node_object: wp.array(dtype=wp.int32), contact_radius: float, i: int,
-                  x: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3), count: wp.array(dtype=wp.int32)):
-    """Lattice node i against the nodes of other objects closer than contact_radius: pushed apart."""
+@wp.kernel
+def _object_contacts_kernel(
+    grid: wp.uint64,
+    node_object: wp.array(dtype=wp.int32),
+    contact_radius: float,
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    """Lattice nodes of different objects closer than contact_radius push each other apart."""
+    i = wp.tid()
     p = x[i]
     mine = node_object[i]
     correction = wp.vec3(0.0)
@@ -480,32 +462,6 @@ def _node_contact(grid: wp.uint64, node_object: wp.array(dtype=wp.int32), contac
     if wp.length_sq(correction) > 0.0:
         wp.atomic_add(delta, i, correction)
         wp.atomic_add(count, i, 1)
-
-
-@wp.kernel
-def _contacts_kernel(
-    # Model:
-    embedding: Embedding,
-    obstacles: Obstacles,
-    friction: float,
-    grid: wp.uint64,
-    node_object: wp.array(dtype=wp.int32),
-    contact_radius: float,
-    surface_vertices: int,
-    # Data in:
-    x_prev: wp.array(dtype=wp.vec3),
-    x: wp.array(dtype=wp.vec3),
-    # Data out:
-    delta: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-):
-    """A substep's contacts, in one launch: threads [0, surface_vertices) are render vertices against the
-    static list, the rest lattice nodes against other objects' nodes."""
-    i = wp.tid()
-    if i < surface_vertices:
-        _surface_contact(embedding, obstacles, friction, i, x_prev, x, delta, count)
-    else:
-        _node_contact(grid, node_object, contact_radius, i - surface_vertices, x, delta, count)
 
 
 @wp.kernel
@@ -718,8 +674,6 @@ class DeformableSolver:
                                 compliance)
             self._tet_split = wp.array(splits.astype(np.float32), dtype=wp.float32, device=dev)
             self._corrections = wp.zeros(4 * len(tets), dtype=wp.vec3, device=dev)
-            spawn = dyn.spawn_quaternions[:, [1, 2, 3, 0]]  # w x y z -> Warp's x y z w; F = the spawn turn
-            self._rotations = wp.array(np.repeat(spawn, nt, axis=0).astype(np.float32), dtype=wp.quat, device=dev)
         else:
             # Colour one template's tets and repeat for every instance (instances share no nodes).
             ranges, order = [], []
@@ -774,7 +728,7 @@ class DeformableSolver:
             for k in range(self.iterations):
                 wp.launch(_corotated_jacobi_kernel, self.model.tets.shape[0],
                           inputs=[self.model, self._tet_split, self.dt, int(k == 0), self.x],
-                          outputs=[self._rotations, self._multipliers, self._corrections], device=dev)
+                          outputs=[self._multipliers, self._corrections], device=dev)
                 wp.launch(_gather_corrections_kernel, self.x.shape[0],
                           inputs=[self._node_first, self._node_corners, self._corrections], outputs=[self.x],
                           device=dev)
@@ -792,10 +746,12 @@ class DeformableSolver:
             wp.launch(_predict_kernel, n, inputs=[self.model.inverse_mass, self.gravity, self.damping, self.dt],
                       outputs=[self.x, self.v, self.x_prev], device=dev)
             self._solve()
-            surface = self.scene.dynamic.num_vertices
-            wp.launch(_contacts_kernel, surface + n,
-                      inputs=[self.embedding, self.obstacles, self.friction, self.grid.id, self.model.node_object,
-                              self.contact_radius, surface, self.x_prev, self.x],
+            dyn = self.scene.dynamic
+            wp.launch(_surface_contacts_kernel, dyn.num_vertices,
+                      inputs=[self.embedding, self.obstacles, self.friction, self.x_prev, self.x],
+                      outputs=[self._delta, self._count], device=dev)
+            wp.launch(_object_contacts_kernel, n,
+                      inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_apply_contacts_kernel, n, inputs=[self.dt, self.x_prev, self.x, self._delta, self._count],
                       outputs=[self.v], device=dev)
