@@ -137,26 +137,50 @@ def _deformation(model: TetModel, x: wp.array(dtype=wp.vec3), t: int):
 
 
 @wp.func
-def _project(model: TetModel, tet: wp.vec4i, t: int, c: float, grad_f: wp.mat33, compliance: float,
-             lam: float, x: wp.array(dtype=wp.vec3)) -> float:
-    """One XPBD update of constraint value c with dC/dF = grad_f; returns the multiplier increment."""
-    g = grad_f * wp.transpose(model.rest_inverse[t])
+def _node_gradients(grad_f: wp.mat33, rest_inverse: wp.mat33):
+    """dC/dx of a tetrahedron's 4 nodes from dC/dF (F = Ds Dm^-1)."""
+    g = grad_f * wp.transpose(rest_inverse)
     g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
     g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
     g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
-    g0 = -(g1 + g2 + g3)
-    w0 = model.inverse_mass[tet[0]]
-    w1 = model.inverse_mass[tet[1]]
-    w2 = model.inverse_mass[tet[2]]
-    w3 = model.inverse_mass[tet[3]]
-    denom = w0 * wp.dot(g0, g0) + w1 * wp.dot(g1, g1) + w2 * wp.dot(g2, g2) + w3 * wp.dot(g3, g3) + compliance
+    return -(g1 + g2 + g3), g1, g2, g3
+
+
+@wp.func
+def _weighted_norm(w: wp.vec4, g0: wp.vec3, g1: wp.vec3, g2: wp.vec3, g3: wp.vec3) -> float:
+    """sum_k w_k |dC/dx_k|^2: the constraint's stiffness against its nodes' inverse masses."""
+    return w[0] * wp.dot(g0, g0) + w[1] * wp.dot(g1, g1) + w[2] * wp.dot(g2, g2) + w[3] * wp.dot(g3, g3)
+
+
+@wp.func
+def _cofactor(f: wp.mat33) -> wp.mat33:
+    """d det(F) / dF."""
+    f0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
+    f1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
+    f2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
+    return wp.matrix_from_cols(wp.cross(f1, f2), wp.cross(f2, f0), wp.cross(f0, f1))
+
+
+@wp.func
+def _inverse_masses(model: TetModel, tet: wp.vec4i) -> wp.vec4:
+    return wp.vec4(model.inverse_mass[tet[0]], model.inverse_mass[tet[1]], model.inverse_mass[tet[2]],
+                   model.inverse_mass[tet[3]])
+
+
+@wp.func
+def _project(model: TetModel, tet: wp.vec4i, t: int, c: float, grad_f: wp.mat33, compliance: float,
+             lam: float, x: wp.array(dtype=wp.vec3)) -> float:
+    """One XPBD update of constraint value c with dC/dF = grad_f; returns the multiplier increment."""
+    g0, g1, g2, g3 = _node_gradients(grad_f, model.rest_inverse[t])
+    w = _inverse_masses(model, tet)
+    denom = _weighted_norm(w, g0, g1, g2, g3) + compliance
     if denom < 1.0e-20:
         return 0.0
     d_lam = (-c - compliance * lam) / denom
-    x[tet[0]] = x[tet[0]] + w0 * d_lam * g0  # no other thread of this colour touches these nodes
-    x[tet[1]] = x[tet[1]] + w1 * d_lam * g1
-    x[tet[2]] = x[tet[2]] + w2 * d_lam * g2
-    x[tet[3]] = x[tet[3]] + w3 * d_lam * g3
+    x[tet[0]] = x[tet[0]] + w[0] * d_lam * g0  # no other thread of this colour touches these nodes
+    x[tet[1]] = x[tet[1]] + w[1] * d_lam * g1
+    x[tet[2]] = x[tet[2]] + w[2] * d_lam * g2
+    x[tet[3]] = x[tet[3]] + w[3] * d_lam * g3
     return d_lam
 
 
@@ -211,12 +235,8 @@ def _corotated_kernel(
         d_h = _project(model, tet, t, norm, diff / norm, 1.0 / (2.0 * model.mu * volume * dt * dt), lam[0], x)
     tet, f = _deformation(model, x, t)  # Gauss-Seidel: the volume constraint sees the update
     # volumetric: C = det F - 1, dC/dF = cofactor(F)
-    f0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
-    f1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
-    f2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
-    cof = wp.matrix_from_cols(wp.cross(f1, f2), wp.cross(f2, f0), wp.cross(f0, f1))
     c_d = wp.determinant(f) - 1.0
-    d_d = _project(model, tet, t, c_d, cof, 1.0 / (model.lam * volume * dt * dt), lam[1], x)
+    d_d = _project(model, tet, t, c_d, _cofactor(f), 1.0 / (model.lam * volume * dt * dt), lam[1], x)
     multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
 
 
@@ -230,8 +250,7 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
     1/split share of its full projection."""
     rest_inverse = model.rest_inverse[t]
     volume = model.rest_volume[t]
-    w = wp.vec4(model.inverse_mass[tet[0]], model.inverse_mass[tet[1]], model.inverse_mass[tet[2]],
-                model.inverse_mass[tet[3]])
+    w = _inverse_masses(model, tet)
     f = wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * rest_inverse
     diff = f - _rotation(f)
     norm = wp.sqrt(wp.ddot(diff, diff))
@@ -241,13 +260,9 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
     d3 = wp.vec3(0.0)
     d_h = float(0.0)
     if norm > 1.0e-9:
-        g = (diff / norm) * wp.transpose(rest_inverse)
-        g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
-        g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
-        g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
-        g0 = -(g1 + g2 + g3)
+        g0, g1, g2, g3 = _node_gradients(diff / norm, rest_inverse)
         compliance = 1.0 / (2.0 * model.mu * volume * dt * dt)
-        denom = w[0] * wp.dot(g0, g0) + w[1] * wp.dot(g1, g1) + w[2] * wp.dot(g2, g2) + w[3] * wp.dot(g3, g3)
+        denom = _weighted_norm(w, g0, g1, g2, g3)
         if denom + compliance > 1.0e-20:
             d_h = (-norm - compliance * lam[0]) / (split * denom + compliance)
             d0 = w[0] * d_h * g0
@@ -255,20 +270,10 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
             d2 = w[2] * d_h * g2
             d3 = w[3] * d_h * g3
     y0 = x0 + d0
-    y1 = x1 + d1
-    y2 = x2 + d2
-    y3 = x3 + d3
-    f = wp.matrix_from_cols(y1 - y0, y2 - y0, y3 - y0) * rest_inverse
-    f0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
-    f1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
-    f2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
-    g = wp.matrix_from_cols(wp.cross(f1, f2), wp.cross(f2, f0), wp.cross(f0, f1)) * wp.transpose(rest_inverse)
-    g1 = wp.vec3(g[0, 0], g[1, 0], g[2, 0])
-    g2 = wp.vec3(g[0, 1], g[1, 1], g[2, 1])
-    g3 = wp.vec3(g[0, 2], g[1, 2], g[2, 2])
-    g0 = -(g1 + g2 + g3)
+    f = wp.matrix_from_cols(x1 + d1 - y0, x2 + d2 - y0, x3 + d3 - y0) * rest_inverse
+    g0, g1, g2, g3 = _node_gradients(_cofactor(f), rest_inverse)
     compliance = 1.0 / (model.lam * volume * dt * dt)
-    denom = w[0] * wp.dot(g0, g0) + w[1] * wp.dot(g1, g1) + w[2] * wp.dot(g2, g2) + w[3] * wp.dot(g3, g3)
+    denom = _weighted_norm(w, g0, g1, g2, g3)
     d_d = float(0.0)
     if denom + compliance > 1.0e-20:
         d_d = (-(wp.determinant(f) - 1.0) - compliance * lam[1]) / (split * denom + compliance)
