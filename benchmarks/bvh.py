@@ -23,10 +23,11 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import device_samples, graph_samples, wall_samples, write_json
+from measure import device_samples, graph_samples, wall_samples
 
 from simbench import meshes
 from simbench.device import init_device
+from simbench.files import write_json
 from simbench.render.bvh import LBVH, BVHView, closest_hit, make_ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated

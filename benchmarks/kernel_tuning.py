@@ -21,9 +21,9 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import write_json
 
 from simbench.device import init_device
+from simbench.files import write_json
 from simbench.render import compose, raytrace, ssr
 from simbench.render.renderer import HYBRID, HybridRenderer
 from simbench.render.shading import SHADOW_MAP

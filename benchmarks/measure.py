@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import warp as wp
 
@@ -54,11 +51,3 @@ def graph_samples(fn: Callable[[], object], device: wp.Device, repeats: int) -> 
 
 def summary(samples: list[float]) -> dict[str, float]:
     return {"median": statistics.median(samples), "min": min(samples), "max": max(samples)}
-
-
-def write_json(path: Path, data: dict) -> None:
-    """Write atomically, so an interrupted run never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)

@@ -14,9 +14,10 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import device_samples, summary, write_json
+from measure import device_samples, summary
 
 from simbench.device import init_device
+from simbench.files import write_json
 from simbench.render.raster import Rasterizer, pinhole_view
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene

@@ -20,10 +20,11 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import graph_samples, summary, write_json
+from measure import graph_samples, summary
 
 from simbench import metrics
 from simbench.device import init_device
+from simbench.files import write_json
 from simbench.render import images
 from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
 from simbench.scenario import SCENARIO_DIR, Overrides, scenario_from_dict, tomllib

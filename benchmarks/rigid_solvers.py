@@ -23,9 +23,9 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import write_json
 
 from simbench.device import init_device
+from simbench.files import write_json
 from simbench.physics.rigid import SOLVERS, MujocoSolver
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene

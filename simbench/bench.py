@@ -8,7 +8,6 @@ after each case, so a slower machine is no regression; a ratio more than `thresh
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ import warp as wp
 
 from simbench import metrics
 from simbench.errors import InputError
+from simbench.files import write_json
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import Simulation
@@ -144,6 +144,4 @@ def load_baseline(path: Path) -> dict:
 
 
 def write_baseline(path: Path, result: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, path)
+    write_json(path, result)

@@ -94,14 +94,6 @@ def _cmd_assets(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_json(path, data: dict) -> None:
-    import os
-
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
-
-
 def _cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -109,6 +101,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     from simbench import metrics
     from simbench.device import init_device
+    from simbench.files import write_json
     from simbench.render import images
     from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
     from simbench.scene import build_scene
@@ -162,7 +155,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         "ssim": {"hybrid": metrics.ssim(hybrid, reference), "ssr_only": metrics.ssim(ssr_only, reference)},
         "rmse": {"hybrid": metrics.rmse(hybrid, reference), "ssr_only": metrics.rmse(ssr_only, reference)},
     }
-    _write_json(out / "render.json", report)
+    write_json(out / "render.json", report)
     ms = hybrid_stats.ms
     print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {info['triangles']['total']} triangles, "
           f"{renderer.width}x{renderer.height} on {info['device']}")

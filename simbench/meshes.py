@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from simbench.errors import InputError
+from simbench.files import write_atomic
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets"
 BUNNY_FILE = ASSET_DIR / "bunny_500.obj"
@@ -85,9 +86,7 @@ def decimate_bunny(target_triangles: int = BUNNY_TRIANGLES) -> Mesh:
 def write_bunny(path: Path = BUNNY_FILE) -> Mesh:
     """Regenerate and write the committed bunny (atomically)."""
     mesh = decimate_bunny()
-    tmp = path.with_suffix(".tmp.obj")
-    trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(tmp, digits=7)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(tmp, digits=7))
     return mesh
 
 

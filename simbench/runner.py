@@ -7,14 +7,13 @@ what it computed) and, with video, frames.mp4.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
 from collections.abc import Callable
 from pathlib import Path
 
 from simbench import metrics
 from simbench.errors import InputError, SimulationError
+from simbench.files import write_json
 from simbench.render import images
 from simbench.simulation import Simulation
 
@@ -35,12 +34,6 @@ def _summary(records: list[dict]) -> dict:
         out["ssim"] = {"mean": statistics.fmean(ssim), "min": min(ssim)}
         out["rmse"] = {"mean": statistics.fmean(rmse), "max": max(rmse)}
     return out
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
 
 
 def run(
@@ -103,7 +96,7 @@ def run(
                 images.write_png(out / "raydist" / f"frame_{frame:04d}.png", images.ray_distribution(image, status))
             report["frames"].append(record)
             report["summary"] = _summary(report["frames"])
-            _write_json(out / "metrics.json", report)
+            write_json(out / "metrics.json", report)
             if bar:
                 bar.update(1)
         report["status"] = "complete"
@@ -115,7 +108,7 @@ def run(
         raise
     finally:
         report["summary"] = _summary(report["frames"])
-        _write_json(out / "metrics.json", report)
+        write_json(out / "metrics.json", report)
         if bar:
             bar.close()
         if writer is not None:

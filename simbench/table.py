@@ -26,6 +26,7 @@ import warp as wp
 
 from simbench import metrics, paper
 from simbench.errors import InputError
+from simbench.files import write_atomic
 from simbench.render.accel import IMPLEMENTATIONS
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
@@ -141,15 +142,6 @@ def commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def _atomic_write(path: Path, text: str | bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    if isinstance(text, bytes):
-        tmp.write_bytes(text)
-    else:
-        tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _fmt(x, spec: str = ".2f") -> str:
     return "–" if x is None else format(x, spec)
 
@@ -238,11 +230,11 @@ def plot_png(table: dict) -> bytes:
 
 
 def write_outputs(table: dict, out: Path) -> None:
-    _atomic_write(out / "table.json", json.dumps(table, indent=2))
-    _atomic_write(out / "table.csv", csv_text(table))
-    _atomic_write(out / "table.md", markdown(table))
+    write_atomic(out / "table.json", json.dumps(table, indent=2))
+    write_atomic(out / "table.csv", csv_text(table))
+    write_atomic(out / "table.md", markdown(table))
     if table["rows"]:
-        _atomic_write(out / "plot.png", plot_png(table))
+        write_atomic(out / "plot.png", plot_png(table))
 
 
 def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, warmup: int,

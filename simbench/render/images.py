@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 
+from simbench.files import write_atomic
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
 
 RAYTRACED_PINK = np.array([1.0, 0.35, 0.7])
@@ -49,7 +49,4 @@ def id_view(ids: np.ndarray) -> np.ndarray:
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
     """RGB floats in [0, 1] -> 8-bit PNG, written atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    iio.imwrite(tmp, (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8))
-    os.replace(tmp, path)
+    write_atomic(Path(path), lambda tmp: iio.imwrite(tmp, (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)))
