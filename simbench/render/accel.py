@@ -126,9 +126,9 @@ def _partial_bounds_kernel(points: wp.array(dtype=wp.vec3), partial: wp.array2d(
 @wp.kernel
 def _merge_bounds_kernel(start: wp.array(dtype=wp.vec3), partial: wp.array2d(dtype=wp.vec3),
                          bounds: wp.array(dtype=wp.vec3)):
-    """`start`'s box grown by every partial box (one block reduces them together: a single thread
-    reading all of them took 80 us on an H100), then by a margin that keeps surface points (and the
-    rays offset from them) inside it despite rounding."""
+    """`start`'s box grown by every partial box (one block reduces them together, not one thread
+    reading them all), then by a margin that keeps surface points (and the rays offset from them)
+    inside it despite rounding."""
     lo = wp.min(start[0], wp.tile_reduce(wp.min, wp.tile_load(partial[0], shape=_BOUNDS_THREADS))[0])
     hi = wp.max(start[1], wp.tile_reduce(wp.max, wp.tile_load(partial[1], shape=_BOUNDS_THREADS))[0])
     if lo[0] <= hi[0]:  # not empty

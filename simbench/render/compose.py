@@ -119,7 +119,7 @@ def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, direc
                  shadow_rays: wp.array) -> None:
     """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
     rays each pixel traced."""
-    # blocks of 128: 10% less time than 256 on an H100 (a register cap slowed it instead)
+    # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
     wp.launch(_DIRECT_KERNELS[lighting.shadow_mode], direct.shape[0], block_dim=128,
               inputs=[gbuffer, lighting, geometry],
               outputs=[direct, shadow_rays], device=direct.device)

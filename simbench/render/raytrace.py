@@ -129,8 +129,8 @@ def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, ligh
                    pixels: wp.array, count: wp.array, reflection: wp.array, ray_counts: wp.array) -> None:
     """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
     list entry's ray counts into `ray_counts`."""
-    # blocks of 128: at 136 registers a thread, 3 blocks (12 warps) fit an H100 SM where one of 256 (8
-    # warps) did; 28% less time (a register cap of 96-128 instead: 21-27%)
+    # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
+    # (benchmarks/kernel_tuning.py chose it, against register caps)
     wp.launch(_FALLBACK_KERNELS[lighting.shadow_mode], pixels.shape[0], block_dim=128,
               inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
               outputs=[reflection, ray_counts], device=pixels.device)

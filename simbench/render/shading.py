@@ -127,8 +127,8 @@ def make_lighting(materials: MaterialTable, lights: Lights, shadow_mode: int, ma
 
 def _direct_shading_for(shadow_mode: int):
     """`direct_shading` with its shadow technique fixed when the kernel is compiled: code that could
-    trace a shadow ray holds the BVH traversal's registers even where it reads a shadow map (the
-    direct pass took 131 registers: one block of 256 threads per H100 SM, an eighth of its warps)."""
+    trace a shadow ray holds the BVH traversal's registers even where it reads a shadow map
+    (`benchmarks/kernel_registers.py` counts them)."""
 
     @wp.func
     def direct_shading(

@@ -18,8 +18,7 @@ march leaves it, and the cells holding the origin's pixel never (they hold the o
 a second try of a failed cell almost never passes. A cell that fails still lets the march skip the
 samples before the ray's depth reaches the cell's nearest, and the march stops at the first sample
 that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
-(`march_passes`; bunnies x30 at 1080p: 58 -> 40 -> 23 loop passes per reflective pixel, the same
-samples).
+(`march_passes`, `benchmarks/render.py`).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
@@ -431,9 +430,8 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
     return SSR_HIT, _seen_pixel(view, gbuffer, p + rd * along, triangle, candidate)
 
 
-# At most 48 registers (77 uncapped): 5 blocks of 256 threads fit an H100 SM instead of 3, and a march
-# waits on memory, so more resident warps hide more of it: 27% less time (5 and 30 bunnies, 5 teapots at
-# 1080p; 64 registers: 20% less).
+# Registers capped: a march waits on memory, so more resident warps hide more of it (the cap that
+# benchmarks/kernel_tuning.py measured fastest).
 @wp.kernel(cuda_max_registers=48)
 def _ssr_kernel(
     gbuffer: GBuffer,
