@@ -14,7 +14,6 @@ figures (peak and final median strain, rest-shape error).
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
 import statistics
 import sys
@@ -29,10 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.device import init_device
 from simbench.files import write_json
+from simbench.provenance import provenance
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import make_physics
-from simbench.table import commit, physics_versions
 
 RIGID_CASES = {  # name: --set keys
     "mujoco-1thread": ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"],
@@ -149,9 +148,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     device = init_device(args.device)
-    result = {"benchmark": "physics_backends", "command": " ".join(["python3", *sys.argv]), "commit": commit(),
-              "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version, **physics_versions(),
-              "date": datetime.date.today().isoformat(), "fem": [], "rigid": []}
+    result = {"benchmark": "physics_backends", **provenance(), "device": device.name if device.is_cuda else "cpu",
+              "fem": [], "rigid": []}
     for count in (int(c) for c in args.fem_counts.split(",") if c):
         for name in (c for c in args.fem_cases.split(",") if c):
             r = {"case": name, **fem_case(count, FEM_CASES[name], args.fem_frames, args.warmup, device)}

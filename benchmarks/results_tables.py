@@ -1,8 +1,9 @@
-"""The Markdown tables of README.md that come from benchmarks/results/, written between markers.
+"""The Markdown that is generated: results tables from benchmarks/results/, and docs/scenarios.md.
 
-A block is `<!-- results:NAME -->` ... `<!-- /results -->`; this script rewrites each known block from
-the result files it names (so every number in it comes from a file) and `--check` exits 1, naming
-the blocks, when a committed block differs from what the files give.
+In README.md and benchmarks/README.md a block is `<!-- results:NAME -->` ... `<!-- /results -->`;
+this script rewrites each known block from the result files it names (so every number in it comes
+from a file), and docs/scenarios.md from the scenario schema (simbench.scenario.keys_markdown).
+`--check` exits 1, naming what is stale, when a committed file differs from what this would write.
 
     python3 benchmarks/results_tables.py            # rewrite the blocks
     python3 benchmarks/results_tables.py --check    # CI: are they up to date?
@@ -18,9 +19,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+SCENARIO_KEYS = ROOT / "docs" / "scenarios.md"
 RESULTS = ROOT / "benchmarks" / "results"
-DOCUMENTS = [ROOT / "README.md"]
+DOCUMENTS = [ROOT / "README.md", ROOT / "benchmarks" / "README.md"]
 H200 = "h200_warp1.20.1_mujoco4.1.0"
+H100 = "h100_warp1.19.0_1920x1080_2026-12-12"
 
 
 def _load(name: str) -> dict:
@@ -81,7 +85,126 @@ def rigid_backends(name: str) -> str:
     return "\n".join(lines)
 
 
+def _commit(meta: dict) -> str:
+    return meta.get("commit") or "not recorded in the file"
+
+
+def render_tables(name: str) -> str:
+    """A paper table's render columns for every implementation (the paper's time column)."""
+    table = _load(f"{name}/table.json")
+    rows = table["rows"]
+    impls = list(dict.fromkeys(r["implementation"] for r in rows))
+    lines = ["| objects | dynamic triangles (x10^3) | " + " | ".join(f"{i} (ms)" for i in impls)
+             + " | paper CUDA / OptiX (ms) | simbench vs paper CUDA / OptiX | SSIM |",
+             "|---" * (len(impls) + 5) + "|"]
+    for count in dict.fromkeys(r["objects"] for r in rows):
+        by = {r["implementation"]: r for r in rows if r["objects"] == count}
+        ours = by.get("simbench") or next(iter(by.values()))
+        paper = (f"{ours['paper_cuda_ms']} / {ours['paper_optix_ms']}" if ours["paper_cuda_ms"] is not None else "–")
+        ssim = "–" if ours["ssim_mean"] is None else f"{ours['ssim_mean']:.4f}"
+        lines.append(f"| {count} | {ours['dynamic_k']:.1f} | "
+                     + " | ".join(f"{by[i]['mean_ms']:.2f} ± {by[i]['std_ms']:.2f}" if i in by else "–" for i in impls)
+                     + f" | {paper} | {_x(ours['speedup_vs_cuda'])} / {_x(ours['speedup_vs_optix'])} | {ssim} |")
+    m = table["meta"]
+    lines += ["", f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames "
+              f"after {m['warmup']}, {m.get('render_timing', 'per-pass events')}, {m['date']}, commit: {_commit(m)}. "
+              + _source(f"{name}/table.json")]
+    return "\n".join(lines)
+
+
+def large_table(name: str) -> str:
+    table = _load(f"{name}/table.json")
+    lines = ["| bunnies | dynamic triangles (x10^3) | simbench render (ms) | max (ms) | rebuild (ms) | wp.Mesh (ms) "
+             "| physics (ms) |", "|---|---|---|---|---|---|---|"]
+    for count in dict.fromkeys(r["objects"] for r in sorted(table["rows"], key=lambda r: r["objects"])):
+        by = {r["implementation"]: r for r in table["rows"] if r["objects"] == count}
+        ours = by["simbench"]
+        lines.append(f"| {count:,} | {ours['dynamic_k']:.0f} | {ours['mean_ms']:.2f} ± {ours['std_ms']:.2f} | "
+                     f"{ours['max_ms']:.2f} | " + " | ".join(f"{by[i]['mean_ms']:.2f}" if i in by else "–"
+                                                            for i in ("rebuild", "wp.Mesh"))
+                     + f" | {ours['physics_ms']:.0f} |")
+    m = table["meta"]
+    lines += ["", f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, "
+              f"{m['date']}, commit: {_commit(m)}; physics was MuJoCo C then, before the MJWarp backend. "
+              + _source(f"{name}/table.json")]
+    return "\n".join(lines)
+
+
+def quality(name: str) -> str:
+    data = _load(name)
+    lines = ["| scenario | objects | SSIM hybrid / SSR alone | RMSE hybrid / SSR alone | pixels by SSR (sky) "
+             "| pixels ray-traced |", "|---|---|---|---|---|---|"]
+    for q in data["quality"]:
+        lines.append(f"| {q['scenario']} | {q['count']} | {q['ssim']['hybrid']:.4f} / {q['ssim']['ssr_only']:.4f} | "
+                     f"{q['rmse']['hybrid']:.4f} / {q['rmse']['ssr_only']:.4f} | {q['ssr_pixels']:,} "
+                     f"({q['ssr_sky_pixels']:,}) | {q['raytraced_pixels']:,} |")
+    q0 = data["quality"][0]
+    lines += ["", f"{data['device']}, Warp {data['warp']}, {q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps "
+              f"{q0['shadow_map_resolution']}², first frame against the ray-traced reference, {data['date']}, "
+              f"commit: {_commit(data)}. " + _source(name)]
+    return "\n".join(lines)
+
+
+def render_passes(name: str) -> str:
+    data = _load(name)
+    passes = ["refit", "raster", "shadow_map", "direct", "ssr", "raytrace", "compose"]
+    lines = ["| scene | sky resolved | frame as a graph (ms) | frame by events | " + " | ".join(passes)
+             + " | pixels by SSR / ray-traced |", "|---" * (len(passes) + 5) + "|"]
+    for t in data["timing"]:
+        ms = t["ms_median"]
+        lines.append(f"| {t['scenario']} x{t['count']} | {'yes' if t['resolve_sky'] else 'no'} | "
+                     f"{t['graph_frame_ms']['median']:.2f} | {ms['frame']:.2f} | "
+                     + " | ".join(f"{ms.get(p, 0.0):.2f}" for p in passes)
+                     + f" | {t['ssr_pixels']:,} / {t['raytraced_pixels']:,} |")
+    lines += ["", f"{data['device']}, Warp {data['warp']}, 1920x1080, median of the frames, per pass by CUDA events, "
+              f"{data['date']}, commit: {_commit(data)}. " + _source(name)]
+    return "\n".join(lines)
+
+
+def bvh_table(name: str) -> str:
+    data = _load(name)
+    builders = [("ours", "Karras"), ("ours_ploc", "PLOC"), ("wp_mesh_lbvh", "wp.Mesh LBVH"),
+                ("wp_mesh_sah", "wp.Mesh SAH")]
+    lines = ["| triangles | builder | build (ms) | refit as a graph (ms) | SAH cost | coherent Mrays/s "
+             "| incoherent Mrays/s |", "|---|---|---|---|---|---|---|"]
+    for size in data["sizes"]:
+        for key, label in builders:
+            b = size.get(key)
+            if b is None:
+                continue
+            sah = f"{b['sah_cost']:.1f}" if "sah_cost" in b else "–"
+            lines.append(f"| {size['triangles']:,} | {label} | {b['build_ms']:.2f} | {b['refit_graph_ms']:.3f} | "
+                         f"{sah} | {b['coherent_mrays_per_s']:.0f} | {b['incoherent_mrays_per_s']:.0f} |")
+    lines += ["", f"{data['device']}, Warp {data['warp']}, coherent: a camera ray per pixel at 1920x1080, incoherent: "
+              f"{data['random_rays']:,} random rays; {data['timing']}; {data['date']}, commit: {_commit(data)}. "
+              + _source(name)]
+    return "\n".join(lines)
+
+
+def index() -> str:
+    """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
+    lines = ["| result | benchmark | device | Warp | date | commit |", "|---|---|---|---|---|---|"]
+    for path in sorted(RESULTS.iterdir()):
+        file = path / "table.json" if path.is_dir() else path
+        if file.suffix != ".json" or not file.exists():
+            continue
+        data = json.loads(file.read_text())
+        meta = data.get("meta", data)
+        what = meta.get("benchmark") or (f"table {meta['scenario']}" if "scenario" in meta else path.name.split("_")[0])
+        lines.append(f"| `{path.name}` | {what} | "
+                     f"{meta.get('device', '–')} | {meta.get('warp', '–')} | {meta.get('date', '–')} | "
+                     f"{_commit(meta)} |")
+    return "\n".join(lines)
+
+
 BLOCKS: dict[str, Callable[[], str]] = {
+    "render_table1": lambda: render_tables(f"table1_bunnies_{H100}"),
+    "render_table2": lambda: render_tables(f"table2_teapots_{H100}"),
+    "large": lambda: large_table(f"table_bunnies_large_{H100}"),
+    "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
+    "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
+    "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
+    "index": index,
     "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16",
                                         f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"),
     "frame_table2": lambda: whole_frame(f"table2_teapots_{H200}_1920x1080_2026-12-16"),
@@ -101,26 +224,46 @@ def render(text: str) -> str:
     return BLOCK.sub(fill, text)
 
 
+def scenario_keys() -> str:
+    from simbench.scenario import keys_markdown
+
+    return ("# Scenario keys\n\n"
+            "<!-- generated by benchmarks/results_tables.py from simbench/scenario.py: do not edit -->\n\n"
+            "A scenario is a TOML file (`scenarios/*.toml`); every key below may also be given on the command line as\n"
+            "`--set KEY=VALUE` (a TOML value, or a bare string). `[]` is an array of tables (`[[static]]`), `NAME` a\n"
+            "table's own name (`[materials.floor]`). A bad key or value is one line naming the file, the key and what\n"
+            "was expected, and exit code 2.\n\n" + keys_markdown() + "\n")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if a committed block is out of date")
     args = parser.parse_args()
     stale = []
     for path in DOCUMENTS:
+        if not path.exists():
+            continue
         text = path.read_text()
         new = render(text)
         if new != text:
-            stale += [f"{path.name}: {m.group(2)}" for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new))
-                      if m.group(3) != n.group(3)]
+            stale += [f"{path.relative_to(ROOT)}: {m.group(2)}"
+                      for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new)) if m.group(3) != n.group(3)]
             if not args.check:
                 tmp = path.with_name(path.name + ".tmp")
                 tmp.write_text(new)
                 tmp.replace(path)
+    keys = scenario_keys()
+    if not SCENARIO_KEYS.exists() or SCENARIO_KEYS.read_text() != keys:
+        stale.append("docs/scenarios.md")
+        if not args.check:
+            SCENARIO_KEYS.parent.mkdir(exist_ok=True)
+            SCENARIO_KEYS.write_text(keys)
     if args.check and stale:
         print("results_tables.py: out of date: " + ", ".join(stale) + " (run python3 benchmarks/results_tables.py)",
               file=sys.stderr)
         return 1
-    print(("rewrote " if stale else "up to date: ") + (", ".join(stale) or ", ".join(p.name for p in DOCUMENTS)))
+    names = ", ".join(stale) or ", ".join(str(p.relative_to(ROOT)) for p in DOCUMENTS)
+    print(("rewrote " if stale else "up to date: ") + names)
     return 0
 
 

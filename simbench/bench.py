@@ -18,6 +18,7 @@ import warp as wp
 from simbench import metrics
 from simbench.errors import InputError
 from simbench.files import write_json
+from simbench.provenance import provenance
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import Simulation
@@ -102,7 +103,7 @@ def run_suite(suite: str, device: wp.Device) -> dict:
         result["calibration_ms"] = calibration_ms(device)
         result["time_ratio"] = result["frame_ms"] / result["calibration_ms"]
         cases[case.name] = result
-    return {"suite": suite, "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,
+    return {"suite": suite, "device": device.name if device.is_cuda else "cpu", **provenance(),
             "calibration_ms": calibration, "cases": cases}
 
 

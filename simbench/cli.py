@@ -102,6 +102,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from simbench import metrics
     from simbench.device import init_device
     from simbench.files import write_json
+    from simbench.provenance import provenance
     from simbench.render import images
     from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
     from simbench.scene import build_scene
@@ -150,6 +151,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
         "shadow": scenario.render.shadow,
         "max_bounces": scenario.render.max_bounces,
+        **provenance(),
         "hybrid": hybrid_stats.as_dict(),
         "ssr_only": ssr_stats.as_dict(),
         "ssim": {"hybrid": metrics.ssim(hybrid, reference), "ssr_only": metrics.ssim(ssr_only, reference)},

@@ -14,6 +14,7 @@ from pathlib import Path
 from simbench import metrics
 from simbench.errors import InputError, SimulationError
 from simbench.files import write_json
+from simbench.provenance import provenance
 from simbench.render import images
 from simbench.simulation import Simulation
 
@@ -65,6 +66,7 @@ def run(
         "resolution": [renderer.width, renderer.height],
         "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
         "physics": sim.backend,
+        **provenance(),
         "status": "running",
         "frames": [],
         "summary": {},

@@ -35,24 +35,24 @@ def _bounded(lo: float | None = None, hi: float | None = None, **kw: Any) -> Any
 
 @dataclass(frozen=True)
 class CameraConfig:
-    position: Vec3
-    target: Vec3
+    position: Vec3  # the eye, metres
+    target: Vec3  # the point looked at
     fov: float = _bounded(1.0, 179.0, default=45.0)  # vertical field of view, degrees
-    up: Vec3 = (0.0, 0.0, 1.0)
+    up: Vec3 = (0.0, 0.0, 1.0)  # the view's up direction
 
 
 @dataclass(frozen=True)
 class LightConfig:
-    kind: Literal["point", "directional"]
+    kind: Literal["point", "directional"]  # a point light or a directional one (the sun)
     position: Vec3 = (0.0, 0.0, 5.0)  # point lights
     direction: Vec3 = (0.0, 0.0, -1.0)  # directional lights: the direction the light travels
-    color: Vec3 = _bounded(0.0, None, default=(1.0, 1.0, 1.0))
-    intensity: float = _bounded(0.0, None, default=1.0)
+    color: Vec3 = _bounded(0.0, None, default=(1.0, 1.0, 1.0))  # linear RGB
+    intensity: float = _bounded(0.0, None, default=1.0)  # multiplies color
 
 
 @dataclass(frozen=True)
 class MaterialConfig:
-    albedo: Vec3 = _bounded(0.0, 1.0, default=(0.8, 0.8, 0.8))
+    albedo: Vec3 = _bounded(0.0, 1.0, default=(0.8, 0.8, 0.8))  # diffuse colour
     checker_albedo: Vec3 | None = _bounded(0.0, 1.0, default=None)  # second checker colour, if any
     checker_size: float = _bounded(1e-6, None, default=0.5)  # metres per checker square
     reflectivity: float = _bounded(0.0, 1.0, default=0.0)  # 1 = perfect mirror
@@ -63,8 +63,8 @@ StaticKind = Literal["floor", "sphere", "wall", "curved_wall", "bunny", "teapot"
 
 @dataclass(frozen=True)
 class StaticConfig:
-    kind: StaticKind
-    material: str
+    kind: StaticKind  # what the static object is
+    material: str  # a key of [materials]
     position: Vec3 = (0.0, 0.0, 0.0)  # floor: centre; sphere: centre; wall: bottom centre
     size: tuple[float, float] = _bounded(1e-6, None, default=(10.0, 10.0))  # floor x*y, wall width*height
     radius: float = _bounded(1e-6, None, default=0.5)  # sphere radius; curved wall's radius of curvature
@@ -78,14 +78,14 @@ class StaticConfig:
 
 @dataclass(frozen=True)
 class DynamicConfig:
-    kind: Literal["bunny", "teapot"]
-    count: int = _bounded(0, 1_000_000)
-    material: str
+    kind: Literal["bunny", "teapot"]  # the template every dynamic object is an instance of
+    count: int = _bounded(0, 1_000_000)  # how many (--count)
+    material: str  # a key of [materials]
     spawn_min: Vec3 = (-1.0, -1.0, 0.5)  # spawn region, an axis-aligned box
-    spawn_max: Vec3 = (1.0, 1.0, 1.5)
-    seed: int = _bounded(0, 2**31 - 1, default=0)
-    scale: float = _bounded(1e-6, None, default=1.0)
-    segments: int = _bounded(1, 64, default=3)
+    spawn_max: Vec3 = (1.0, 1.0, 1.5)  # (grows upward when more objects than fit)
+    seed: int = _bounded(0, 2**31 - 1, default=0)  # of the spawn positions and turns (--seed)
+    scale: float = _bounded(1e-6, None, default=1.0)  # of the 0.25 m tall template
+    segments: int = _bounded(1, 64, default=3)  # teapot: segments per Bezier patch side
 
 
 @dataclass(frozen=True)
@@ -105,12 +105,12 @@ class BlurConfig:
 
 @dataclass(frozen=True)
 class RenderConfig:
-    resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))
-    max_bounces: int = _bounded(0, 16, default=2)
-    shadow: Literal["map", "raytrace"] = "map"
-    shadow_map_resolution: int = _bounded(16, 16384, default=2048)
-    background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))
-    ambient: float = _bounded(0.0, 1.0, default=0.1)
+    resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))  # width, height (--resolution)
+    max_bounces: int = _bounded(0, 16, default=2)  # reflections followed from a pixel
+    shadow: Literal["map", "raytrace"] = "map"  # shadow maps, or shadow rays through both lists
+    shadow_map_resolution: int = _bounded(16, 16384, default=2048)  # texels per side
+    background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))  # the sky's colour
+    ambient: float = _bounded(0.0, 1.0, default=0.1)  # light reaching shadowed surfaces
     ssr: SSRConfig = field(default_factory=SSRConfig)
     blur: BlurConfig = field(default_factory=BlurConfig)
 
@@ -118,7 +118,7 @@ class RenderConfig:
 @dataclass(frozen=True)
 class RigidConfig:
     density: float = _bounded(1e-6, None, default=1000.0)  # kg/m^3
-    friction: float = _bounded(0.0, None, default=0.8)
+    friction: float = _bounded(0.0, None, default=0.8)  # sliding friction, rigid and deformable contacts
     # who steps the bodies: MuJoCo C on the host, MJWarp on the render's device, or auto (physics.rigid)
     backend: Literal["auto", "mujoco", "mujoco_warp"] = "auto"
     # MuJoCo's constraint solver; auto: Newton up to 100 free bodies, CG past them (physics.rigid)
@@ -135,9 +135,9 @@ class RigidConfig:
 @dataclass(frozen=True)
 class DeformableConfig:
     youngs_modulus: float = _bounded(1e-3, None, default=2.0e5)  # Pa
-    poisson_ratio: float = _bounded(0.0, 0.49, default=0.3)
+    poisson_ratio: float = _bounded(0.0, 0.49, default=0.3)  # of the elastic material
     density: float = _bounded(1e-6, None, default=500.0)  # kg/m^3
-    damping: float = _bounded(0.0, None, default=0.01)
+    damping: float = _bounded(0.0, None, default=0.01)  # velocity lost per substep (fraction)
     cell_size: float = _bounded(1e-4, None, default=0.04)  # embedding lattice spacing, metres
     # jacobi: every tetrahedron at once (two launches a pass); gauss_seidel: one launch per colour a pass
     solver: Literal["jacobi", "gauss_seidel"] = "jacobi"
@@ -148,7 +148,7 @@ class DeformableConfig:
 class PhysicsConfig:
     timestep: float = _bounded(1e-6, 1.0, default=1.0 / 600.0)  # seconds
     substeps: int = _bounded(1, 10_000, default=10)  # physics steps per rendered frame
-    gravity: Vec3 = (0.0, 0.0, -9.81)
+    gravity: Vec3 = (0.0, 0.0, -9.81)  # m/s^2, Z up
     dynamics: Literal["rigid", "deformable"] = "rigid"  # how the dynamic objects move (physics.*)
     rigid: RigidConfig = field(default_factory=RigidConfig)
     deformable: DeformableConfig = field(default_factory=DeformableConfig)
@@ -156,14 +156,14 @@ class PhysicsConfig:
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str
+    name: str  # the scenario's name in results
     camera: CameraConfig
     lights: list[LightConfig]
     materials: dict[str, MaterialConfig]
     static: list[StaticConfig]
     dynamic: DynamicConfig
-    description: str = ""
-    frames: int = _bounded(1, 10_000_000, default=300)
+    description: str = ""  # one line for people
+    frames: int = _bounded(1, 10_000_000, default=300)  # frames simulated by `simbench run` (--frames)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     source: str = field(default="", metadata={"internal": True})  # the file it came from; not a key
@@ -410,3 +410,54 @@ def _join(path: str, key: str) -> str:
 def _show(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _field_comments(cls: type) -> dict[str, str]:
+    """The comment after each field's line in `cls`'s source: the schema's own documentation."""
+    import inspect
+
+    comments, above = {}, ""
+    for line in inspect.getsource(cls).splitlines():
+        alone = re.match(r"\s+#\s*(.+)$", line)
+        if alone:
+            above = alone.group(1).strip()
+            continue
+        match = re.match(r"\s+(\w+): [^#]*(?:#\s*(.+))?$", line)
+        if match:
+            comments[match.group(1)] = (match.group(2) or above).strip()
+        above = ""
+    return comments
+
+
+def keys_markdown() -> str:
+    """Every scenario key (path, type, default, allowed range, meaning), from the schema dataclasses."""
+    rows = []
+
+    def walk(cls: type, prefix: str) -> None:
+        hints = typing.get_type_hints(cls)
+        comments = _field_comments(cls)
+        for f in dataclasses.fields(cls):
+            if f.metadata.get("internal"):
+                continue
+            tp, path = hints[f.name], _join(prefix, f.name)
+            inner = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
+            if dataclasses.is_dataclass(tp):
+                walk(tp, path)
+                continue
+            if typing.get_origin(tp) is dict:
+                walk(typing.get_args(tp)[1], f"{path}.NAME")
+                continue
+            if inner is not None and dataclasses.is_dataclass(inner):
+                walk(inner, f"{path}[]")
+                continue
+            if f.default is not dataclasses.MISSING:
+                default = "(none)" if f.default is None else json.dumps(f.default)
+            else:
+                default = "required"
+            described = _describe(next((a for a in typing.get_args(tp) if a is not type(None)), tp)
+                                  if typing.get_origin(tp) in (typing.Union, types.UnionType) else tp)
+            rows.append(f"| `{path}` | {described}{_range_text(f.metadata.get('range'))} | {default} "
+                        f"| {comments.get(f.name, '')} |")
+
+    walk(Scenario, "")
+    return "\n".join(["| key | expected | default | meaning |", "|---|---|---|---|", *rows])

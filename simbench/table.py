@@ -13,13 +13,9 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import datetime
 import io
 import json
-import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
 import warp as wp
@@ -27,6 +23,7 @@ import warp as wp
 from simbench import metrics, paper
 from simbench.errors import InputError
 from simbench.files import write_atomic
+from simbench.provenance import provenance
 from simbench.render.accel import IMPLEMENTATIONS
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
@@ -111,35 +108,6 @@ def _row(scene: Scene, implementation: str, backend: str, render: list[float], p
         "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda else None,
         "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix else None,
     }
-
-
-def physics_versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {}
-    for key, dist in (("mujoco", "mujoco"), ("mujoco_warp", "mujoco-warp")):
-        try:
-            out[key] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[key] = None
-    return out
-
-
-def commit() -> str | None:
-    """The checkout's commit (with '+dirty' for uncommitted changes), or None outside git."""
-    if os.environ.get("SIMBENCH_COMMIT"):  # set where the tree travels without its .git (the GPU machine)
-        return os.environ["SIMBENCH_COMMIT"]
-    root = Path(__file__).resolve().parent.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    if head.returncode:
-        return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def _fmt(x, spec: str = ".2f") -> str:
@@ -247,11 +215,9 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
     base = load_scenario(name, overrides)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
-            "warp": wp.config.version, **physics_versions(), "resolution": list(base.render.resolution),
-            "frames": frames, "warmup": warmup, "date": datetime.date.today().isoformat(), "paper": paper.CITATION,
-            "render_timing": "graph replay" if render_graph else "per-pass events", "settings": list(overrides.sets),
-            "command": " ".join(["simbench", *sys.argv[1:]]) if sys.argv[0].endswith(("simbench", "__main__.py"))
-            else None, "commit": commit()}
+            **provenance(), "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
+            "paper": paper.CITATION, "render_timing": "graph replay" if render_graph else "per-pass events",
+            "settings": list(overrides.sets)}
     table = {"meta": meta, "rows": []}
     path = out / "table.json"
     if resume and path.exists():
