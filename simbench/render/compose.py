@@ -13,7 +13,7 @@ import warp as wp
 
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
-from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, Lighting
+from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
 from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, ssr_failed
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -43,7 +43,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     return _direct_kernel
 
 
-_DIRECT_KERNELS = {mode: _direct_kernel_for(mode) for mode in SHADOW_MODES}
+_DIRECT_KERNELS = per_shadow_mode(_direct_kernel_for)
 
 
 @wp.kernel

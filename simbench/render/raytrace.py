@@ -14,7 +14,7 @@ from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
 from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer, PinholeView, pixel_direction
-from simbench.render.shading import DIRECT_SHADING, SHADOW_MODES, SHADOW_RAYTRACE, Lighting
+from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -71,7 +71,7 @@ def _path_tracer_for(shadow_mode: int):
     return trace_path
 
 
-_TRACE_PATH = {mode: _path_tracer_for(mode) for mode in SHADOW_MODES}
+_TRACE_PATH = per_shadow_mode(_path_tracer_for)
 
 
 def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
@@ -106,7 +106,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
     return _fallback_kernel
 
 
-_FALLBACK_KERNELS = {mode: _fallback_kernel_for(mode) for mode in SHADOW_MODES}
+_FALLBACK_KERNELS = per_shadow_mode(_fallback_kernel_for)
 _trace_path_traced_shadows = _TRACE_PATH[SHADOW_RAYTRACE]  # the reference traces every shadow ray
 
 

@@ -9,6 +9,9 @@ final = direct + r x reflection.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TypeVar
+
 import numpy as np
 import warp as wp
 
@@ -17,6 +20,8 @@ from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable
 from simbench.render.raster import PinholeView, float_from_bits, screen_point
 from simbench.scene import Light
+
+T = TypeVar("T")
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -163,5 +168,12 @@ def _direct_shading_for(shadow_mode: int):
 
 
 SHADOW_MODES = (SHADOW_MAP, SHADOW_RAYTRACE)
-# per shadow mode (Lighting.shadow_mode): the shading function kernels of that mode call
-DIRECT_SHADING = {mode: _direct_shading_for(mode) for mode in SHADOW_MODES}
+
+
+def per_shadow_mode(make: Callable[[int], T]) -> dict[int, T]:
+    """`make(mode)` for every shadow technique (Lighting.shadow_mode): funcs and kernels whose shadow code
+    is fixed when they are compiled, looked up by the mode at launch."""
+    return {mode: make(mode) for mode in SHADOW_MODES}
+
+
+DIRECT_SHADING = per_shadow_mode(_direct_shading_for)  # the shading function kernels of each mode call
