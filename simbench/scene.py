@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from simbench import meshes
 from simbench.meshes import Mesh
-from simbench.scenario import MaterialConfig, Scenario, StaticConfig
+from simbench.scenario import MaterialConfig, Scenario
+from simbench.shapes import Shape, Sphere, static_shapes, template_mesh
 
 
 @dataclass(frozen=True)
@@ -103,6 +103,7 @@ class Scene:
     static: TriangleList
     dynamic: DynamicList
     static_names: list[str]
+    shapes: list[Shape]  # the static objects as the physics and the shadow maps see them (shapes.py)
 
     @property
     def num_triangles(self) -> int:
@@ -133,24 +134,6 @@ class Scene:
     def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.static.points.numpy()
         return p.min(axis=0), p.max(axis=0)
-
-
-def template_mesh(kind: str, scale: float, segments: int) -> Mesh:
-    base = meshes.load_bunny() if kind == "bunny" else meshes.teapot(segments)
-    return Mesh(base.vertices * scale, base.faces)
-
-
-def _static_mesh(obj: StaticConfig) -> Mesh:
-    if obj.kind == "floor":
-        return meshes.floor(obj.size, obj.position)
-    if obj.kind == "sphere":
-        return meshes.uv_sphere(obj.position, obj.radius, obj.slices, obj.stacks)
-    if obj.kind == "wall":
-        return meshes.wall(obj.size, obj.position, obj.yaw)
-    if obj.kind == "curved_wall":
-        return meshes.curved_wall(obj.radius, obj.size[1], obj.arc, obj.slices, obj.position, obj.yaw)
-    template = template_mesh(obj.kind, obj.scale, obj.segments)
-    return template.transformed(meshes.yaw_matrix(obj.yaw), np.asarray(obj.position))
 
 
 def _materials(configs: dict[str, MaterialConfig], device: wp.Device) -> Materials:
@@ -230,7 +213,8 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
     device = wp.get_device(device)
     material_id = {name: i for i, name in enumerate(scenario.materials)}
 
-    static_meshes = [_static_mesh(obj) for obj in scenario.static]
+    shapes = static_shapes(scenario.static)
+    static_meshes = [shape.mesh for shape in shapes]
     static_points, static_faces, static_mat, static_obj = [], [], [], []
     offset = 0
     for obj_id, (obj, mesh) in enumerate(zip(scenario.static, static_meshes)):
@@ -250,7 +234,7 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
     template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
     nv, nt = len(template.vertices), template.num_triangles
     radius = float(np.linalg.norm(template.vertices - template.vertices.mean(axis=0), axis=1).max())
-    keep_out = [(np.asarray(o.position), o.radius) for o in scenario.static if o.kind == "sphere"]
+    keep_out = [(shape.centre, shape.radius) for shape in shapes if isinstance(shape, Sphere)]
     positions, quats = spawn_poses(
         dyn.count, radius, np.asarray(dyn.spawn_min), np.asarray(dyn.spawn_max), dyn.seed, keep_out
     )
@@ -285,4 +269,5 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
                             direction / max(np.linalg.norm(direction), 1e-12),
                             np.asarray(lc.color, float) * lc.intensity))
     names = [f"{obj.kind}:{obj.material}" for obj in scenario.static]
-    return Scene(scenario, device, camera, lights, _materials(scenario.materials, device), static, dynamic, names)
+    return Scene(scenario, device, camera, lights, _materials(scenario.materials, device), static, dynamic, names,
+                 shapes)

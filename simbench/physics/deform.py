@@ -26,7 +26,6 @@ velocities from positions. A frame's substeps are captured once as a graph and r
 """
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -35,9 +34,10 @@ import warp as wp
 from scipy import ndimage
 
 from simbench.errors import InputError
-from simbench.meshes import Mesh, yaw_matrix
+from simbench.meshes import Mesh
 from simbench.scenario import Scenario
-from simbench.scene import Scene, quat_to_matrix, template_mesh
+from simbench.scene import Scene, quat_to_matrix
+from simbench.shapes import MeshShape, Panels, Plane, Sphere, template_mesh
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -538,49 +538,30 @@ def colour_tets(tets: np.ndarray) -> list[np.ndarray]:
 
 
 def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
-    """Floors, spheres and wall panels of the static list, and a wp.Mesh per static bunny or teapot
-    (for its closest-point queries; the caller keeps the meshes alive)."""
+    """Floors, spheres and wall panels of the scene's shapes, and a wp.Mesh per static mesh (for its
+    closest-point queries; the caller keeps the meshes alive)."""
     dev = scene.device
-    statics = scene.scenario.static
-    floors = [o.position[2] for o in statics if o.kind == "floor"]
-    spheres = [o for o in statics if o.kind == "sphere"]
-    panels = []  # (bottom centre, right, front normal, half width, height)
-    for o in statics:
-        rot = yaw_matrix(o.yaw)
-        if o.kind == "wall":
-            panels.append((np.asarray(o.position), rot[:, 0], -rot[:, 1], o.size[0] / 2, o.size[1]))
-        elif o.kind == "curved_wall":
-            angles = np.radians(np.linspace(-o.arc / 2, o.arc / 2, o.slices + 1))
-            ring = np.stack([o.radius * np.sin(angles), o.radius * np.cos(angles) - o.radius, 0 * angles], axis=1)
-            for a, b in itertools.pairwise(ring):
-                right = (b - a) / np.linalg.norm(b - a)
-                normal = np.array([right[1], -right[0], 0.0])  # towards the concave side (-Y at the middle)
-                panels.append((rot @ ((a + b) / 2) + o.position, rot @ right, rot @ normal,
-                               np.linalg.norm(b - a) / 2, o.size[1]))
+    floors = [s.centre[2] for s in scene.shapes if isinstance(s, Plane)]
+    spheres = [s for s in scene.shapes if isinstance(s, Sphere)]
+    panels = [s for s in scene.shapes if isinstance(s, Panels)]
     out = Obstacles()
     out.floor_height = min(floors) if floors else -1.0e30
-    out.sphere_centre = wp.array(np.array([s.position for s in spheres], np.float32).reshape(-1, 3), dtype=wp.vec3,
+    out.sphere_centre = wp.array(np.array([s.centre for s in spheres], np.float32).reshape(-1, 3), dtype=wp.vec3,
                                  device=dev)
     out.sphere_radius = wp.array([s.radius for s in spheres], dtype=wp.float32, device=dev)
 
-    def column(k, dtype, width):
-        return wp.array(np.array([p[k] for p in panels], np.float32).reshape(-1, width), dtype=dtype, device=dev)
+    def column(values: list[np.ndarray], dtype, width: int) -> wp.array:
+        stacked = np.concatenate(values) if values else np.zeros((0, width))
+        return wp.array(stacked.astype(np.float32).reshape(-1, width), dtype=dtype, device=dev)
 
-    out.panel_origin = column(0, wp.vec3, 3)
-    out.panel_right = column(1, wp.vec3, 3)
-    out.panel_normal = column(2, wp.vec3, 3)
-    out.panel_size = wp.array(np.array([(p[3], p[4]) for p in panels], np.float32).reshape(-1, 2), dtype=wp.vec2,
-                              device=dev)
-    points = scene.static.points.numpy()
-    faces = scene.static.indices.numpy().reshape(-1, 3)
-    objects = scene.static.triangle_object.numpy()
-    meshes = []
-    for obj_id, o in enumerate(statics):
-        if o.kind in ("bunny", "teapot"):
-            used = faces[objects == obj_id]
-            vertices, local = np.unique(used.reshape(-1), return_inverse=True)
-            meshes.append(wp.Mesh(points=wp.array(points[vertices], dtype=wp.vec3, device=dev),
-                                  indices=wp.array(local.astype(np.int32), dtype=wp.int32, device=dev)))
+    out.panel_origin = column([p.origin for p in panels], wp.vec3, 3)
+    out.panel_right = column([p.right for p in panels], wp.vec3, 3)
+    out.panel_normal = column([p.normal for p in panels], wp.vec3, 3)
+    out.panel_size = column([np.stack([p.half_width, np.full(len(p.half_width), p.height)], axis=1) for p in panels],
+                            wp.vec2, 2)
+    meshes = [wp.Mesh(points=wp.array(s.mesh.vertices.astype(np.float32), dtype=wp.vec3, device=dev),
+                      indices=wp.array(s.mesh.faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=dev))
+              for s in scene.shapes if isinstance(s, MeshShape)]
     out.meshes = wp.array(np.array([m.id for m in meshes], np.uint64), dtype=wp.uint64, device=dev)
     return out, meshes
 

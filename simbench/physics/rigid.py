@@ -22,10 +22,10 @@ import mujoco
 import numpy as np
 import warp as wp
 
-from simbench import meshes
 from simbench.errors import InputError
 from simbench.scenario import Scenario
 from simbench.scene import Scene
+from simbench.shapes import Panels, Plane, Shape, Sphere
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -60,6 +60,7 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
 AUTO_NEWTON_BODIES = 100
 AUTO_POOL_BODIES = 100  # benchmarks/physics_backends.py: the pool loses at 30 bunnies, wins at 300
 MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
+PANEL_HALF_THICKNESS = 0.01  # metres: a wall's box reaches this far behind and in front of its face
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
             "pgs": mujoco.mjtSolver.mjSOL_PGS}
 
@@ -114,27 +115,8 @@ def build_model(scene: Scene) -> RigidWorld:
     maxhullvert = phys.rigid.maxhullvert or -1  # MuJoCo's -1: no cap
     friction = [phys.rigid.friction, 0.005, 0.0001]
     world = spec.worldbody
-    for i, obj in enumerate(scenario.static):
-        name = f"static{i}"
-        if obj.kind == "floor":
-            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=list(obj.position),
-                           size=[obj.size[0] / 2, obj.size[1] / 2, 0.1], friction=friction)
-        elif obj.kind == "sphere":
-            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=list(obj.position),
-                           size=[obj.radius, 0, 0], friction=friction)
-        elif obj.kind == "wall":
-            centre = np.asarray(obj.position) + np.array([0.0, 0.0, obj.size[1] / 2])
-            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre.tolist(),
-                           quat=_yaw_quat(obj.yaw), size=[obj.size[0] / 2, 0.01, obj.size[1] / 2],
-                           friction=friction)
-        elif obj.kind == "curved_wall":
-            _add_curved_wall(world, name, obj, friction)
-        else:  # a static bunny or teapot: its convex hull
-            template = meshes.load_bunny() if obj.kind == "bunny" else meshes.teapot(obj.segments)
-            spec.add_mesh(name=f"{name}_mesh", uservert=(template.vertices * obj.scale).reshape(-1).tolist(),
-                          userface=template.faces.reshape(-1).tolist(), maxhullvert=maxhullvert)
-            world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
-                           pos=list(obj.position), quat=_yaw_quat(obj.yaw), friction=friction)
+    for i, shape in enumerate(scene.shapes):
+        _add_static_geom(spec, f"static{i}", shape, friction, maxhullvert)
     dyn = scene.dynamic
     if dyn.count:
         spec.add_mesh(name="template", uservert=dyn.template.vertices.reshape(-1).tolist(),
@@ -152,23 +134,30 @@ def build_model(scene: Scene) -> RigidWorld:
     return RigidWorld(model, data, ids)
 
 
-def _yaw_quat(degrees: float) -> list[float]:
-    a = math.radians(degrees) / 2
-    return [math.cos(a), 0.0, 0.0, math.sin(a)]
+def _yaw_quat(radians: float) -> list[float]:
+    return [math.cos(radians / 2), 0.0, 0.0, math.sin(radians / 2)]
 
 
-def _add_curved_wall(world, name: str, obj, friction) -> None:
-    """One thin box per rendered facet of the cylinder section (see meshes.curved_wall)."""
-    angles = np.radians(np.linspace(-obj.arc / 2, obj.arc / 2, obj.slices + 1))
-    ring = np.stack([obj.radius * np.sin(angles), obj.radius * np.cos(angles) - obj.radius], axis=1)
-    rot = meshes.yaw_matrix(obj.yaw)
-    for k in range(obj.slices):
-        a, b = ring[k], ring[k + 1]
-        mid = np.array([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, obj.size[1] / 2])
-        yaw = math.degrees(math.atan2(b[1] - a[1], b[0] - a[0])) + obj.yaw
-        world.add_geom(name=f"{name}_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                       pos=(rot @ mid + np.asarray(obj.position)).tolist(), quat=_yaw_quat(yaw),
-                       size=[float(np.linalg.norm(b - a)) / 2, 0.01, obj.size[1] / 2], friction=friction)
+def _add_static_geom(spec: mujoco.MjSpec, name: str, shape: Shape, friction: list[float], maxhullvert: int) -> None:
+    """A static shape as MuJoCo geoms matching what is rendered: a floor is a plane; each wall panel
+    a thin box; a static mesh its convex hull."""
+    world = spec.worldbody
+    if isinstance(shape, Plane):
+        world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=shape.centre.tolist(),
+                       size=[*shape.half_size, 0.1], friction=friction)
+    elif isinstance(shape, Sphere):
+        world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=shape.centre.tolist(),
+                       size=[shape.radius, 0, 0], friction=friction)
+    elif isinstance(shape, Panels):
+        for k, (origin, right, half) in enumerate(zip(shape.origin, shape.right, shape.half_width)):
+            centre = origin + np.array([0.0, 0.0, shape.height / 2])
+            world.add_geom(name=f"{name}_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre.tolist(),
+                           quat=_yaw_quat(math.atan2(right[1], right[0])),
+                           size=[float(half), PANEL_HALF_THICKNESS, shape.height / 2], friction=friction)
+    else:
+        spec.add_mesh(name=f"{name}_mesh", uservert=shape.mesh.vertices.reshape(-1).tolist(),
+                      userface=shape.mesh.faces.reshape(-1).tolist(), maxhullvert=maxhullvert)
+        world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", friction=friction)
 
 
 _BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)

@@ -105,7 +105,7 @@ def static_casters(scene: Scene) -> TriangleList:
     it, and left out it neither fills the maps' fragment work nor shadows itself (no acne)."""
     static = scene.static
     objects = static.triangle_object.numpy()
-    keep = np.array([obj.kind != "floor" for obj in scene.scenario.static], bool)[objects]
+    keep = np.array([shape.casts_shadow for shape in scene.shapes], bool)[objects]
     dev = static.points.device
     faces = static.indices.numpy().reshape(-1, 3)[keep]
     return TriangleList(points=static.points,
