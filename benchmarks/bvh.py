@@ -28,7 +28,8 @@ from measure import device_samples, graph_samples, wall_samples
 from simbench import meshes
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render.bvh import LBVH, BVHView, closest_hit, make_ray
+from simbench.render.bvh import LBVH, BVHView, closest_hit
+from simbench.render.types import make_ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 

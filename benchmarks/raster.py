@@ -18,7 +18,8 @@ from measure import device_samples, summary
 
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render.raster import Rasterizer, pinhole_view
+from simbench.render.raster import Rasterizer
+from simbench.render.types import pinhole_view
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 

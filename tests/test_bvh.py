@@ -4,7 +4,8 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh import BUILDERS, LBVH, RAY_OFFSET, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
+from simbench.render.bvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
+from simbench.render.types import RAY_OFFSET
 
 
 def _bvh(vertices, faces, device, builder="karras"):

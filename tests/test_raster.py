@@ -3,7 +3,8 @@ import pytest
 import warp as wp
 from reference import brute_force_closest
 
-from simbench.render.raster import Rasterizer, pinhole_view
+from simbench.render.raster import Rasterizer
+from simbench.render.types import pinhole_view
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import Camera, build_scene
 

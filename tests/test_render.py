@@ -6,7 +6,7 @@ from reference import brute_force_closest
 
 from simbench import metrics
 from simbench.render.renderer import FORCED_FALLBACK, HYBRID, SSR_ONLY, HybridRenderer
-from simbench.render.ssr import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT
+from simbench.render.types import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT, SSR_SKY, STATUS_NAMES
 from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
 from simbench.scene import build_scene
 
@@ -229,7 +229,6 @@ def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
 
 def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     """stats() reduces on the device; numpy over the same per-pixel buffers is the reference."""
-    from simbench.render.ssr import SSR_SKY, STATUS_NAMES
 
     raw = tomllib.loads((SCENARIO_DIR / "mirrors.toml").read_text())
     raw["render"]["shadow"] = "raytrace"  # so that shadow rays are counted too

@@ -6,14 +6,8 @@ import pytest
 import warp as wp
 
 from simbench.render.renderer import FORCED_FALLBACK, HYBRID, HybridRenderer
-from simbench.render.ssr import (
-    NOT_REFLECTIVE,
-    PYRAMID_LEVELS,
-    SSR_HIT,
-    SSR_SKY,
-    DepthPyramidBuffers,
-    build_depth_pyramid,
-)
+from simbench.render.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid
+from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 

@@ -15,15 +15,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh import (
-    LBVH,
-    BVHView,
-    Hit,
-    Ray,
-    any_hit_two_lists,
-    closest_hit_two_lists,
-)
+from simbench.render.bvh import LBVH, BVHView, any_hit_two_lists, closest_hit_two_lists
 from simbench.render.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
+from simbench.render.types import Hit, Ray
 from simbench.scene import Scene
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated

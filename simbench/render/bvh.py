@@ -31,12 +31,12 @@ import warp as wp
 
 from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.triangles import indexed_triangle
+from simbench.render.types import Hit, Ray, make_ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 STACK_SIZE = 96
 SHORT_STACK_SIZE = 32
-RAY_OFFSET = 1e-4
 _BOUNDS_CHUNK = 256  # triangles per thread in the bounds reduction: few atomics on one address
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
 
@@ -53,29 +53,6 @@ class BVHView:
     leaf_v2: wp.array(dtype=wp.vec3)
     depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
     num_leaves: int
-
-
-@wp.struct
-class Hit:
-    t: float
-    triangle: int  # -1: no hit
-    u: float  # hit point = (1 - u - v) v0 + u v1 + v v2
-    v: float
-
-
-@wp.struct
-class Ray:
-    """A ray with what the watertight test (Woop, Benthin, Wald 2013) precomputes per ray."""
-
-    origin: wp.vec3
-    direction: wp.vec3
-    inv_direction: wp.vec3
-    kx: int
-    ky: int
-    kz: int
-    sx: float
-    sy: float
-    sz: float
 
 
 # --- device functions -----------------------------------------------------------------------------
@@ -97,40 +74,6 @@ return x == 0ull ? 64 : __builtin_clzll(x);
 #endif
 """)
 def _clz64(x: wp.uint64) -> int: ...
-
-
-@wp.func
-def _safe_inverse(d: float):
-    if wp.abs(d) < 1.0e-30:
-        return wp.where(d < 0.0, -1.0e30, 1.0e30)
-    return 1.0 / d
-
-
-@wp.func
-def make_ray(origin: wp.vec3, direction: wp.vec3) -> Ray:
-    r = Ray()
-    r.origin = origin
-    r.direction = direction
-    r.inv_direction = wp.vec3(_safe_inverse(direction[0]), _safe_inverse(direction[1]), _safe_inverse(direction[2]))
-    ax, ay, az = wp.abs(direction[0]), wp.abs(direction[1]), wp.abs(direction[2])
-    kz = 0
-    if ay > ax and ay >= az:
-        kz = 1
-    elif az > ax and az > ay:
-        kz = 2
-    kx = (kz + 1) % 3
-    ky = (kx + 1) % 3
-    if direction[kz] < 0.0:  # keep the winding of the projected triangle
-        swap = kx
-        kx = ky
-        ky = swap
-    r.kx = kx
-    r.ky = ky
-    r.kz = kz
-    r.sx = direction[kx] / direction[kz]
-    r.sy = direction[ky] / direction[kz]
-    r.sz = 1.0 / direction[kz]
-    return r
 
 
 @wp.func
@@ -325,16 +268,6 @@ def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max
     if any_hit(dynamic_bvh, ray, t_max):
         return True
     return any_hit(static_bvh, ray, t_max)
-
-
-@wp.func
-def offset_ray_origin(p: wp.vec3, geometric_normal: wp.vec3, direction: wp.vec3) -> wp.vec3:
-    """Move a surface point off its surface, to the side `direction` leaves towards (module policy)."""
-    scale = RAY_OFFSET * wp.max(1.0, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
-    n = wp.normalize(geometric_normal)
-    if wp.dot(n, direction) < 0.0:
-        n = -n
-    return p + n * scale
 
 
 # --- build and refit kernels ----------------------------------------------------------------------

@@ -14,7 +14,7 @@ import warp as wp
 from simbench.render.accel import Geometry
 from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
-from simbench.render.ssr import NOT_REFLECTIVE, SSR_HIT, ssr_failed
+from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, ssr_failed
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 

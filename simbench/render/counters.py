@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.ssr import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
+from simbench.render.types import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 

@@ -25,7 +25,6 @@ geometric normal flipped to face the camera.
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
 from simbench.render.material import MaterialTable, albedo_at, material_table
@@ -36,7 +35,8 @@ from simbench.render.triangles import (
     triangle_object,
     triangle_vertices,
 )
-from simbench.scene import Camera, Materials, TriangleList
+from simbench.render.types import PinholeView, pixel_direction, pixel_ray_direction, screen_point
+from simbench.scene import Materials, TriangleList
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -45,51 +45,6 @@ NEAR = 1e-3  # metres: fragments nearer than this along the view axis are droppe
 _ITEM_THREADS = 1 << 18  # about one full wave of an H100: each thread strides over work items
 _EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
 _INF_BITS = wp.uint32(0x7F800000)  # +inf as float32 bits: an empty depth-map texel
-
-
-@wp.struct
-class PinholeView:
-    """Camera rays for pixel centres (x, y) = (i + 0.5, j + 0.5): d = d0 + x dx + y dy."""
-
-    eye: wp.vec3
-    forward: wp.vec3
-    right: wp.vec3  # scaled: tan(fov/2) * aspect
-    up: wp.vec3  # scaled: tan(fov/2)
-    d0: wp.vec3
-    dx: wp.vec3
-    dy: wp.vec3
-    width: int
-    height: int
-
-
-def pinhole_view(camera: Camera, width: int, height: int) -> PinholeView:
-    right, up, forward = camera.basis()
-    tan_half = np.tan(np.radians(camera.fov_deg) / 2)
-    r = right * tan_half * width / height
-    u = up * tan_half
-    view = PinholeView()
-    view.eye = wp.vec3(*camera.position)
-    view.forward = wp.vec3(*forward)
-    view.right = wp.vec3(*r)
-    view.up = wp.vec3(*u)
-    view.d0 = wp.vec3(*(forward - r + u))
-    view.dx = wp.vec3(*(2 * r / width))
-    view.dy = wp.vec3(*(-2 * u / height))
-    view.width = width
-    view.height = height
-    return view
-
-
-@wp.func
-def pixel_ray_direction(view: PinholeView, x: float, y: float) -> wp.vec3:
-    """Unnormalised direction through (x, y), with unit component along the view axis."""
-    return view.d0 + x * view.dx + y * view.dy
-
-
-@wp.func
-def pixel_direction(view: PinholeView, pixel: int) -> wp.vec3:
-    """Unnormalised direction through the centre of row-major pixel index `pixel`."""
-    return pixel_ray_direction(view, float(pixel % view.width) + 0.5, float(pixel // view.width) + 0.5)
 
 
 @wp.func
@@ -107,13 +62,6 @@ def _inside(e: wp.vec3, x: float, y: float) -> bool:
     if value < 0.0:
         return False
     return e[0] > 0.0 or (e[0] == 0.0 and e[1] > 0.0)  # top-left rule
-
-
-@wp.func
-def screen_point(view: PinholeView, a: wp.vec3, z: float) -> wp.vec2:
-    """Screen position (pixels) of the eye-relative point a at view depth z > 0."""
-    return wp.vec2((wp.dot(a, view.right) / (z * wp.length_sq(view.right)) + 1.0) * 0.5 * float(view.width),
-                   (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height))
 
 
 @wp.func

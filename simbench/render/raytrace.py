@@ -11,17 +11,12 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
-from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import albedo_at
-from simbench.render.raster import GBuffer, PinholeView, pixel_direction
+from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
+from simbench.render.types import PinholeView, make_ray, offset_ray_origin, pixel_direction, reflect
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
-
-
-@wp.func
-def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
-    return d - 2.0 * wp.dot(d, n) * n
 
 
 def _path_tracer_for(shadow_mode: int):

@@ -19,7 +19,7 @@ from simbench.render.accel import SceneAccel
 from simbench.render.compose import compose, fill_ssr_failures, shade_direct
 from simbench.render.counters import FrameCounters
 from simbench.render.material import material_table
-from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
+from simbench.render.raster import Rasterizer
 from simbench.render.raytrace import trace_fallback, trace_reference
 from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lighting, make_lights
 from simbench.render.shadows import ShadowMapPass
@@ -31,6 +31,7 @@ from simbench.render.ssr import (
     list_failures,
     screen_space_reflections,
 )
+from simbench.render.types import PinholeView, pinhole_view
 from simbench.scene import Scene, TriangleList
 
 HYBRID = "hybrid"

@@ -16,9 +16,9 @@ import numpy as np
 import warp as wp
 
 from simbench.render.accel import Geometry, scene_any_hit
-from simbench.render.bvh import make_ray, offset_ray_origin
 from simbench.render.material import MaterialTable
-from simbench.render.raster import PinholeView, float_from_bits, screen_point
+from simbench.render.raster import float_from_bits
+from simbench.render.types import PinholeView, make_ray, offset_ray_origin, screen_point
 from simbench.scene import Light
 
 T = TypeVar("T")

@@ -12,8 +12,9 @@ import math
 import numpy as np
 import warp as wp
 
-from simbench.render.raster import PinholeView, Rasterizer, pinhole_view
+from simbench.render.raster import Rasterizer
 from simbench.render.shading import ShadowMaps
+from simbench.render.types import PinholeView, pinhole_view
 from simbench.scene import Camera, Light, Materials, TriangleList
 
 

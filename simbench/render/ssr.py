@@ -43,34 +43,33 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.accel import Geometry, scene_triangle
-from simbench.render.bvh import intersect_triangle, make_ray, offset_ray_origin
-from simbench.render.raster import NEAR, GBuffer, PinholeView, pixel_direction, pixel_ray_direction, screen_point
-from simbench.render.raytrace import reflect
+from simbench.render.bvh import intersect_triangle
+from simbench.render.raster import NEAR, GBuffer
+from simbench.render.types import (
+    BACKFACE,
+    BEHIND,
+    DISTANCE,
+    FORCED,
+    INVALID,
+    NOT_REFLECTIVE,
+    OFFSCREEN,
+    REFLECTIVE,
+    SSR_HIT,
+    SSR_SKY,
+    STEPS,
+    PinholeView,
+    make_ray,
+    offset_ray_origin,
+    pixel_direction,
+    pixel_ray_direction,
+    reflect,
+    screen_point,
+    ssr_failed,
+)
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
-NOT_REFLECTIVE = 0
-SSR_HIT = 1
-OFFSCREEN = 2
-BEHIND = 3
-BACKFACE = 4
-STEPS = 5
-DISTANCE = 6
-INVALID = 7
-REFLECTIVE = 8
-FORCED = 9
-SSR_SKY = 10  # resolved: the ray left the scene's box in front of the depth buffer, so it sees the background
-NUM_STATUSES = 11
 PYRAMID_LEVELS = 3  # cells of 4, 16 and 64 pixels
-STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", STEPS: "steps",
-                DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced"}
-
-
-@wp.func
-def ssr_failed(status: int) -> bool:
-    """A reflective pixel whose reflection SSR did not resolve (neither a hit nor the background): the
-    fallback traces it."""
-    return status != NOT_REFLECTIVE and status != SSR_HIT and status != SSR_SKY
 
 
 @wp.struct
@@ -95,6 +94,7 @@ class DepthPyramid:
     width: int  # of the depth buffer
     offset_2: int  # where level 2 starts (level 1 at 0)
     offset_3: int
+
 
 
 @wp.func
