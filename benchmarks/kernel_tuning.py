@@ -70,17 +70,17 @@ def graph_ms(device: wp.Device, launch, reps: int = 20) -> float:
 
 def launches(r: HybridRenderer):
     """Per kernel, a launch of a given kernel object and block size on the renderer's buffers."""
-    g, dev = r.gbuffer, r.device
+    g, dev, f = r.gbuffer, r.device, r.frame
     return {
         "ssr": lambda k, b: wp.launch(
-            k, r.status.shape[0], inputs=[g, r.view, r.ssr, r.pyramid.pyramid, r.geometry, r.direct, r.background, 0],
-            outputs=[r.status, r.reflection, r.march_passes], device=dev, block_dim=b),
-        "direct": lambda k, b: wp.launch(k, r.direct.shape[0], inputs=[g, r.lighting, r.geometry],
-                                         outputs=[r.direct, r.direct_shadow_rays], device=dev, block_dim=b),
+            k, f.status.shape[0], inputs=[g, r.view, r.ssr, r.pyramid.pyramid, r.geometry, f.direct, r.background, 0],
+            outputs=[f.status, f.reflection, f.march_passes], device=dev, block_dim=b),
+        "direct": lambda k, b: wp.launch(k, f.direct.shape[0], inputs=[g, r.lighting, r.geometry],
+                                         outputs=[f.direct, f.direct_shadow_rays], device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(
-            k, r.failures.pixels.shape[0],
-            inputs=[g, r.view, r.geometry, r.lighting, r.bounces, r.failures.pixels, r.failures.count],
-            outputs=[r.reflection, r.fallback_rays], device=dev, block_dim=b),
+            k, f.failures.pixels.shape[0],
+            inputs=[g, r.view, r.geometry, r.lighting, r.bounces, f.failures.pixels, f.failures.count],
+            outputs=[f.reflection, f.fallback_rays], device=dev, block_dim=b),
     }
 
 

@@ -27,7 +27,7 @@ from simbench.device import init_device
 from simbench.files import write_json
 from simbench.render import images
 from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
-from simbench.scenario import SCENARIO_DIR, Overrides, scenario_from_dict, tomllib
+from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5), ("teapots", 30), ("reflective_bunnies", 12),
@@ -36,10 +36,8 @@ CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5), ("teapots", 30), ("ref
 
 def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resolution: int | None):
     """The scenario with the run's overrides (and, if given, its shadow-map resolution)."""
-    raw = tomllib.loads((SCENARIO_DIR / f"{name}.toml").read_text())
-    if shadow_map_resolution:
-        raw.setdefault("render", {})["shadow_map_resolution"] = shadow_map_resolution
-    return scenario_from_dict(raw, f"{name}.toml", Overrides(count=count, resolution=resolution))
+    sets = (f"render.shadow_map_resolution={shadow_map_resolution}",) if shadow_map_resolution else ()
+    return load_scenario(name, Overrides(count=count, resolution=resolution, sets=sets))
 
 
 def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None,

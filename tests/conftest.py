@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import warp as wp
 
@@ -8,3 +9,8 @@ from simbench.device import init_device
 def device() -> wp.Device:
     """Tests run on Warp's CPU device: CI has no GPU, and results must not depend on one."""
     return init_device("cpu")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -151,7 +151,17 @@ def test_refit_answers_like_a_fresh_build(device, rng, builder):
     assert bvh.sah_cost() > fresh.sah_cost()  # refit keeps the old order: a worse tree
     bvh.rebuild()
     assert bvh.sah_cost() == pytest.approx(fresh.sah_cost(), rel=1e-5)
-    assert sah_built > 0
+    assert bvh.sah_cost() == pytest.approx(sah_built, rel=0.5)  # a twist, not a new shape: a similar tree
+
+
+def test_sah_cost_of_two_triangles_is_the_analytic_one(device):
+    """Two unit right triangles 10 m apart: a root over two leaves. SAH = (C_t A_root + C_i (A_1 + A_2))
+    / A_root with box half-areas A = xy + yz + zx (each leaf box 1 x 1 x 0: A = 1)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [10, 0, 0], [11, 0, 0], [10, 1, 0]], float)
+    bvh = _bvh(v, np.array([[0, 1, 2], [3, 4, 5]]), device)
+    root = 11 * 1 + 0 + 0  # the root box 11 x 1 x 0
+    assert bvh.sah_cost(traversal_cost=1.0, intersection_cost=2.0) == pytest.approx((root + 2 * (1 + 1)) / root,
+                                                                                     rel=1e-5)
 
 
 def _check_invariants(bvh, vertices, faces):

@@ -7,7 +7,7 @@ from reference import brute_force_closest
 from simbench import metrics
 from simbench.render.renderer import FORCED_FALLBACK, HYBRID, SSR_ONLY, HybridRenderer
 from simbench.render.types import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT, SSR_SKY, STATUS_NAMES
-from simbench.scenario import SCENARIO_DIR, Overrides, load_scenario, scenario_from_dict, tomllib
+from simbench.scenario import Overrides, load_scenario, scenario_from_dict
 from simbench.scene import build_scene
 
 W, H = 160, 90
@@ -78,7 +78,7 @@ def test_floor_mirror_places_the_reflection_where_geometry_says(device):
     floor = np.nonzero(renderer.gbuffer.object.numpy() == 0)[0]
     expected, margin = _reflected_hits(renderer, floor)
     clear = margin > 1e-3
-    red = _is_red(renderer.reflection.numpy()[floor])
+    red = _is_red(renderer.frame.reflection.numpy()[floor])
     assert (expected == 1).sum() > 200  # the sphere's mirror image covers a good patch of floor
     assert np.mean((red == (expected == 1))[clear]) > 0.99
 
@@ -99,9 +99,9 @@ def test_object_behind_the_camera_shows_only_through_the_fallback(device):
     status = renderer.status.numpy()
     assert np.all(status[sees_sphere] != SSR_HIT)  # SSR cannot know what is off screen
     assert np.mean(status[sees_sphere] == OFFSCREEN) > 0.9  # and says why
-    assert np.all(_is_red(renderer.reflection.numpy()[sees_sphere]))  # the fallback finds it
+    assert np.all(_is_red(renderer.frame.reflection.numpy()[sees_sphere]))  # the fallback finds it
     renderer.render(SSR_ONLY)
-    assert not np.any(_is_red(renderer.reflection.numpy()[sees_sphere]))
+    assert not np.any(_is_red(renderer.frame.reflection.numpy()[sees_sphere]))
 
 
 def test_occluded_object_shows_only_through_the_fallback(device):
@@ -122,14 +122,12 @@ def test_occluded_object_shows_only_through_the_fallback(device):
     assert len(sees_sphere) > 50
     status = renderer.status.numpy()
     assert np.all((status[sees_sphere] != SSR_HIT) & (status[sees_sphere] != NOT_REFLECTIVE))
-    assert np.all(_is_red(renderer.reflection.numpy()[sees_sphere]))
+    assert np.all(_is_red(renderer.frame.reflection.numpy()[sees_sphere]))
 
 
 @pytest.mark.parametrize("name", ["bunnies", "mirrors", "reflective_bunnies"])
 def test_all_pixels_through_the_fallback_equal_the_reference(device, name):
-    raw = tomllib.loads((SCENARIO_DIR / f"{name}.toml").read_text())
-    raw["render"]["shadow"] = "raytrace"
-    scene = build_scene(scenario_from_dict(raw, name, Overrides(resolution=(W, H))), device)
+    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H), sets=("render.shadow=raytrace",))), device)
     renderer = HybridRenderer(scene)
     forced = renderer.to_numpy(renderer.render(FORCED_FALLBACK))
     stats = renderer.stats()
@@ -184,7 +182,7 @@ def test_shadow_maps_agree_with_ray_traced_shadows(device):
         raw["render"].update(shadow=mode, max_bounces=0)
         renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device))
         renderer.render(HYBRID)
-        images[mode] = renderer.direct.numpy()
+        images[mode] = renderer.frame.direct.numpy()
     agree = np.abs(images["map"] - images["raytrace"]).max(axis=1) < 0.02
     assert agree.mean() >= 0.97
     # and there is a shadow to agree on
@@ -230,18 +228,17 @@ def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
 def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     """stats() reduces on the device; numpy over the same per-pixel buffers is the reference."""
 
-    raw = tomllib.loads((SCENARIO_DIR / "mirrors.toml").read_text())
-    raw["render"]["shadow"] = "raytrace"  # so that shadow rays are counted too
-    renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "mirrors", Overrides(resolution=(W, H))), device))
+    sets = ("render.shadow=raytrace",)  # so that shadow rays are counted too
+    renderer = HybridRenderer(build_scene(load_scenario("mirrors", Overrides(resolution=(W, H), sets=sets)), device))
     renderer.render(HYBRID)
     stats = renderer.stats()
     status = renderer.status.numpy()
-    traced = renderer.failures.count.numpy()[0]
-    rays = renderer.fallback_rays.numpy()[:traced]
+    traced = renderer.frame.failures.count.numpy()[0]
+    rays = renderer.frame.fallback_rays.numpy()[:traced]
     assert stats.ssr_pixels == ((status == SSR_HIT) | (status == SSR_SKY)).sum()
     assert stats.ssr_sky_pixels == (status == SSR_SKY).sum()
     assert stats.failures == {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
     assert stats.raytraced_pixels == traced
     assert stats.rays_per_bounce == [int((rays[:, 0] > k).sum()) for k in range(renderer.bounces)]
     assert stats.rays_per_bounce[1] > 0  # mirrors see mirrors: second bounces happen
-    assert stats.shadow_rays == renderer.direct_shadow_rays.numpy().sum() + rays[:, 1].sum() > 0
+    assert stats.shadow_rays == renderer.frame.direct_shadow_rays.numpy().sum() + rays[:, 1].sum() > 0

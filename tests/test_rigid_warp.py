@@ -6,19 +6,19 @@ import sys
 
 import numpy as np
 import pytest
+from keys import overrides
 
 from simbench.physics.rigid import MujocoSolver
 from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes
-from simbench.scenario import SCENARIO_DIR, Overrides, scenario_from_dict, tomllib
+from simbench.scenario import SCENARIO_DIR, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import Simulation, backend_name
 
 
 def _scenario(count=4, **rigid):
-    raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
-    raw["dynamic"].update(count=count, spawn_min=[-0.6, -0.6, 0.6], spawn_max=[0.6, 0.6, 0.9], seed=2)
-    raw["physics"]["rigid"] = rigid
-    return scenario_from_dict(raw, "bunnies.toml")
+    keys = {"dynamic.spawn_min": [-0.6, -0.6, 0.6], "dynamic.spawn_max": [0.6, 0.6, 0.9],
+            **{f"physics.rigid.{k}": v for k, v in rigid.items()}}
+    return load_scenario("bunnies", overrides(keys, count=count, seed=2))
 
 
 def _quat_distance(a, b):
@@ -92,14 +92,11 @@ def test_auto_backend_is_mujoco_c_on_the_cpu_and_for_few_bodies(device):
 
 
 def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
-    text = (SCENARIO_DIR / "bunnies.toml").read_text()
-    path = tmp_path / "tight.toml"
-    path.write_text(text + '\n[physics.rigid]\nbackend = "mujoco_warp"\nnconmax = 2\n')
-    assert tomllib.loads(path.read_text())["physics"]["rigid"]["nconmax"] == 2
+    path = SCENARIO_DIR / "bunnies.toml"
     out = tmp_path / "out"
-    result = subprocess.run([sys.executable, "-m", "simbench", "run", str(path), "--count", "6", "--frames", "40",
-                             "--resolution", "32x18", "--device", "cpu", "--out", str(out)],
-                            capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "simbench", "run", "bunnies", "--count", "6", "--frames", "40",
+                             "--resolution", "32x18", "--device", "cpu", "--set", "physics.rigid.backend=mujoco_warp",
+                             "--set", "physics.rigid.nconmax=2", "--out", str(out)], capture_output=True, text=True)
     assert result.returncode == 3, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
     assert len(lines) == 1 and "Traceback" not in result.stderr
@@ -111,9 +108,8 @@ def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
 
 
 def test_simulation_runs_mjwarp_with_whole_frame_times(device):
-    raw = tomllib.loads((SCENARIO_DIR / "bunnies.toml").read_text())
-    raw["physics"]["rigid"] = {"backend": "mujoco_warp"}
-    scenario = scenario_from_dict(raw, "bunnies.toml", Overrides(count=3, resolution=(32, 18)))
+    scenario = load_scenario("bunnies", overrides({"physics.rigid.backend": "mujoco_warp"}, count=3,
+                                                  resolution=(32, 18)))
     sim = Simulation(build_scene(scenario, device))
     assert sim.backend == "mujoco_warp"
     for _ in range(3):

@@ -103,6 +103,17 @@ def _paths(node, prefix=()):
             yield from _paths(v, (*prefix, i))
 
 
+def _unknown_keys(node, free_names=False) -> bool:
+    """Whether an added `zz_` key is left anywhere but among the material names (which are free)."""
+    if isinstance(node, list):
+        return any(_unknown_keys(v) for v in node)
+    if not isinstance(node, dict):
+        return False
+    if not free_names and any(str(k).startswith("zz_") for k in node):
+        return True
+    return any(_unknown_keys(v, free_names=k == "materials") for k, v in node.items())
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), name=st.sampled_from(SCENARIOS))
 def test_random_edits_never_raise_anything_but_input_error(data, name):
@@ -117,7 +128,7 @@ def test_random_edits_never_raise_anything_but_input_error(data, name):
         if action == "delete" and isinstance(parent, dict):
             del parent[path[-1]]
         elif action == "add" and isinstance(parent, dict):
-            parent[data.draw(st.text(min_size=1, max_size=6))] = data.draw(_scalars)
+            parent["zz_" + data.draw(st.text(max_size=6))] = data.draw(_scalars)  # never a key of the schema
         else:
             parent[path[-1]] = data.draw(_scalars)
     try:
@@ -125,6 +136,8 @@ def test_random_edits_never_raise_anything_but_input_error(data, name):
     except InputError as exc:
         assert str(exc).startswith(f"{name}.toml: ")
         assert "\n" not in str(exc)
+    else:
+        assert not _unknown_keys(raw), "a key the schema does not have was accepted"
 
 
 def test_random_edit_through_the_cli_has_no_traceback(tmp_path):

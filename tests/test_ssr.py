@@ -44,11 +44,11 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count):
     results = []
     for levels in (0, PYRAMID_LEVELS):
         renderer.ssr.pyramid_levels = levels
-        renderer.reflection.zero_()
+        renderer.frame.reflection.zero_()
         renderer.render(HYBRID)
         status = renderer.ssr_mask().copy()
-        reflection = renderer.reflection.numpy()[status.reshape(-1) == SSR_HIT]
-        passes = renderer.march_passes.numpy()
+        reflection = renderer.frame.reflection.numpy()[status.reshape(-1) == SSR_HIT]
+        passes = renderer.frame.march_passes.numpy()
         assert renderer.stats().ssr_march_passes == passes.sum()  # the device reduction counts them all
         assert np.all(passes[status.reshape(-1) == NOT_REFLECTIVE] == 0)
         results.append((status, reflection, passes.sum()))
@@ -66,8 +66,8 @@ def test_failure_list_holds_exactly_the_failed_pixels_in_screen_order(device):
     resolved = (status == SSR_HIT) | (status == SSR_SKY)
     failed = np.flatnonzero((status != NOT_REFLECTIVE) & ~resolved)
     assert len(failed) > 100
-    assert renderer.failures.count.numpy()[0] == len(failed)
-    np.testing.assert_array_equal(renderer.failures.pixels.numpy()[: len(failed)], failed)
+    assert renderer.frame.failures.count.numpy()[0] == len(failed)
+    np.testing.assert_array_equal(renderer.frame.failures.pixels.numpy()[: len(failed)], failed)
     stats = renderer.stats()
     assert stats.raytraced_pixels == len(failed) and stats.ssr_pixels == resolved.sum()
     assert stats.ssr_sky_pixels == (status == SSR_SKY).sum() > 100
@@ -97,9 +97,9 @@ def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
     renderer = _renderer(device, "teapots", 30)
     renderer.render(HYBRID)
     resolved = renderer.ssr_mask().reshape(-1) == SSR_HIT
-    ssr = renderer.reflection.numpy()[resolved].copy()
+    ssr = renderer.frame.reflection.numpy()[resolved].copy()
     renderer.render(FORCED_FALLBACK)
-    traced = renderer.reflection.numpy()[resolved]
+    traced = renderer.frame.reflection.numpy()[resolved]
     assert resolved.sum() > 50
     assert (np.abs(ssr - traced).max(axis=1) < 0.05).mean() >= 0.85
 
@@ -127,9 +127,9 @@ def test_sky_pixels_are_those_whose_traced_reflection_misses_everything(device, 
     renderer = _renderer(device, name, count)
     renderer.render(HYBRID)
     status = renderer.ssr_mask().reshape(-1).copy()
-    sky_colour = renderer.reflection.numpy()[status == SSR_SKY]
+    sky_colour = renderer.frame.reflection.numpy()[status == SSR_SKY]
     renderer.render(FORCED_FALLBACK)
-    traced = renderer.reflection.numpy()
+    traced = renderer.frame.reflection.numpy()
     background = np.array(renderer.scene.scenario.render.background, np.float32)
     traced_misses = np.all(np.abs(traced - background) < 1e-6, axis=1)
     sky = status == SSR_SKY

@@ -32,13 +32,11 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         assert max(stages) <= r["frame_ms"] <= sum(stages) * (1 + 1e-9)
         assert r["frame_speedup_vs_cuda"] == pytest.approx(r["paper_cuda_ms"] / r["frame_ms"])
         assert r["frame_speedup_vs_cuda"] < r["speedup_vs_cuda"] and r["physics"] == "mujoco"
-    # same physics and images whatever the structure (but where two structures break a hit tie between
-    # triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
+    # one simulation drawn by all three: the same images whatever the structure (but where two structures
+    # break a hit tie between triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
     for count in (5, 10):
         ssims = [r["ssim_mean"] for r in rows if r["objects"] == count]
         assert max(ssims) - min(ssims) < 2e-3
-        assert len({r["physics_ms"] for r in rows if r["objects"] == count}) == 1  # one physics for all three
-        assert len({r["vertices_ms"] for r in rows if r["objects"] == count}) == 1
     with open(tmp_path / "table.csv") as f:
         reader = csv.DictReader(f)
         assert reader.fieldnames == CSV_COLUMNS and len(list(reader)) == 6

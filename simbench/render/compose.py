@@ -12,6 +12,7 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.accel import Geometry
+from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
 from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, ssr_failed
@@ -115,24 +116,24 @@ def _compose_kernel(
     image[pixel] = direct[pixel] + r * refl
 
 
-def shade_direct(gbuffer: GBuffer, lighting: Lighting, geometry: Geometry, direct: wp.array,
-                 shadow_rays: wp.array) -> None:
+def shade_direct(inputs: FrameInputs, frame: FrameBuffers) -> None:
     """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
     rays each pixel traced."""
     # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
-    wp.launch(_DIRECT_KERNELS[lighting.shadow_mode], direct.shape[0], block_dim=128,
-              inputs=[gbuffer, lighting, geometry],
-              outputs=[direct, shadow_rays], device=direct.device)
+    wp.launch(_DIRECT_KERNELS[inputs.lighting.shadow_mode], frame.direct.shape[0], block_dim=128,
+              inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry],
+              outputs=[frame.direct, frame.direct_shadow_rays], device=frame.direct.device)
 
 
-def fill_ssr_failures(status: wp.array, background: wp.vec3, reflection: wp.array) -> None:
-    wp.launch(_fill_failures_kernel, status.shape[0], inputs=[status, background], outputs=[reflection],
-              device=status.device)
+def fill_ssr_failures(inputs: FrameInputs, frame: FrameBuffers) -> None:
+    """SSR alone: the pixels it failed on reflect the background."""
+    wp.launch(_fill_failures_kernel, frame.status.shape[0], inputs=[frame.status, inputs.lighting.background],
+              outputs=[frame.reflection], device=frame.status.device)
 
 
-def compose(gbuffer: GBuffer, status: wp.array, reflection: wp.array, direct: wp.array, width: int, height: int,
-            radius: int, sigma: float, image: wp.array) -> None:
+def compose(inputs: FrameInputs, blur_radius: int, blur_sigma: float, frame: FrameBuffers) -> None:
     """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
-    wp.launch(_compose_kernel, image.shape[0],
-              inputs=[gbuffer, status, reflection, direct, width, height, radius, sigma],
-              outputs=[image], device=image.device)
+    wp.launch(_compose_kernel, frame.image.shape[0],
+              inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.width, frame.height,
+                      blur_radius, blur_sigma],
+              outputs=[frame.image], device=frame.image.device)

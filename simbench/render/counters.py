@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.render.frame import FrameBuffers
 from simbench.render.types import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -57,17 +58,16 @@ class FrameCounters:
     def __init__(self, device: wp.Device):
         self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
 
-    def read(self, status: wp.array, march_passes: wp.array, direct_shadow_rays: wp.array, fallback_rays: wp.array,
-             fallback_count: wp.array, include_fallback: bool,
+    def read(self, frame: FrameBuffers, include_fallback: bool,
              bounces: int) -> tuple[int, int, int, dict[str, int], list[int], int, int]:
         """(SSR-resolved pixels, of them those that see the background, failed pixels, failures by
         reason, fallback rays per bounce, shadow rays, SSR march passes) of the last frame; one small
         read-back."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
-                  inputs=[status, march_passes, direct_shadow_rays, fallback_rays, fallback_count,
-                          int(include_fallback)],
-                  outputs=[self._counts], device=status.device)
+                  inputs=[frame.status, frame.march_passes, frame.direct_shadow_rays, frame.fallback_rays,
+                          frame.failures.count, int(include_fallback)],
+                  outputs=[self._counts], device=frame.status.device)
         c = self._counts.numpy().astype(np.int64)
         failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
         return (int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
+from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
@@ -120,15 +121,16 @@ def _reference_kernel(
     image[pixel] = color
 
 
-def trace_fallback(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int,
-                   pixels: wp.array, count: wp.array, reflection: wp.array, ray_counts: wp.array) -> None:
-    """Ray-traced reflections of the `count[0]` pixels listed in `pixels`, into `reflection`; each
-    list entry's ray counts into `ray_counts`."""
+def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> None:
+    """Ray-traced reflections of the pixels listed in `frame.failures`, into `frame.reflection`; each
+    list entry's ray counts into `frame.fallback_rays`."""
+    failures = frame.failures
     # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
     # (benchmarks/kernel_tuning.py chose it, against register caps)
-    wp.launch(_FALLBACK_KERNELS[lighting.shadow_mode], pixels.shape[0], block_dim=128,
-              inputs=[gbuffer, view, geometry, lighting, bounces, pixels, count],
-              outputs=[reflection, ray_counts], device=pixels.device)
+    wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=128,
+              inputs=[inputs.gbuffer, inputs.view, inputs.geometry, inputs.lighting, bounces, failures.pixels,
+                      failures.count],
+              outputs=[frame.reflection, frame.fallback_rays], device=failures.pixels.device)
 
 
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:

@@ -18,6 +18,7 @@ import warp as wp
 from simbench.render.accel import SceneAccel
 from simbench.render.compose import compose, fill_ssr_failures, shade_direct
 from simbench.render.counters import FrameCounters
+from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.material import material_table
 from simbench.render.raster import Rasterizer
 from simbench.render.raytrace import trace_fallback, trace_reference
@@ -26,7 +27,6 @@ from simbench.render.shadows import ShadowMapPass
 from simbench.render.ssr import (
     PYRAMID_LEVELS,
     DepthPyramidBuffers,
-    FailureList,
     SSRParams,
     list_failures,
     screen_space_reflections,
@@ -176,27 +176,29 @@ class HybridRenderer:
         self.bounces = cfg.max_bounces
         self.blur_radius, self.blur_sigma = cfg.blur.radius, cfg.blur.sigma
         self.background = wp.vec3(*cfg.background)
-        self.direct = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-        self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-        self.status = wp.zeros(pixels, dtype=wp.int32, device=dev)
-        self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=dev)  # SSR's loop passes per pixel: its work
+        self.frame = FrameBuffers(self.width, self.height, dev)
         self.pyramid = DepthPyramidBuffers(self.width, self.height, dev)
-        self.failures = FailureList(pixels, dev)
-        self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=dev)  # per pixel
-        self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=dev)  # per failure: (reflection, shadow) rays
         self.counters = FrameCounters(dev)
-        self.image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
         self._graph = None  # render_graph's capture
         maps = self.shadow_pass.maps if self.shadow_pass else self.no_maps
         self.lighting = make_lighting(self.materials, self.lights, self.shadow_mode, maps, self.background)
+        self.inputs = FrameInputs(self.raster.gbuffer, self.view, self.geometry, self.lighting)
         self.reference_lighting = make_lighting(self.materials, self.lights, SHADOW_RAYTRACE, self.no_maps,
                                                 self.background)
 
     @property
     def gbuffer(self):
         return self.raster.gbuffer
+
+    @property
+    def image(self) -> wp.array:
+        return self.frame.image
+
+    @property
+    def status(self) -> wp.array:
+        return self.frame.status
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:
         """One hybrid frame from the scene's current vertex buffers; returns the image (H*W vec3).
@@ -207,25 +209,22 @@ class HybridRenderer:
             self.timer.start()
         self.accel.update()  # refit (or rebuild) for this frame's dynamic vertices
         lap("refit")
-        g = self.raster.rasterize(self.view)
+        self.inputs.gbuffer = self.raster.rasterize(self.view)
         lap("raster")
         if self.shadow_pass:
             self.shadow_pass.render()
             lap("shadow_map")
-        shade_direct(g, self.lighting, self.geometry, self.direct, self.direct_shadow_rays)
+        shade_direct(self.inputs, self.frame)
         lap("direct")
-        screen_space_reflections(g, self.view, self.ssr, self.pyramid, self.geometry, self.direct, self.background,
-                                 mode == FORCED_FALLBACK, self.status, self.reflection, self.march_passes)
-        list_failures(self.status, self.failures)
+        screen_space_reflections(self.inputs, self.ssr, self.pyramid, mode == FORCED_FALLBACK, self.frame)
+        list_failures(self.frame)
         lap("ssr")
         if mode == SSR_ONLY:
-            fill_ssr_failures(self.status, self.background, self.reflection)
+            fill_ssr_failures(self.inputs, self.frame)
         else:
-            trace_fallback(g, self.view, self.geometry, self.lighting, self.bounces, self.failures.pixels,
-                           self.failures.count, self.reflection, self.fallback_rays)
+            trace_fallback(self.inputs, self.bounces, self.frame)
         lap("raytrace")
-        compose(g, self.status, self.reflection, self.direct, self.width, self.height, self.blur_radius,
-                self.blur_sigma, self.image)
+        compose(self.inputs, self.blur_radius, self.blur_sigma, self.frame)
         lap("compose")
         self._last_mode = mode
         return self.image
@@ -250,8 +249,7 @@ class HybridRenderer:
         """Counters and pass times of the last `render` (reads back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
         ssr_pixels, sky_pixels, failed, failures, rays_per_bounce, shadow_rays, march_passes = self.counters.read(
-            self.status, self.march_passes, self.direct_shadow_rays, self.fallback_rays, self.failures.count, traced,
-            self.bounces)
+            self.frame, traced, self.bounces)
         return FrameStats(
             mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, ssr_sky_pixels=sky_pixels,
             raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,

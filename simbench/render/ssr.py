@@ -44,6 +44,7 @@ import warp as wp
 
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle
+from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.raster import NEAR, GBuffer
 from simbench.render.types import (
     BACKFACE,
@@ -510,31 +511,22 @@ def _scatter_failures_kernel(
         count[0] = offsets[pixel] + flags[pixel]
 
 
-class FailureList:
-    """The pixels SSR failed on, in pixel order, and their number (on the device)."""
-
-    def __init__(self, num_pixels: int, device: wp.Device):
-        self._flags = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self._offsets = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self.pixels = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self.count = wp.zeros(1, dtype=wp.int32, device=device)
-
-
-def screen_space_reflections(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramidBuffers,
-                             geometry: Geometry, direct: wp.array, background: wp.vec3, force_fallback: bool,
-                             status: wp.array, reflection: wp.array, march_passes: wp.array) -> None:
+def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: DepthPyramidBuffers,
+                             force_fallback: bool, frame: FrameBuffers) -> None:
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's loop passes."""
-    levels = build_depth_pyramid(gbuffer.depth, pyramid)
-    wp.launch(_ssr_kernel, status.shape[0],
-              inputs=[gbuffer, view, params, levels, geometry, direct, background, int(force_fallback)],
-              outputs=[status, reflection, march_passes], device=status.device)
+    levels = build_depth_pyramid(inputs.gbuffer.depth, pyramid)
+    wp.launch(_ssr_kernel, frame.status.shape[0],
+              inputs=[inputs.gbuffer, inputs.view, params, levels, inputs.geometry, frame.direct,
+                      inputs.lighting.background, int(force_fallback)],
+              outputs=[frame.status, frame.reflection, frame.march_passes], device=frame.status.device)
 
 
-def list_failures(status: wp.array, failures: FailureList) -> None:
+def list_failures(frame: FrameBuffers) -> None:
     """Collect the pixels that need the fallback: flags, an exclusive scan, a scatter (no atomics, so
     no contention, and the rays keep the screen order that makes neighbours trace together)."""
+    status, failures = frame.status, frame.failures
     dev = status.device
-    wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures._flags], device=dev)
-    wp.utils.array_scan(failures._flags, failures._offsets, inclusive=False)
-    wp.launch(_scatter_failures_kernel, status.shape[0], inputs=[failures._flags, failures._offsets],
+    wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures.flags], device=dev)
+    wp.utils.array_scan(failures.flags, failures.offsets, inclusive=False)
+    wp.launch(_scatter_failures_kernel, status.shape[0], inputs=[failures.flags, failures.offsets],
               outputs=[failures.pixels, failures.count], device=dev)

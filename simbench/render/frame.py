@@ -1,0 +1,48 @@
+"""What the passes of a frame read and write, handed to them whole (as mujoco_warp hands Model and
+Data): `FrameInputs`, this frame's G-buffer and what it is lit and traced against, and
+`FrameBuffers`, the per-pixel outputs, allocated once and rewritten every frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+from simbench.render.accel import Geometry
+from simbench.render.raster import GBuffer
+from simbench.render.shading import Lighting
+from simbench.render.types import PinholeView
+
+
+@dataclass
+class FrameInputs:
+    gbuffer: GBuffer
+    view: PinholeView
+    geometry: Geometry  # both lists' triangles and BVHs
+    lighting: Lighting  # materials, lights, shadows, the background
+
+
+class FailureList:
+    """The pixels SSR failed on, in pixel order, and their number (on the device)."""
+
+    def __init__(self, num_pixels: int, device: wp.Device):
+        self.flags = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self.offsets = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self.pixels = wp.zeros(num_pixels, dtype=wp.int32, device=device)
+        self.count = wp.zeros(1, dtype=wp.int32, device=device)
+
+
+class FrameBuffers:
+    """Per pixel (row-major, height x width) unless said otherwise."""
+
+    def __init__(self, width: int, height: int, device: wp.Device):
+        pixels = width * height
+        self.width, self.height = width, height
+        self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)  # direct shading, shadows included
+        self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=device)
+        self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (types.py)
+        self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
+        self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's loop passes: its work
+        self.failures = FailureList(pixels, device)
+        self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=device)  # per failure: (reflection, shadow) rays
+        self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)

@@ -1,0 +1,187 @@
+"""The Warp FEM backend (physics.dynamics = "deformable"): lattice, both solvers, contacts, graphs."""
+
+
+import numpy as np
+import pytest
+from keys import overrides
+from scipy.spatial import cKDTree
+
+from simbench.physics.deform import DeformableSolver, colour_tets
+from simbench.scenario import load_scenario
+from simbench.scene import build_scene, posed_vertices
+
+
+def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1, solver="jacobi"):
+    keys = {"dynamic.spawn_min": [-0.2, -0.2, spawn_z[0]], "dynamic.spawn_max": [0.2, 0.2, spawn_z[1]],
+            "physics.deformable.solver": solver,
+            "static": static or [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}]}
+    scene = build_scene(load_scenario("teapots", overrides(keys, count=count)), device)
+    return scene, DeformableSolver(scene)
+
+
+def _shape_error(template, points):
+    """RMS distance after the best rigid fit (Kabsch): what deformation is left."""
+    a, b = template - template.mean(0), points - points.mean(0)
+    u, _, vt = np.linalg.svd(b.T @ a)
+    r = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
+
+
+def test_lattice_embeds_the_surface_exactly(device):
+    scene, solver = _teapot_solver(device)
+    lat = solver.lattice
+    assert lat.surface_weights.min() >= -1e-12 and np.allclose(lat.surface_weights.sum(1), 1)
+    rebuilt = np.einsum("vk,vkj->vj", lat.surface_weights, lat.nodes[lat.tets[lat.surface_tet]])
+    assert np.allclose(rebuilt, scene.dynamic.template.vertices, atol=1e-9)
+    rest = lat.nodes[lat.tets]
+    volume = np.linalg.det(np.stack([rest[:, k] - rest[:, 0] for k in (1, 2, 3)], axis=2)) / 6
+    assert np.allclose(np.abs(volume), (scene.scenario.physics.deformable.cell_size ** 3) / 6)
+    # colours: no two tetrahedra of a colour share a node
+    for colour in colour_tets(lat.tets):
+        nodes = lat.tets[colour].reshape(-1)
+        assert len(np.unique(nodes)) == len(nodes)
+    solver.write_vertices()
+    assert np.allclose(scene.dynamic.points.numpy(), posed_vertices(
+        scene.dynamic.template.vertices, scene.dynamic.spawn_positions, scene.dynamic.spawn_quaternions), atol=1e-5)
+
+
+@pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
+def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device, fem_solver):
+    scene, solver = _teapot_solver(device, spawn_z=(0.3, 0.3), solver=fem_solver)
+    template = scene.dynamic.template.vertices
+    height = template[:, 2].max()
+    peak = 0.0
+    for _ in range(70):
+        solver.step()
+        peak = max(peak, float(np.median(solver.strain())))
+    solver.write_vertices()
+    p = scene.dynamic.points.numpy()
+    assert peak > 0.02  # it deformed on impact
+    assert np.median(solver.strain()) < 0.3 * peak
+    assert _shape_error(template, p) < 0.01 * height  # elastic: back close to its rest shape
+    assert p[:, 2].min() > -0.02 * height  # and on the floor, not in it
+    assert solver.check(1e3) is None
+
+
+@pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
+def test_teapot_resting_on_the_floor_stays_still(device, fem_solver):
+    scene, solver = _teapot_solver(device, spawn_z=(0.0, 0.0), solver=fem_solver)
+    solver.write_vertices()
+    start = scene.dynamic.points.numpy().copy()
+    lowest = start[:, 2].min()
+    solver.x.assign(solver.x.numpy() - [0.0, 0.0, lowest])  # exactly touching the floor
+    solver.write_vertices()
+    start = scene.dynamic.points.numpy().copy()
+    height = scene.dynamic.template.vertices[:, 2].max()
+    for _ in range(40):  # it settles under its own weight...
+        solver.step()
+    solver.write_vertices()
+    settled = scene.dynamic.points.numpy().copy()
+    assert np.linalg.norm(settled - start, axis=1).max() < 0.05 * height
+    for _ in range(30):  # ...then stays still: no drift, no jitter
+        solver.step()
+    solver.write_vertices()
+    assert np.linalg.norm(scene.dynamic.points.numpy() - settled, axis=1).max() < 0.004 * height
+    assert np.abs(solver.v.numpy()).max() < 0.02
+
+
+@pytest.mark.parametrize("wall", [
+    {"kind": "wall", "material": "floor", "position": [0.0, 0.5, 0.0], "size": [3.0, 1.0]},
+    {"kind": "curved_wall", "material": "floor", "position": [0.0, 0.5, 0.0], "radius": 1.0, "arc": 90.0,
+     "size": [1.0, 1.0], "slices": 12},
+])
+def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
+    static = [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}, wall]
+    scene, solver = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
+    solver.v.assign(np.tile([0.0, 6.0, 0.0], (solver.x.shape[0], 1)).astype(np.float32))  # towards the wall
+    for _ in range(30):
+        solver.step()
+    solver.write_vertices()
+    assert scene.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
+
+
+def _launches_of_one_frame(solver, monkeypatch) -> int:
+    """Kernel launches and memsets of one frame, counted at wp.launch and wp.array.zero_ themselves."""
+    import warp as wp
+
+    calls = []
+    launch, zero = wp.launch, wp.array.zero_
+
+    def counted_launch(*args, **kwargs):
+        calls.append(args[0])
+        return launch(*args, **kwargs)
+
+    def counted_zero(self):
+        calls.append("zero_")
+        return zero(self)
+
+    monkeypatch.setattr(wp, "launch", counted_launch)
+    monkeypatch.setattr(wp.array, "zero_", counted_zero)
+    solver.use_graph = False
+    solver.step()
+    monkeypatch.undo()
+    return len(calls)
+
+
+def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, monkeypatch):
+    """Jacobi: 2 launches per pass + 4 per substep; Gauss-Seidel: one per colour per pass."""
+    _, jacobi = _teapot_solver(device)
+    _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
+    assert _launches_of_one_frame(jacobi, monkeypatch) == jacobi.substeps * (4 + 2 * jacobi.iterations) == 128
+    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 128
+
+
+def test_teapots_collide_with_each_other(device):
+    _, solver = _teapot_solver(device, count=2, spawn_z=(0.2, 1.0))
+    for _ in range(60):
+        solver.step()
+    x = solver.x.numpy().reshape(2, -1, 3)
+    gap = cKDTree(x[0]).query(x[1])[0].min()
+    assert gap > 0.5 * solver.contact_radius  # nodes of different teapots do not pass through each other
+
+
+def test_captured_substeps_replay_exactly_the_launched_ones(device):
+    """The FEM step as a captured graph (Warp's CPU capture here, a CUDA graph on a GPU) gives the
+    very state the plain launches give: same kernels, same buffers, same order."""
+    states = []
+    for use_graph in (False, True):
+        keys = {"dynamic.spawn_min": [-0.4, -0.4, 0.2], "dynamic.spawn_max": [0.4, 0.4, 0.5]}
+        scene = build_scene(load_scenario("teapots", overrides(keys, count=3)), device)
+        solver = DeformableSolver(scene, use_graph=use_graph)
+        for _ in range(12):
+            solver.step()
+        states.append((solver.x.numpy().copy(), solver.v.numpy().copy()))
+    (x_plain, v_plain), (x_graph, v_graph) = states
+    assert np.abs(x_plain - x_plain[0]).max() > 0.01  # they moved
+    np.testing.assert_array_equal(x_graph, x_plain)
+    np.testing.assert_array_equal(v_graph, v_plain)
+
+
+def test_teapot_dropped_on_a_static_bunny_rests_on_it(device):
+    """Static bunnies and teapots are thin-shell obstacles for the FEM. Reference: rays cast straight
+    down (brute force) give the bunny's top surface under each teapot vertex; almost no vertex gets
+    below it, where without the obstacle the teapot falls through to the floor."""
+    import warp as wp
+    from reference import brute_force_closest
+
+    results = {}
+    for with_bunny in (True, False):
+        bunny = {"kind": "bunny", "material": "floor", "position": [0.0, 0.0, 0.0], "scale": 3.0}  # 0.75 m tall
+        scene, solver = _teapot_solver(device, static=[{"kind": "floor", "material": "floor", "size": [4.0, 4.0]},
+                                                       bunny], spawn_z=(0.95, 0.95))
+        if not with_bunny:
+            solver.obstacles.meshes = wp.zeros(0, dtype=wp.uint64, device=device)
+        points = scene.static.points.numpy().astype(np.float64)
+        faces = scene.static.indices.numpy().reshape(-1, 3)[scene.static.triangle_object.numpy() == 1]
+        below = 0.0
+        for _ in range(35):
+            solver.step()
+            solver.write_vertices()
+            v = scene.dynamic.points.numpy().astype(np.float64)
+            above = v.copy()
+            above[:, 2] = 5.0
+            t, *_ = brute_force_closest(points, faces, above, np.tile([0.0, 0.0, -1.0], (len(v), 1)), np.inf)
+            below = max(below, float((np.isfinite(t) & (v[:, 2] < 5.0 - t - 0.01)).mean()))
+        results[with_bunny] = below, v[:, 2].min()
+    assert results[True][0] < 0.1 and results[True][1] > 0.3  # on the bunny (0.75 m tall)
+    assert results[False][0] > 0.5 and results[False][1] < 0.2  # through it, down towards the floor

@@ -1,0 +1,98 @@
+"""The frame loop: physics -> vertices -> render, `simbench run`, its metrics and its errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from simbench.errors import SimulationError
+from simbench.runner import run
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+from simbench.simulation import Simulation
+
+
+def _run(device, tmp_path, name, frames=4, count=5, **kw):
+    scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(64, 36), seed=3)), device)
+    return run(Simulation(scene), frames, tmp_path / name, progress=False, **kw)
+
+
+def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
+    a = _run(device, tmp_path, "a", reference_every=2)
+    b = _run(device, tmp_path, "b", reference_every=2)
+    assert a["status"] == "complete" and len(a["frames"]) == 4
+    for name in ("a", "b"):
+        written = sorted(p.name for p in (tmp_path / name / "frames").iterdir())
+        assert written == [f"frame_{i:04d}.png" for i in range(4)]
+        assert sorted(p.name for p in (tmp_path / name / "raydist").iterdir()) == ["frame_0000.png", "frame_0002.png"]
+    saved = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert {"scenario", "count", "device", "resolution", "triangles", "frames", "summary"} <= set(saved)
+    rec = saved["frames"][0]
+    assert {"physics", "vertices", "refit", "raster", "ssr", "raytrace", "compose", "render", "frame"} <= set(rec["ms"])
+    for r in saved["frames"]:  # the whole frame: no less than its slowest stage, no more than all of them
+        stages = [r["ms"][k] for k in ("physics", "vertices", "render")]
+        assert max(stages) <= r["ms"]["frame"] <= sum(stages) * (1 + 1e-9)
+    assert saved["physics"] == "mujoco" and {"physics_ms", "vertices_ms", "render_ms"} <= set(saved["summary"])
+    assert "ssim" in rec and "ssim" not in saved["frames"][1]
+    assert set(saved["summary"]["frame_ms"]) == {"mean", "std", "min", "max"}
+    assert saved["summary"]["ssim"]["min"] > 0.98
+    deterministic = ["ssr_pixels", "raytraced_pixels", "rays_per_bounce", "ssim", "rmse"]
+    for ra, rb in zip(a["frames"], b["frames"]):
+        assert all(ra.get(k) == rb.get(k) for k in deterministic)
+    import imageio.v3 as iio
+
+    for i in range(4):
+        name = f"frames/frame_{i:04d}.png"
+        assert np.array_equal(iio.imread(tmp_path / "a" / name), iio.imread(tmp_path / "b" / name))
+
+
+def test_injected_nan_stops_with_a_clear_error_and_keeps_the_metrics(device, tmp_path):
+    def poison(sim):
+        if sim.frame == 2:
+            sim.physics.world.data.qvel[3] = np.nan
+
+    with pytest.raises(SimulationError) as err:
+        _run(device, tmp_path, "nan", frames=6, before_frame=poison)
+    assert str(err.value).startswith("frame 2: object 0 (bunny): ")
+    saved = json.loads((tmp_path / "nan" / "metrics.json").read_text())
+    assert len(saved["frames"]) == 2 and saved["status"].startswith("stopped: frame 2")
+    assert len(list((tmp_path / "nan" / "frames").iterdir())) == 2
+
+
+def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "simbench", "run", "bunnies", "--count", "3", "--frames", "5",
+                             "--resolution", "32x18", "--device", "cpu", "--set", "physics.gravity=[0.0, 0.0, -1.0e8]",
+                             "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    assert result.returncode == 3
+    lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
+    assert len(lines) == 1 and "frame 0: object" in lines[0] and "Traceback" not in result.stderr
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"].startswith("stopped")
+
+
+def test_simulation_moves_deformable_teapots_by_the_fem(device, tmp_path):
+    scene = build_scene(load_scenario("teapots", Overrides(count=2, resolution=(48, 27))), device)
+    before = scene.dynamic.points.numpy().copy()
+    report = run(Simulation(scene), 3, tmp_path / "t", progress=False)
+    assert report["status"] == "complete" and report["physics"] == "fem"
+    fall = before[:, 2] - scene.dynamic.points.numpy()[:, 2]  # 3 frames of 16 ms from rest: g t^2 / 2
+    assert fall.mean() == pytest.approx(0.5 * 9.81 * (3 * 8 * 0.002) ** 2, rel=0.1)
+
+
+@pytest.mark.parametrize("name", ["bunnies", "teapots"])
+def test_graph_rendered_frames_equal_launched_ones(device, name):
+    """Frames replayed from the captured render graph see each frame's new vertices: the images of a
+    moving scene equal those rendered pass by pass."""
+    images = []
+    for render_graph in (False, True):
+        scene = build_scene(load_scenario(name, Overrides(count=4, resolution=(48, 27))), device)
+        sim = Simulation(scene, render_graph=render_graph)
+        frames = []
+        for _ in range(4):
+            sim.step()
+            frames.append(sim.renderer.to_numpy(sim.renderer.image).copy())
+        images.append(frames)
+    assert not np.array_equal(images[0][0], images[0][-1])  # the scene moved
+    for plain, replayed in zip(*images):
+        np.testing.assert_array_equal(replayed, plain)

@@ -1,0 +1,197 @@
+"""Stage tests of the passes that had none: direct shading, compose (the seam blur), the frame's
+counters and the image views. Each output is filled with NaN first (as mujoco_warp's stage tests fill
+theirs with inf), so a pixel a stage forgets to write fails, and compared with a numpy reference."""
+
+import numpy as np
+import pytest
+import warp as wp
+from reference import brute_force_closest
+
+from simbench.render import images
+from simbench.render.compose import compose, shade_direct
+from simbench.render.counters import FrameCounters
+from simbench.render.frame import FrameBuffers, FrameInputs
+from simbench.render.raster import GBuffer
+from simbench.render.renderer import HybridRenderer
+from simbench.render.types import (
+    BEHIND,
+    NOT_REFLECTIVE,
+    NUM_STATUSES,
+    OFFSCREEN,
+    SSR_HIT,
+    SSR_SKY,
+    STATUS_NAMES,
+)
+from simbench.scenario import Overrides, load_scenario
+from simbench.scene import build_scene
+
+
+def _nan(shape, device, dtype=wp.vec3):
+    return wp.array(np.full((*shape, 3) if dtype == wp.vec3 else shape, np.nan, np.float32), dtype=dtype,
+                    device=device)
+
+
+def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
+    """Every drawn pixel: (1 - r) albedo (ambient + sum over lights of radiance cos / d^2, where a
+    brute-force ray to the light is unblocked); the background elsewhere."""
+    scenario = load_scenario("bunnies", Overrides(count=3, resolution=(40, 24), seed=2,
+                                                  sets=("render.shadow=raytrace",)))
+    scene = build_scene(scenario, device)
+    renderer = HybridRenderer(scene)
+    renderer.render()
+    g = renderer.gbuffer
+    n = renderer.width * renderer.height
+    frame = FrameBuffers(renderer.width, renderer.height, device)
+    frame.direct = _nan((n,), device)
+    frame.direct_shadow_rays.fill_(-1)
+    shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), frame)
+    got, rays = frame.direct.numpy(), frame.direct_shadow_rays
+    drawn = g.triangle.numpy() >= 0
+    p, normal = g.position.numpy().astype(np.float64), g.normal.numpy().astype(np.float64)
+    albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
+    points = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
+    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
+                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
+    irradiance = np.full((n, 3), scenario.render.ambient)
+    for light in scene.lights:
+        to_light = light.position - p
+        dist = np.linalg.norm(to_light, axis=1)
+        d = to_light / dist[:, None]
+        cos = (normal * d).sum(axis=1)
+        lit = drawn & (cos > 0)
+        origin = p + normal * (1e-4 * np.maximum(1.0, np.abs(p).max(axis=1)))[:, None]
+        t, *_ = brute_force_closest(points, faces, origin[lit], d[lit], np.inf)
+        unblocked = np.zeros(n, bool)
+        unblocked[np.nonzero(lit)[0]] = t >= dist[lit] - 1e-3
+        assert (lit & ~unblocked).any() and unblocked.any()  # both lit and shadowed pixels are checked
+        irradiance += np.where(unblocked[:, None], light.radiance * (cos / dist**2)[:, None], 0.0)
+    expected = np.where(drawn[:, None], (1 - refl)[:, None] * albedo * irradiance, scenario.render.background)
+    assert not np.isnan(got).any()
+    close = np.isclose(got, expected, rtol=1e-4, atol=1e-5).all(axis=1)
+    assert close.mean() > 0.99  # the rest: shadow rays grazing a silhouette, decided by rounding
+    assert (rays.numpy()[drawn] >= 0).all() and (rays.numpy()[drawn] <= len(scene.lights)).all()
+    assert rays.numpy()[~drawn].sum() == 0
+
+
+def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
+    g = GBuffer()
+    n = objects.size
+    g.object = wp.array(objects.reshape(-1).astype(np.int32), dtype=wp.int32, device=device)
+    g.reflectivity = wp.array(reflectivity.reshape(-1).astype(np.float32), dtype=wp.float32, device=device)
+    g.triangle = wp.array(np.where(objects.reshape(-1) >= 0, 0, -1).astype(np.int32), dtype=wp.int32, device=device)
+    for name in ("depth",):
+        setattr(g, name, wp.zeros(n, dtype=wp.float32, device=device))
+    for name in ("position", "normal", "albedo"):
+        setattr(g, name, wp.zeros(n, dtype=wp.vec3, device=device))
+    g.material = wp.zeros(n, dtype=wp.int32, device=device)
+    return g
+
+
+def _compose_reference(objects, status, reflection, direct, reflectivity, radius, sigma, color_sigma):
+    """final = direct + r x reflection; where an SSR hit and a traced pixel of one object touch (8
+    neighbours), the reflection is a bilateral Gaussian over that object's reflective pixels."""
+    h, w = objects.shape
+    out = np.empty((h, w, 3))
+    from_ssr = status == SSR_HIT
+    reflective = status != NOT_REFLECTIVE
+    for y in range(h):
+        for x in range(w):
+            if not reflective[y, x]:
+                out[y, x] = direct[y, x]
+                continue
+            same = (objects == objects[y, x]) & reflective
+            ys, xs = slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2)
+            seam = (same[ys, xs] & (from_ssr[ys, xs] != from_ssr[y, x])).any()
+            refl = reflection[y, x]
+            if seam and radius > 0:
+                total, weights = np.zeros(3), 0.0
+                for qy in range(max(y - radius, 0), min(y + radius + 1, h)):
+                    for qx in range(max(x - radius, 0), min(x + radius + 1, w)):
+                        if same[qy, qx]:
+                            c = reflection[qy, qx]
+                            wgt = np.exp(-((qx - x) ** 2 + (qy - y) ** 2) / (2 * sigma**2)
+                                         - ((c - refl) ** 2).sum() / (2 * color_sigma**2))
+                            total, weights = total + wgt * c, weights + wgt
+                refl = total / weights
+            out[y, x] = direct[y, x] + reflectivity[y, x] * refl
+    return out
+
+
+@pytest.mark.parametrize("radius", [0, 2])
+def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
+    from simbench.render.compose import SEAM_COLOR_SIGMA
+
+    h, w = 9, 12
+    objects = np.where(np.arange(w)[None, :] < 6, 0, 1).repeat(h, axis=0)
+    objects[0, :] = -1
+    status = rng.choice([NOT_REFLECTIVE, SSR_HIT, SSR_SKY, OFFSCREEN, BEHIND], size=(h, w))
+    status[0, :] = NOT_REFLECTIVE
+    reflectivity = np.where(status != NOT_REFLECTIVE, rng.uniform(0.2, 0.9, (h, w)), 0.0)
+    reflection, direct = rng.uniform(0, 1, (h, w, 3)), rng.uniform(0, 1, (h, w, 3))
+    frame = FrameBuffers(w, h, device)
+    frame.status = wp.array(status.reshape(-1).astype(np.int32), dtype=wp.int32, device=device)
+    frame.reflection = wp.array(reflection.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
+    frame.direct = wp.array(direct.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
+    frame.image = _nan((h * w,), device)
+    compose(FrameInputs(_gbuffer(objects, reflectivity, device), None, None, None), radius, 1.0, frame)
+    image = frame.image
+    expected = _compose_reference(objects, status, reflection, direct, reflectivity, radius, 1.0, SEAM_COLOR_SIGMA)
+    np.testing.assert_allclose(image.numpy().reshape(h, w, 3), expected, rtol=1e-5, atol=1e-6)
+    if radius:  # the blur did act somewhere (else this case would test nothing)
+        plain = direct + reflectivity[..., None] * reflection
+        assert not np.allclose(expected, plain)
+
+
+def test_frame_counters_equal_numpy_counts(device, rng):
+    n, listed = 5000, 1200
+    status = rng.integers(0, NUM_STATUSES, n)
+    march = rng.integers(0, 40, n)
+    shadow = rng.integers(0, 3, n)
+    fallback = np.stack([rng.integers(1, 5, n), rng.integers(0, 4, n)], axis=1)
+    counters = FrameCounters(device)
+
+    def arr(x, dtype=wp.int32):
+        return wp.array(x.astype(np.int32), dtype=dtype, device=device)
+
+    frame = FrameBuffers(n, 1, device)
+    frame.status, frame.march_passes, frame.direct_shadow_rays = arr(status), arr(march), arr(shadow)
+    frame.fallback_rays, frame.failures.count = arr(fallback, wp.vec2i), arr(np.array([listed]))
+    for include in (True, False):
+        ssr, sky, failed, failures, per_bounce, shadow_rays, passes = counters.read(frame, include, 3)
+        counts = np.bincount(status, minlength=NUM_STATUSES)
+        assert (ssr, sky) == (counts[SSR_HIT] + counts[SSR_SKY], counts[SSR_SKY])
+        assert failures == {name: counts[code] for code, name in STATUS_NAMES.items()}
+        assert failed == sum(failures.values())
+        traced = fallback[:listed] if include else fallback[:0]
+        assert per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
+        assert shadow_rays == shadow.sum() + traced[:, 1].sum() and passes == march.sum()
+
+
+def test_ray_distribution_tints_who_made_each_reflection(rng):
+    image = rng.uniform(0, 1, (4, 5, 3))
+    status = rng.choice([NOT_REFLECTIVE, SSR_HIT, SSR_SKY, OFFSCREEN], size=(4, 5))
+    grey = image @ np.array([0.299, 0.587, 0.114])
+    out = images.ray_distribution(image, status)
+    plain = status == NOT_REFLECTIVE
+    np.testing.assert_allclose(out[plain], np.repeat(grey[plain][:, None], 3, axis=1))
+    for mask, tint in (((status == SSR_HIT) | (status == SSR_SKY), images.SSR_BLUE),
+                       (status == OFFSCREEN, images.RAYTRACED_PINK)):
+        np.testing.assert_allclose(out[mask], 0.35 * grey[mask][:, None] + 0.65 * np.asarray(tint))
+    ssr_alone = images.ray_distribution(image, status, raytraced=False)
+    np.testing.assert_allclose(ssr_alone[status == OFFSCREEN], np.repeat(grey[status == OFFSCREEN][:, None], 3, 1))
+
+
+def test_views_and_png(tmp_path, rng):
+    import imageio.v3 as iio
+
+    depth = np.array([[1.0, 2.0], [3.0, np.inf]])
+    view = images.depth_view(depth)
+    np.testing.assert_allclose(view[..., 0], [[1.0, 0.5], [0.0, 0.0]])  # near bright, far dark, nothing black
+    ids = np.array([[0, 1], [1, -1]])
+    colours = images.id_view(ids)
+    assert np.array_equal(colours[0, 1], colours[1, 0]) and not np.array_equal(colours[0, 0], colours[0, 1])
+    assert (colours[1, 1] == 0).all()
+    rgb = rng.uniform(-0.2, 1.2, (3, 4, 3))
+    images.write_png(tmp_path / "x.png", rgb)
+    np.testing.assert_array_equal(iio.imread(tmp_path / "x.png"), (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
+    assert not list(tmp_path.glob("*.tmp*"))
