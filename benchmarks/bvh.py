@@ -28,8 +28,9 @@ from measure import device_samples, graph_samples, wall_samples
 from simbench import meshes
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render.bvh import LBVH, BVHView, closest_hit
-from simbench.render.types import make_ray
+from simbench.render.bvh import LBVH
+from simbench.render.bvh_query import closest_hits
+from simbench.render.types import Hit
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -80,20 +81,6 @@ def random_rays(points: np.ndarray, count: int, seed: int = 1) -> tuple[np.ndarr
 
 
 @wp.kernel
-def _trace_lbvh_kernel(
-    bvh: BVHView,
-    origins: wp.array(dtype=wp.vec3),
-    directions: wp.array(dtype=wp.vec3),
-    t_out: wp.array(dtype=wp.float32),
-    tri_out: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    hit = closest_hit(bvh, make_ray(origins[i], directions[i]), 1.0e30)
-    t_out[i] = hit.t
-    tri_out[i] = hit.triangle
-
-
-@wp.kernel
 def _trace_wp_mesh_kernel(
     mesh: wp.uint64,
     origins: wp.array(dtype=wp.vec3),
@@ -111,18 +98,34 @@ def _median(samples: list[float] | None) -> float | None:
     return None if samples is None else statistics.median(samples)
 
 
-def _trace_rates(kernel, structure, rays: dict, device, repeats: int) -> tuple[dict, dict]:
-    """Closest-hit throughput of `kernel` over each ray set (Mrays/s), and the hit distances."""
+def lbvh_tracer(bvh: LBVH):
+    """For `_trace_rates`: our tree's closest hits, by the host-query module's own launch."""
+
+    def prepare(o: wp.array, d: wp.array):
+        hits = wp.empty(o.shape[0], dtype=Hit, device=o.device)
+        max_t = wp.full(o.shape[0], 1.0e30, dtype=wp.float32, device=o.device)
+        return (lambda: closest_hits(bvh.view, o, d, max_t, hits)), (lambda: hits.numpy()["t"])
+
+    return prepare
+
+
+def wp_mesh_tracer(mesh: wp.Mesh):
+    def prepare(o: wp.array, d: wp.array):
+        t_out = wp.empty(o.shape[0], dtype=wp.float32, device=o.device)
+        tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=o.device)
+        return (lambda: wp.launch(_trace_wp_mesh_kernel, o.shape[0], inputs=[mesh.id, o, d], outputs=[t_out, tri_out],
+                                  device=o.device)), t_out.numpy
+
+    return prepare
+
+
+def _trace_rates(prepare, rays: dict, device, repeats: int) -> tuple[dict, dict]:
+    """Closest-hit throughput over each ray set (Mrays/s), and the hit distances."""
     rates, hits = {}, {}
     for name, (o, d) in rays.items():
-        t_out = wp.empty(o.shape[0], dtype=wp.float32, device=device)
-        tri_out = wp.empty(o.shape[0], dtype=wp.int32, device=device)
-
-        def trace(o=o, d=d, t_out=t_out, tri_out=tri_out):
-            wp.launch(kernel, o.shape[0], inputs=[structure, o, d], outputs=[t_out, tri_out], device=device)
-
+        trace, distances = prepare(o, d)
         rates[f"{name}_mrays_per_s"] = o.shape[0] / _median(device_samples(trace, device, repeats)) / 1e3
-        hits[name] = t_out.numpy()
+        hits[name] = distances()
     return rates, hits
 
 
@@ -151,7 +154,7 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
                "refit_ms": _median(device_samples(ours.refit, device, repeats)),
                "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
                "sah_cost": ours.sah_cost(), "depth": ours.depth()}
-        rates, hits = _trace_rates(_trace_lbvh_kernel, ours.view, rays, device, repeats)
+        rates, hits = _trace_rates(lbvh_tracer(ours), rays, device, repeats)
         res.update(rates)
         if karras_hits is None:
             karras_hits = hits
@@ -167,7 +170,7 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
         res = {"build_ms": _median(wall_samples(construct, device, repeats)),
                "refit_ms": _median(device_samples(mesh.refit, device, repeats)),
                "refit_graph_ms": _median(graph_samples(mesh.refit, device, repeats))}
-        rates, hits = _trace_rates(_trace_wp_mesh_kernel, mesh.id, rays, device, repeats)
+        rates, hits = _trace_rates(wp_mesh_tracer(mesh), rays, device, repeats)
         res.update(rates)
         res.update(_agreement(hits, karras_hits))
         out[f"wp_mesh_{constructor}"] = res

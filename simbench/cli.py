@@ -218,18 +218,17 @@ def _cmd_table(args: argparse.Namespace) -> int:
 
     from simbench.device import init_device
     from simbench.scenario import Overrides
-    from simbench.table import run_table
+    from simbench.table import TableSpec, run_table
 
     if args.frames is not None and args.frames < 1:
         raise InputError("--frames", "", f"expected an integer >= 1, got {args.frames}")
     if args.warmup < 0 or args.reference_every < 0:
         raise InputError("--warmup" if args.warmup < 0 else "--reference-every", "", "expected an integer >= 0")
     device = init_device(args.device)
-    table = run_table(args.scenario, Overrides(resolution=args.resolution, seed=args.seed, sets=tuple(args.set)),
-                      args.counts,
-                      args.frames or 300, args.warmup, [s.strip() for s in args.implementations.split(",")],
-                      device, Path(args.out), args.resume, args.reference_every,
-                      render_graph=not args.per_pass_events)
+    spec = TableSpec(args.scenario, Overrides(resolution=args.resolution, seed=args.seed, sets=tuple(args.set)),
+                     args.counts, [s.strip() for s in args.implementations.split(",")], args.frames or 300,
+                     args.warmup, args.reference_every, render_graph=not args.per_pass_events)
+    table = run_table(spec, device, Path(args.out), args.resume)
     print(f"wrote {args.out}/table.md, table.csv, table.json, plot.png ({len(table['rows'])} rows)")
     for r in table["rows"]:
         vs = "" if r["speedup_vs_cuda"] is None else (f"  {r['speedup_vs_cuda']:.1f}x paper CUDA, "

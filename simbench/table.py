@@ -36,33 +36,46 @@ CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics
                "frame_speedup_vs_cuda", "frame_speedup_vs_optix"]
 
 
-def measure_count(scenario: Scenario, device: wp.Device, implementations: list[str], frames: int, warmup: int,
-                  reference_every: int, progress=None, render_graph: bool = True) -> list[dict]:
+@dataclasses.dataclass(frozen=True)
+class TableSpec:
+    """What a table measures: for each count, `warmup` then `frames` frames of one simulation, every
+    implementation rendering each frame; SSIM/RMSE every `reference_every` measured frames (0: never)."""
+
+    scenario: str  # a name or a path
+    overrides: Overrides
+    counts: list[int]
+    implementations: list[str]
+    frames: int = 300
+    warmup: int = 10
+    reference_every: int = 0
+    render_graph: bool = True  # each render replayed as a captured graph (else timed pass by pass)
+
+
+def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implementations: list[str],
+                  progress=None) -> list[dict]:
     """One row per implementation, all drawing the same simulated frames: the physics runs once per frame
     and each implementation's renderer (its own acceleration structure over the same vertex buffers) then
     renders it, in an order that rotates every frame so that none always goes first."""
     check_limits(scenario, device)
     scene = build_scene(scenario, device)
-    sim = Simulation(scene, implementations[0], render_graph=render_graph)
+    sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
-    render = [[] for _ in implementations]
-    ssim = [[] for _ in implementations]
-    rmse = [[] for _ in implementations]
+    samples = [{"render": [], "ssim": [], "rmse": []} for _ in implementations]
     physics, vertices = [], []
-    for f in range(warmup + frames):
+    for f in range(spec.warmup + spec.frames):
         sim.advance()
-        measured = f >= warmup
+        measured = f >= spec.warmup
         for k in [(j + f) % len(renderers) for j in range(len(renderers))]:
             stats = sim.render(renderers[k])
             if measured:
-                render[k].append(stats.ms["frame"])
-        if measured and reference_every and (f - warmup) % reference_every == 0:
+                samples[k]["render"].append(stats.ms["frame"])
+        if measured and spec.reference_every and (f - spec.warmup) % spec.reference_every == 0:
             # one reference for the frame: every implementation's image is compared with the same one
             reference = sim.renderer.to_numpy(sim.renderer.render_reference())
             for k, r in enumerate(renderers):
                 image = r.to_numpy(r.image)
-                ssim[k].append(metrics.ssim(image, reference))
-                rmse[k].append(metrics.rmse(image, reference))
+                samples[k]["ssim"].append(metrics.ssim(image, reference))
+                samples[k]["rmse"].append(metrics.rmse(image, reference))
         ms = sim.end_frame()
         if measured:
             physics.append(ms["physics"])
@@ -70,12 +83,14 @@ def measure_count(scenario: Scenario, device: wp.Device, implementations: list[s
         if progress:
             progress.update(1)
     sim.close()
-    return [_row(scene, impl, sim.backend, render[k], physics, vertices, ssim[k], rmse[k])
+    return [_row(scene, impl, sim.backend, {**samples[k], "physics": physics, "vertices": vertices})
             for k, impl in enumerate(implementations)]
 
 
-def _row(scene: Scene, implementation: str, backend: str, render: list[float], physics: list[float],
-         vertices: list[float], ssim: list[float], rmse: list[float]) -> dict:
+def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, list[float]]) -> dict:
+    """A row from one implementation's per-frame samples: render, physics, vertices (ms), ssim, rmse."""
+    render, physics, vertices = samples["render"], samples["physics"], samples["vertices"]
+    ssim, rmse = samples["ssim"], samples["rmse"]
     kind = scene.dynamic.kind
     count = scene.dynamic.count
     cuda = paper.paper_row(kind, "CUDA", count)
@@ -205,10 +220,11 @@ def write_outputs(table: dict, out: Path) -> None:
         write_atomic(out / "plot.png", plot_png(table))
 
 
-def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, warmup: int,
-              implementations: list[str], device: wp.Device, out: Path, resume: bool = False,
-              reference_every: int = 0, progress: bool = True, render_graph: bool = True) -> dict:
-    for impl in implementations:
+def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = False, progress: bool = True) -> dict:
+    """Measure every (count, implementation) row not already in OUT/table.json (with `resume`), saving
+    the files after each count."""
+    name, overrides, frames, warmup = spec.scenario, spec.overrides, spec.frames, spec.warmup
+    for impl in spec.implementations:
         if impl not in IMPLEMENTATIONS:
             raise InputError("--implementations", "",
                              f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
@@ -216,7 +232,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
             **provenance(), "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
-            "paper": paper.CITATION, "render_timing": "graph replay" if render_graph else "per-pass events",
+            "paper": paper.CITATION, "render_timing": "graph replay" if spec.render_graph else "per-pass events",
             "settings": list(overrides.sets)}
     table = {"meta": meta, "rows": []}
     path = out / "table.json"
@@ -231,7 +247,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
                                  f"expected {meta[key]!r} to resume, got {old.get('meta', {}).get(key)!r}")
         table["rows"] = old["rows"]
     done = {(r["objects"], r["implementation"]) for r in table["rows"]}
-    todo = [(c, [i for i in implementations if (c, i) not in done]) for c in counts]
+    todo = [(c, [i for i in spec.implementations if (c, i) not in done]) for c in spec.counts]
     todo = [(c, impls) for c, impls in todo if impls]
     bar = None
     if progress:
@@ -241,8 +257,7 @@ def run_table(name: str, overrides: Overrides, counts: list[int], frames: int, w
     try:
         for count, impls in todo:
             scenario = load_scenario(name, dataclasses.replace(overrides, count=count))
-            table["rows"] += measure_count(scenario, device, impls, frames, warmup, reference_every, bar,
-                                           render_graph)
+            table["rows"] += measure_count(scenario, device, spec, impls, bar)
             table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
             write_outputs(table, out)
     finally:

@@ -4,7 +4,8 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE, TwoListBVH
+from simbench.render.bvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE
+from simbench.render.bvh_query import TwoListBVH, intersect, occluded
 from simbench.render.types import RAY_OFFSET
 
 
@@ -52,7 +53,7 @@ def _axis_rays(rng, vertices, n):
 def _assert_matches_brute_force(vertices, faces, bvh, o, d, max_t=np.inf):
     # The reference sees exactly the float32 inputs the BVH sees.
     vertices, o, d = (np.asarray(a, np.float32).astype(np.float64) for a in (vertices, o, d))
-    t, tri, _, _ = bvh.intersect(o, d, max_t)
+    t, tri, _, _ = intersect(bvh, o, d, max_t)
     bt, btri, _bu, _bv, margin = brute_force_closest(vertices, faces, o, d, max_t)
     clear = margin > 1e-5  # rays grazing an edge may go either way in float32
     assert clear.mean() > 0.99
@@ -123,8 +124,8 @@ def test_any_hit_agrees_with_closest_hit(device, rng):
     bvh = _bvh(v, f, device)
     o, d = _aimed_rays(rng, v, 20_000)
     max_t = rng.uniform(0.0, 4.0, len(o))
-    t, _, _, _ = bvh.intersect(o, d)
-    assert np.array_equal(bvh.occluded(o, d, max_t), t < max_t)
+    t, _, _, _ = intersect(bvh, o, d)
+    assert np.array_equal(occluded(bvh, o, d, max_t), t < max_t)
 
 
 @pytest.mark.parametrize("builder", BUILDERS)
@@ -144,7 +145,7 @@ def test_refit_answers_like_a_fresh_build(device, rng, builder):
     fresh = _bvh(v1, f, device, builder)
     o, d = _aimed_rays(rng, v1, 20_000)
     t_refit, tri_refit = _assert_matches_brute_force(v1, f, bvh, o, d)
-    t_fresh, tri_fresh, _, _ = fresh.intersect(o, d)
+    t_fresh, tri_fresh, _, _ = intersect(fresh, o, d)
     assert np.array_equal(tri_refit, tri_fresh)
     assert np.array_equal(t_refit, t_fresh)
     _check_invariants(bvh, v1, f)
@@ -252,7 +253,7 @@ def test_tiny_trees(device, rng, n, builder):
     v, f = v[: 3 * n], f[:n]
     bvh = _bvh(v.reshape(-1, 3) if n else np.zeros((0, 3)), f if n else np.zeros((0, 3), np.int32), device, builder)
     o, d = _aimed_rays(rng, v if n else np.array([[0.0, 0, 0], [1, 1, 1]]), 2000)
-    t, tri, _, _ = bvh.intersect(o, d)
+    t, tri, _, _ = intersect(bvh, o, d)
     if n == 0:
         assert np.all(tri == -1) and np.all(np.isinf(t))
     else:
@@ -270,14 +271,14 @@ def test_two_list_query_equals_one_bvh_over_the_union(device, rng):
     union = _bvh(union_v, union_f, device)
     o, d = _aimed_rays(rng, union_v, 20_000)
     t2, tri2, u2, v2 = scene.intersect(o, d)
-    t1, tri1, u1, v1 = union.intersect(o, d)
+    t1, tri1, u1, v1 = intersect(union, o, d)
     assert np.array_equal(tri1 >= 0, tri2 >= 0)
     assert np.all((tri1 == tri2) | (t1 == t2))
     assert np.array_equal(t1, t2)
     same = tri1 == tri2
     assert np.allclose(u1[same], u2[same], atol=1e-6) and np.allclose(v1[same], v2[same], atol=1e-6)
     max_t = rng.uniform(0, 6, len(o))
-    assert np.array_equal(scene.occluded(o, d, max_t), union.occluded(o, d, max_t))
+    assert np.array_equal(scene.occluded(o, d, max_t), occluded(union, o, d, max_t))
     assert np.isfinite(t2).mean() > 0.2 and (tri2 >= len(sf)).any() and ((tri2 >= 0) & (tri2 < len(sf))).any()
 
 
@@ -285,7 +286,7 @@ def test_barycentrics_reconstruct_the_hit_point(device, rng):
     m = meshes.teapot(3)
     bvh = _bvh(m.vertices, m.faces, device)
     o, d = _aimed_rays(rng, m.vertices, 5000)
-    t, tri, u, v = bvh.intersect(o, d)
+    t, tri, u, v = intersect(bvh, o, d)
     hit = tri >= 0
     p = o[hit] + t[hit, None] * d[hit]
     f = m.faces[tri[hit]]

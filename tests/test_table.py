@@ -5,13 +5,13 @@ import pytest
 
 from simbench.errors import InputError
 from simbench.scenario import Overrides
-from simbench.table import CSV_COLUMNS, run_table
+from simbench.table import CSV_COLUMNS, TableSpec, run_table
 
 
 def _table(device, out, counts, **kw):
-    return run_table("bunnies", Overrides(resolution=(32, 18)), counts, frames=2, warmup=1,
-                     implementations=["simbench", "rebuild", "wp.Mesh"], device=device, out=out, progress=False,
-                     reference_every=1, **kw)
+    spec = TableSpec("bunnies", Overrides(resolution=(32, 18)), counts, ["simbench", "rebuild", "wp.Mesh"], frames=2,
+                     warmup=1, reference_every=1)
+    return run_table(spec, device, out, progress=False, **kw)
 
 
 def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_path):
@@ -57,8 +57,8 @@ def test_resume_skips_finished_rows(device, tmp_path):
 
 
 def test_resume_adds_missing_implementations_of_a_count(device, tmp_path):
-    run_table("bunnies", Overrides(resolution=(32, 18)), [5], frames=2, warmup=1, implementations=["wp.Mesh"],
-              device=device, out=tmp_path, progress=False)
+    run_table(TableSpec("bunnies", Overrides(resolution=(32, 18)), [5], ["wp.Mesh"], frames=2, warmup=1), device,
+              tmp_path, progress=False)
     first = json.loads((tmp_path / "table.json").read_text())["rows"]
     again = _table(device, tmp_path, [5], resume=True)
     assert [r["implementation"] for r in again["rows"]] == ["simbench", "rebuild", "wp.Mesh"]
@@ -68,6 +68,6 @@ def test_resume_adds_missing_implementations_of_a_count(device, tmp_path):
 def test_resume_refuses_a_different_setup(device, tmp_path):
     _table(device, tmp_path, [5])
     with pytest.raises(InputError) as err:
-        run_table("bunnies", Overrides(resolution=(48, 27)), [5], frames=2, warmup=1, implementations=["simbench"],
-                  device=device, out=tmp_path, resume=True, progress=False)
+        run_table(TableSpec("bunnies", Overrides(resolution=(48, 27)), [5], ["simbench"], frames=2, warmup=1), device,
+                  tmp_path, resume=True, progress=False)
     assert err.value.key == "meta.resolution"

@@ -1,4 +1,5 @@
-"""Linear BVH over triangles, in Warp: parallel build (Karras 2012), in-place refit, ray traversal.
+"""Linear BVH over triangles, in Warp: the tree, its in-place refit and ray traversal (the Karras
+2012 build is in bvh_build.py, PLOC in ploc.py, host ray queries in bvh_query.py).
 
 Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
 node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
@@ -29,15 +30,15 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.render.bvh_build import Hierarchy, karras_hierarchy, morton_order
 from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.triangles import indexed_triangle
-from simbench.render.types import Hit, Ray, make_ray
+from simbench.render.types import Hit, Ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 STACK_SIZE = 96
 SHORT_STACK_SIZE = 32
-_BOUNDS_CHUNK = 256  # triangles per thread in the bounds reduction: few atomics on one address
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
 
 @wp.struct
@@ -64,16 +65,6 @@ __threadfence();
 #endif
 """)
 def _threadfence(): ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return __clzll((long long)x);
-#else
-return x == 0ull ? 64 : __builtin_clzll(x);
-#endif
-""")
-def _clz64(x: wp.uint64) -> int: ...
 
 
 @wp.func
@@ -274,135 +265,6 @@ def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max
 
 
 @wp.kernel
-def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
-    for a in range(3):
-        bounds[a] = 1.0e30
-        bounds[3 + a] = -1.0e30
-
-
-@wp.kernel
-def _centroid_bounds_kernel(
-    points: wp.array(dtype=wp.vec3),
-    indices: wp.array(dtype=wp.int32),
-    num_triangles: int,
-    bounds: wp.array(dtype=wp.float32),
-):
-    chunk = wp.tid()
-    lo = wp.vec3(1.0e30)
-    hi = wp.vec3(-1.0e30)
-    for tri in range(chunk * _BOUNDS_CHUNK, wp.min((chunk + 1) * _BOUNDS_CHUNK, num_triangles)):
-        v0, v1, v2 = indexed_triangle(points, indices, tri)
-        c = (v0 + v1 + v2) / 3.0
-        lo = wp.min(lo, c)
-        hi = wp.max(hi, c)
-    for a in range(3):
-        wp.atomic_min(bounds, a, lo[a])
-        wp.atomic_max(bounds, 3 + a, hi[a])
-
-
-@wp.func
-def _spread_bits(x: wp.uint64) -> wp.uint64:
-    """Insert two zero bits between each of the low 21 bits of x."""
-    x = x & wp.uint64(0x1FFFFF)
-    x = (x | (x << wp.uint64(32))) & wp.uint64(0x1F00000000FFFF)
-    x = (x | (x << wp.uint64(16))) & wp.uint64(0x1F0000FF0000FF)
-    x = (x | (x << wp.uint64(8))) & wp.uint64(0x100F00F00F00F00F)
-    x = (x | (x << wp.uint64(4))) & wp.uint64(0x10C30C30C30C30C3)
-    x = (x | (x << wp.uint64(2))) & wp.uint64(0x1249249249249249)
-    return x
-
-
-@wp.func
-def _quantize(c: float, lo: float, hi: float) -> wp.uint64:
-    extent = hi - lo
-    q = float(0.0)
-    if extent > 0.0:
-        q = (c - lo) / extent * 2097152.0
-    return wp.uint64(wp.clamp(int(q), 0, 2097151))
-
-
-@wp.kernel
-def _morton_kernel(
-    points: wp.array(dtype=wp.vec3),
-    indices: wp.array(dtype=wp.int32),
-    bounds: wp.array(dtype=wp.float32),
-    keys: wp.array(dtype=wp.uint64),
-    values: wp.array(dtype=wp.int32),
-):
-    tri = wp.tid()
-    v0, v1, v2 = indexed_triangle(points, indices, tri)
-    c = (v0 + v1 + v2) / 3.0
-    x = _spread_bits(_quantize(c[0], bounds[0], bounds[3]))
-    y = _spread_bits(_quantize(c[1], bounds[1], bounds[4]))
-    z = _spread_bits(_quantize(c[2], bounds[2], bounds[5]))
-    keys[tri] = (x << wp.uint64(2)) | (y << wp.uint64(1)) | z
-    values[tri] = tri
-
-
-@wp.func
-def _prefix_length(keys: wp.array(dtype=wp.uint64), n: int, i: int, j: int) -> int:
-    """Karras' delta: common prefix length of augmented keys i and j; -1 outside [0, n)."""
-    if j < 0 or j >= n:
-        return -1
-    ki = keys[i]
-    kj = keys[j]
-    if ki == kj:
-        return 64 + _clz64(wp.uint64(i ^ j)) - 32
-    return _clz64(ki ^ kj)
-
-
-@wp.kernel
-def _hierarchy_kernel(
-    keys: wp.array(dtype=wp.uint64),
-    n: int,
-    child: wp.array(dtype=wp.int32),
-    internal_slot: wp.array(dtype=wp.int32),
-    leaf_slot: wp.array(dtype=wp.int32),
-):
-    """Karras 2012: internal node i finds its key range and split; it writes its children and, for
-    each child, the slot (2 * i + side) where that child's box lives."""
-    i = wp.tid()
-    d = int(1)
-    if _prefix_length(keys, n, i, i + 1) < _prefix_length(keys, n, i, i - 1):
-        d = -1
-    delta_min = _prefix_length(keys, n, i, i - d)
-    length_max = int(2)
-    while _prefix_length(keys, n, i, i + length_max * d) > delta_min:
-        length_max *= 2
-    length = int(0)
-    step = length_max // 2
-    while step >= 1:
-        if _prefix_length(keys, n, i, i + (length + step) * d) > delta_min:
-            length += step
-        step //= 2
-    j = i + length * d
-    delta_node = _prefix_length(keys, n, i, j)
-    split = int(0)
-    step = length
-    while step > 1:
-        step = (step + 1) // 2
-        if _prefix_length(keys, n, i, i + (split + step) * d) > delta_node:
-            split += step
-    gamma = i + split * d + wp.min(d, 0)
-    first = wp.min(i, j)
-    last = wp.max(i, j)
-    if first == gamma:
-        child[2 * i] = ~gamma
-        leaf_slot[gamma] = 2 * i
-    else:
-        child[2 * i] = gamma
-        internal_slot[gamma] = 2 * i
-    if last == gamma + 1:
-        child[2 * i + 1] = ~(gamma + 1)
-        leaf_slot[gamma + 1] = 2 * i + 1
-    else:
-        child[2 * i + 1] = gamma + 1
-        internal_slot[gamma + 1] = 2 * i + 1
-    if i == 0:
-        internal_slot[0] = -1
-
-
-@wp.kernel
 def _refit_kernel(
     points: wp.array(dtype=wp.vec3),
     indices: wp.array(dtype=wp.int32),
@@ -504,6 +366,7 @@ class LBVH:
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
         self.leaf_triangle = self._values[: max(n, 1)]
+        self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
         self.view.child = self.child
         self.view.child_lower = self.child_lower
@@ -522,16 +385,9 @@ class LBVH:
         n = self.num_triangles
         if n == 0:
             return
-        dev = self.device
-        wp.launch(_reset_bounds_kernel, 1, inputs=[self._bounds], device=dev)
-        chunks = (n + _BOUNDS_CHUNK - 1) // _BOUNDS_CHUNK
-        wp.launch(_centroid_bounds_kernel, chunks, inputs=[self.points, self.indices, n, self._bounds], device=dev)
-        wp.launch(_morton_kernel, n, inputs=[self.points, self.indices, self._bounds, self._keys, self._values],
-                  device=dev)
-        wp.utils.radix_sort_pairs(self._keys, self._values, n, 0, 63)
+        morton_order(self.points, self.indices, n, self._bounds, self._keys, self._values)
         if n > 1 and self._ploc is not None:
-            build_ploc_hierarchy(self.points, self.indices, self.leaf_triangle, self._ploc, self.child,
-                                 self.internal_slot, self.leaf_slot)
+            build_ploc_hierarchy(self.points, self.indices, self.leaf_triangle, self._ploc, self.tree)
             self._measure_depth()
             if self.depth() > STACK_SIZE:  # clustering has no depth bound: keep the one Karras guarantees
                 self._karras_hierarchy()
@@ -542,9 +398,7 @@ class LBVH:
         self.refit()
 
     def _karras_hierarchy(self) -> None:
-        n = self.num_triangles
-        wp.launch(_hierarchy_kernel, n - 1, inputs=[self._keys, n],
-                  outputs=[self.child, self.internal_slot, self.leaf_slot], device=self.device)
+        karras_hierarchy(self._keys, self.num_triangles, self.tree)
         self._measure_depth()
 
     def _measure_depth(self) -> None:
@@ -593,112 +447,3 @@ class LBVH:
     def depth(self) -> int:
         """Internal nodes on the longest root-to-leaf path (at most STACK_SIZE by construction)."""
         return int(self._depth.numpy()[0])
-
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray = np.inf):
-        """Closest hits of rays given as numpy (R, 3) arrays: numpy (t, triangle, u, v); t = inf and
-        triangle = -1 on a miss."""
-        return _intersect_host(_closest_kernel, [self.view], self.device, origins, directions, max_t)
-
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray) -> np.ndarray:
-        """Any-hit query: whether each ray hits something with t in (0, max_t)."""
-        return _occluded_host(_any_kernel, [self.view], self.device, origins, directions, max_t)
-
-
-class TwoListBVH:
-    """The renderer's scene structure: a static LBVH built once and a dynamic LBVH refit per frame."""
-
-    def __init__(self, static: LBVH, dynamic: LBVH):
-        if static.device != dynamic.device:
-            raise ValueError("both lists must live on one device")
-        self.static = static
-        self.dynamic = dynamic
-        self.device = static.device
-
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray = np.inf):
-        """Like LBVH.intersect; a triangle index is the static list's, or num_static + the dynamic one's."""
-        return _intersect_host(_closest_two_kernel, [self.static.view, self.dynamic.view, self.static.num_triangles],
-                               self.device, origins, directions, max_t)
-
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, max_t: float | np.ndarray) -> np.ndarray:
-        return _occluded_host(_any_two_kernel, [self.static.view, self.dynamic.view], self.device,
-                              origins, directions, max_t)
-
-
-@wp.kernel
-def _closest_kernel(
-    bvh: BVHView,
-    origins: wp.array(dtype=wp.vec3),
-    directions: wp.array(dtype=wp.vec3),
-    max_t: wp.array(dtype=wp.float32),
-    hits: wp.array(dtype=Hit),
-):
-    i = wp.tid()
-    hits[i] = closest_hit(bvh, make_ray(origins[i], directions[i]), max_t[i])
-
-
-@wp.kernel
-def _closest_two_kernel(
-    static_bvh: BVHView,
-    dynamic_bvh: BVHView,
-    num_static: int,
-    origins: wp.array(dtype=wp.vec3),
-    directions: wp.array(dtype=wp.vec3),
-    max_t: wp.array(dtype=wp.float32),
-    hits: wp.array(dtype=Hit),
-):
-    i = wp.tid()
-    hit, which = closest_hit_two_lists(static_bvh, dynamic_bvh, make_ray(origins[i], directions[i]), max_t[i])
-    if which == 1:
-        hit.triangle = hit.triangle + num_static
-    hits[i] = hit
-
-
-@wp.kernel
-def _any_kernel(
-    bvh: BVHView,
-    origins: wp.array(dtype=wp.vec3),
-    directions: wp.array(dtype=wp.vec3),
-    max_t: wp.array(dtype=wp.float32),
-    occluded: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    occluded[i] = wp.where(any_hit(bvh, make_ray(origins[i], directions[i]), max_t[i]), 1, 0)
-
-
-@wp.kernel
-def _any_two_kernel(
-    static_bvh: BVHView,
-    dynamic_bvh: BVHView,
-    origins: wp.array(dtype=wp.vec3),
-    directions: wp.array(dtype=wp.vec3),
-    max_t: wp.array(dtype=wp.float32),
-    occluded: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    ray = make_ray(origins[i], directions[i])
-    occluded[i] = wp.where(any_hit_two_lists(static_bvh, dynamic_bvh, ray, max_t[i]), 1, 0)
-
-
-def _ray_arrays(device, origins, directions, max_t):
-    origins = np.ascontiguousarray(origins, np.float32).reshape(-1, 3)
-    directions = np.ascontiguousarray(directions, np.float32).reshape(-1, 3)
-    t = np.broadcast_to(np.asarray(max_t, np.float32), (len(origins),))
-    t = np.where(np.isinf(t), np.float32(3.0e38), t).astype(np.float32)
-    return (wp.array(origins, dtype=wp.vec3, device=device), wp.array(directions, dtype=wp.vec3, device=device),
-            wp.array(t, dtype=wp.float32, device=device))
-
-
-def _intersect_host(kernel, leading, device, origins, directions, max_t):
-    o, d, t = _ray_arrays(device, origins, directions, max_t)
-    hits = wp.empty(len(o), dtype=Hit, device=device)
-    wp.launch(kernel, len(o), inputs=[*leading, o, d, t], outputs=[hits], device=device)
-    h = hits.numpy()
-    tri = h["triangle"].astype(np.int64)
-    return (np.where(tri >= 0, h["t"], np.inf), tri, np.where(tri >= 0, h["u"], 0.0), np.where(tri >= 0, h["v"], 0.0))
-
-
-def _occluded_host(kernel, leading, device, origins, directions, max_t):
-    o, d, t = _ray_arrays(device, origins, directions, max_t)
-    out = wp.empty(len(o), dtype=wp.int32, device=device)
-    wp.launch(kernel, len(o), inputs=[*leading, o, d, t], outputs=[out], device=device)
-    return out.numpy().astype(bool)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from simbench.render.bvh_build import Hierarchy
 from simbench.render.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -148,8 +149,7 @@ class PLOCBuffers:
 
 
 def build_ploc_hierarchy(points: wp.array, indices: wp.array, leaf_triangle: wp.array, buffers: PLOCBuffers,
-                         child: wp.array, internal_slot: wp.array, leaf_slot: wp.array,
-                         radius: int = RADIUS) -> int:
+                         tree: Hierarchy, radius: int = RADIUS) -> int:
     """Cluster the n leaves (in Morton order in `leaf_triangle`) into the LBVH layout; returns the
     number of rounds. n >= 2."""
     n = leaf_triangle.shape[0]
@@ -169,10 +169,10 @@ def build_ploc_hierarchy(points: wp.array, indices: wp.array, leaf_triangle: wp.
         wp.launch(_merge_kernel, count,
                   inputs=[next_free - merged, b.nearest, b.cluster[src], b.lower[src], b.upper[src], b.merges,
                           b.merges_so_far, b.survives, b.survivor_offset],
-                  outputs=[child, internal_slot, leaf_slot, b.cluster[dst], b.lower[dst], b.upper[dst]],
+                  outputs=[tree.child, tree.internal_slot, tree.leaf_slot, b.cluster[dst], b.lower[dst], b.upper[dst]],
                   device=dev)
         if merged == 0:
             raise RuntimeError("PLOC round merged nothing (ties should make one pair mutual)")
         count, next_free, src, rounds = count - merged, next_free - merged, dst, rounds + 1
-    internal_slot[0:1].fill_(-1)  # the last node made is the root
+    tree.internal_slot[0:1].fill_(-1)  # the last node made is the root
     return rounds
