@@ -26,15 +26,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.physics.rigid import SOLVERS, MujocoSolver
+from simbench.physics.rigid import MujocoSolver
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 
 def time_frames(count: int, solver: str, frames: int, budget_s: float, device: wp.Device) -> dict:
-    scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1)), device)
-    physics = MujocoSolver(scene)
-    physics.world.model.opt.solver = SOLVERS[solver]
+    scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1,
+                                                  sets=(f"physics.rigid.solver={solver}",)))
+    physics = MujocoSolver(build_scene(scenario, device))
     frame_s, contacts = [], []
     start = time.perf_counter()
     for _ in range(frames):

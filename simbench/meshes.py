@@ -184,6 +184,13 @@ def wall(size: tuple[float, float], bottom_centre: tuple[float, float, float], y
     return Mesh(v @ yaw_matrix(yaw).T + bottom_centre, np.array([[0, 2, 1], [0, 3, 2]], np.int32))
 
 
+def curved_wall_ring(radius: float, arc: float, slices: int) -> np.ndarray:
+    """(slices + 1, 3): the bottom edge's points of a curved wall at the origin, yaw 0 (its facets' ends)."""
+    angles = np.radians(np.linspace(-arc / 2, arc / 2, slices + 1))
+    x = radius * np.sin(angles)
+    return np.stack([x, radius * np.cos(angles) - radius, np.zeros_like(x)], axis=1)
+
+
 def curved_wall(
     radius: float, height: float, arc: float, slices: int, bottom_centre: tuple[float, float, float], yaw: float
 ) -> Mesh:
@@ -192,10 +199,7 @@ def curved_wall(
     `bottom_centre` is the middle of the section's bottom edge; the cylinder's axis lies `radius`
     towards -Y from it.
     """
-    angles = np.radians(np.linspace(-arc / 2, arc / 2, slices + 1))
-    x = radius * np.sin(angles)
-    y = radius * np.cos(angles) - radius
-    ring = np.stack([x, y, np.zeros_like(x)], axis=1)
+    ring = curved_wall_ring(radius, arc, slices)
     v = np.concatenate([ring, ring + np.array([0.0, 0.0, height])])
     i = np.arange(slices)
     n = slices + 1

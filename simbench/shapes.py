@@ -79,8 +79,7 @@ def shape_of(obj: StaticConfig) -> Shape:
                       -rot[:, 1][None], np.array([obj.size[0] / 2]), obj.size[1])
     if obj.kind == "curved_wall":
         mesh = meshes.curved_wall(obj.radius, obj.size[1], obj.arc, obj.slices, obj.position, obj.yaw)
-        angles = np.radians(np.linspace(-obj.arc / 2, obj.arc / 2, obj.slices + 1))
-        ring = np.stack([obj.radius * np.sin(angles), obj.radius * np.cos(angles) - obj.radius, 0 * angles], axis=1)
+        ring = meshes.curved_wall_ring(obj.radius, obj.arc, obj.slices)
         facets = []
         for a, b in itertools.pairwise(ring):  # the mesh's facets, in its order
             right = (b - a) / np.linalg.norm(b - a)

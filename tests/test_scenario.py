@@ -147,3 +147,18 @@ def test_random_edit_through_the_cli_has_no_traceback(tmp_path):
     result = _cli("scene", str(path))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "render.ssr.max_steps: expected an integer" in result.stderr
+
+
+def test_docs_list_every_scenario_key_and_results_tables_match_their_files():
+    """docs/scenarios.md is generated from the schema and the README's tables from benchmarks/results/:
+    `results_tables.py --check` fails when either is stale; every key path of the schema is in the page."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    result = subprocess.run([sys.executable, str(root / "benchmarks" / "results_tables.py"), "--check"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    page = (root / "docs" / "scenarios.md").read_text()
+    for key in ("physics.rigid.backend", "physics.deformable.solver", "render.ssr.resolve_sky", "lights[].kind",
+                "materials.NAME.reflectivity", "static[].arc", "dynamic.count"):
+        assert f"| `{key}` |" in page
