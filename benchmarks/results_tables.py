@@ -181,16 +181,34 @@ def bvh_table(name: str) -> str:
     return "\n".join(lines)
 
 
+def bench_runs(name: str) -> str:
+    """Repeated `simbench bench` runs on unchanged code (`--history`): each case's verdicts and spread."""
+    runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
+    lines = ["| case | runs | unchanged | median time ratio: min - max | largest spread of a run's repeats |",
+             "|---|---|---|---|---|"]
+    for case in runs[0]["cases"]:
+        ratios = [r["cases"][case]["time_ratio"] for r in runs]
+        unchanged = sum(r["cases"][case]["status"] == "unchanged" for r in runs)
+        lines.append(f"| {case} | {len(runs)} | {unchanged} | {min(ratios):.3f} - {max(ratios):.3f} | "
+                     f"{max(r['cases'][case]['noise'] for r in runs):.0%} |")
+    first = runs[0]
+    lines += ["", f"{first['device']}, Warp {first['warp']}, {first['repeats']} repeats a case, {first['date']}, "
+              f"commit: {_commit(first)}. " + _source(name)]
+    return "\n".join(lines)
+
+
 def index() -> str:
     """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
     lines = ["| result | benchmark | device | Warp | date | commit |", "|---|---|---|---|---|---|"]
     for path in sorted(RESULTS.iterdir()):
         file = path / "table.json" if path.is_dir() else path
-        if file.suffix != ".json" or not file.exists():
+        if file.suffix not in (".json", ".jsonl") or not file.exists():
             continue
-        data = json.loads(file.read_text())
+        text = file.read_text()
+        data = json.loads(text.splitlines()[0] if file.suffix == ".jsonl" else text)
         meta = data.get("meta", data)
-        what = meta.get("benchmark") or (f"table {meta['scenario']}" if "scenario" in meta else path.name.split("_")[0])
+        what = (f"bench {meta['suite']}" if "suite" in meta else meta.get("benchmark")) or (
+            f"table {meta['scenario']}" if "scenario" in meta else path.name.split("_")[0])
         lines.append(f"| `{path.name}` | {what} | "
                      f"{meta.get('device', '–')} | {meta.get('warp', '–')} | {meta.get('date', '–')} | "
                      f"{_commit(meta)} |")
@@ -204,6 +222,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
     "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
+    "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "index": index,
     "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16",
                                         f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"),

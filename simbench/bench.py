@@ -1,13 +1,18 @@
 """`simbench bench`: regression benchmarks on fixed small scenarios and seeds.
 
 Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays per bounce, SSIM to 3
-decimals) must equal the baseline's. Times are compared as ratios to a calibration kernel timed right
-after each case, so a slower machine is no regression; a ratio more than `threshold` above the baseline's is.
+decimals) must equal the baseline's. Times are ratios to a calibration kernel timed right after each
+measurement, so a slower machine is no regression. Each case is measured `repeats` times (the fastest
+of its frames each time); its median ratio is compared with the baseline's, against a band that the
+spread of both runs' repeats sets (`band`), not a fixed margin. Every case ends as one of: unchanged,
+slower, faster (beyond the band: the baseline is stale, re-record it), changed (a figure), missing
+(in the baseline, not run) or new (run, not in the baseline); all but unchanged and new fail.
 """
 
 from __future__ import annotations
 
 import json
+import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,63 +75,101 @@ def calibration_ms(device: wp.Device, repeats: int = 5) -> float:
     return best
 
 
-def run_case(case: Case, device: wp.Device) -> dict:
-    scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1))
-    scene = build_scene(scenario, device)
-    sim = Simulation(scene)
-    sim.step()  # warm-up: compiles and loads kernels
-    frame_ms = []
-    for _ in range(case.frames):
-        frame_ms.append(sim.step()["frame"])
+REPEATS = 5  # measurements of each case; their spread sets the band
+# The band: this many times the larger of the two runs' spreads (a repeat's largest distance from the
+# median is about two standard deviations; the median of 5 repeats about half of one).
+NOISE_FACTOR = 1.5
+MIN_BAND = 0.05  # and never narrower than this (a run whose repeats happened to agree)
+
+
+def _figures(sim: Simulation) -> dict:
+    """The deterministic figures of the frame just rendered."""
     stats = sim.stats
     image = sim.renderer.to_numpy(sim.renderer.image)
     reference = sim.renderer.to_numpy(sim.renderer.render_reference())
-    return {
-        "figures": {
-            "triangles": scene.num_triangles,
-            "ssr_pixels": stats.ssr_pixels,
-            "ssr_sky_pixels": stats.ssr_sky_pixels,
-            "raytraced_pixels": stats.raytraced_pixels,
-            "rays_per_bounce": stats.rays_per_bounce,
-            "ssim": round(metrics.ssim(image, reference), 3),
-        },
-        "frame_ms": min(frame_ms),
-    }
+    return {"triangles": sim.scene.num_triangles, "ssr_pixels": stats.ssr_pixels,
+            "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
+            "rays_per_bounce": stats.rays_per_bounce, "ssim": round(metrics.ssim(image, reference), 3)}
 
 
-def run_suite(suite: str, device: wp.Device) -> dict:
+def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:
+    scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1))
+    sim = Simulation(build_scene(scenario, device))
+    sim.step()  # warm-up: compiles and loads kernels
+    fastest, ratios = [], []
+    for k in range(repeats):
+        frame_ms = min(sim.step()["frame"] for _ in range(case.frames))
+        fastest.append(frame_ms)
+        # calibrated right after each measurement: a machine whose speed drifts (load, clocks) drifts in both
+        ratios.append(frame_ms / calibration_ms(device))
+        if k == 0:  # the same frame whatever the repeats: 1 + `frames` frames into the simulation
+            figures = _figures(sim)
+    sim.close()
+    return {"figures": figures, "frame_ms": statistics.median(fastest), "ratios": ratios,
+            "time_ratio": statistics.median(ratios), "noise": spread(ratios)}
+
+
+def spread(ratios: list[float]) -> float:
+    """The largest relative distance of a repeat from the repeats' median."""
+    median = statistics.median(ratios)
+    return max(abs(r / median - 1.0) for r in ratios)
+
+
+def run_suite(suite: str, device: wp.Device, repeats: int = REPEATS) -> dict:
     calibration = calibration_ms(device)
-    cases = {}
-    for case in SUITES[suite]:
-        result = run_case(case, device)
-        # calibrated again right after each case: a machine whose speed drifts (load, clocks) drifts in both
-        result["calibration_ms"] = calibration_ms(device)
-        result["time_ratio"] = result["frame_ms"] / result["calibration_ms"]
-        cases[case.name] = result
+    cases = {case.name: run_case(case, device, repeats) for case in SUITES[suite]}
     return {"suite": suite, "device": device.name if device.is_cuda else "cpu", **provenance(),
-            "calibration_ms": calibration, "cases": cases}
+            "calibration_ms": calibration, "repeats": repeats, "cases": cases}
 
 
-def compare(current: dict, baseline: dict, threshold: float) -> tuple[list[str], bool]:
-    """Report lines and whether anything regressed."""
-    lines, regressed = [], False
-    for name, now in current["cases"].items():
-        then = baseline["cases"].get(name)
-        if then is None:
-            lines.append(f"{name}: not in the baseline")
-            regressed = True
+FAILING = ("slower", "faster", "changed", "missing")
+
+
+def band(now: dict, then: dict) -> float:
+    """How far a median ratio may move before it is a change: NOISE_FACTOR x the larger spread."""
+    return max(MIN_BAND, NOISE_FACTOR * max(now.get("noise", 0.0), then.get("noise", 0.0)))
+
+
+def compare(current: dict, baseline: dict) -> tuple[list[str], dict[str, str]]:
+    """Report lines, and each case's status (unchanged, slower, faster, changed, missing, new)."""
+    lines, status = [], {}
+    for name in [*current["cases"], *(n for n in baseline["cases"] if n not in current["cases"])]:
+        now, then = current["cases"].get(name), baseline["cases"].get(name)
+        if then is None or now is None:
+            status[name] = "new" if then is None else "missing"
+            lines.append(f"{name:<20} {status[name].upper()}: "
+                         + ("not in the baseline" if then is None else "in the baseline, not in this run"))
             continue
+        changed = [key for key, value in now["figures"].items() if value != then["figures"].get(key)]
         for key, value in now["figures"].items():
-            ok = value == then["figures"].get(key)
-            regressed |= not ok
             lines.append(f"{name:<20} {key:<17} {value!s:>22} baseline {then['figures'].get(key)!s:>22}"
-                         f"  {'ok' if ok else 'CHANGED'}")
-        ratio = now["time_ratio"] / then["time_ratio"]
-        slow = ratio > 1.0 + threshold
-        regressed |= slow
+                         f"  {'CHANGED' if key in changed else 'ok'}")
+        ratio, allowed = now["time_ratio"] / then["time_ratio"], band(now, then)
+        timing = "slower" if ratio > 1 + allowed else "faster" if ratio < 1 - allowed else "unchanged"
+        status[name] = "changed" if changed else timing
         lines.append(f"{name:<20} {'time / calibration':<17} {now['time_ratio']:>22.3f} baseline "
-                     f"{then['time_ratio']:>22.3f}  {ratio:.2f}x {'SLOWER' if slow else 'ok'}")
-    return lines, regressed
+                     f"{then['time_ratio']:>22.3f}  {ratio:.2f}x (band ±{allowed:.0%}) "
+                     f"{timing.upper() if timing != 'unchanged' else 'ok'}")
+    return lines, status
+
+
+def verdict(status: dict[str, str]) -> str:
+    """One line: every failing case by name, or that nothing changed."""
+    failing = {s: [n for n, v in status.items() if v == s] for s in FAILING}
+    parts = [f"{s}: {', '.join(names)}" for s, names in failing.items() if names]
+    if not parts:
+        return "no change"
+    hint = " (faster: re-record with --update-baseline)" if failing["faster"] else ""
+    return ("REGRESSION: " if any(failing[s] for s in ("slower", "changed", "missing")) else "STALE BASELINE: ") \
+        + "; ".join(parts) + hint
+
+
+def history_line(result: dict, status: dict[str, str]) -> dict:
+    """What `--history FILE` appends, one JSON line per run."""
+    keep = ("date", "commit", "device", "warp", "mujoco", "mujoco_warp", "suite", "repeats")
+    return {**{k: result.get(k) for k in keep},
+            "cases": {name: {"status": status.get(name), "time_ratio": case["time_ratio"], "noise": case["noise"]}
+                      for name, case in result["cases"].items()}}
 
 
 def baseline_path(suite: str) -> Path:

@@ -243,22 +243,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from simbench import bench
     from simbench.device import init_device
 
-    if not 0 < args.threshold < 10:
-        raise InputError("--threshold", "", f"expected a fraction in (0, 10), got {args.threshold}")
+    if not 1 <= args.repeats <= 1000:
+        raise InputError("--repeats", "", f"expected an integer in [1, 1000], got {args.repeats}")
     path = Path(args.baseline) if args.baseline else bench.baseline_path(args.suite)
     baseline = None if args.update_baseline else bench.load_baseline(path)
     device = init_device(args.device or ("cpu" if args.suite == "ci" else "cuda"))
-    result = bench.run_suite(args.suite, device)
+    result = bench.run_suite(args.suite, device, args.repeats)
     if args.update_baseline:
         bench.write_baseline(path, result)
         print(f"wrote {path} ({len(result['cases'])} cases, calibration {result['calibration_ms']:.3f} ms)")
         return 0
-    lines, regressed = bench.compare(result, baseline, args.threshold)
+    lines, status = bench.compare(result, baseline)
     print(f"suite {args.suite} on {result['device']} (calibration {result['calibration_ms']:.3f} ms; baseline "
           f"{baseline['device']}, {baseline['calibration_ms']:.3f} ms)")
     print("\n".join(lines))
-    print("REGRESSION" if regressed else "no regression")
-    return 1 if regressed else 0
+    print(bench.verdict(status))
+    if args.history:
+        with open(args.history, "a", encoding="utf-8") as history:  # appended: earlier lines are kept
+            history.write(json.dumps(bench.history_line(result, status)) + "\n")
+    return 1 if any(s in bench.FAILING for s in status.values()) else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -307,7 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", choices=["ci", "gpu"], default="ci")
     p.add_argument("--baseline", help="baseline JSON (default benchmarks/baseline_SUITE.json)")
     p.add_argument("--update-baseline", action="store_true", help="record the baseline instead of comparing")
-    p.add_argument("--threshold", type=float, default=0.25, help="allowed slowdown of time ratios (default 0.25)")
+    p.add_argument("--repeats", type=int, default=5, help="measurements of each case; their spread sets the band")
+    p.add_argument("--history", metavar="FILE", help="append this run (commit, device, per-case ratios) as a JSON line")
     p.add_argument("--device", help="Warp device (default: cpu for ci, cuda for gpu)")
     p.set_defaults(run=_cmd_bench)
 

@@ -3,31 +3,75 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from simbench import bench
 
 
-def test_bench_passes_on_an_unchanged_tree_and_fails_on_an_altered_figure(device, tmp_path):
-    current = bench.run_suite("ci", device)
+@pytest.fixture(scope="module")
+def current(device):
+    return bench.run_suite("ci", device, repeats=3)
+
+
+def test_figures_equal_the_committed_baseline_and_a_run_equals_itself(current):
     baseline = json.loads(bench.baseline_path("ci").read_text())
-    lines, regressed = bench.compare(current, baseline, threshold=1.0)  # loose on time: this is a test
-    assert not regressed, "\n".join(lines)
-    altered = copy.deepcopy(baseline)
-    altered["cases"]["bunnies-5"]["figures"]["raytraced_pixels"] += 1
-    lines, regressed = bench.compare(current, altered, threshold=1.0)
-    assert regressed and any("CHANGED" in line for line in lines)
-    slower = copy.deepcopy(baseline)
-    slower["cases"]["mirrors"]["time_ratio"] = current["cases"]["mirrors"]["time_ratio"] / 3
-    assert bench.compare(current, slower, threshold=0.25)[1]
+    assert {n: c["figures"] for n, c in current["cases"].items()} == {n: c["figures"] for n, c in
+                                                                      baseline["cases"].items()}
+    _, status = bench.compare(current, current)
+    assert set(status.values()) == {"unchanged"} and bench.verdict(status) == "no change"
+    for case in current["cases"].values():  # the band comes from the repeats' spread
+        assert len(case["ratios"]) == 3 and case["noise"] == bench.spread(case["ratios"])
+        assert bench.band(case, case) == max(bench.MIN_BAND, bench.NOISE_FACTOR * case["noise"])
 
 
-def test_bench_cli_exit_codes(tmp_path):
+def test_an_edited_baseline_names_every_case_that_differs(current):
+    def ratio(case, factor):
+        case["time_ratio"] *= factor
+        case["noise"] = 0.0
+
+    edited = copy.deepcopy(current)
+    del edited["cases"]["mirrors"]  # run, not in the baseline: new (reported, not failing)
+    ratio(edited["cases"]["bunnies-5"], 3.0)  # the run is 3x faster than the baseline
+    ratio(edited["cases"]["teapots-2"], 1 / 3)  # the run is 3x slower
+    _, status = bench.compare(current, edited)
+    assert status == {"bunnies-5": "faster", "teapots-2": "slower", "mirrors": "new"}
+    assert bench.verdict(status).startswith("REGRESSION: ") and "slower: teapots-2" in bench.verdict(status)
+    assert "faster: bunnies-5" in bench.verdict(status)
+
+    figures = copy.deepcopy(current)
+    figures["cases"]["mirrors"]["figures"]["raytraced_pixels"] += 1
+    fewer = copy.deepcopy(current)
+    del fewer["cases"]["teapots-2"]
+    lines, status = bench.compare(fewer, figures)  # a figure changed, a case not run
+    assert status == {"bunnies-5": "unchanged", "mirrors": "changed", "teapots-2": "missing"}
+    assert any("raytraced_pixels" in line and "CHANGED" in line for line in lines)
+    assert bench.verdict(status) == "REGRESSION: changed: mirrors; missing: teapots-2"
+
+
+def test_a_slowdown_of_15_percent_is_caught_when_the_repeats_agree(current):
+    slower = copy.deepcopy(current)
+    for case in slower["cases"].values():
+        case["time_ratio"] *= 1.15
+        case["noise"] = 0.01
+    quiet = copy.deepcopy(current)
+    for case in quiet["cases"].values():
+        case["noise"] = 0.01
+    assert set(bench.compare(slower, quiet)[1].values()) == {"slower"}
+
+
+def test_bench_cli_exit_codes_and_history(tmp_path):
     baseline = json.loads(bench.baseline_path("ci").read_text())
     baseline["cases"]["teapots-2"]["figures"]["ssim"] = 0.5
     path = tmp_path / "altered.json"
     path.write_text(json.dumps(baseline))
-    result = subprocess.run([sys.executable, "-m", "simbench", "bench", "--baseline", str(path), "--threshold", "5"],
-                            capture_output=True, text=True)
-    assert result.returncode == 1 and "REGRESSION" in result.stdout
+    history = tmp_path / "history.jsonl"
+    for _ in range(2):
+        result = subprocess.run([sys.executable, "-m", "simbench", "bench", "--baseline", str(path), "--repeats", "1",
+                                 "--history", str(history)], capture_output=True, text=True)
+        assert result.returncode == 1 and "REGRESSION" in result.stdout and "changed: teapots-2" in result.stdout
+    lines = [json.loads(line) for line in history.read_text().splitlines()]
+    assert len(lines) == 2 and lines[0]["cases"]["teapots-2"]["status"] == "changed"
+    assert {"commit", "device", "warp", "date"} <= set(lines[0])
     missing = subprocess.run([sys.executable, "-m", "simbench", "bench", "--baseline", str(tmp_path / "none.json")],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "no baseline" in missing.stderr
