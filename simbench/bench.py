@@ -40,14 +40,16 @@ class Case:
     count: int
     resolution: tuple[int, int]
     frames: int
+    sets: tuple[str, ...] = ()  # scenario keys (--set)
 
 
 SUITES = {
     "ci": [Case("bunnies-5", "bunnies", 5, (128, 72), 8), Case("teapots-2", "teapots", 2, (128, 72), 6),
            Case("mirrors", "mirrors", 4, (128, 72), 8)],  # the fastest of several frames: a 2-core VM is noisy
-    "gpu": [Case("bunnies-30-1080p", "bunnies", 30, (1920, 1080), 30),
+    # every stage on the device (MJWarp, the FEM, the render), so the calibration ratio holds on another host
+    "gpu": [Case("bunnies-30-1080p", "bunnies", 30, (1920, 1080), 30, ("physics.rigid.backend=mujoco_warp",)),
             Case("teapots-30-1080p", "teapots", 30, (1920, 1080), 30),
-            Case("bunnies-2000-1080p", "bunnies", 2000, (1920, 1080), 10)],
+            Case("bunnies-2000-1080p", "bunnies", 2000, (1920, 1080), 10, ("physics.rigid.backend=mujoco_warp",))],
 }
 
 
@@ -93,7 +95,8 @@ def _figures(sim: Simulation) -> dict:
 
 
 def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:
-    scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1))
+    scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1,
+                                                      sets=case.sets))
     sim = Simulation(build_scene(scenario, device))
     sim.step()  # warm-up: compiles and loads kernels
     fastest, ratios = [], []
