@@ -264,6 +264,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 1 if any(s in bench.FAILING for s in status.values()) else 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from simbench.report import write_report
+
+    out = Path(args.out) if args.out else Path(args.folder) / "report.html"
+    kind = write_report(Path(args.folder), out)
+    print(f"wrote {out} (the {kind} in {args.folder}, one self-contained page)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simbench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -314,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--history", metavar="FILE", help="append this run (commit, device, per-case ratios) as a JSON line")
     p.add_argument("--device", help="Warp device (default: cpu for ci, cuda for gpu)")
     p.set_defaults(run=_cmd_bench)
+
+    p = sub.add_parser("report", help="one self-contained HTML page for a run, render or table folder")
+    p.add_argument("folder", help="the --out folder of `simbench run`, `render` or `table`")
+    p.add_argument("--out", help="the HTML file (default FOLDER/report.html)")
+    p.set_defaults(run=_cmd_report)
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from html.parser import HTMLParser
 
 import imageio.v3 as iio
 
@@ -54,3 +55,55 @@ def _scenario_path() -> str:
     from simbench.scenario import SCENARIO_DIR
 
     return str(SCENARIO_DIR / "bunnies.toml")
+
+
+VOID_TAGS = frozenset({"img", "meta", "br", "hr", "link", "input"})
+
+
+class _Page(HTMLParser):
+    """Collects a page's tags and image sources, and fails on a tag closed out of order."""
+
+    def __init__(self):
+        super().__init__()
+        self.open, self.images, self.tags = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        if tag == "img":
+            self.images.append(dict(attrs)["src"])
+        elif tag not in VOID_TAGS:
+            self.open.append(tag)
+
+    def handle_endtag(self, tag):
+        assert self.open and self.open[-1] == tag, f"</{tag}> closes {self.open[-1:]}"
+        self.open.pop()
+
+
+def _page(path):
+    page = _Page()
+    page.feed(path.read_text())
+    assert page.open == [] and page.tags[0] == "html"
+    return page
+
+
+def test_report_of_a_run_render_and_table_is_one_valid_page_with_its_images(tmp_path):
+    run, render, table = tmp_path / "run", tmp_path / "render", tmp_path / "table"
+    assert _simbench("run", "bunnies", "--count", "2", "--frames", "4", "--resolution", "32x18", "--device", "cpu",
+                     "--reference-every", "2", "--out", str(run)).returncode == 0
+    assert _simbench("render", "bunnies", "--count", "2", "--resolution", "32x18", "--device", "cpu",
+                     "--out", str(render)).returncode == 0
+    assert _simbench("table", "bunnies", "--counts", "2", "--frames", "1", "--warmup", "0", "--resolution", "16x9",
+                     "--device", "cpu", "--implementations", "simbench", "--reference-every", "0",
+                     "--out", str(table)).returncode == 0
+    # first image's kind, images: the run's animation, 2 ray distributions, the stacked times, SSIM/RMSE; the
+    # render's 4 images and 4 G-buffer views; the table's plot
+    expected = {run: ("image/gif", 5), render: ("image/png", 8), table: ("image/png", 1)}
+    for folder, (first, count) in expected.items():
+        result = _simbench("report", str(folder))
+        assert result.returncode == 0, result.stderr
+        page = _page(folder / "report.html")
+        assert len(page.images) == count and page.images[0].startswith(f"data:{first};base64,")
+        assert all(src.startswith("data:image/") for src in page.images)  # nothing outside the file
+        assert "table" in page.tags
+    bad = _simbench("report", str(tmp_path))
+    assert bad.returncode == 2 and "expected metrics.json, render.json or table.json" in bad.stderr
