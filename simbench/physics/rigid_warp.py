@@ -181,9 +181,6 @@ class MujocoWarpSolver:
         """Potential + kinetic energy as MJWarp computes it (mjENBL_ENERGY), a read-back."""
         return float(self.data.energy.numpy()[0].sum())
 
-    def contacts(self) -> int:
-        return int(self.data.nacon.numpy()[0])
-
     def close(self) -> None:
         """Drop the graph and device buffers now, not when the garbage collector gets to them."""
         self._graph = None
