@@ -31,6 +31,11 @@ def _load(name: str) -> dict:
     return json.loads((RESULTS / name).read_text())
 
 
+def _header(*columns: str) -> list[str]:
+    """A Markdown table's first two lines."""
+    return ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+
+
 def _x(value: float | None) -> str:
     return "–" if value is None else f"{value:.1f}x"
 
@@ -41,8 +46,16 @@ def _source(*names: str) -> str:
 
 def whole_frame(*tables: str) -> str:
     """One row per table row of our implementation: render, physics, vertices, frame and speed-ups."""
-    lines = ["| objects | physics | render (ms) | physics (ms) | vertices (ms) | frame (ms) "
-             "| frame vs paper CUDA / OptiX | render vs paper CUDA / OptiX |", "|---|---|---|---|---|---|---|---|"]
+    lines = _header(
+        "objects",
+        "physics",
+        "render (ms)",
+        "physics (ms)",
+        "vertices (ms)",
+        "frame (ms)",
+        "frame vs paper CUDA / OptiX",
+        "render vs paper CUDA / OptiX",
+    )
     metas = []
     for name in tables:
         table = _load(f"{name}/table.json")
@@ -50,38 +63,64 @@ def whole_frame(*tables: str) -> str:
         for r in table["rows"]:
             if r["implementation"] != "simbench":
                 continue
-            lines.append(f"| {r['objects']} | {r['physics']} | {r['mean_ms']:.2f} | {r['physics_ms']:.2f} | "
-                         f"{r['vertices_ms']:.3f} | {r['frame_ms']:.2f} | {_x(r['frame_speedup_vs_cuda'])} / "
-                         f"{_x(r['frame_speedup_vs_optix'])} | {_x(r['speedup_vs_cuda'])} / "
-                         f"{_x(r['speedup_vs_optix'])} |")
+            lines.append(
+                f"| {r['objects']} | {r['physics']} | {r['mean_ms']:.2f} | {r['physics_ms']:.2f} | "
+                f"{r['vertices_ms']:.3f} | {r['frame_ms']:.2f} | {_x(r['frame_speedup_vs_cuda'])} / "
+                f"{_x(r['frame_speedup_vs_optix'])} | {_x(r['speedup_vs_cuda'])} / "
+                f"{_x(r['speedup_vs_optix'])} |"
+            )
     m = metas[0]
-    lines += ["", f"{m['device']}, Warp {m['warp']}, MuJoCo {m['mujoco']}, MJWarp {m['mujoco_warp']}, "
-              f"{m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, {m['date']}, code at "
-              + " / ".join(sorted({x['commit'] for x in metas})) + ". " + _source(*(f"{t}/table.json" for t in tables))]
+    lines += [
+        "",
+        f"{m['device']}, Warp {m['warp']}, MuJoCo {m['mujoco']}, MJWarp {m['mujoco_warp']}, "
+        f"{m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, {m['date']}, code at "
+        + " / ".join(sorted({x["commit"] for x in metas}))
+        + ". "
+        + _source(*(f"{t}/table.json" for t in tables)),
+    ]
     return "\n".join(lines)
 
 
 def fem_solvers(name: str) -> str:
     data = _load(name)
-    lines = ["| teapots | solver, passes per substep | launches per frame | physics ms per frame "
-             "| peak / final median strain |", "|---|---|---|---|---|"]
+    lines = _header(
+        "teapots",
+        "solver, passes per substep",
+        "launches per frame",
+        "physics ms per frame",
+        "peak / final median strain",
+    )
     for r in data["fem"]:
-        lines.append(f"| {r['count']} | {r['case']} | {r['launches_per_frame']} | {r['median_ms']:.2f} | "
-                     f"{r['peak_median_strain']:.3f} / {r['final_median_strain']:.3f} |")
+        lines.append(
+            f"| {r['count']} | {r['case']} | {r['launches_per_frame']} | {r['median_ms']:.2f} | "
+            f"{r['peak_median_strain']:.3f} / {r['final_median_strain']:.3f} |"
+        )
     lines += ["", f"{data['device']}, Warp {data['warp']}, {data['date']}, code at {data['commit']}. " + _source(name)]
     return "\n".join(lines)
 
 
 def rigid_backends(name: str) -> str:
     data = _load(name)
-    lines = ["| bunnies | settings (`--set`) | frames | median ms per frame | last 10 frames ms "
-             "| floor penetration (bunny heights) | energy (J) |", "|---|---|---|---|---|---|---|"]
+    lines = _header(
+        "bunnies",
+        "settings (`--set`)",
+        "frames",
+        "median ms per frame",
+        "last 10 frames ms",
+        "floor penetration (bunny heights)",
+        "energy (J)",
+    )
     for r in data["rigid"]:
         settings = ", ".join(s.removeprefix("physics.rigid.") for s in r["settings"])
-        lines.append(f"| {r['count']} | {settings} | {r['frames']} | {r['median_ms']:.1f} | {r['last10_ms']:.1f} | "
-                     f"{r['penetration_heights']:.4f} | {r['energy_j']:.0f} |")
-    lines += ["", f"{data['device']} (and its host's CPU for MuJoCo C), MuJoCo {data['mujoco']}, MJWarp "
-              f"{data['mujoco_warp']}, {data['date']}, code at {data['commit']}. " + _source(name)]
+        lines.append(
+            f"| {r['count']} | {settings} | {r['frames']} | {r['median_ms']:.1f} | {r['last10_ms']:.1f} | "
+            f"{r['penetration_heights']:.4f} | {r['energy_j']:.0f} |"
+        )
+    lines += [
+        "",
+        f"{data['device']} (and its host's CPU for MuJoCo C), MuJoCo {data['mujoco']}, MJWarp "
+        f"{data['mujoco_warp']}, {data['date']}, code at {data['commit']}. " + _source(name),
+    ]
     return "\n".join(lines)
 
 
@@ -94,112 +133,172 @@ def render_tables(name: str) -> str:
     table = _load(f"{name}/table.json")
     rows = table["rows"]
     impls = list(dict.fromkeys(r["implementation"] for r in rows))
-    lines = ["| objects | dynamic triangles (x10^3) | " + " | ".join(f"{i} (ms)" for i in impls)
-             + " | paper CUDA / OptiX (ms) | simbench vs paper CUDA / OptiX | SSIM |",
-             "|---" * (len(impls) + 5) + "|"]
+    lines = [
+        "| objects | dynamic triangles (x10^3) | "
+        + " | ".join(f"{i} (ms)" for i in impls)
+        + " | paper CUDA / OptiX (ms) | simbench vs paper CUDA / OptiX | SSIM |",
+        "|---" * (len(impls) + 5) + "|",
+    ]
     for count in dict.fromkeys(r["objects"] for r in rows):
         by = {r["implementation"]: r for r in rows if r["objects"] == count}
         ours = by.get("simbench") or next(iter(by.values()))
-        paper = (f"{ours['paper_cuda_ms']} / {ours['paper_optix_ms']}" if ours["paper_cuda_ms"] is not None else "–")
+        paper = f"{ours['paper_cuda_ms']} / {ours['paper_optix_ms']}" if ours["paper_cuda_ms"] is not None else "–"
         ssim = "–" if ours["ssim_mean"] is None else f"{ours['ssim_mean']:.4f}"
-        lines.append(f"| {count} | {ours['dynamic_k']:.1f} | "
-                     + " | ".join(f"{by[i]['mean_ms']:.2f} ± {by[i]['std_ms']:.2f}" if i in by else "–" for i in impls)
-                     + f" | {paper} | {_x(ours['speedup_vs_cuda'])} / {_x(ours['speedup_vs_optix'])} | {ssim} |")
+        lines.append(
+            f"| {count} | {ours['dynamic_k']:.1f} | "
+            + " | ".join(f"{by[i]['mean_ms']:.2f} ± {by[i]['std_ms']:.2f}" if i in by else "–" for i in impls)
+            + f" | {paper} | {_x(ours['speedup_vs_cuda'])} / {_x(ours['speedup_vs_optix'])} | {ssim} |"
+        )
     m = table["meta"]
-    lines += ["", f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames "
-              f"after {m['warmup']}, {m.get('render_timing', 'per-pass events')}, {m['date']}, commit: {_commit(m)}. "
-              + _source(f"{name}/table.json")]
+    lines += [
+        "",
+        f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames "
+        f"after {m['warmup']}, {m.get('render_timing', 'per-pass events')}, {m['date']}, commit: {_commit(m)}. "
+        + _source(f"{name}/table.json"),
+    ]
     return "\n".join(lines)
 
 
 def large_table(name: str) -> str:
     table = _load(f"{name}/table.json")
-    lines = ["| bunnies | dynamic triangles (x10^3) | simbench render (ms) | max (ms) | rebuild (ms) | wp.Mesh (ms) "
-             "| physics (ms) |", "|---|---|---|---|---|---|---|"]
+    lines = _header(
+        "bunnies",
+        "dynamic triangles (x10^3)",
+        "simbench render (ms)",
+        "max (ms)",
+        "rebuild (ms)",
+        "wp.Mesh (ms)",
+        "physics (ms)",
+    )
     for count in dict.fromkeys(r["objects"] for r in sorted(table["rows"], key=lambda r: r["objects"])):
         by = {r["implementation"]: r for r in table["rows"] if r["objects"] == count}
         ours = by["simbench"]
-        lines.append(f"| {count:,} | {ours['dynamic_k']:.0f} | {ours['mean_ms']:.2f} ± {ours['std_ms']:.2f} | "
-                     f"{ours['max_ms']:.2f} | " + " | ".join(f"{by[i]['mean_ms']:.2f}" if i in by else "–"
-                                                            for i in ("rebuild", "wp.Mesh"))
-                     + f" | {ours['physics_ms']:.0f} |")
+        lines.append(
+            f"| {count:,} | {ours['dynamic_k']:.0f} | {ours['mean_ms']:.2f} ± {ours['std_ms']:.2f} | "
+            f"{ours['max_ms']:.2f} | "
+            + " | ".join(f"{by[i]['mean_ms']:.2f}" if i in by else "–" for i in ("rebuild", "wp.Mesh"))
+            + f" | {ours['physics_ms']:.0f} |"
+        )
     m = table["meta"]
-    lines += ["", f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, "
-              f"{m['date']}, commit: {_commit(m)}; physics was MuJoCo C then, before the MJWarp backend. "
-              + _source(f"{name}/table.json")]
+    lines += [
+        "",
+        f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, "
+        f"{m['date']}, commit: {_commit(m)}; physics was MuJoCo C then, before the MJWarp backend. "
+        + _source(f"{name}/table.json"),
+    ]
     return "\n".join(lines)
 
 
 def quality(name: str) -> str:
     data = _load(name)
-    lines = ["| scenario | objects | SSIM hybrid / SSR alone | RMSE hybrid / SSR alone | pixels by SSR (sky) "
-             "| pixels ray-traced |", "|---|---|---|---|---|---|"]
+    lines = _header(
+        "scenario",
+        "objects",
+        "SSIM hybrid / SSR alone",
+        "RMSE hybrid / SSR alone",
+        "pixels by SSR (sky)",
+        "pixels ray-traced",
+    )
     for q in data["quality"]:
-        lines.append(f"| {q['scenario']} | {q['count']} | {q['ssim']['hybrid']:.4f} / {q['ssim']['ssr_only']:.4f} | "
-                     f"{q['rmse']['hybrid']:.4f} / {q['rmse']['ssr_only']:.4f} | {q['ssr_pixels']:,} "
-                     f"({q['ssr_sky_pixels']:,}) | {q['raytraced_pixels']:,} |")
+        lines.append(
+            f"| {q['scenario']} | {q['count']} | {q['ssim']['hybrid']:.4f} / {q['ssim']['ssr_only']:.4f} | "
+            f"{q['rmse']['hybrid']:.4f} / {q['rmse']['ssr_only']:.4f} | {q['ssr_pixels']:,} "
+            f"({q['ssr_sky_pixels']:,}) | {q['raytraced_pixels']:,} |"
+        )
     q0 = data["quality"][0]
-    lines += ["", f"{data['device']}, Warp {data['warp']}, {q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps "
-              f"{q0['shadow_map_resolution']}², first frame against the ray-traced reference, {data['date']}, "
-              f"commit: {_commit(data)}. " + _source(name)]
+    lines += [
+        "",
+        f"{data['device']}, Warp {data['warp']}, {q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps "
+        f"{q0['shadow_map_resolution']}², first frame against the ray-traced reference, {data['date']}, "
+        f"commit: {_commit(data)}. " + _source(name),
+    ]
     return "\n".join(lines)
 
 
 def render_passes(name: str) -> str:
     data = _load(name)
     passes = ["refit", "raster", "shadow_map", "direct", "ssr", "raytrace", "compose"]
-    lines = ["| scene | sky resolved | frame as a graph (ms) | frame by events | " + " | ".join(passes)
-             + " | pixels by SSR / ray-traced |", "|---" * (len(passes) + 5) + "|"]
+    lines = [
+        "| scene | sky resolved | frame as a graph (ms) | frame by events | "
+        + " | ".join(passes)
+        + " | pixels by SSR / ray-traced |",
+        "|---" * (len(passes) + 5) + "|",
+    ]
     for t in data["timing"]:
         ms = t["ms_median"]
-        lines.append(f"| {t['scenario']} x{t['count']} | {'yes' if t['resolve_sky'] else 'no'} | "
-                     f"{t['graph_frame_ms']['median']:.2f} | {ms['frame']:.2f} | "
-                     + " | ".join(f"{ms.get(p, 0.0):.2f}" for p in passes)
-                     + f" | {t['ssr_pixels']:,} / {t['raytraced_pixels']:,} |")
-    lines += ["", f"{data['device']}, Warp {data['warp']}, 1920x1080, median of the frames, per pass by CUDA events, "
-              f"{data['date']}, commit: {_commit(data)}. " + _source(name)]
+        lines.append(
+            f"| {t['scenario']} x{t['count']} | {'yes' if t['resolve_sky'] else 'no'} | "
+            f"{t['graph_frame_ms']['median']:.2f} | {ms['frame']:.2f} | "
+            + " | ".join(f"{ms.get(p, 0.0):.2f}" for p in passes)
+            + f" | {t['ssr_pixels']:,} / {t['raytraced_pixels']:,} |"
+        )
+    lines += [
+        "",
+        f"{data['device']}, Warp {data['warp']}, 1920x1080, median of the frames, per pass by CUDA events, "
+        f"{data['date']}, commit: {_commit(data)}. " + _source(name),
+    ]
     return "\n".join(lines)
 
 
 def bvh_table(name: str) -> str:
     data = _load(name)
-    builders = [("ours", "Karras"), ("ours_ploc", "PLOC"), ("wp_mesh_lbvh", "wp.Mesh LBVH"),
-                ("wp_mesh_sah", "wp.Mesh SAH")]
-    lines = ["| triangles | builder | build (ms) | refit as a graph (ms) | SAH cost | coherent Mrays/s "
-             "| incoherent Mrays/s |", "|---|---|---|---|---|---|---|"]
+    builders = [
+        ("ours", "Karras"),
+        ("ours_ploc", "PLOC"),
+        ("wp_mesh_lbvh", "wp.Mesh LBVH"),
+        ("wp_mesh_sah", "wp.Mesh SAH"),
+    ]
+    lines = _header(
+        "triangles",
+        "builder",
+        "build (ms)",
+        "refit as a graph (ms)",
+        "SAH cost",
+        "coherent Mrays/s",
+        "incoherent Mrays/s",
+    )
     for size in data["sizes"]:
         for key, label in builders:
             b = size.get(key)
             if b is None:
                 continue
             sah = f"{b['sah_cost']:.1f}" if "sah_cost" in b else "–"
-            lines.append(f"| {size['triangles']:,} | {label} | {b['build_ms']:.2f} | {b['refit_graph_ms']:.3f} | "
-                         f"{sah} | {b['coherent_mrays_per_s']:.0f} | {b['incoherent_mrays_per_s']:.0f} |")
-    lines += ["", f"{data['device']}, Warp {data['warp']}, coherent: a camera ray per pixel at 1920x1080, incoherent: "
-              f"{data['random_rays']:,} random rays; {data['timing']}; {data['date']}, commit: {_commit(data)}. "
-              + _source(name)]
+            lines.append(
+                f"| {size['triangles']:,} | {label} | {b['build_ms']:.2f} | {b['refit_graph_ms']:.3f} | "
+                f"{sah} | {b['coherent_mrays_per_s']:.0f} | {b['incoherent_mrays_per_s']:.0f} |"
+            )
+    lines += [
+        "",
+        f"{data['device']}, Warp {data['warp']}, coherent: a camera ray per pixel at 1920x1080, incoherent: "
+        f"{data['random_rays']:,} random rays; {data['timing']}; {data['date']}, commit: {_commit(data)}. "
+        + _source(name),
+    ]
     return "\n".join(lines)
 
 
 def bench_runs(name: str) -> str:
     """Repeated `simbench bench` runs on unchanged code (`--history`): each case's verdicts and spread."""
     runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
-    lines = ["| case | runs | unchanged | median time ratio: min - max | largest spread of a run's repeats |",
-             "|---|---|---|---|---|"]
+    lines = _header("case", "runs", "unchanged", "median time ratio: min - max", "largest spread of a run's repeats")
     for case in runs[0]["cases"]:
         ratios = [r["cases"][case]["time_ratio"] for r in runs]
         unchanged = sum(r["cases"][case]["status"] == "unchanged" for r in runs)
-        lines.append(f"| {case} | {len(runs)} | {unchanged} | {min(ratios):.3f} - {max(ratios):.3f} | "
-                     f"{max(r['cases'][case]['noise'] for r in runs):.0%} |")
+        lines.append(
+            f"| {case} | {len(runs)} | {unchanged} | {min(ratios):.3f} - {max(ratios):.3f} | "
+            f"{max(r['cases'][case]['noise'] for r in runs):.0%} |"
+        )
     first = runs[0]
-    lines += ["", f"{first['device']}, Warp {first['warp']}, {first['repeats']} repeats a case, {first['date']}, "
-              f"commit: {_commit(first)}. " + _source(name)]
+    lines += [
+        "",
+        f"{first['device']}, Warp {first['warp']}, {first['repeats']} repeats a case, {first['date']}, "
+        f"commit: {_commit(first)}. " + _source(name),
+    ]
     return "\n".join(lines)
 
 
 def index() -> str:
     """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
-    lines = ["| result | benchmark | device | Warp | date | commit |", "|---|---|---|---|---|---|"]
+    lines = _header("result", "benchmark", "device", "Warp", "date", "commit")
     for path in sorted(RESULTS.iterdir()):
         file = path / "table.json" if path.is_dir() else path
         if file.suffix not in (".json", ".jsonl") or not file.exists():
@@ -208,10 +307,13 @@ def index() -> str:
         data = json.loads(text.splitlines()[0] if file.suffix == ".jsonl" else text)
         meta = data.get("meta", data)
         what = (f"bench {meta['suite']}" if "suite" in meta else meta.get("benchmark")) or (
-            f"table {meta['scenario']}" if "scenario" in meta else path.name.split("_")[0])
-        lines.append(f"| `{path.name}` | {what} | "
-                     f"{meta.get('device', '–')} | {meta.get('warp', '–')} | {meta.get('date', '–')} | "
-                     f"{_commit(meta)} |")
+            f"table {meta['scenario']}" if "scenario" in meta else path.name.split("_")[0]
+        )
+        lines.append(
+            f"| `{path.name}` | {what} | "
+            f"{meta.get('device', '–')} | {meta.get('warp', '–')} | {meta.get('date', '–')} | "
+            f"{_commit(meta)} |"
+        )
     return "\n".join(lines)
 
 
@@ -224,8 +326,9 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "index": index,
-    "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16",
-                                        f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"),
+    "frame_table1": lambda: whole_frame(
+        f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16", f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"
+    ),
     "frame_table2": lambda: whole_frame(f"table2_teapots_{H200}_1920x1080_2026-12-16"),
     "fem_solvers": lambda: fem_solvers(f"physics_backends_{H200}_2026-12-16_run1.json"),
     "rigid_backends": lambda: rigid_backends(f"physics_backends_{H200}_2026-12-16_run2.json"),
@@ -246,12 +349,14 @@ def render(text: str) -> str:
 def scenario_keys() -> str:
     from simbench.scenario import keys_markdown
 
-    return ("# Scenario keys\n\n"
-            "<!-- generated by benchmarks/results_tables.py from simbench/scenario.py: do not edit -->\n\n"
-            "A scenario is a TOML file (`scenarios/*.toml`); every key below may also be given on the command line as\n"
-            "`--set KEY=VALUE` (a TOML value, or a bare string). `[]` is an array of tables (`[[static]]`), `NAME` a\n"
-            "table's own name (`[materials.floor]`). A bad key or value is one line naming the file, the key and what\n"
-            "was expected, and exit code 2.\n\n" + keys_markdown() + "\n")
+    return (
+        "# Scenario keys\n\n"
+        "<!-- generated by benchmarks/results_tables.py from simbench/scenario.py: do not edit -->\n\n"
+        "A scenario is a TOML file (`scenarios/*.toml`); every key below may also be given on the command line as\n"
+        "`--set KEY=VALUE` (a TOML value, or a bare string). `[]` is an array of tables (`[[static]]`), `NAME` a\n"
+        "table's own name (`[materials.floor]`). A bad key or value is one line naming the file, the key and what\n"
+        "was expected, and exit code 2.\n\n" + keys_markdown() + "\n"
+    )
 
 
 def main() -> int:
@@ -265,8 +370,11 @@ def main() -> int:
         text = path.read_text()
         new = render(text)
         if new != text:
-            stale += [f"{path.relative_to(ROOT)}: {m.group(2)}"
-                      for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new)) if m.group(3) != n.group(3)]
+            stale += [
+                f"{path.relative_to(ROOT)}: {m.group(2)}"
+                for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new))
+                if m.group(3) != n.group(3)
+            ]
             if not args.check:
                 tmp = path.with_name(path.name + ".tmp")
                 tmp.write_text(new)
@@ -278,8 +386,10 @@ def main() -> int:
             SCENARIO_KEYS.parent.mkdir(exist_ok=True)
             SCENARIO_KEYS.write_text(keys)
     if args.check and stale:
-        print("results_tables.py: out of date: " + ", ".join(stale) + " (run python3 benchmarks/results_tables.py)",
-              file=sys.stderr)
+        print(
+            "results_tables.py: out of date: " + ", ".join(stale) + " (run python3 benchmarks/results_tables.py)",
+            file=sys.stderr,
+        )
         return 1
     names = ", ".join(stale) or ", ".join(str(p.relative_to(ROOT)) for p in DOCUMENTS)
     print(("rewrote " if stale else "up to date: ") + names)
