@@ -98,14 +98,15 @@ def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:
     scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1,
                                                       sets=case.sets))
     sim = Simulation(build_scene(scenario, device))
-    sim.step()  # warm-up: compiles and loads kernels
+    for _ in range(case.frames):  # warm-up: compiles and loads kernels, captures graphs, grows buffers
+        sim.step()
     fastest, ratios = [], []
     for k in range(repeats):
         frame_ms = min(sim.step()["frame"] for _ in range(case.frames))
         fastest.append(frame_ms)
         # calibrated right after each measurement: a machine whose speed drifts (load, clocks) drifts in both
         ratios.append(frame_ms / calibration_ms(device))
-        if k == 0:  # the same frame whatever the repeats: 1 + `frames` frames into the simulation
+        if k == 0:  # the same frame whatever the repeats: 2 x `frames` frames into the simulation
             figures = _figures(sim)
     sim.close()
     return {"figures": figures, "frame_ms": statistics.median(fastest), "ratios": ratios,
