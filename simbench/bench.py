@@ -95,20 +95,22 @@ def _figures(sim: Simulation) -> dict:
 
 
 def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:
+    """Each repeat simulates the case afresh from the same spawn, so every repeat times the same frames
+    (a scene that settles gets cheaper: timing later frames would read as noise)."""
     scenario = load_scenario(case.scenario, Overrides(count=case.count, resolution=case.resolution, seed=1,
                                                       sets=case.sets))
-    sim = Simulation(build_scene(scenario, device))
-    for _ in range(case.frames):  # warm-up: compiles and loads kernels, captures graphs, grows buffers
-        sim.step()
     fastest, ratios = [], []
-    for k in range(repeats):
+    for k in range(repeats + 1):  # the first, untimed, loads every kernel and warms the caches
+        sim = Simulation(build_scene(scenario, device))
+        sim.step()  # captures the graphs
         frame_ms = min(sim.step()["frame"] for _ in range(case.frames))
-        fastest.append(frame_ms)
-        # calibrated right after each measurement: a machine whose speed drifts (load, clocks) drifts in both
-        ratios.append(frame_ms / calibration_ms(device))
-        if k == 0:  # the same frame whatever the repeats: 2 x `frames` frames into the simulation
+        if k == 0:  # deterministic: the same frame in every run
             figures = _figures(sim)
-    sim.close()
+        else:
+            fastest.append(frame_ms)
+            # calibrated right after each measurement: a machine whose speed drifts drifts in both
+            ratios.append(frame_ms / calibration_ms(device))
+        sim.close()
     return {"figures": figures, "frame_ms": statistics.median(fastest), "ratios": ratios,
             "time_ratio": statistics.median(ratios), "noise": spread(ratios)}
 
