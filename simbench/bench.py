@@ -2,9 +2,10 @@
 
 Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays per bounce, SSIM to 3
 decimals) must equal the baseline's. Times are ratios to a calibration kernel timed right after each
-measurement, so a slower machine is no regression. Each case is measured `repeats` times (the fastest
-of its frames each time); its median ratio is compared with the baseline's, against a band that the
-spread of both runs' repeats sets (`band`), not a fixed margin. Every case ends as one of: unchanged,
+measurement, so a slower machine is no regression. Each case is measured `repeats` times, each time
+simulated afresh from the same spawn (the fastest of its frames); its median ratio is compared with
+the baseline's, against a band that the spread of both runs' repeats sets (`band`), not a fixed
+margin. Every case ends as one of: unchanged,
 slower, faster (beyond the band: the baseline is stale, re-record it), changed (a figure), missing
 (in the baseline, not run) or new (run, not in the baseline); all but unchanged and new fail.
 """
