@@ -325,6 +325,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
+    "bench_runs_band5": lambda: bench_runs("bench_ci_unchanged_runs_band5_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "index": index,
     "frame_table1": lambda: whole_frame(
         f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16", f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"

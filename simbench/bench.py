@@ -82,8 +82,9 @@ REPEATS = 5  # measurements of each case; their spread sets the band
 # The band: this many times the larger of the two runs' spreads (a repeat's largest distance from the
 # median is about two standard deviations; the median of 5 repeats about half of one).
 NOISE_FACTOR = 1.5
-# ...and never narrower than this: repeats in one process agree to 1-2%, but separate runs of unchanged
-# code wander by up to about 12% on the 2-core CI machine (benchmarks/results/bench_ci_unchanged_runs_*).
+# ...and never narrower than this: repeats in one process usually agree to a few percent, but separate
+# runs of unchanged code wander by up to about 12% on the 2-core CI machine
+# (benchmarks/results/bench_ci_unchanged_runs_*).
 MIN_BAND = 0.14
 
 
