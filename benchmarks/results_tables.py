@@ -40,6 +40,12 @@ def _x(value: float | None) -> str:
     return "–" if value is None else f"{value:.1f}x"
 
 
+def _footer(meta: dict, details: str, *sources: str) -> list[str]:
+    """The line under a table: where and how it was measured, and the files it comes from (each of
+    which records its commit and command; prose names neither)."""
+    return ["", f"{meta['device']}, Warp {meta['warp']}, {details}, {meta['date']}. " + _source(*sources)]
+
+
 def _source(*names: str) -> str:
     return "Source: " + ", ".join(f"`benchmarks/results/{n}`" for n in names) + "."
 
@@ -70,14 +76,12 @@ def whole_frame(*tables: str) -> str:
                 f"{_x(r['speedup_vs_optix'])} |"
             )
     m = metas[0]
-    lines += [
-        "",
-        f"{m['device']}, Warp {m['warp']}, MuJoCo {m['mujoco']}, MJWarp {m['mujoco_warp']}, "
-        f"{m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, {m['date']}, code at "
-        + " / ".join(sorted({x["commit"] for x in metas}))
-        + ". "
-        + _source(*(f"{t}/table.json" for t in tables)),
-    ]
+    lines += _footer(
+        m,
+        f"MuJoCo {m['mujoco']}, MJWarp {m['mujoco_warp']}, {m['resolution'][0]}x{m['resolution'][1]}, "
+        f"{m['frames']} frames",
+        *(f"{t}/table.json" for t in tables),
+    )
     return "\n".join(lines)
 
 
@@ -95,7 +99,7 @@ def fem_solvers(name: str) -> str:
             f"| {r['count']} | {r['case']} | {r['launches_per_frame']} | {r['median_ms']:.2f} | "
             f"{r['peak_median_strain']:.3f} / {r['final_median_strain']:.3f} |"
         )
-    lines += ["", f"{data['device']}, Warp {data['warp']}, {data['date']}, code at {data['commit']}. " + _source(name)]
+    lines += _footer(data, "FEM physics and its vertex kernel only", name)
     return "\n".join(lines)
 
 
@@ -116,11 +120,9 @@ def rigid_backends(name: str) -> str:
             f"| {r['count']} | {settings} | {r['frames']} | {r['median_ms']:.1f} | {r['last10_ms']:.1f} | "
             f"{r['penetration_heights']:.4f} | {r['energy_j']:.0f} |"
         )
-    lines += [
-        "",
-        f"{data['device']} (and its host's CPU for MuJoCo C), MuJoCo {data['mujoco']}, MJWarp "
-        f"{data['mujoco_warp']}, {data['date']}, code at {data['commit']}. " + _source(name),
-    ]
+    lines += _footer(
+        data, f"MuJoCo {data['mujoco']} (on the GPU machine's host CPU), MJWarp {data['mujoco_warp']}", name
+    )
     return "\n".join(lines)
 
 
@@ -150,12 +152,12 @@ def render_tables(name: str) -> str:
             + f" | {paper} | {_x(ours['speedup_vs_cuda'])} / {_x(ours['speedup_vs_optix'])} | {ssim} |"
         )
     m = table["meta"]
-    lines += [
-        "",
-        f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames "
-        f"after {m['warmup']}, {m.get('render_timing', 'per-pass events')}, {m['date']}, commit: {_commit(m)}. "
-        + _source(f"{name}/table.json"),
-    ]
+    lines += _footer(
+        m,
+        f"{m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames after {m['warmup']}, "
+        f"{m.get('render_timing', 'per-pass events')}",
+        f"{name}/table.json",
+    )
     return "\n".join(lines)
 
 
@@ -180,12 +182,12 @@ def large_table(name: str) -> str:
             + f" | {ours['physics_ms']:.0f} |"
         )
     m = table["meta"]
-    lines += [
-        "",
-        f"{m['device']}, Warp {m['warp']}, {m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, "
-        f"{m['date']}, commit: {_commit(m)}; physics was MuJoCo C then, before the MJWarp backend. "
-        + _source(f"{name}/table.json"),
-    ]
+    lines += _footer(
+        m,
+        f"{m['resolution'][0]}x{m['resolution'][1]}, {m['frames']} frames, physics by MuJoCo C "
+        "(before the MJWarp backend)",
+        f"{name}/table.json",
+    )
     return "\n".join(lines)
 
 
@@ -206,12 +208,12 @@ def quality(name: str) -> str:
             f"({q['ssr_sky_pixels']:,}) | {q['raytraced_pixels']:,} |"
         )
     q0 = data["quality"][0]
-    lines += [
-        "",
-        f"{data['device']}, Warp {data['warp']}, {q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps "
-        f"{q0['shadow_map_resolution']}², first frame against the ray-traced reference, {data['date']}, "
-        f"commit: {_commit(data)}. " + _source(name),
-    ]
+    lines += _footer(
+        data,
+        f"{q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps {q0['shadow_map_resolution']}², "
+        "first frame against the ray-traced reference",
+        name,
+    )
     return "\n".join(lines)
 
 
@@ -232,11 +234,7 @@ def render_passes(name: str) -> str:
             + " | ".join(f"{ms.get(p, 0.0):.2f}" for p in passes)
             + f" | {t['ssr_pixels']:,} / {t['raytraced_pixels']:,} |"
         )
-    lines += [
-        "",
-        f"{data['device']}, Warp {data['warp']}, 1920x1080, median of the frames, per pass by CUDA events, "
-        f"{data['date']}, commit: {_commit(data)}. " + _source(name),
-    ]
+    lines += _footer(data, "1920x1080, median of the frames, per pass by CUDA events", name)
     return "\n".join(lines)
 
 
@@ -267,12 +265,12 @@ def bvh_table(name: str) -> str:
                 f"| {size['triangles']:,} | {label} | {b['build_ms']:.2f} | {b['refit_graph_ms']:.3f} | "
                 f"{sah} | {b['coherent_mrays_per_s']:.0f} | {b['incoherent_mrays_per_s']:.0f} |"
             )
-    lines += [
-        "",
-        f"{data['device']}, Warp {data['warp']}, coherent: a camera ray per pixel at 1920x1080, incoherent: "
-        f"{data['random_rays']:,} random rays; {data['timing']}; {data['date']}, commit: {_commit(data)}. "
-        + _source(name),
-    ]
+    lines += _footer(
+        data,
+        f"coherent: a camera ray per pixel at 1920x1080, incoherent: {data['random_rays']:,} random "
+        f"rays; {data['timing']}",
+        name,
+    )
     return "\n".join(lines)
 
 
@@ -287,12 +285,7 @@ def bench_runs(name: str) -> str:
             f"| {case} | {len(runs)} | {unchanged} | {min(ratios):.3f} - {max(ratios):.3f} | "
             f"{max(r['cases'][case]['noise'] for r in runs):.0%} |"
         )
-    first = runs[0]
-    lines += [
-        "",
-        f"{first['device']}, Warp {first['warp']}, {first['repeats']} repeats a case, {first['date']}, "
-        f"commit: {_commit(first)}. " + _source(name),
-    ]
+    lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case", name)
     return "\n".join(lines)
 
 

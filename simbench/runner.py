@@ -26,8 +26,8 @@ def summarize(values: list[float]) -> dict[str, float]:
 
 def _summary(records: list[dict]) -> dict:
     out = {}
-    for stage in ("frame", "physics", "vertices", "render"):
-        if records:
+    if records:
+        for stage in ("frame", "physics", "vertices", "render"):
             out[f"{stage}_ms"] = summarize([r["ms"][stage] for r in records])
     ssim = [r["ssim"] for r in records if "ssim" in r]
     rmse = [r["rmse"] for r in records if "rmse" in r]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.errors import InputError, SimulationError
+from simbench.errors import SimulationError
 from simbench.physics import deform, rigid
 from simbench.physics.backend import PhysicsBackend, Problem
 from simbench.render.renderer import HYBRID, FrameStats, HybridRenderer, PassTimer
@@ -49,11 +49,8 @@ def make_physics(scene: Scene) -> PhysicsBackend:
     if name == "fem":
         return deform.DeformableSolver(scene)
     if name == "mujoco_warp":
-        try:
-            from simbench.physics.rigid_warp import MujocoWarpSolver
-        except ImportError as exc:
-            raise InputError(scene.scenario.source, "physics.rigid.backend",
-                             f"'mujoco_warp' needs the mujoco-warp package ({exc})") from None
+        from simbench.physics.rigid_warp import MujocoWarpSolver  # imported when used: it loads MJWarp
+
         return MujocoWarpSolver(scene, RUNAWAY_DISTANCE)
     return rigid.MujocoSolver(scene)
 

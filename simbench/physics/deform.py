@@ -631,13 +631,14 @@ class DeformableSolver:
         mass = np.zeros(nn)
         np.add.at(mass, lat.tets.reshape(-1), np.repeat(volume * cfg.deformable.density / 4, 4))
         e, nu = cfg.deformable.youngs_modulus, cfg.deformable.poisson_ratio
+        # every instance's tetrahedra and nodes, host side (the device model and the Jacobi splits read them)
+        rest_inverse = np.tile(np.linalg.inv(dm), (n_obj, 1, 1))
+        volumes, inverse_mass = np.tile(volume, n_obj), np.tile(1.0 / mass, n_obj)
         self.model = TetModel()
         self.model.tets = wp.array(tets.astype(np.int32), dtype=wp.vec4i, device=dev)
-        self.model.rest_inverse = wp.array(np.tile(np.linalg.inv(dm), (n_obj, 1, 1)).astype(np.float32),
-                                           dtype=wp.mat33, device=dev)
-        self.model.rest_volume = wp.array(np.tile(volume, n_obj).astype(np.float32), dtype=wp.float32, device=dev)
-        self.model.inverse_mass = wp.array(np.tile(1.0 / mass, n_obj).astype(np.float32), dtype=wp.float32,
-                                           device=dev)
+        self.model.rest_inverse = wp.array(rest_inverse.astype(np.float32), dtype=wp.mat33, device=dev)
+        self.model.rest_volume = wp.array(volumes.astype(np.float32), dtype=wp.float32, device=dev)
+        self.model.inverse_mass = wp.array(inverse_mass.astype(np.float32), dtype=wp.float32, device=dev)
         self.model.node_object = wp.array(np.repeat(np.arange(n_obj, dtype=np.int32), nn), dtype=wp.int32,
                                           device=dev)
         self.model.mu = e / (2 * (1 + nu))
@@ -655,9 +656,8 @@ class DeformableSolver:
             self._node_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
             self._node_corners = wp.array(corners.astype(np.int32), dtype=wp.int32, device=dev)
             stiffer = max(2 * self.model.mu, self.model.lam)
-            compliance = 1.0 / (stiffer * np.tile(volume, n_obj) * cfg.timestep**2)
-            splits = tet_splits(tets, np.tile(np.linalg.inv(dm), (n_obj, 1, 1)), np.tile(1.0 / mass, n_obj),
-                                compliance)
+            compliance = 1.0 / (stiffer * volumes * cfg.timestep**2)
+            splits = tet_splits(tets, rest_inverse, inverse_mass, compliance)
             self._tet_split = wp.array(splits.astype(np.float32), dtype=wp.float32, device=dev)
             self._corrections = wp.zeros(4 * len(tets), dtype=wp.vec3, device=dev)
         else:

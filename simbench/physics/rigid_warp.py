@@ -109,14 +109,14 @@ class MujocoWarpSolver:
                                  f"do not fit {scene.device} ({exc}); lower physics.rigid.nconmax / njmax or "
                                  "dynamic.count") from None
         self.body_ids = wp.array(self.world.body_ids.astype(np.int32), dtype=wp.int32, device=scene.device)
-        self._report = wp.full(5, NO_OBJECT, dtype=wp.int32, device=scene.device)
+        # first bad object, overflow bits, contacts, pairs, rows: a clean state before the first frame
+        self._report = wp.array([NO_OBJECT, 0, 0, 0, 0], dtype=wp.int32, device=scene.device)
         self._graph = None
-        self._frame = 0
 
     def _substeps(self) -> None:
         for _ in range(self.substeps):
             mjw.step(self.model, self.data)
-        self._report.fill_(NO_OBJECT)
+        self._report[0:1].fill_(NO_OBJECT)  # the kernel's thread 0 rewrites the rest
         n = self.scene.dynamic.count
         if n:
             d = self.data
@@ -134,7 +134,6 @@ class MujocoWarpSolver:
                         self._substeps()
                     self._graph = capture.graph
                 wp.capture_launch(self._graph)
-        self._frame += 1
         return None
 
     def write_vertices(self) -> None:
@@ -149,8 +148,6 @@ class MujocoWarpSolver:
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) for a pose that is not finite or farther than `far`, or a buffer that overflowed
         (object -1); else None. One read-back of the frame's report."""
-        if self._frame == 0:
-            return None
         bad, overflow, contacts, pairs, rows = (int(x) for x in self._report.numpy())
         if overflow & BUFFER_OVERFLOWS:
             return -1, self._overflow_message(overflow, max(contacts, pairs), rows)
