@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
-#   STAGE: physics | physics2000 | render | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
+#   STAGE: physics | fem | physics2000 | render | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
 #          bvh | tuning
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
@@ -14,6 +14,9 @@ case "$stage" in
   physics)  # rigid backends and their settings at 30 and 300 bunnies; FEM solvers (5 and 30 teapots)
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 30,300 --fem-counts 5,30 \
       --out "$out/physics_backends.json" ;;
+  fem)  # the FEM alone: the shipped solver and one with fewer passes, 5 and 30 teapots, 120 frames
+    python3 benchmarks/physics_backends.py --device cuda --rigid-counts "" --fem-counts 5,30 --fem-frames 120 \
+      --fem-cases jacobi-4,jacobi-6 --out "$out/physics_fem.json" ;;
   physics2000)  # the pile: MuJoCo C on its pool (a few frames) and MJWarp's settings, 100 frames each
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 2000 --rigid-frames 100 --fem-counts "" \
       --rigid-cases mujoco-pool,mujoco_warp,mujoco_warp-it20,mujoco_warp-it20-hull32,mujoco_warp-it5-hull32 \

@@ -123,11 +123,11 @@ def fem_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.D
     scene = build_scene(scenario, device)
     physics = make_physics(scene)
     launches = count_launches(physics)
-    kernels = kernel_ms(physics, device)
     ms, strain = [], []
     for _ in range(frames):
         ms.append(_frame_ms(physics, device))
         strain.append(float(np.median(physics.strain())))
+    kernels = kernel_ms(physics, device)  # at the end: the teapots on the floor and against each other
     out = {"count": count, "settings": sets, "frames": frames, "launches_per_frame": launches, "kernel_ms": kernels,
            "median_ms": statistics.median(ms[warmup:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
            "peak_median_strain": max(strain), "final_median_strain": strain[-1]}

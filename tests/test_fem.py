@@ -3,10 +3,11 @@
 
 import numpy as np
 import pytest
+import warp as wp
 from keys import overrides
 from scipy.spatial import cKDTree
 
-from simbench.physics.deform import DeformableSolver, colour_tets
+from simbench.physics.deform import DeformableSolver, _apply_contacts_kernel, _predict_kernel, colour_tets
 from simbench.scenario import load_scenario
 from simbench.scene import build_scene, posed_vertices
 
@@ -138,6 +139,23 @@ def test_teapots_collide_with_each_other(device):
     x = solver.x.numpy().reshape(2, -1, 3)
     gap = cKDTree(x[0]).query(x[1])[0].min()
     assert gap > 0.5 * solver.contact_radius  # nodes of different teapots do not pass through each other
+
+
+def test_object_boxes_bound_each_objects_predicted_nodes(device):
+    """The boxes that let a node far from every other object skip the contact query: per object, the
+    min and max of its predicted nodes (against numpy), and cleared again at the substep's end."""
+    _, solver = _teapot_solver(device, count=3, spawn_z=(0.2, 1.0))
+    solver.step()
+    n = solver.x.shape[0]
+    wp.launch(_predict_kernel, n, inputs=[solver.model.inverse_mass, solver.model.node_object, solver.gravity,
+                                          solver.damping, solver.dt],
+              outputs=[solver.x, solver.v, solver.x_prev, solver._bounds_lower, solver._bounds_upper], device=device)
+    x = solver.x.numpy().reshape(3, -1, 3)
+    np.testing.assert_array_equal(solver._bounds_lower.numpy(), x.min(axis=1))
+    np.testing.assert_array_equal(solver._bounds_upper.numpy(), x.max(axis=1))
+    wp.launch(_apply_contacts_kernel, n, inputs=[solver.dt, solver.x_prev, solver.x, solver._delta, solver._count],
+              outputs=[solver.v, solver._bounds_lower, solver._bounds_upper], device=device)
+    assert np.all(solver._bounds_lower.numpy() == np.inf) and np.all(solver._bounds_upper.numpy() == -np.inf)
 
 
 def test_captured_substeps_replay_exactly_the_launched_ones(device):

@@ -186,19 +186,28 @@ def _project(model: TetModel, tet: wp.vec4i, t: int, c: float, grad_f: wp.mat33,
 
 @wp.kernel
 def _predict_kernel(
+    # Model:
     inverse_mass: wp.array(dtype=wp.float32),
+    node_object: wp.array(dtype=wp.int32),
     gravity: wp.vec3,
     damping: float,
     dt: float,
+    # Data out:
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     x_prev: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array(dtype=wp.vec3),  # per object, of the predicted positions (cleared by the
+    bounds_upper: wp.array(dtype=wp.vec3),  # previous substep's _apply_contacts_kernel)
 ):
     i = wp.tid()
     vel = (v[i] + gravity * dt) * (1.0 - damping)
     v[i] = vel
     x_prev[i] = x[i]
-    x[i] = x[i] + vel * dt
+    p = x[i] + vel * dt
+    x[i] = p
+    obj = node_object[i]
+    wp.atomic_min(bounds_lower, obj, p)  # a compare-and-swap only where this node extends the box
+    wp.atomic_max(bounds_upper, obj, p)
 
 
 @wp.func
@@ -442,19 +451,46 @@ def _surface_contacts_kernel(
             wp.atomic_add(count, tet[k], 1)
 
 
+@wp.func
+def _near_another_object(p: wp.vec3, mine: int, reach: float, bounds_lower: wp.array(dtype=wp.vec3),
+                         bounds_upper: wp.array(dtype=wp.vec3)) -> bool:
+    grow = wp.vec3(reach)
+    for k in range(bounds_lower.shape[0]):
+        if k != mine:
+            lo = bounds_lower[k] - grow
+            hi = bounds_upper[k] + grow
+            inside = p[0] >= lo[0] and p[1] >= lo[1] and p[2] >= lo[2]
+            if inside and p[0] <= hi[0] and p[1] <= hi[1] and p[2] <= hi[2]:
+                return True
+    return False
+
+
+# How far past another object's box of predicted positions a node still queries the grid, in contact
+# radii: one radius of contact, one for the solver's moves since the prediction.
+BOUNDS_REACH = 2.0
+
+
 @wp.kernel
 def _object_contacts_kernel(
+    # Model:
     grid: wp.uint64,
     node_object: wp.array(dtype=wp.int32),
     contact_radius: float,
+    # Data in:
     x: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array(dtype=wp.vec3),
+    bounds_upper: wp.array(dtype=wp.vec3),
+    # Data out:
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
 ):
-    """Lattice nodes of different objects closer than contact_radius push each other apart."""
+    """Lattice nodes of different objects closer than contact_radius push each other apart. A node
+    outside every other object's box skips the grid query, which is what the kernel's time is."""
     i = wp.tid()
     p = x[i]
     mine = node_object[i]
+    if not _near_another_object(p, mine, BOUNDS_REACH * contact_radius, bounds_lower, bounds_upper):
+        return
     correction = wp.vec3(0.0)
     query = wp.hash_grid_query(grid, p, contact_radius)
     j = int(0)
@@ -477,10 +513,16 @@ def _apply_contacts_kernel(
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     v: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array(dtype=wp.vec3),
+    bounds_upper: wp.array(dtype=wp.vec3),
 ):
     """The substep's end: the average of each node's contact corrections, then its velocity from its
-    move (XPBD's v = (x - x_prev) / dt); clears the contact sums for the next substep."""
+    move (XPBD's v = (x - x_prev) / dt); clears the contact sums and the objects' boxes for the next
+    substep."""
     i = wp.tid()
+    if i < bounds_lower.shape[0]:
+        bounds_lower[i] = wp.vec3(wp.inf)
+        bounds_upper[i] = wp.vec3(-wp.inf)
     c = count[i]
     p = x[i]
     if c > 0:
@@ -648,6 +690,8 @@ class DeformableSolver:
         self.x_prev = wp.zeros_like(self.x)
         self._delta = wp.zeros_like(self.x)
         self._count = wp.zeros(len(x0), dtype=wp.int32, device=dev)
+        self._bounds_lower = wp.full(n_obj, wp.vec3(np.inf), dtype=wp.vec3, device=dev)
+        self._bounds_upper = wp.full(n_obj, wp.vec3(-np.inf), dtype=wp.vec3, device=dev)
         self._multipliers = wp.zeros(len(tets), dtype=wp.vec2, device=dev)
         self.solver = cfg.deformable.solver
         self.iterations = cfg.deformable.iterations or DEFAULT_ITERATIONS[self.solver]
@@ -729,18 +773,20 @@ class DeformableSolver:
         dev = self.scene.device
         n = self.x.shape[0]
         for _ in range(self.substeps):
-            wp.launch(_predict_kernel, n, inputs=[self.model.inverse_mass, self.gravity, self.damping, self.dt],
-                      outputs=[self.x, self.v, self.x_prev], device=dev)
+            wp.launch(_predict_kernel, n,
+                      inputs=[self.model.inverse_mass, self.model.node_object, self.gravity, self.damping, self.dt],
+                      outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
             self._solve()
             dyn = self.scene.dynamic
             wp.launch(_surface_contacts_kernel, dyn.num_vertices,
                       inputs=[self.embedding, self.obstacles, self.friction, self.x_prev, self.x],
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_object_contacts_kernel, n,
-                      inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x],
+                      inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x,
+                              self._bounds_lower, self._bounds_upper],
                       outputs=[self._delta, self._count], device=dev)
             wp.launch(_apply_contacts_kernel, n, inputs=[self.dt, self.x_prev, self.x, self._delta, self._count],
-                      outputs=[self.v], device=dev)
+                      outputs=[self.v, self._bounds_lower, self._bounds_upper], device=dev)
 
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""
