@@ -224,16 +224,48 @@ def _cmd_table(args: argparse.Namespace) -> int:
         raise InputError("--frames", "", f"expected an integer >= 1, got {args.frames}")
     if args.warmup < 0 or args.reference_every < 0:
         raise InputError("--warmup" if args.warmup < 0 else "--reference-every", "", "expected an integer >= 0")
-    device = init_device(args.device)
     spec = TableSpec(args.scenario, Overrides(resolution=args.resolution, seed=args.seed, sets=tuple(args.set)),
                      args.counts, [s.strip() for s in args.implementations.split(",")], args.frames or 300,
                      args.warmup, args.reference_every, render_graph=not args.per_pass_events)
-    table = run_table(spec, device, Path(args.out), args.resume)
+    if args.cluster:
+        from simbench.sweep import Job, run_distributed
+
+        return _report_failures(run_distributed([Job(spec, Path(args.out))], args.cluster, args.device, args.resume),
+                                f"{args.out}/table.md")
+    table = run_table(spec, init_device(args.device), Path(args.out), args.resume)
     print(f"wrote {args.out}/table.md, table.csv, table.json, plot.png ({len(table['rows'])} rows)")
     for r in table["rows"]:
         vs = "" if r["speedup_vs_cuda"] is None else (f"  {r['speedup_vs_cuda']:.1f}x paper CUDA, "
                                                        f"{r['speedup_vs_optix']:.1f}x paper OptiX")
         print(f"{r['objects']:>6} {r['implementation']:>9}: {r['mean_ms']:.3f} ± {r['std_ms']:.3f} ms{vs}")
+    return 0
+
+
+def _report_failures(failures: list[str], wrote: str) -> int:
+    for line in failures:
+        print(f"simbench: row {line}", file=sys.stderr)
+    if failures:
+        print(f"simbench: {len(failures)} row(s) failed twice; the others are saved (rerun with --resume for "
+              "the missing ones)", file=sys.stderr)
+        return 1
+    print(f"wrote {wrote}")
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from simbench.sweep import load_sweep, run_distributed, run_serial
+
+    out = Path(args.out)
+    jobs = load_sweep(Path(args.sweep), out)
+    if args.cluster:
+        return _report_failures(run_distributed(jobs, args.cluster, args.device, args.resume),
+                                ", ".join(f"{j.out}/table.md" for j in jobs))
+    from simbench.device import init_device
+
+    run_serial(jobs, init_device(args.device), args.resume)
+    print("wrote " + ", ".join(f"{j.out}/table.md" for j in jobs))
     return 0
 
 
@@ -313,9 +345,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-pass-events", action="store_true",
                    help="time each frame pass by pass (CUDA events between launches, host gaps included) "
                         "instead of replaying it as one captured graph")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="one Ray task per row: 'local' starts a Ray runtime here, an address joins a cluster")
     p.add_argument("--out", required=True, help="output folder")
     _add_set_arg(p)
     p.set_defaults(run=_cmd_table)
+
+    p = sub.add_parser("sweep", help="tables over scenarios x resolutions x counts x implementations (a TOML grid)")
+    p.add_argument("sweep", help="the sweep file (see benchmarks/sweep_paper.toml)")
+    p.add_argument("--out", required=True, help="folder; one table per scenario and resolution in OUT/SCENARIO_WxH")
+    p.add_argument("--cluster", metavar="ADDRESS", help="as for `table`: rows as Ray tasks")
+    p.add_argument("--device", help="Warp device (default: CUDA if present, else CPU)")
+    p.add_argument("--resume", action="store_true", help="keep the rows already in each table.json")
+    p.set_defaults(run=_cmd_sweep)
 
     p = sub.add_parser("bench", help="regression benchmarks against a recorded baseline")
     p.add_argument("--suite", choices=["ci", "gpu"], default="ci")

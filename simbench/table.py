@@ -220,20 +220,19 @@ def write_outputs(table: dict, out: Path) -> None:
         write_atomic(out / "plot.png", plot_png(table))
 
 
-def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = False, progress: bool = True) -> dict:
-    """Measure every (count, implementation) row not already in OUT/table.json (with `resume`), saving
-    the files after each count."""
-    name, overrides, frames, warmup = spec.scenario, spec.overrides, spec.frames, spec.warmup
+def start_table(spec: TableSpec, device_name: str, out: Path, resume: bool = False) -> tuple[dict, list]:
+    """The table as far as OUT/table.json has it (with `resume`; checked to be the same measurement) and
+    the rows still to measure: [(count, implementations)]."""
     for impl in spec.implementations:
         if impl not in IMPLEMENTATIONS:
             raise InputError("--implementations", "",
                              f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
-    base = load_scenario(name, overrides)
+    base = load_scenario(spec.scenario, spec.overrides)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device.name if device.is_cuda else "cpu",
-            **provenance(), "resolution": list(base.render.resolution), "frames": frames, "warmup": warmup,
+    meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device_name, **provenance(),
+            "resolution": list(base.render.resolution), "frames": spec.frames, "warmup": spec.warmup,
             "paper": paper.CITATION, "render_timing": "graph replay" if spec.render_graph else "per-pass events",
-            "settings": list(overrides.sets)}
+            "settings": list(spec.overrides.sets)}
     table = {"meta": meta, "rows": []}
     path = out / "table.json"
     if resume and path.exists():
@@ -248,18 +247,36 @@ def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = Fals
         table["rows"] = old["rows"]
     done = {(r["objects"], r["implementation"]) for r in table["rows"]}
     todo = [(c, [i for i in spec.implementations if (c, i) not in done]) for c in spec.counts]
-    todo = [(c, impls) for c, impls in todo if impls]
+    return table, [(c, impls) for c, impls in todo if impls]
+
+
+def add_rows(table: dict, rows: list[dict], out: Path) -> None:
+    """Merge one count's rows into the table, in the order of a serial run, and save every file."""
+    table["rows"] += rows
+    table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
+    write_outputs(table, out)
+
+
+def measure_row(spec: TableSpec, count: int, implementations: list[str], device: wp.Device,
+                progress=None) -> list[dict]:
+    """The rows of one count (one per implementation)."""
+    scenario = load_scenario(spec.scenario, dataclasses.replace(spec.overrides, count=count))
+    return measure_count(scenario, device, spec, implementations, progress)
+
+
+def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = False, progress: bool = True) -> dict:
+    """Measure every (count, implementation) row not already in OUT/table.json (with `resume`), saving
+    the files after each count."""
+    table, todo = start_table(spec, device.name if device.is_cuda else "cpu", out, resume)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(todo) * (frames + warmup), unit="frame", desc=f"table {base.name}")
+        bar = tqdm(total=len(todo) * (spec.frames + spec.warmup), unit="frame",
+                   desc=f"table {table['meta']['scenario']}")
     try:
         for count, impls in todo:
-            scenario = load_scenario(name, dataclasses.replace(overrides, count=count))
-            table["rows"] += measure_count(scenario, device, spec, impls, bar)
-            table["rows"].sort(key=lambda r: (r["objects"], IMPLEMENTATIONS.index(r["implementation"])))
-            write_outputs(table, out)
+            add_rows(table, measure_row(spec, count, impls, device, bar), out)
     finally:
         if bar:
             bar.close()
