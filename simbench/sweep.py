@@ -86,12 +86,15 @@ def run_distributed(jobs: list[Job], cluster: str, device: str | None, resume: b
     try:
         device_name = ray.get(ray.remote(**resources)(_device_name).remote(task_device))
         measure = ray.remote(max_retries=RETRIES, retry_exceptions=True, **resources)(_measure)
-        tables, pending = [], {}
+        tables, rows = [], []
         for job in jobs:
             table, todo = start_table(job.spec, device_name, job.out, resume)
             tables.append(table)
-            for count, impls in todo:
-                pending[measure.remote(job.spec, count, impls, task_device)] = (job, table, count, impls)
+            rows += [(job, table, count, impls) for count, impls in todo]
+        # the largest counts first, so that the last rows to start are short ones and no worker idles long
+        rows.sort(key=lambda row: -row[2])
+        pending = {measure.remote(job.spec, count, impls, task_device): (job, table, count, impls)
+                   for job, table, count, impls in rows}
         failures, total = [], len(pending)
         while pending:
             (ref,), _ = ray.wait(list(pending), num_returns=1)
