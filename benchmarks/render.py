@@ -10,7 +10,6 @@ frame time (refit + every pass, CUDA events; and the whole frame replayed as a C
 from __future__ import annotations
 
 import argparse
-import datetime
 import itertools
 import statistics
 import sys
@@ -25,6 +24,7 @@ from measure import graph_samples, summary
 from simbench import metrics
 from simbench.device import init_device
 from simbench.files import write_json
+from simbench.provenance import provenance
 from simbench.render import images
 from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
 from simbench.scenario import Overrides, load_scenario
@@ -41,9 +41,9 @@ def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resoluti
 
 
 def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None,
-            shadow_map_resolution: int | None = None) -> dict:
+            shadow_map_resolution: int | None = None, shadow: str | None = None) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
-    r = HybridRenderer(scene)
+    r = HybridRenderer(scene, shadow=shadow)
     r.render(HYBRID)
     hybrid = r.to_numpy(r.render(HYBRID))
     stats = r.stats()
@@ -51,9 +51,13 @@ def quality(name: str, count: int, resolution: tuple[int, int], device, image_di
     ssr = r.to_numpy(r.render(SSR_ONLY))
     ref = r.to_numpy(r.render_reference())
     if image_dir is not None and (name, count) in (("bunnies", 30), ("mirrors", 4)):
-        images.write_png(image_dir / f"{name}{count}_hybrid.png", hybrid)
-        images.write_png(image_dir / f"{name}{count}_raydist.png", images.ray_distribution(hybrid, status))
+        tag = f"{name}{count}_{shadow or scene.scenario.render.shadow}"
+        images.write_png(image_dir / f"{tag}_hybrid.png", hybrid)
+        images.write_png(image_dir / f"{tag}_raydist.png", images.ray_distribution(hybrid, status))
+        images.write_png(image_dir / f"{tag}_error.png", images.error_map(hybrid, ref))
     return {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
+            "shadow": shadow or scene.scenario.render.shadow, "shadow_rays": stats.shadow_rays,
+            "shadow_undecided_pixels": stats.shadow_undecided_pixels,
             "shadow_map_resolution": scene.scenario.render.shadow_map_resolution,
             "ssim": {"hybrid": metrics.ssim(hybrid, ref), "ssr_only": metrics.ssim(ssr, ref)},
             "rmse": {"hybrid": metrics.rmse(hybrid, ref), "ssr_only": metrics.rmse(ssr, ref)},
@@ -82,9 +86,10 @@ def kernel_profile(render, frames: int) -> dict[str, dict[str, float]]:
 
 
 def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int,
-           shadow_map_resolution: int | None = None, kernels: bool = False, resolve_sky: bool = True) -> dict:
+           shadow_map_resolution: int | None = None, kernels: bool = False, resolve_sky: bool = True,
+           shadow: str | None = None) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
-    r = HybridRenderer(scene)
+    r = HybridRenderer(scene, shadow=shadow)
     r.ssr.resolve_sky = int(resolve_sky)
     for _ in range(3):
         r.render(HYBRID)
@@ -95,7 +100,9 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
             per_pass.setdefault(k, []).append(v)
     stats = r.stats()
     out = {"scenario": name, "count": count, "resolution": list(resolution), "triangles": scene.num_triangles,
-           "resolve_sky": resolve_sky, "ssr_pixels": stats.ssr_pixels, "raytraced_pixels": stats.raytraced_pixels,
+           "resolve_sky": resolve_sky, "shadow": shadow or scene.scenario.render.shadow,
+           "shadow_undecided_pixels": stats.shadow_undecided_pixels, "ssr_pixels": stats.ssr_pixels,
+           "raytraced_pixels": stats.raytraced_pixels,
            "ssr_march_passes_per_reflective_pixel": march_passes(stats),
            "ms_median": {k: statistics.median(v) for k, v in per_pass.items()},
            "frame_ms_min": min(per_pass["frame"]), "frame_ms_max": max(per_pass["frame"])}
@@ -118,6 +125,8 @@ def main() -> int:
     p.add_argument("--cases", default=",".join(f"{n}:{c}" for n, c in CASES),
                    help="SCENARIO:COUNT,... whose quality is measured")
     p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
+    p.add_argument("--shadows", default="",
+                   help="shadow modes to measure each case with, e.g. map,hybrid,raytrace (default: the scenario's)")
     p.add_argument("--shadow-map-resolution", type=int, default=None,
                    help="override the scenarios' render.shadow_map_resolution")
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
@@ -132,8 +141,9 @@ def main() -> int:
     PassTimer.trace = args.trace
     qres = tuple(int(x) for x in args.quality_resolution.split("x"))
     tres = tuple(int(x) for x in args.timing_resolution.split("x"))
-    result = {"benchmark": "render", "device": device.name if device.is_cuda else "cpu", "warp": wp.config.version,
-              "date": datetime.date.today().isoformat(), "quality": [], "timing": []}
+    result = {"benchmark": "render", **provenance(), "device": device.name if device.is_cuda else "cpu",
+              "quality": [], "timing": []}
+    shadows = [m for m in args.shadows.split(",") if m] or [None]
 
     def save():
         write_json(args.out, result)
@@ -142,22 +152,25 @@ def main() -> int:
         args.images.mkdir(parents=True, exist_ok=True)
     cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",") if c]
     timing_cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.timing_cases.split(",") if c]
-    for name, count in cases:
-        q = quality(name, count, qres, device, args.images, args.shadow_map_resolution)
+    for (name, count), shadow in itertools.product(cases, shadows):
+        q = quality(name, count, qres, device, args.images, args.shadow_map_resolution, shadow)
         result["quality"].append(q)
         save()
-        print(f"{name} x{count} {qres[0]}x{qres[1]}: SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
+        print(f"{name} x{count} {qres[0]}x{qres[1]}, {q['shadow']} shadows: "
+              f"SSIM hybrid {q['ssim']['hybrid']:.4f} (SSR alone "
               f"{q['ssim']['ssr_only']:.4f}), RMSE hybrid {q['rmse']['hybrid']:.4f} (SSR alone "
               f"{q['rmse']['ssr_only']:.4f}); SSR {q['ssr_pixels']} px, RT {q['raytraced_pixels']} px, "
               f"{q['ssr_march_passes_per_reflective_pixel']:.2f} SSR march passes per reflective pixel", flush=True)
     variants = (True, False) if args.compare_resolve_sky else (True,)
-    for (name, count), resolve_sky in itertools.product(timing_cases, variants):
-        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels, resolve_sky)
+    for (name, count), resolve_sky, shadow in itertools.product(timing_cases, variants, shadows):
+        t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels, resolve_sky,
+                   shadow)
         result["timing"].append(t)
         save()
         ms = t["ms_median"]
         graph = t.get("graph_frame_ms", {}).get("median")
-        print(f"{name} x{count} {tres[0]}x{tres[1]}{'' if resolve_sky else ' (resolve_sky off)'}: "
+        print(f"{name} x{count} {tres[0]}x{tres[1]}{'' if resolve_sky else ' (resolve_sky off)'}, "
+              f"{t['shadow']} shadows: "
               f"SSR {t['ssr_pixels']} px, RT {t['raytraced_pixels']} px, frame {ms['frame']:.3f} ms median"
               + (f", as a CUDA graph {graph:.3f} ms" if graph else "") + " | "
               + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame"), flush=True)

@@ -94,6 +94,15 @@ def _cmd_assets(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shadow_modes(text: str) -> list[str]:
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    known = ("map", "hybrid", "raytrace")
+    bad = [m for m in modes if m not in known]
+    if bad or not modes or len(set(modes)) != len(modes):
+        raise argparse.ArgumentTypeError(f"expected distinct modes among {', '.join(known)}, got {text!r}")
+    return modes
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -117,29 +126,42 @@ def _cmd_render(args: argparse.Namespace) -> int:
     device = init_device(args.device)
     check_limits(scenario, device)
     scene = build_scene(scenario, device)
-    renderer = HybridRenderer(scene)
-    renderer.render(HYBRID)  # warm-up: the first launch of each kernel compiles or loads it
-    renderer.render(HYBRID)
-    hybrid_stats = renderer.stats()
-    hybrid = renderer.to_numpy(renderer.image)
-    status = renderer.ssr_mask()
-    g = renderer.gbuffer
-    shape = (renderer.height, renderer.width)
-    drawn = g.triangle.numpy().reshape(shape) >= 0
-    views = {
-        "depth.png": images.depth_view(g.depth.numpy().reshape(shape)),
-        "normal.png": images.normal_view(g.normal.numpy().reshape(*shape, 3), drawn),
-        "albedo.png": np.where(drawn[..., None], g.albedo.numpy().reshape(*shape, 3), 0.0),
-        "object.png": images.id_view(g.object.numpy().reshape(shape)),
-    }
-    renderer.render(SSR_ONLY)
-    ssr_stats = renderer.stats()
-    ssr_only = renderer.to_numpy(renderer.image)
-    reference = renderer.to_numpy(renderer.render_reference())
-    images.write_png(out / "hybrid.png", hybrid)
+    modes = args.shadow or [scenario.render.shadow]
+    per_mode, reference = {}, None
+    for k, mode in enumerate(modes):
+        renderer = HybridRenderer(scene, shadow=mode)
+        renderer.render(HYBRID)  # warm-up: the first launch of each kernel compiles or loads it
+        renderer.render(HYBRID)
+        stats = renderer.stats()
+        hybrid = renderer.to_numpy(renderer.image)
+        undecided = renderer.frame.shadow_undecided.flags.numpy().reshape(renderer.height, renderer.width) > 0
+        raydist = images.ray_distribution(hybrid, renderer.ssr_mask(),
+                                          shadow_rays=undecided if mode == "hybrid" else None)
+        if k == 0:  # the first mode's frame: G-buffer views, SSR alone and the reference
+            g = renderer.gbuffer
+            shape = (renderer.height, renderer.width)
+            drawn = g.triangle.numpy().reshape(shape) >= 0
+            views = {
+                "depth.png": images.depth_view(g.depth.numpy().reshape(shape)),
+                "normal.png": images.normal_view(g.normal.numpy().reshape(*shape, 3), drawn),
+                "albedo.png": np.where(drawn[..., None], g.albedo.numpy().reshape(*shape, 3), 0.0),
+                "object.png": images.id_view(g.object.numpy().reshape(shape)),
+            }
+            renderer.render(SSR_ONLY)
+            ssr_stats = renderer.stats()
+            ssr_only = renderer.to_numpy(renderer.image)
+            reference = renderer.to_numpy(renderer.render_reference())
+            main = (mode, stats, hybrid)
+        suffix = "" if k == 0 else f"_{mode}"
+        images.write_png(out / f"hybrid{suffix}.png", hybrid)
+        images.write_png(out / f"raydist{suffix}.png", raydist)
+        images.write_png(out / f"error{suffix}.png", images.error_map(hybrid, reference))
+        per_mode[mode] = {"ssim": metrics.ssim(hybrid, reference), "rmse": metrics.rmse(hybrid, reference),
+                          "frame_ms": stats.ms["frame"], "shadow_rays": stats.shadow_rays,
+                          "shadow_undecided_pixels": stats.shadow_undecided_pixels}
+    mode, hybrid_stats, hybrid = main
     images.write_png(out / "ssr_only.png", ssr_only)
     images.write_png(out / "reference.png", reference)
-    images.write_png(out / "raydist.png", images.ray_distribution(hybrid, status))
     for name, rgb in views.items():
         images.write_png(out / name, rgb)
     info = scene.summary()
@@ -149,26 +171,30 @@ def _cmd_render(args: argparse.Namespace) -> int:
         "device": info["device"],
         "resolution": [renderer.width, renderer.height],
         "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
-        "shadow": scenario.render.shadow,
+        "shadow": mode,
         "max_bounces": scenario.render.max_bounces,
         **provenance(),
         "hybrid": hybrid_stats.as_dict(),
         "ssr_only": ssr_stats.as_dict(),
         "ssim": {"hybrid": metrics.ssim(hybrid, reference), "ssr_only": metrics.ssim(ssr_only, reference)},
         "rmse": {"hybrid": metrics.rmse(hybrid, reference), "ssr_only": metrics.rmse(ssr_only, reference)},
+        "shadow_modes": per_mode,
+        "error_scale": images.ERROR_SCALE,
     }
     write_json(out / "render.json", report)
     ms = hybrid_stats.ms
     print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {info['triangles']['total']} triangles, "
           f"{renderer.width}x{renderer.height} on {info['device']}")
-    print(f"hybrid frame {ms['frame']:.3f} ms (" + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame")
-          + ")")
+    print(f"hybrid frame ({mode} shadows) {ms['frame']:.3f} ms ("
+          + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame") + ")")
     print(f"pixels: SSR {hybrid_stats.ssr_pixels} ({hybrid_stats.ssr_sky_pixels} of them the background), "
           f"ray traced {hybrid_stats.raytraced_pixels}; "
           f"rays per bounce {hybrid_stats.rays_per_bounce}; shadow rays {hybrid_stats.shadow_rays}")
-    print(f"SSIM hybrid {report['ssim']['hybrid']:.4f}, SSR alone {report['ssim']['ssr_only']:.4f}; "
-          f"RMSE hybrid {report['rmse']['hybrid']:.4f}, SSR alone {report['rmse']['ssr_only']:.4f}")
-    print(f"wrote {out}/hybrid.png, reference.png, ssr_only.png, raydist.png, G-buffer views, render.json")
+    print(f"SSIM SSR alone {report['ssim']['ssr_only']:.4f}, RMSE {report['rmse']['ssr_only']:.4f}")
+    for m, r in per_mode.items():
+        print(f"SSIM hybrid with {m} shadows {r['ssim']:.4f}, RMSE {r['rmse']:.4f}")
+    print(f"wrote {out}/hybrid.png, reference.png, ssr_only.png, raydist.png, error.png, G-buffer views, render.json"
+          + "".join(f", hybrid_{m}.png, error_{m}.png" for m in modes[1:]))
     return 0
 
 
@@ -318,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="render the first frame: hybrid, SSR alone, reference; images and metrics")
     _add_scenario_args(p)
+    p.add_argument("--shadow", type=_shadow_modes, metavar="MODES",
+                   help="shadow modes to render, comma-separated among map, hybrid, raytrace (default: the "
+                        "scenario's render.shadow); the first gives hybrid.png, each other hybrid_MODE.png")
     p.add_argument("--out", required=True, help="folder for the PNGs and render.json")
     p.set_defaults(run=_cmd_render)
 

@@ -107,7 +107,8 @@ class BlurConfig:
 class RenderConfig:
     resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))  # width, height (--resolution)
     max_bounces: int = _bounded(0, 16, default=2)  # reflections followed from a pixel
-    shadow: Literal["map", "raytrace"] = "map"  # shadow maps, or shadow rays through both lists
+    shadow: Literal["map", "raytrace", "hybrid"] = "map"  # shadow maps; shadow rays through both lists; or maps
+    # with shadow rays where they are undecided
     shadow_map_resolution: int = _bounded(16, 16384, default=2048)  # texels per side
     background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))  # the sky's colour
     ambient: float = _bounded(0.0, 1.0, default=0.1)  # light reaching shadowed surfaces

@@ -13,15 +13,26 @@ import warp as wp
 
 from simbench.render.accel import Geometry
 from simbench.render.frame import FrameBuffers, FrameInputs
+from simbench.render.pixel_list import list_flagged
 from simbench.render.raster import GBuffer
-from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
+from simbench.render.shading import (
+    DIRECT_SHADING,
+    SHADOW_HYBRID,
+    SHADOW_MAP,
+    SHADOW_RAYTRACE,
+    Lighting,
+    per_shadow_mode,
+    shadow_undecided,
+)
 from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, ssr_failed
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 
 def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
-    direct_shading = DIRECT_SHADING[shadow_mode]
+    """Hybrid: the map's shading and a flag where the map is undecided (traced by
+    _shadow_ray_kernel over the list of flagged pixels)."""
+    direct_shading = DIRECT_SHADING[SHADOW_MAP if shadow_mode == SHADOW_HYBRID else shadow_mode]
 
     @wp.kernel
     def _direct_kernel(
@@ -30,18 +41,50 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         geometry: Geometry,
         direct: wp.array(dtype=wp.vec3),
         shadow_rays: wp.array(dtype=wp.int32),
+        undecided: wp.array(dtype=wp.int32),
     ):
         pixel = wp.tid()
         if gbuffer.triangle[pixel] < 0:
             direct[pixel] = lighting.background
             shadow_rays[pixel] = 0
+            if wp.static(shadow_mode == SHADOW_HYBRID):
+                undecided[pixel] = 0
             return
-        color, rays = direct_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
-                                     gbuffer.reflectivity[pixel], lighting, geometry)
+        p = gbuffer.position[pixel]
+        n = gbuffer.normal[pixel]
+        color, rays = direct_shading(p, n, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting, geometry)
         direct[pixel] = color
         shadow_rays[pixel] = rays
+        if wp.static(shadow_mode == SHADOW_HYBRID):
+            undecided[pixel] = shadow_undecided(lighting, p, n)
 
     return _direct_kernel
+
+
+_traced_shading = DIRECT_SHADING[SHADOW_RAYTRACE]
+
+
+@wp.kernel
+def _shadow_ray_kernel(
+    # Data in:
+    gbuffer: GBuffer,
+    lighting: Lighting,
+    geometry: Geometry,
+    pixels: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+    # Data out:
+    direct: wp.array(dtype=wp.vec3),
+    shadow_rays: wp.array(dtype=wp.int32),
+):
+    """A listed pixel shaded again with shadow rays to every light (as shadow = "raytrace" shades it)."""
+    i = wp.tid()
+    if i >= count[0]:
+        return
+    pixel = pixels[i]
+    color, rays = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
+                                  gbuffer.reflectivity[pixel], lighting, geometry)
+    direct[pixel] = color
+    shadow_rays[pixel] = rays
 
 
 _DIRECT_KERNELS = per_shadow_mode(_direct_kernel_for)
@@ -118,10 +161,24 @@ def _compose_kernel(
 
 def shade_direct(inputs: FrameInputs, frame: FrameBuffers) -> None:
     """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
-    rays each pixel traced."""
+    rays each pixel traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where
+    it was undecided (trace_undecided_shadows)."""
     # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
-    wp.launch(_DIRECT_KERNELS[inputs.lighting.shadow_mode], frame.direct.shape[0], block_dim=128,
+    mode = inputs.lighting.shadow_mode
+    wp.launch(_DIRECT_KERNELS[mode], frame.direct.shape[0], block_dim=128,
               inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry],
+              outputs=[frame.direct, frame.direct_shadow_rays, frame.shadow_undecided.flags],
+              device=frame.direct.device)
+    if mode == SHADOW_HYBRID:
+        trace_undecided_shadows(inputs, frame)
+
+
+def trace_undecided_shadows(inputs: FrameInputs, frame: FrameBuffers) -> None:
+    """The pixels flagged in `frame.shadow_undecided` listed, and shaded again with shadow rays."""
+    selection = frame.shadow_undecided
+    list_flagged(selection)
+    wp.launch(_shadow_ray_kernel, selection.pixels.shape[0], block_dim=128,
+              inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry, selection.pixels, selection.count],
               outputs=[frame.direct, frame.direct_shadow_rays], device=frame.direct.device)
 
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from simbench.render.accel import Geometry
+from simbench.render.pixel_list import PixelList
 from simbench.render.raster import GBuffer
 from simbench.render.shading import Lighting
 from simbench.render.types import PinholeView
@@ -22,16 +23,6 @@ class FrameInputs:
     lighting: Lighting  # materials, lights, shadows, the background
 
 
-class FailureList:
-    """The pixels SSR failed on, in pixel order, and their number (on the device)."""
-
-    def __init__(self, num_pixels: int, device: wp.Device):
-        self.flags = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self.offsets = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self.pixels = wp.zeros(num_pixels, dtype=wp.int32, device=device)
-        self.count = wp.zeros(1, dtype=wp.int32, device=device)
-
-
 class FrameBuffers:
     """Per pixel (row-major, height x width) unless said otherwise."""
 
@@ -43,6 +34,7 @@ class FrameBuffers:
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
         self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's loop passes: its work
-        self.failures = FailureList(pixels, device)
+        self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work
+        self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=device)  # per failure: (reflection, shadow) rays
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)

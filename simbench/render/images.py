@@ -12,11 +12,15 @@ from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
 
 RAYTRACED_PINK = np.array([1.0, 0.35, 0.7])
 SSR_BLUE = np.array([0.25, 0.5, 1.0])
+SHADOW_RAY_YELLOW = np.array([1.0, 0.85, 0.1])
+ERROR_SCALE = 0.25  # error.png: this difference (or more) is the colour map's top
 
 
-def ray_distribution(image: np.ndarray, status: np.ndarray, raytraced: bool = True) -> np.ndarray:
+def ray_distribution(image: np.ndarray, status: np.ndarray, raytraced: bool = True,
+                     shadow_rays: np.ndarray | None = None) -> np.ndarray:
     """The frame in grey, reflective pixels tinted by who made their reflection (pink: ray tracing,
-    blue: SSR). With raytraced=False (SSR alone) failed pixels stay grey."""
+    blue: SSR), and yellow where hybrid shadows traced shadow rays (`shadow_rays`, a mask). With
+    raytraced=False (SSR alone) failed pixels stay grey."""
     grey = image @ np.array([0.299, 0.587, 0.114])
     out = np.repeat(grey[..., None], 3, axis=2)
     ssr = (status == SSR_HIT) | (status == SSR_SKY)
@@ -24,7 +28,23 @@ def ray_distribution(image: np.ndarray, status: np.ndarray, raytraced: bool = Tr
     out[ssr] = 0.35 * out[ssr] + 0.65 * SSR_BLUE
     if raytraced:
         out[rt] = 0.35 * out[rt] + 0.65 * RAYTRACED_PINK
+    if shadow_rays is not None:
+        out[shadow_rays] = 0.35 * out[shadow_rays] + 0.65 * SHADOW_RAY_YELLOW
     return out
+
+
+def error_map(image: np.ndarray, reference: np.ndarray, scale: float = ERROR_SCALE) -> np.ndarray:
+    """|image - reference| as a heat map: per pixel the largest channel difference d, coloured by
+    matplotlib's inferno at min(d / scale, 1); under the image, its scale: a strip from 0 (left) to
+    `scale` (right) in the same colours."""
+    import matplotlib
+
+    height, width = image.shape[:2]
+    cmap = matplotlib.colormaps["inferno"]
+    d = np.abs(image - reference).max(axis=2)
+    heat = cmap(np.clip(d / scale, 0.0, 1.0))[..., :3]
+    strip = np.repeat(cmap(np.linspace(0.0, 1.0, width))[None, :, :3], max(4, height // 20), axis=0)
+    return np.concatenate([heat, strip], axis=0)
 
 
 def depth_view(depth: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The hybrid renderer of Macedo & Rodrigues, pass by pass, plus the full ray-traced reference.
 
 Frame (`render`): refit the dynamic LBVH (or what the chosen implementation does) -> rasterize the
-G-buffer -> shadow maps (shadow = "map") -> direct shading -> SSR with failure status -> compact the
+G-buffer -> shadow maps (shadow = "map" or "hybrid") -> direct shading (hybrid: then shadow rays for the
+pixels the maps left undecided) -> SSR with failure status -> compact the
 failures -> ray-traced fallback for just those pixels -> composition with the seam blur. No pass
 allocates or reads back; counters and pass times stay on the device until `stats()` asks for them.
 """
@@ -22,7 +23,14 @@ from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.material import material_table
 from simbench.render.raster import Rasterizer
 from simbench.render.raytrace import trace_fallback, trace_reference
-from simbench.render.shading import SHADOW_MAP, SHADOW_RAYTRACE, ShadowMaps, make_lighting, make_lights
+from simbench.render.shading import (
+    SHADOW_HYBRID,
+    SHADOW_MODE_OF,
+    SHADOW_RAYTRACE,
+    ShadowMaps,
+    make_lighting,
+    make_lights,
+)
 from simbench.render.shadows import ShadowMapPass
 from simbench.render.ssr import (
     PYRAMID_LEVELS,
@@ -87,13 +95,15 @@ class FrameStats:
     raytraced_pixels: int
     rays_per_bounce: list[int]
     shadow_rays: int
+    shadow_undecided_pixels: int = 0  # shadow = "hybrid": pixels the map left to shadow rays
     failures: dict[str, int] = field(default_factory=dict)
     ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell skips, descents): SSR's work
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
                 "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
-                "shadow_rays": self.shadow_rays, "ssr_failures": self.failures,
+                "shadow_rays": self.shadow_rays, "shadow_undecided_pixels": self.shadow_undecided_pixels,
+                "ssr_failures": self.failures,
                 "ssr_march_passes": self.ssr_march_passes}
 
 
@@ -140,9 +150,11 @@ def shadow_caster_bounds(scene: Scene, casters: TriangleList) -> tuple[np.ndarra
 class HybridRenderer:
     """Owns the ray tracer's structures and every frame buffer of one scene at one resolution.
 
-    `implementation` picks the acceleration structure (accel.IMPLEMENTATIONS); the passes are the same."""
+    `implementation` picks the acceleration structure (accel.IMPLEMENTATIONS); the passes are the same.
+    `shadow` replaces the scenario's render.shadow."""
 
-    def __init__(self, scene: Scene, resolution: tuple[int, int] | None = None, implementation: str = "simbench"):
+    def __init__(self, scene: Scene, resolution: tuple[int, int] | None = None, implementation: str = "simbench",
+                 shadow: str | None = None):
         self.scene = scene
         cfg = scene.scenario.render
         self.width, self.height = resolution or cfg.resolution
@@ -153,9 +165,9 @@ class HybridRenderer:
         self.raster = Rasterizer(self.width, self.height, scene.static, scene.dynamic, scene.materials)
         self.materials = material_table(scene.materials)
         self.lights = make_lights(scene.lights, cfg.ambient, dev)
-        self.shadow_mode = SHADOW_MAP if cfg.shadow == "map" else SHADOW_RAYTRACE
+        self.shadow_mode = SHADOW_MODE_OF[shadow or cfg.shadow]
         self.shadow_pass = None
-        if self.shadow_mode == SHADOW_MAP:
+        if self.shadow_mode != SHADOW_RAYTRACE:
             casters = static_casters(scene)
             self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene, casters),
                                              cfg.shadow_map_resolution, casters, scene.dynamic, scene.materials)
@@ -254,6 +266,8 @@ class HybridRenderer:
             mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, ssr_sky_pixels=sky_pixels,
             raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,
             failures=failures, ssr_march_passes=march_passes,
+            shadow_undecided_pixels=int(self.frame.shadow_undecided.count.numpy()[0])
+            if self.shadow_mode == SHADOW_HYBRID else 0,
         )
 
     def render_reference(self) -> wp.array:

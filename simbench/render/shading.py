@@ -29,6 +29,7 @@ LIGHT_POINT = 0
 LIGHT_DIRECTIONAL = 1
 SHADOW_MAP = 0
 SHADOW_RAYTRACE = 1
+SHADOW_HYBRID = 2  # the map where it decides, a shadow ray where it cannot (shadow_map_undecided)
 CONSTANT_BIAS_TEXELS = 0.6
 SLOPE_BIAS_TEXELS = 1.0
 MAX_BIAS_TEXELS = 4.0
@@ -111,13 +112,55 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
     return lit
 
 
+# Where the map cannot decide (shadow = "hybrid"): taps of the TAPS x TAPS texels around p's projection
+# disagree (a shadow edge within a texel or so of p: the map's resolution there), or a tap's depth lies
+# within BAND_BIASES x the bias of p's (a contact, or acne and leaks that the bias trades between).
+UNDECIDED_TAPS = 4
+BAND_BIASES = 2.0
+
+
+@wp.func
+def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> bool:
+    """Whether the map's answer at p may be wrong: see UNDECIDED_TAPS and BAND_BIASES (bias as in
+    shadow_map_visibility)."""
+    view = maps.views[light]
+    a = p - view.eye
+    z = wp.dot(a, view.forward)
+    if z <= 0.0:
+        return False
+    texel = maps.texel[light] * z
+    cos = wp.clamp(wp.abs(wp.dot(n, wp.normalize(-a))), 0.05, 1.0)
+    tan = wp.sqrt(1.0 - cos * cos) / cos
+    depth_bias = texel * wp.min(CONSTANT_BIAS_TEXELS + SLOPE_BIAS_TEXELS * tan, MAX_BIAS_TEXELS)
+    s = screen_point(view, a, z)
+    x0 = int(wp.floor(s[0] - 0.5)) - (UNDECIDED_TAPS // 2 - 1)
+    y0 = int(wp.floor(s[1] - 0.5)) - (UNDECIDED_TAPS // 2 - 1)
+    lit = int(0)
+    dark = int(0)
+    for dy in range(UNDECIDED_TAPS):
+        for dx in range(UNDECIDED_TAPS):
+            x = x0 + dx
+            y = y0 + dy
+            if x < 0 or y < 0 or x >= maps.resolution or y >= maps.resolution:
+                lit += 1
+            else:
+                stored = float_from_bits(maps.depth_bits[light, y * maps.resolution + x])
+                if wp.abs(z - stored) < BAND_BIASES * depth_bias:
+                    return True
+                if z - depth_bias <= stored:
+                    lit += 1
+                else:
+                    dark += 1
+    return lit > 0 and dark > 0
+
+
 @wp.struct
 class Lighting:
     """How surfaces are lit and what a ray that escapes sees."""
 
     materials: MaterialTable
     lights: Lights
-    shadow_mode: int  # SHADOW_MAP (with maps) or SHADOW_RAYTRACE
+    shadow_mode: int  # SHADOW_MAP, SHADOW_HYBRID (both with maps) or SHADOW_RAYTRACE
     maps: ShadowMaps
     background: wp.vec3
 
@@ -145,7 +188,9 @@ def _direct_shading_for(shadow_mode: int):
         geometry: Geometry,
     ):
         """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included;
-        and the number of shadow rays traced for it."""
+        and the number of shadow rays traced for it. Hybrid: a shadow ray only where the map is
+        undecided (as every ray-traced hit shades; the G-buffer's pixels go through a list instead,
+        see compose.shade_direct)."""
         lights = lighting.lights
         irradiance = wp.vec3(lights.ambient)
         shadow_rays = int(0)
@@ -154,20 +199,38 @@ def _direct_shading_for(shadow_mode: int):
             cos = wp.dot(n, to_light)
             if cos > 0.0:
                 visibility = float(1.0)
-                if wp.static(shadow_mode == SHADOW_RAYTRACE):
-                    origin = offset_ray_origin(p, n, to_light)
-                    shadow_rays += 1
-                    if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
-                        visibility = 0.0
-                else:
+                if wp.static(shadow_mode == SHADOW_MAP):
                     visibility = shadow_map_visibility(lighting.maps, i, p, n)
+                else:
+                    trace = True
+                    if wp.static(shadow_mode == SHADOW_HYBRID):
+                        trace = shadow_map_undecided(lighting.maps, i, p, n)
+                    if trace:
+                        origin = offset_ray_origin(p, n, to_light)
+                        shadow_rays += 1
+                        if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
+                            visibility = 0.0
+                    else:
+                        visibility = shadow_map_visibility(lighting.maps, i, p, n)
                 irradiance += lights.radiance[i] * (cos * scale * visibility)
         return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_rays
 
     return direct_shading
 
 
-SHADOW_MODES = (SHADOW_MAP, SHADOW_RAYTRACE)
+@wp.func
+def shadow_undecided(lighting: Lighting, p: wp.vec3, n: wp.vec3) -> int:
+    """1 if the map is undecided at p for a light that reaches p's side, else 0."""
+    lights = lighting.lights
+    for i in range(lights.count):
+        to_light, _dist, _scale = light_direction(lights, i, p)
+        if wp.dot(n, to_light) > 0.0 and shadow_map_undecided(lighting.maps, i, p, n):
+            return 1
+    return 0
+
+
+SHADOW_MODES = (SHADOW_MAP, SHADOW_RAYTRACE, SHADOW_HYBRID)
+SHADOW_MODE_OF = {"map": SHADOW_MAP, "raytrace": SHADOW_RAYTRACE, "hybrid": SHADOW_HYBRID}  # render.shadow
 
 
 def per_shadow_mode(make: Callable[[int], T]) -> dict[int, T]:

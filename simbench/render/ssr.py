@@ -45,6 +45,7 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle
 from simbench.render.frame import FrameBuffers, FrameInputs
+from simbench.render.pixel_list import list_flagged
 from simbench.render.raster import NEAR, GBuffer
 from simbench.render.types import (
     BACKFACE,
@@ -497,20 +498,6 @@ def _failure_flag_kernel(status: wp.array(dtype=wp.int32), flags: wp.array(dtype
     flags[wp.tid()] = wp.where(ssr_failed(s), 1, 0)
 
 
-@wp.kernel
-def _scatter_failures_kernel(
-    flags: wp.array(dtype=wp.int32),
-    offsets: wp.array(dtype=wp.int32),
-    pixels: wp.array(dtype=wp.int32),
-    count: wp.array(dtype=wp.int32),
-):
-    pixel = wp.tid()
-    if flags[pixel] != 0:
-        pixels[offsets[pixel]] = pixel
-    if pixel == flags.shape[0] - 1:
-        count[0] = offsets[pixel] + flags[pixel]
-
-
 def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: DepthPyramidBuffers,
                              force_fallback: bool, frame: FrameBuffers) -> None:
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's loop passes."""
@@ -522,11 +509,9 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
 
 
 def list_failures(frame: FrameBuffers) -> None:
-    """Collect the pixels that need the fallback: flags, an exclusive scan, a scatter (no atomics, so
-    no contention, and the rays keep the screen order that makes neighbours trace together)."""
+    """Collect the pixels that need the fallback (pixel_list.py: in screen order, so neighbours trace
+    together)."""
     status, failures = frame.status, frame.failures
     dev = status.device
     wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures.flags], device=dev)
-    wp.utils.array_scan(failures.flags, failures.offsets, inclusive=False)
-    wp.launch(_scatter_failures_kernel, status.shape[0], inputs=[failures.flags, failures.offsets],
-              outputs=[failures.pixels, failures.count], device=dev)
+    list_flagged(failures)

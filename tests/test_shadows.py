@@ -1,0 +1,100 @@
+"""Hybrid shadows (render.shadow = "hybrid"): the shadow map where it decides, shadow rays for the
+pixels it leaves undecided, compared with the map's and the ray-traced shadows' direct passes."""
+
+import copy
+
+import numpy as np
+from test_render import BASE
+
+from simbench.render.compose import trace_undecided_shadows
+from simbench.render.renderer import HYBRID, HybridRenderer
+from simbench.scenario import scenario_from_dict
+from simbench.scene import build_scene
+
+STATIC = [
+    {"kind": "floor", "material": "matte", "size": [6.0, 6.0]},
+    {"kind": "sphere", "material": "matte", "position": [0.0, 0.0, 0.6], "radius": 0.4},
+    {"kind": "bunny", "material": "matte", "position": [0.8, -0.6, 0.0], "scale": 2.0},
+]
+LIGHTS = [{"kind": "point", "position": [1.5, -1.5, 3.0], "intensity": 12.0}]
+
+
+def _renderers(device, shadow_map_resolution=256):
+    """One renderer per shadow mode over the same scene (maps coarse enough to leave edges undecided)."""
+    out = {}
+    for mode in ("map", "raytrace", "hybrid"):
+        raw = copy.deepcopy(BASE)
+        raw["static"], raw["lights"] = STATIC, LIGHTS
+        raw["render"].update(shadow=mode, max_bounces=0, shadow_map_resolution=shadow_map_resolution)
+        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device))
+        renderer.render(HYBRID)
+        out[mode] = renderer
+    return out
+
+
+def test_hybrid_shadows_are_ray_traced_where_the_map_is_undecided_and_the_map_elsewhere(device):
+    r = _renderers(device)
+    direct = {mode: r[mode].frame.direct.numpy() for mode in r}
+    undecided = r["hybrid"].frame.shadow_undecided.flags.numpy().astype(bool)
+    drawn = r["hybrid"].gbuffer.triangle.numpy() >= 0
+    assert 0 < undecided.sum() < 0.5 * drawn.sum()  # the map decides most pixels, not all
+    np.testing.assert_array_equal(direct["hybrid"][undecided], direct["raytrace"][undecided])
+    np.testing.assert_array_equal(direct["hybrid"][~undecided], direct["map"][~undecided])
+    # the list holds exactly the flagged pixels, in order, and each traced a ray per light
+    selection = r["hybrid"].frame.shadow_undecided
+    count = int(selection.count.numpy()[0])
+    np.testing.assert_array_equal(selection.pixels.numpy()[:count], np.flatnonzero(undecided))
+    stats = r["hybrid"].stats()
+    assert stats.shadow_undecided_pixels == count
+    assert stats.shadow_rays == r["hybrid"].frame.direct_shadow_rays.numpy()[undecided].sum() > 0
+
+
+def test_the_map_errs_only_where_it_is_undecided(device):
+    """Where the map and the shadow rays disagree on a pixel, the mask had selected it (so hybrid
+    equals ray-traced shadows on every pixel)."""
+    r = _renderers(device)
+    wrong = np.abs(r["map"].frame.direct.numpy() - r["raytrace"].frame.direct.numpy()).max(axis=1) > 1e-4
+    undecided = r["hybrid"].frame.shadow_undecided.flags.numpy().astype(bool)
+    assert wrong.sum() > 20  # a map this coarse errs somewhere
+    assert np.all(undecided[wrong])
+    # lit by both: the same shading, up to the last bit of two kernels' arithmetic
+    np.testing.assert_allclose(r["hybrid"].frame.direct.numpy(), r["raytrace"].frame.direct.numpy(), atol=1e-6)
+
+
+def test_with_every_pixel_in_the_mask_hybrid_is_the_ray_traced_direct_pass(device):
+    r = _renderers(device)
+    hybrid = r["hybrid"]
+    hybrid.frame.shadow_undecided.flags.fill_(1)
+    trace_undecided_shadows(hybrid.inputs, hybrid.frame)
+    drawn = hybrid.gbuffer.triangle.numpy() >= 0
+    np.testing.assert_array_equal(hybrid.frame.direct.numpy()[drawn], r["raytrace"].frame.direct.numpy()[drawn])
+
+
+def test_render_each_shadow_mode_and_a_picture_of_the_error(tmp_path):
+    """`simbench render --shadow map,hybrid,raytrace`: an image and an error picture per mode, SSIM/RMSE
+    per mode in render.json; error.png's pixels are |hybrid - reference| (the largest channel
+    difference) under its scale, read back through the colour map."""
+    import json
+
+    import imageio.v3 as iio
+    import matplotlib
+
+    from simbench.cli import main
+
+    assert main(["render", "bunnies", "--count", "3", "--resolution", "48x27", "--device", "cpu",
+                 "--shadow", "map,hybrid,raytrace", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "render.json").read_text())
+    assert report["shadow"] == "map" and set(report["shadow_modes"]) == {"map", "hybrid", "raytrace"}
+    assert report["shadow_modes"]["hybrid"]["shadow_undecided_pixels"] > 0
+    assert report["shadow_modes"]["map"]["ssim"] == report["ssim"]["hybrid"]
+    reference = iio.imread(tmp_path / "reference.png").astype(float) / 255
+    lut = (matplotlib.colormaps["inferno"](np.linspace(0, 1, 256))[:, :3] * 255 + 0.5).astype(int)
+    for mode, suffix in (("map", ""), ("hybrid", "_hybrid"), ("raytrace", "_raytrace")):
+        image = iio.imread(tmp_path / f"hybrid{suffix}.png").astype(float) / 255
+        error = iio.imread(tmp_path / f"error{suffix}.png").astype(int)
+        assert error.shape[1] == 48 and error.shape[0] > 27  # the picture, then its scale
+        nearest = np.argmin(((error[:27, :, None, :] - lut[None, None]) ** 2).sum(axis=3), axis=2) / 255
+        expected = np.clip(np.abs(image - reference).max(axis=2) / report["error_scale"], 0, 1)
+        assert np.abs(nearest - expected).max() < 0.05, mode
+        np.testing.assert_array_equal(error[27:, 0], np.repeat(lut[:1], error.shape[0] - 27, axis=0))
+        np.testing.assert_array_equal(error[27:, -1], np.repeat(lut[-1:], error.shape[0] - 27, axis=0))
