@@ -113,10 +113,11 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
 
 
 # Where the map cannot decide (shadow = "hybrid"): taps of the TAPS x TAPS texels around p's projection
-# disagree (a shadow edge within a texel or so of p: the map's resolution there), or a tap's depth lies
-# within BAND_BIASES x the bias of p's (a contact, or acne and leaks that the bias trades between).
+# disagree (a shadow edge within a texel or so of p: the map's resolution there), or a tap shadows p
+# by less than BAND_BIASES x the bias (acne the bias did not cover, or an occluder nearly touching p).
+# A tap within the bias counts as p's own surface, lit: every surface the map holds lies there.
 UNDECIDED_TAPS = 4
-BAND_BIASES = 2.0
+BAND_BIASES = 3.0
 
 
 @wp.func
@@ -145,10 +146,10 @@ def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -
                 lit += 1
             else:
                 stored = float_from_bits(maps.depth_bits[light, y * maps.resolution + x])
-                if wp.abs(z - stored) < BAND_BIASES * depth_bias:
-                    return True
                 if z - depth_bias <= stored:
                     lit += 1
+                elif z - BAND_BIASES * depth_bias <= stored:
+                    return True
                 else:
                     dark += 1
     return lit > 0 and dark > 0
