@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
-#   STAGE: physics | fem | physics2000 | render | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
+#   STAGE: physics | fem | physics2000 | render | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
 #          bvh | tuning
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
@@ -24,6 +24,12 @@ case "$stage" in
   render)  # per-pass, whole-frame (graph) and per-kernel times
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --compare-resolve-sky --cases "" \
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json" ;;
+  shadows)  # the frame with shadow maps and with hybrid shadows, and (maps) with flat shading
+    cases=bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4
+    python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map,hybrid \
+      --out "$out/render_shadows.json"
+    python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map \
+      --set render.smooth_normals=false --out "$out/render_flat.json" ;;
   table1)  # the paper's Table I (rigid bunnies), with each rigid backend
     for b in mujoco mujoco_warp; do
       python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \

@@ -34,15 +34,17 @@ CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5), ("teapots", 30), ("ref
          ("mirrors", 4)]
 
 
-def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resolution: int | None):
-    """The scenario with the run's overrides (and, if given, its shadow-map resolution)."""
-    sets = (f"render.shadow_map_resolution={shadow_map_resolution}",) if shadow_map_resolution else ()
+def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resolution: int | None,
+         sets: tuple[str, ...] = ()):
+    """The scenario with the run's overrides (and, if given, its shadow-map resolution and --set keys)."""
+    if shadow_map_resolution:
+        sets = (f"render.shadow_map_resolution={shadow_map_resolution}", *sets)
     return load_scenario(name, Overrides(count=count, resolution=resolution, sets=sets))
 
 
 def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None,
-            shadow_map_resolution: int | None = None, shadow: str | None = None) -> dict:
-    scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
+            shadow_map_resolution: int | None = None, shadow: str | None = None, sets: tuple[str, ...] = ()) -> dict:
+    scene = build_scene(load(name, count, resolution, shadow_map_resolution, sets), device)
     r = HybridRenderer(scene, shadow=shadow)
     r.render(HYBRID)
     hybrid = r.to_numpy(r.render(HYBRID))
@@ -87,8 +89,8 @@ def kernel_profile(render, frames: int) -> dict[str, dict[str, float]]:
 
 def timing(name: str, count: int, resolution: tuple[int, int], device, frames: int,
            shadow_map_resolution: int | None = None, kernels: bool = False, resolve_sky: bool = True,
-           shadow: str | None = None) -> dict:
-    scene = build_scene(load(name, count, resolution, shadow_map_resolution), device)
+           shadow: str | None = None, sets: tuple[str, ...] = ()) -> dict:
+    scene = build_scene(load(name, count, resolution, shadow_map_resolution, sets), device)
     r = HybridRenderer(scene, shadow=shadow)
     r.ssr.resolve_sky = int(resolve_sky)
     for _ in range(3):
@@ -129,12 +131,15 @@ def main() -> int:
                    help="shadow modes to measure each case with, e.g. map,hybrid,raytrace (default: the scenario's)")
     p.add_argument("--shadow-map-resolution", type=int, default=None,
                    help="override the scenarios' render.shadow_map_resolution")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a scenario key for every case (repeatable), e.g. render.smooth_normals=false")
     p.add_argument("--warp-log", action="store_true", help="print Warp's log (module compile and load times)")
     p.add_argument("--kernels", action="store_true", help="also time every kernel (Warp's activity timing)")
     p.add_argument("--compare-resolve-sky", action="store_true",
                    help="time every timing case also with render.ssr.resolve_sky off (the paper's SSR)")
     p.add_argument("--trace", action="store_true", help="synchronise after every pass and name it on stderr")
     args = p.parse_args()
+    sets = tuple(args.set)
     device = init_device(args.device)
     if args.warp_log:
         wp.config.log_level = wp.LOG_INFO
@@ -142,7 +147,7 @@ def main() -> int:
     qres = tuple(int(x) for x in args.quality_resolution.split("x"))
     tres = tuple(int(x) for x in args.timing_resolution.split("x"))
     result = {"benchmark": "render", **provenance(), "device": device.name if device.is_cuda else "cpu",
-              "quality": [], "timing": []}
+              "settings": list(sets), "quality": [], "timing": []}
     shadows = [m for m in args.shadows.split(",") if m] or [None]
 
     def save():
@@ -153,7 +158,7 @@ def main() -> int:
     cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",") if c]
     timing_cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.timing_cases.split(",") if c]
     for (name, count), shadow in itertools.product(cases, shadows):
-        q = quality(name, count, qres, device, args.images, args.shadow_map_resolution, shadow)
+        q = quality(name, count, qres, device, args.images, args.shadow_map_resolution, shadow, sets)
         result["quality"].append(q)
         save()
         print(f"{name} x{count} {qres[0]}x{qres[1]}, {q['shadow']} shadows: "
@@ -164,7 +169,7 @@ def main() -> int:
     variants = (True, False) if args.compare_resolve_sky else (True,)
     for (name, count), resolve_sky, shadow in itertools.product(timing_cases, variants, shadows):
         t = timing(name, count, tres, device, args.frames, args.shadow_map_resolution, args.kernels, resolve_sky,
-                   shadow)
+                   shadow, sets)
         result["timing"].append(t)
         save()
         ms = t["ms_median"]

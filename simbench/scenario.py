@@ -110,6 +110,7 @@ class RenderConfig:
     shadow: Literal["map", "raytrace", "hybrid"] = "map"  # shadow maps; shadow rays through both lists; or maps
     # with shadow rays where they are undecided
     shadow_map_resolution: int = _bounded(16, 16384, default=2048)  # texels per side
+    smooth_normals: bool = True  # shade curved meshes with interpolated normals (normals.py); false: flat
     background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))  # the sky's colour
     ambient: float = _bounded(0.0, 1.0, default=0.1)  # light reaching shadowed surfaces
     ssr: SSRConfig = field(default_factory=SSRConfig)

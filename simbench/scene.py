@@ -16,6 +16,7 @@ import numpy as np
 import warp as wp
 
 from simbench.meshes import Mesh
+from simbench.normals import CREASE_DEG, CornerFaces, compute_corner_normals, make_corner_faces
 from simbench.scenario import MaterialConfig, Scenario
 from simbench.shapes import Shape, Sphere, static_shapes, template_mesh
 
@@ -65,6 +66,12 @@ class TriangleList:
     indices: wp.array  # int32, 3 per triangle
     triangle_material: wp.array  # int32
     triangle_object: wp.array  # int32, global object id
+    corner_faces: CornerFaces  # which faces each corner's shading normal averages (normals.py)
+    normals: wp.array  # vec3, 3 per triangle: shading normals, from update_normals()
+
+    def update_normals(self) -> None:
+        """The shading normals from the current vertices (after the vertices change)."""
+        compute_corner_normals(self.corner_faces, self.indices, self.points, self.normals)
 
     @property
     def num_triangles(self) -> int:
@@ -73,6 +80,23 @@ class TriangleList:
     @property
     def num_vertices(self) -> int:
         return self.points.shape[0]
+
+
+def triangle_list(points: np.ndarray, faces: np.ndarray, material: np.ndarray, objects: np.ndarray,
+                  device: wp.Device, crease_deg: float = CREASE_DEG) -> TriangleList:
+    """A TriangleList on `device` from host arrays (faces (F, 3), per-face material and object ids), its
+    shading normals computed."""
+    indices = np.asarray(faces).reshape(-1)
+    out = TriangleList(
+        points=wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device),
+        indices=wp.array(indices.astype(np.int32), dtype=wp.int32, device=device),
+        triangle_material=wp.array(np.asarray(material, np.int32), dtype=wp.int32, device=device),
+        triangle_object=wp.array(np.asarray(objects, np.int32), dtype=wp.int32, device=device),
+        corner_faces=make_corner_faces(np.asarray(points, float).reshape(-1, 3), indices, device, crease_deg),
+        normals=wp.zeros(len(indices), dtype=wp.vec3, device=device),
+    )
+    out.update_normals()
+    return out
 
 
 @dataclass
@@ -223,12 +247,9 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
         static_mat.append(np.full(mesh.num_triangles, material_id[obj.material], np.int32))
         static_obj.append(np.full(mesh.num_triangles, obj_id, np.int32))
         offset += len(mesh.vertices)
-    static = TriangleList(
-        points=wp.array(np.concatenate(static_points).astype(np.float32), dtype=wp.vec3, device=device),
-        indices=wp.array(np.concatenate(static_faces).reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
-        triangle_material=wp.array(np.concatenate(static_mat), dtype=wp.int32, device=device),
-        triangle_object=wp.array(np.concatenate(static_obj), dtype=wp.int32, device=device),
-    )
+    crease = CREASE_DEG if scenario.render.smooth_normals else 0.0
+    static = triangle_list(np.concatenate(static_points), np.concatenate(static_faces), np.concatenate(static_mat),
+                           np.concatenate(static_obj), device, crease)
 
     dyn = scenario.dynamic
     template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
@@ -250,6 +271,8 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
         triangle_material=wp.full(n * nt, material_id[dyn.material], dtype=wp.int32, device=device),
         triangle_object=wp.array(np.repeat(np.arange(n, dtype=np.int32) + first_object, nt),
                                  dtype=wp.int32, device=device),
+        corner_faces=make_corner_faces(template.vertices, template.faces.reshape(-1), device, crease),
+        normals=wp.zeros(len(faces), dtype=wp.vec3, device=device),
         template=template,
         kind=dyn.kind,
         template_points=wp.array(template.vertices.astype(np.float32), dtype=wp.vec3, device=device),
@@ -258,6 +281,8 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
         spawn_positions=positions,
         spawn_quaternions=quats,
     )
+
+    dynamic.update_normals()  # the physics backends write vertices; Simulation then updates these
 
     cam = scenario.camera
     camera = Camera(np.asarray(cam.position, float), np.asarray(cam.target, float), np.asarray(cam.up, float),

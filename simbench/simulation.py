@@ -86,7 +86,8 @@ class Simulation:
         self._raise(self.physics.step())
         self.timer.lap("physics")  # MuJoCo C's host time, or MJWarp's or the FEM's device time
         self.physics.write_vertices()
-        self.timer.lap("vertices")
+        self.scene.dynamic.update_normals()
+        self.timer.lap("vertices")  # the vertex buffer and its shading normals
 
     def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
         """Render the current state with `renderer` (this simulation's own by default: several renderers

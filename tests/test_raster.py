@@ -100,13 +100,10 @@ def test_checker_albedo_follows_world_position(device):
 
 def test_shared_edges_leave_no_holes_and_frames_repeat(device):
     """A floor seen from straight above fills the screen; its diagonal passes through pixel centres."""
-    from simbench.scene import TriangleList
+    from simbench.scene import triangle_list
 
     def as_list(v, f):
-        n = len(f)
-        return TriangleList(wp.array(v.astype(np.float32), dtype=wp.vec3, device=device),
-                            wp.array(f.reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
-                            wp.zeros(n, dtype=wp.int32, device=device), wp.zeros(n, dtype=wp.int32, device=device))
+        return triangle_list(v, f, np.zeros(len(f)), np.zeros(len(f)), device)
 
     # A fan of 16 triangles around the screen centre, which is a pixel corner (shared vertex).
     ang = np.linspace(0, 2 * np.pi, 17)[:-1]
@@ -130,16 +127,13 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     """A triangle reaching behind the camera is boxed by its part in front of the near plane: beside
     the view it gets no tiles; below the view (a floor under the camera) it gets fewer than the
     screen's, and still covers exactly what brute-force ray casting sees."""
-    from simbench.scene import TriangleList
+    from simbench.scene import triangle_list
 
     v = np.array([[5.0, -1.0, 0.0], [5.0, 1.0, 0.2], [6.0, 1.0, -0.2],  # beside the view, across the eye plane
                   [-3.0, -1.0, -0.5], [3.0, -1.0, -0.5], [0.0, 4.0, -0.5]])  # a floor under the camera
     f = np.array([[0, 1, 2], [3, 4, 5]])
-    static = TriangleList(wp.array(v.astype(np.float32), dtype=wp.vec3, device=device),
-                          wp.array(f.reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
-                          wp.zeros(2, dtype=wp.int32, device=device), wp.zeros(2, dtype=wp.int32, device=device))
-    empty = TriangleList(wp.zeros(0, dtype=wp.vec3, device=device), wp.zeros(0, dtype=wp.int32, device=device),
-                         wp.zeros(0, dtype=wp.int32, device=device), wp.zeros(0, dtype=wp.int32, device=device))
+    static = triangle_list(v, f, np.zeros(2), np.zeros(2), device)
+    empty = triangle_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0), np.zeros(0), device)
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
     r = Rasterizer(W, H, static, empty, scene.materials)

@@ -93,8 +93,11 @@ def test_no_kernel_module_generates_adjoints():
 
 def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
     """Validation keeps only hits the ray really makes: where SSR resolved a pixel, the ray tracer
-    (every reflective pixel forced through it) sees the same colour there, within 0.05, on most."""
-    renderer = _renderer(device, "teapots", 30)
+    (every reflective pixel forced through it) sees the same colour there, within 0.05, on most. Flat
+    shading: SSR takes the colour of the pixel its hit projects into, and smooth shading varies within a
+    pixel (by more than 0.05 at this resolution) where flat shading does not."""
+    scenario = load_scenario("teapots", Overrides(resolution=(W, H), count=30, sets=("render.smooth_normals=false",)))
+    renderer = HybridRenderer(build_scene(scenario, device))
     renderer.render(HYBRID)
     resolved = renderer.ssr_mask().reshape(-1) == SSR_HIT
     ssr = renderer.frame.reflection.numpy()[resolved].copy()

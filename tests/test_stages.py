@@ -48,6 +48,7 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     got, rays = frame.direct.numpy(), frame.direct_shadow_rays
     drawn = g.triangle.numpy() >= 0
     p, normal = g.position.numpy().astype(np.float64), g.normal.numpy().astype(np.float64)
+    shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
     albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
     points = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
     faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
@@ -57,8 +58,8 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
         to_light = light.position - p
         dist = np.linalg.norm(to_light, axis=1)
         d = to_light / dist[:, None]
-        cos = (normal * d).sum(axis=1)
-        lit = drawn & (cos > 0)
+        cos = (shading * d).sum(axis=1)
+        lit = drawn & (cos > 0) & ((normal * d).sum(axis=1) > 0)  # and in front of the surface itself
         origin = p + normal * (1e-4 * np.maximum(1.0, np.abs(p).max(axis=1)))[:, None]
         t, *_ = brute_force_closest(points, faces, origin[lit], d[lit], np.inf)
         unblocked = np.zeros(n, bool)
@@ -81,7 +82,7 @@ def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
     g.triangle = wp.array(np.where(objects.reshape(-1) >= 0, 0, -1).astype(np.int32), dtype=wp.int32, device=device)
     for name in ("depth",):
         setattr(g, name, wp.zeros(n, dtype=wp.float32, device=device))
-    for name in ("position", "normal", "albedo"):
+    for name in ("position", "normal", "shading_normal", "albedo"):
         setattr(g, name, wp.zeros(n, dtype=wp.vec3, device=device))
     g.material = wp.zeros(n, dtype=wp.int32, device=device)
     return g

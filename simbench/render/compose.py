@@ -52,11 +52,13 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
             return
         p = gbuffer.position[pixel]
         n = gbuffer.normal[pixel]
-        color, rays = direct_shading(p, n, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting, geometry)
+        ns = gbuffer.shading_normal[pixel]
+        color, rays = direct_shading(p, n, ns, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
+                                     geometry)
         direct[pixel] = color
         shadow_rays[pixel] = rays
         if wp.static(shadow_mode == SHADOW_HYBRID):
-            undecided[pixel] = shadow_undecided(lighting, p, n)
+            undecided[pixel] = shadow_undecided(lighting, p, n, ns)
 
     return _direct_kernel
 
@@ -81,8 +83,8 @@ def _shadow_ray_kernel(
     if i >= count[0]:
         return
     pixel = pixels[i]
-    color, rays = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.albedo[pixel],
-                                  gbuffer.reflectivity[pixel], lighting, geometry)
+    color, rays = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.shading_normal[pixel],
+                                  gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting, geometry)
     direct[pixel] = color
     shadow_rays[pixel] = rays
 

@@ -20,7 +20,8 @@ Fill rule: top-left on edge functions oriented so that inside is positive; a pix
 an edge shared by two triangles belongs to exactly one of them.
 
 Normal policy (double-sided surfaces, e.g. the open teapot): the G-buffer normal is the triangle's
-geometric normal flipped to face the camera.
+geometric normal flipped to face the camera; the shading normal is interpolated from the triangle's
+corner normals (normals.py) and put on the same side.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from simbench.render.material import MaterialTable, albedo_at, material_table
 from simbench.render.triangles import (
     SceneTriangles,
     scene_triangles,
+    shading_normal,
     triangle_material,
     triangle_object,
     triangle_vertices,
@@ -225,7 +227,8 @@ class GBuffer:
 
     depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn
     position: wp.array(dtype=wp.vec3)
-    normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera
+    normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera: ray offsets, back faces
+    shading_normal: wp.array(dtype=wp.vec3)  # interpolated (normals.py), on the geometric one's side
     albedo: wp.array(dtype=wp.vec3)
     reflectivity: wp.array(dtype=wp.float32)
     material: wp.array(dtype=wp.int32)  # -1: background
@@ -265,6 +268,7 @@ def _resolve_kernel(
     gbuffer.depth[pixel] = depth
     gbuffer.position[pixel] = p
     gbuffer.normal[pixel] = n
+    gbuffer.shading_normal[pixel] = shading_normal(tris, tri, v0, v1, v2, p, n)
     gbuffer.albedo[pixel] = albedo_at(materials, mat, p)
     gbuffer.reflectivity[pixel] = materials.reflectivity[mat]
     gbuffer.material[pixel] = mat
@@ -301,6 +305,7 @@ class Rasterizer:
             self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
             self.gbuffer.position = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
+            self.gbuffer.shading_normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
             self.gbuffer.material = wp.zeros(pixels, dtype=wp.int32, device=dev)

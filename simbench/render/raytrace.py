@@ -15,7 +15,8 @@ from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
-from simbench.render.types import PinholeView, make_ray, offset_ray_origin, pixel_direction, reflect
+from simbench.render.triangles import shading_normal
+from simbench.render.types import PinholeView, make_ray, mirror_direction, offset_ray_origin, pixel_direction
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -53,14 +54,16 @@ def _path_tracer_for(shadow_mode: int):
             ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
             if wp.dot(ng, d) > 0.0:
                 ng = -ng
+            ns = shading_normal(geometry.triangles, hit.triangle, v0, v1, v2, hp, ng)
             r = lighting.materials.reflectivity[material]
-            shade, shadows = direct_shading(hp, ng, albedo_at(lighting.materials, material, hp), r, lighting, geometry)
+            shade, shadows = direct_shading(hp, ng, ns, albedo_at(lighting.materials, material, hp), r, lighting,
+                                            geometry)
             color += weight * shade
             shadow_rays += shadows
             if r <= 0.0:
                 break
             weight *= r
-            d = reflect(d, ng)
+            d = mirror_direction(d, ns, ng)
             o = offset_ray_origin(hp, ng, d)
         return color, rays, shadow_rays
 
@@ -93,7 +96,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         pixel = pixels[i]
         d = wp.normalize(pixel_direction(view, pixel))
         n = gbuffer.normal[pixel]
-        r = reflect(d, n)
+        r = mirror_direction(d, gbuffer.shading_normal[pixel], n)
         color, rays, shadow_rays = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
                                               bounces)
         reflection[pixel] = color

@@ -40,7 +40,7 @@ from simbench.render.ssr import (
     screen_space_reflections,
 )
 from simbench.render.types import PinholeView, pinhole_view
-from simbench.scene import Scene, TriangleList
+from simbench.scene import Scene, TriangleList, triangle_list
 
 HYBRID = "hybrid"
 SSR_ONLY = "ssr_only"
@@ -117,12 +117,9 @@ def static_casters(scene: Scene) -> TriangleList:
     static = scene.static
     objects = static.triangle_object.numpy()
     keep = np.array([shape.casts_shadow for shape in scene.shapes], bool)[objects]
-    dev = static.points.device
     faces = static.indices.numpy().reshape(-1, 3)[keep]
-    return TriangleList(points=static.points,
-                        indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=dev),
-                        triangle_material=wp.array(static.triangle_material.numpy()[keep], dtype=wp.int32, device=dev),
-                        triangle_object=wp.array(objects[keep], dtype=wp.int32, device=dev))
+    return triangle_list(static.points.numpy(), faces, static.triangle_material.numpy()[keep], objects[keep],
+                         static.points.device, crease_deg=0.0)  # depth only: no shading
 
 
 def shadow_caster_bounds(scene: Scene, casters: TriangleList) -> tuple[np.ndarray, np.ndarray]:

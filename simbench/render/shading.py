@@ -183,12 +183,14 @@ def _direct_shading_for(shadow_mode: int):
     def direct_shading(
         p: wp.vec3,
         n: wp.vec3,
+        shading: wp.vec3,
         albedo: wp.vec3,
         reflectivity: float,
         lighting: Lighting,
         geometry: Geometry,
     ):
-        """(1 - reflectivity) x Lambert shading at p (normal n facing the viewer), shadows included;
+        """(1 - reflectivity) x Lambert shading at p (geometric normal n facing the viewer: shadow
+        bias and ray offsets; `shading` normal: the cosine), shadows included;
         and the number of shadow rays traced for it. Hybrid: a shadow ray only where the map is
         undecided (as every ray-traced hit shades; the G-buffer's pixels go through a list instead,
         see compose.shade_direct)."""
@@ -197,8 +199,10 @@ def _direct_shading_for(shadow_mode: int):
         shadow_rays = int(0)
         for i in range(lights.count):
             to_light, dist, scale = light_direction(lights, i, p)
-            cos = wp.dot(n, to_light)
-            if cos > 0.0:
+            cos = wp.dot(shading, to_light)
+            # a light behind the geometric surface is blocked by the surface itself, whatever the
+            # smooth normal says (so no shadow map or ray is asked where its answer is a coin toss)
+            if cos > 0.0 and wp.dot(n, to_light) > 0.0:
                 visibility = float(1.0)
                 if wp.static(shadow_mode == SHADOW_MAP):
                     visibility = shadow_map_visibility(lighting.maps, i, p, n)
@@ -220,12 +224,13 @@ def _direct_shading_for(shadow_mode: int):
 
 
 @wp.func
-def shadow_undecided(lighting: Lighting, p: wp.vec3, n: wp.vec3) -> int:
-    """1 if the map is undecided at p for a light that reaches p's side, else 0."""
+def shadow_undecided(lighting: Lighting, p: wp.vec3, n: wp.vec3, shading: wp.vec3) -> int:
+    """1 if the map is undecided at p for a light that lights it (direct_shading's test), else 0."""
     lights = lighting.lights
     for i in range(lights.count):
         to_light, _dist, _scale = light_direction(lights, i, p)
-        if wp.dot(n, to_light) > 0.0 and shadow_map_undecided(lighting.maps, i, p, n):
+        lit_side = wp.dot(shading, to_light) > 0.0 and wp.dot(n, to_light) > 0.0
+        if lit_side and shadow_map_undecided(lighting.maps, i, p, n):
             return 1
     return 0
 

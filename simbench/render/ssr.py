@@ -61,10 +61,10 @@ from simbench.render.types import (
     STEPS,
     PinholeView,
     make_ray,
+    mirror_direction,
     offset_ray_origin,
     pixel_direction,
     pixel_ray_direction,
-    reflect,
     screen_point,
     ssr_failed,
 )
@@ -460,7 +460,7 @@ def _ssr_kernel(
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
-    rd = reflect(d, n)
+    rd = mirror_direction(d, gbuffer.shading_normal[pixel], n)
     p = offset_ray_origin(gbuffer.position[pixel], n, rd)  # where the fallback would start the same ray
     a0 = p - view.eye
     z0 = wp.dot(a0, view.forward)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from simbench.normals import interpolated_normal
 from simbench.scene import TriangleList
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -20,6 +21,8 @@ class SceneTriangles:
     dynamic_indices: wp.array(dtype=wp.int32)
     dynamic_material: wp.array(dtype=wp.int32)
     dynamic_object: wp.array(dtype=wp.int32)
+    static_normals: wp.array(dtype=wp.vec3)  # 3 per triangle: shading normals (normals.py)
+    dynamic_normals: wp.array(dtype=wp.vec3)
     num_static: int
 
 
@@ -29,6 +32,7 @@ def scene_triangles(static: TriangleList, dynamic: TriangleList) -> SceneTriangl
     t.static_material, t.static_object = static.triangle_material, static.triangle_object
     t.dynamic_points, t.dynamic_indices = dynamic.points, dynamic.indices
     t.dynamic_material, t.dynamic_object = dynamic.triangle_material, dynamic.triangle_object
+    t.static_normals, t.dynamic_normals = static.normals, dynamic.normals
     t.num_static = static.num_triangles
     return t
 
@@ -60,3 +64,12 @@ def triangle_object(tris: SceneTriangles, tri: int) -> int:
     if tri < tris.num_static:
         return tris.static_object[tri]
     return tris.dynamic_object[tri - tris.num_static]
+
+
+@wp.func
+def shading_normal(tris: SceneTriangles, tri: int, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, p: wp.vec3,
+                   geometric: wp.vec3) -> wp.vec3:
+    """The shading normal at p on global triangle `tri` (vertices v0 v1 v2), on `geometric`'s side."""
+    if tri < tris.num_static:
+        return interpolated_normal(tris.static_normals, tri, v0, v1, v2, p, geometric)
+    return interpolated_normal(tris.dynamic_normals, tri - tris.num_static, v0, v1, v2, p, geometric)

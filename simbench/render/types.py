@@ -142,6 +142,16 @@ def reflect(d: wp.vec3, n: wp.vec3) -> wp.vec3:
     return d - 2.0 * wp.dot(d, n) * n
 
 
+@wp.func
+def mirror_direction(d: wp.vec3, shading: wp.vec3, geometric: wp.vec3) -> wp.vec3:
+    """d reflected about the shading normal; about the geometric one where that would go into the
+    surface (near a smooth silhouette the two differ most)."""
+    r = reflect(d, shading)
+    if wp.dot(r, geometric) <= 0.0:
+        return reflect(d, geometric)
+    return r
+
+
 # --- SSR's status of a pixel ---------------------------------------------------------------------------
 
 NOT_REFLECTIVE = 0
