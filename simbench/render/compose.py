@@ -53,12 +53,13 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         p = gbuffer.position[pixel]
         n = gbuffer.normal[pixel]
         ns = gbuffer.shading_normal[pixel]
-        color, rays = direct_shading(p, n, ns, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
+        obj = gbuffer.object[pixel]
+        color, rays = direct_shading(p, n, ns, obj, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
                                      geometry)
         direct[pixel] = color
         shadow_rays[pixel] = rays
         if wp.static(shadow_mode == SHADOW_HYBRID):
-            undecided[pixel] = shadow_undecided(lighting, p, n, ns)
+            undecided[pixel] = shadow_undecided(lighting, p, n, ns, obj)
 
     return _direct_kernel
 
@@ -84,7 +85,8 @@ def _shadow_ray_kernel(
         return
     pixel = pixels[i]
     color, rays = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.shading_normal[pixel],
-                                  gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting, geometry)
+                                  gbuffer.object[pixel], gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
+                                  geometry)
     direct[pixel] = color
     shadow_rays[pixel] = rays
 

@@ -15,7 +15,7 @@ from simbench.render.frame import FrameBuffers, FrameInputs
 from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer
 from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
-from simbench.render.triangles import shading_normal
+from simbench.render.triangles import shading_normal, triangle_object
 from simbench.render.types import PinholeView, make_ray, mirror_direction, offset_ray_origin, pixel_direction
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -56,7 +56,8 @@ def _path_tracer_for(shadow_mode: int):
                 ng = -ng
             ns = shading_normal(geometry.triangles, hit.triangle, v0, v1, v2, hp, ng)
             r = lighting.materials.reflectivity[material]
-            shade, shadows = direct_shading(hp, ng, ns, albedo_at(lighting.materials, material, hp), r, lighting,
+            obj = triangle_object(geometry.triangles, hit.triangle)
+            shade, shadows = direct_shading(hp, ng, ns, obj, albedo_at(lighting.materials, material, hp), r, lighting,
                                             geometry)
             color += weight * shade
             shadow_rays += shadows

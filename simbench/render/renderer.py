@@ -122,6 +122,12 @@ def static_casters(scene: Scene) -> TriangleList:
                          static.points.device, crease_deg=0.0)  # depth only: no shading
 
 
+def objects_in_maps(scene: Scene) -> np.ndarray:
+    """Per object id (static shapes, then dynamic instances): 1 if the shadow maps draw it."""
+    static = [shape.casts_shadow for shape in scene.shapes]
+    return np.array(static + [True] * scene.dynamic.count, np.int32)
+
+
 def shadow_caster_bounds(scene: Scene, casters: TriangleList) -> tuple[np.ndarray, np.ndarray]:
     """Where shadow casters can be: the static `casters` (see static_casters) and the dynamic
     objects' spawn box grown by their size, down to the lowest static point. A shadow map need cover
@@ -167,12 +173,14 @@ class HybridRenderer:
         if self.shadow_mode != SHADOW_RAYTRACE:
             casters = static_casters(scene)
             self.shadow_pass = ShadowMapPass(scene.lights, shadow_caster_bounds(scene, casters),
-                                             cfg.shadow_map_resolution, casters, scene.dynamic, scene.materials)
+                                             cfg.shadow_map_resolution, casters, scene.dynamic, scene.materials,
+                                             objects_in_maps(scene))
         self.no_maps = ShadowMaps()  # ray-traced shadows: a valid, empty struct
         self.no_maps.depth_bits = wp.zeros((1, 1), dtype=wp.uint32, device=dev)
         self.no_maps.views = wp.zeros(1, dtype=PinholeView, device=dev)
         self.no_maps.texel = wp.zeros(1, dtype=wp.float32, device=dev)
         self.no_maps.resolution = 1
+        self.no_maps.in_map = wp.zeros(1, dtype=wp.int32, device=dev)
         self.geometry = self.accel.geometry
         self.ssr = SSRParams()
         self.ssr.max_steps = cfg.ssr.max_steps

@@ -53,6 +53,7 @@ class ShadowMaps:
     views: wp.array(dtype=PinholeView)
     texel: wp.array(dtype=wp.float32)  # world size of one texel at unit depth
     resolution: int
+    in_map: wp.array(dtype=wp.int32)  # per object id: 1 if the maps hold its surface (floors are left out)
 
 
 def make_lights(lights: list[Light], ambient: float, device: wp.Device) -> Lights:
@@ -115,15 +116,17 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
 # Where the map cannot decide (shadow = "hybrid"): taps of the TAPS x TAPS texels around p's projection
 # disagree (a shadow edge within a texel or so of p: the map's resolution there), or a tap shadows p
 # by less than BAND_BIASES x the bias (acne the bias did not cover, or an occluder nearly touching p).
-# A tap within the bias counts as p's own surface, lit: every surface the map holds lies there.
+# A tap within the bias in front of p is p's own surface where the map holds p's object (lit, decided);
+# where it does not (a floor), it is an occluder touching p that the bias lets light through.
 UNDECIDED_TAPS = 4
 BAND_BIASES = 3.0
 
 
 @wp.func
-def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> bool:
-    """Whether the map's answer at p may be wrong: see UNDECIDED_TAPS and BAND_BIASES (bias as in
-    shadow_map_visibility)."""
+def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3, obj: int) -> bool:
+    """Whether the map's answer at p (on object `obj`) may be wrong: see UNDECIDED_TAPS and
+    BAND_BIASES (bias as in shadow_map_visibility)."""
+    own_surface_stored = maps.in_map[obj] != 0
     view = maps.views[light]
     a = p - view.eye
     z = wp.dot(a, view.forward)
@@ -147,6 +150,8 @@ def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -
             else:
                 stored = float_from_bits(maps.depth_bits[light, y * maps.resolution + x])
                 if z - depth_bias <= stored:
+                    if stored < z and not own_surface_stored:
+                        return True
                     lit += 1
                 elif z - BAND_BIASES * depth_bias <= stored:
                     return True
@@ -184,13 +189,14 @@ def _direct_shading_for(shadow_mode: int):
         p: wp.vec3,
         n: wp.vec3,
         shading: wp.vec3,
+        obj: int,
         albedo: wp.vec3,
         reflectivity: float,
         lighting: Lighting,
         geometry: Geometry,
     ):
         """(1 - reflectivity) x Lambert shading at p (geometric normal n facing the viewer: shadow
-        bias and ray offsets; `shading` normal: the cosine), shadows included;
+        bias and ray offsets; `shading` normal: the cosine; p on object `obj`), shadows included;
         and the number of shadow rays traced for it. Hybrid: a shadow ray only where the map is
         undecided (as every ray-traced hit shades; the G-buffer's pixels go through a list instead,
         see compose.shade_direct)."""
@@ -209,7 +215,7 @@ def _direct_shading_for(shadow_mode: int):
                 else:
                     trace = True
                     if wp.static(shadow_mode == SHADOW_HYBRID):
-                        trace = shadow_map_undecided(lighting.maps, i, p, n)
+                        trace = shadow_map_undecided(lighting.maps, i, p, n, obj)
                     if trace:
                         origin = offset_ray_origin(p, n, to_light)
                         shadow_rays += 1
@@ -224,13 +230,14 @@ def _direct_shading_for(shadow_mode: int):
 
 
 @wp.func
-def shadow_undecided(lighting: Lighting, p: wp.vec3, n: wp.vec3, shading: wp.vec3) -> int:
-    """1 if the map is undecided at p for a light that lights it (direct_shading's test), else 0."""
+def shadow_undecided(lighting: Lighting, p: wp.vec3, n: wp.vec3, shading: wp.vec3, obj: int) -> int:
+    """1 if the map is undecided at p (on object `obj`) for a light that lights it (direct_shading's
+    test), else 0."""
     lights = lighting.lights
     for i in range(lights.count):
         to_light, _dist, _scale = light_direction(lights, i, p)
         lit_side = wp.dot(shading, to_light) > 0.0 and wp.dot(n, to_light) > 0.0
-        if lit_side and shadow_map_undecided(lighting.maps, i, p, n):
+        if lit_side and shadow_map_undecided(lighting.maps, i, p, n, obj):
             return 1
     return 0
 
