@@ -217,6 +217,42 @@ def quality(name: str) -> str:
     return "\n".join(lines)
 
 
+def quality_by_shadow(name: str) -> str:
+    """SSIM / RMSE of the hybrid against the reference per scene and shadow mode, and the shadow rays
+    each mode traced (the reference traces one per light from every lit pixel)."""
+    data = _load(name)
+    modes = list(dict.fromkeys(q["shadow"] for q in data["quality"]))
+    lines = _header("scenario", "objects", *(f"{m}: SSIM / RMSE" for m in modes), "hybrid: pixels with shadow rays")
+    cases = list(dict.fromkeys((q["scenario"], q["count"]) for q in data["quality"]))
+    for scenario, count in cases:
+        rows = {q["shadow"]: q for q in data["quality"] if (q["scenario"], q["count"]) == (scenario, count)}
+        cells = [f"{rows[m]['ssim']['hybrid']:.4f} / {rows[m]['rmse']['hybrid']:.4f}" for m in modes]
+        pixels = rows["hybrid"]["resolution"][0] * rows["hybrid"]["resolution"][1] if "hybrid" in rows else 0
+        undecided = (f"{rows['hybrid']['shadow_undecided_pixels']:,} "
+                     f"({rows['hybrid']['shadow_undecided_pixels'] / pixels:.0%})") if pixels else "–"
+        lines.append(f"| {scenario} | {count} | " + " | ".join(cells) + f" | {undecided} |")
+    q0 = data["quality"][0]
+    lines += _footer(data, f"{q0['resolution'][0]}x{q0['resolution'][1]}, shadow maps {q0['shadow_map_resolution']}², "
+                     "smooth shading, first frame against the ray-traced reference", name)
+    return "\n".join(lines)
+
+
+def sweep_scaling(name: str) -> str:
+    """`benchmarks/sweep_scaling.py`: one sweep serially and as Ray tasks."""
+    data = _load(name)
+    grid = data["grid"]
+    lines = _header("mode", "wall time (s)", "rows", "speed-up", "rows agree")
+    serial = data["modes"]["serial"]["wall_s"]
+    for mode, label in (("serial", "serial"), ("ray_local", f"`--cluster local`, {data['cpus']} CPUs")):
+        wall = data["modes"][mode]["wall_s"]
+        lines.append(f"| {label} | {wall:.0f} | {data['rows']} | {serial / wall:.2f}x | "
+                     f"{'yes' if data['rows_agree'] else 'no'} |")
+    details = (f"scenarios {', '.join(grid['scenarios'])}, counts {grid['counts'][0]}-{grid['counts'][-1]}, "
+               f"{grid['resolutions'][0]}, {grid['frames']} frames after {grid['warmup']}")
+    lines += ["", f"{data['device']}, Warp {data['warp']}, {details}, {data['date']}. " + _source(name)]
+    return "\n".join(lines)
+
+
 def render_passes(name: str) -> str:
     data = _load(name)
     passes = ["refit", "raster", "shadow_map", "direct", "ssr", "raytrace", "compose"]
@@ -319,6 +355,9 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "bench_runs_band5": lambda: bench_runs("bench_ci_unchanged_runs_band5_cpu2_warp1.20.1_2026-12-16.jsonl"),
+    "bench_runs20": lambda: bench_runs("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16.jsonl"),
+    "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
+    "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,
     "frame_table1": lambda: whole_frame(
         f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16", f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"
