@@ -95,6 +95,8 @@ class SSRConfig:
     thickness: float = _bounded(0.0, None, default=0.02)  # metres of assumed depth behind each pixel
     max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray
     resolve_sky: bool = True  # a ray leaving the scene's box unobstructed on screen shows the background
+    shade_hits: bool = True  # a hit is shaded at the point the ray hits (false: the colour of the pixel it
+    # lands in, as the paper's SSR)
 
 
 @dataclass(frozen=True)

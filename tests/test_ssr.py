@@ -91,19 +91,32 @@ def test_no_kernel_module_generates_adjoints():
     assert with_kernels >= 8
 
 
-def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
-    """Validation keeps only hits the ray really makes: where SSR resolved a pixel, the ray tracer
-    (every reflective pixel forced through it) sees the same colour there, within 0.05, on most. Flat
-    shading: SSR takes the colour of the pixel its hit projects into, and smooth shading varies within a
-    pixel (by more than 0.05 at this resolution) where flat shading does not."""
-    scenario = load_scenario("teapots", Overrides(resolution=(W, H), count=30, sets=("render.smooth_normals=false",)))
+def _ssr_and_traced(device, *sets):
+    """Where SSR resolved a pixel: its reflection, and the ray tracer's for the same pixel (every
+    reflective pixel forced through it)."""
+    scenario = load_scenario("teapots", Overrides(resolution=(W, H), count=30, sets=sets))
     renderer = HybridRenderer(build_scene(scenario, device))
     renderer.render(HYBRID)
     resolved = renderer.ssr_mask().reshape(-1) == SSR_HIT
     ssr = renderer.frame.reflection.numpy()[resolved].copy()
     renderer.render(FORCED_FALLBACK)
-    traced = renderer.frame.reflection.numpy()[resolved]
     assert resolved.sum() > 50
+    return ssr, renderer.frame.reflection.numpy()[resolved]
+
+
+def test_ssr_hits_shaded_where_they_hit_are_what_the_fallback_traces(device):
+    """render.ssr.shade_hits (the default): an SSR hit is shaded at its point, as the fallback shades
+    its hit, so the two agree to rounding where SSR found the hit the ray tracer finds (on all but a
+    few pixels, where a nearer surface hides from screen space)."""
+    ssr, traced = _ssr_and_traced(device)
+    assert (np.abs(ssr - traced).max(axis=1) < 1e-3).mean() >= 0.95
+
+
+def test_ssr_colours_are_what_the_fallback_traces_for_the_same_pixels(device):
+    """The paper's SSR (shade_hits off): validation keeps only hits the ray really makes, so the colour
+    of the pixel the hit lands in is what the ray tracer sees there, within 0.05, on most. Flat shading:
+    smooth shading varies within a pixel (by more than 0.05 at this resolution) where flat does not."""
+    ssr, traced = _ssr_and_traced(device, "render.smooth_normals=false", "render.ssr.shade_hits=false")
     assert (np.abs(ssr - traced).max(axis=1) < 0.05).mean() >= 0.85
 
 

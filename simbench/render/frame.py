@@ -34,6 +34,8 @@ class FrameBuffers:
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
         self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's loop passes: its work
+        self.ssr_hit_point = wp.zeros(pixels, dtype=wp.vec3, device=device)  # where an SSR_HIT's ray hits
+        self.ssr_hit_triangle = wp.zeros(pixels, dtype=wp.int32, device=device)
         self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work
         self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=device)  # per failure: (reflection, shadow) rays

@@ -38,6 +38,7 @@ from simbench.render.ssr import (
     SSRParams,
     list_failures,
     screen_space_reflections,
+    shade_ssr_hits,
 )
 from simbench.render.types import PinholeView, pinhole_view
 from simbench.scene import Scene, TriangleList, triangle_list
@@ -190,6 +191,7 @@ class HybridRenderer:
         self.ssr.bounces = cfg.max_bounces
         self.ssr.pyramid_levels = PYRAMID_LEVELS
         self.ssr.resolve_sky = int(cfg.ssr.resolve_sky)
+        self.shade_ssr_hits = cfg.ssr.shade_hits
         self.bounces = cfg.max_bounces
         self.blur_radius, self.blur_sigma = cfg.blur.radius, cfg.blur.sigma
         self.background = wp.vec3(*cfg.background)
@@ -234,6 +236,8 @@ class HybridRenderer:
         shade_direct(self.inputs, self.frame)
         lap("direct")
         screen_space_reflections(self.inputs, self.ssr, self.pyramid, mode == FORCED_FALLBACK, self.frame)
+        if self.shade_ssr_hits:
+            shade_ssr_hits(self.inputs, self.frame)
         list_failures(self.frame)
         lap("ssr")
         if mode == SSR_ONLY:

@@ -32,8 +32,10 @@ so a later candidate is not trusted), hit a back face (BACKFACE),
 ran out of steps (STEPS) or distance (DISTANCE), or the candidate failed validation (INVALID: the
 ray misses the triangle seen at that pixel, so the colour there is not what it hits). A valid hit
 takes the colour of the pixel where the exact hit point projects, when that pixel shows the same
-triangle. The ray starts where the fallback would start it (`offset_ray_origin`), so both techniques
-trace the same ray. A hit on a reflective surface while bounces
+triangle; with `render.ssr.shade_hits` (the default) it is shaded at the hit point instead, as the
+fallback shades its hits (`shade_ssr_hits`), so a reflection does not take on the pixel grid's steps.
+The ray starts where the fallback would start it (`offset_ray_origin`), so both techniques trace the
+same ray. A hit on a reflective surface while bounces
 remain is REFLECTIVE: its own reflection is not in screen space, so the ray tracer continues it.
 Every status but SSR_HIT and SSR_SKY sends the pixel to the ray-traced fallback.
 """
@@ -45,8 +47,11 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle
 from simbench.render.frame import FrameBuffers, FrameInputs
+from simbench.render.material import albedo_at
 from simbench.render.pixel_list import list_flagged
 from simbench.render.raster import NEAR, GBuffer
+from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
+from simbench.render.triangles import shading_normal, triangle_object
 from simbench.render.types import (
     BACKFACE,
     BEHIND,
@@ -421,15 +426,16 @@ def _box_exit_distance(p: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> floa
 @wp.func
 def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec3, rd: wp.vec3, candidate: int):
     """A candidate counts if it is a front face the ray really crosses. Returns (status, the pixel
-    whose colour the reflection takes)."""
+    whose colour the reflection takes, the hit point)."""
     if wp.dot(gbuffer.normal[candidate], rd) >= 0.0:
-        return BACKFACE, candidate
+        return BACKFACE, candidate, p
     triangle = gbuffer.triangle[candidate]
     v0, v1, v2, _material = scene_triangle(geometry, triangle)
     crosses, along, _u, _v = intersect_triangle(make_ray(p, rd), v0, v1, v2, 1.0e30)
     if not crosses:  # the ray misses the triangle seen there: that colour is not what it hits
-        return INVALID, candidate
-    return SSR_HIT, _seen_pixel(view, gbuffer, p + rd * along, triangle, candidate)
+        return INVALID, candidate, p
+    hit = p + rd * along
+    return SSR_HIT, _seen_pixel(view, gbuffer, hit, triangle, candidate), hit
 
 
 # Registers capped: a march waits on memory, so more resident warps hide more of it (the cap that
@@ -447,6 +453,8 @@ def _ssr_kernel(
     status: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
     march_passes: wp.array(dtype=wp.int32),
+    hit_point: wp.array(dtype=wp.vec3),
+    hit_triangle: wp.array(dtype=wp.int32),
 ):
     pixel = wp.tid()
     r = gbuffer.reflectivity[pixel]
@@ -480,14 +488,17 @@ def _ssr_kernel(
     s0 = screen_point(view, a0, z0)
     result, candidate, passes = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0,
                                        z1, ends_outside_scene)
+    hit = p
     if candidate >= 0:
-        result, candidate = _validate(gbuffer, view, geometry, p, rd, candidate)
+        result, candidate, hit = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
         result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
     status[pixel] = result
     march_passes[pixel] = passes
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
+        hit_point[pixel] = hit
+        hit_triangle[pixel] = gbuffer.triangle[candidate]
     elif result == SSR_SKY:
         reflection[pixel] = background
 
@@ -505,7 +516,57 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
     wp.launch(_ssr_kernel, frame.status.shape[0],
               inputs=[inputs.gbuffer, inputs.view, params, levels, inputs.geometry, frame.direct,
                       inputs.lighting.background, int(force_fallback)],
-              outputs=[frame.status, frame.reflection, frame.march_passes], device=frame.status.device)
+              outputs=[frame.status, frame.reflection, frame.march_passes, frame.ssr_hit_point,
+                       frame.ssr_hit_triangle], device=frame.status.device)
+
+
+def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
+    direct_shading = DIRECT_SHADING[shadow_mode]
+
+    @wp.kernel
+    def _hit_shading_kernel(
+        # Data in:
+        gbuffer: GBuffer,
+        geometry: Geometry,
+        lighting: Lighting,
+        status: wp.array(dtype=wp.int32),
+        hit_point: wp.array(dtype=wp.vec3),
+        hit_triangle: wp.array(dtype=wp.int32),
+        # Data out:
+        reflection: wp.array(dtype=wp.vec3),
+        shadow_rays: wp.array(dtype=wp.int32),
+    ):
+        """An SSR_HIT pixel's reflection: the direct shading where its ray hits (as the fallback shades a
+        hit), not the colour of the pixel the hit lands in."""
+        pixel = wp.tid()
+        if status[pixel] != SSR_HIT:
+            return
+        tri = hit_triangle[pixel]
+        hp = hit_point[pixel]
+        v0, v1, v2, material = scene_triangle(geometry, tri)
+        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+        if wp.dot(ng, hp - gbuffer.position[pixel]) > 0.0:  # face the reflected ray
+            ng = -ng
+        ns = shading_normal(geometry.triangles, tri, v0, v1, v2, hp, ng)
+        shade, rays = direct_shading(hp, ng, ns, triangle_object(geometry.triangles, tri),
+                                     albedo_at(lighting.materials, material, hp),
+                                     lighting.materials.reflectivity[material], lighting, geometry)
+        reflection[pixel] = shade
+        shadow_rays[pixel] = shadow_rays[pixel] + rays
+
+    return _hit_shading_kernel
+
+
+_HIT_SHADING_KERNELS = per_shadow_mode(_hit_shading_kernel_for)
+
+
+def shade_ssr_hits(inputs: FrameInputs, frame: FrameBuffers) -> None:
+    """render.ssr.shade_hits: every SSR_HIT pixel's reflection shaded where its ray hits; the shadow
+    rays that needs are the pixel's."""
+    wp.launch(_HIT_SHADING_KERNELS[inputs.lighting.shadow_mode], frame.status.shape[0],
+              inputs=[inputs.gbuffer, inputs.geometry, inputs.lighting, frame.status, frame.ssr_hit_point,
+                      frame.ssr_hit_triangle],
+              outputs=[frame.reflection, frame.direct_shadow_rays], device=frame.status.device)
 
 
 def list_failures(frame: FrameBuffers) -> None:
