@@ -53,8 +53,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     grid = tomllib.loads(SWEEP.read_text())
-    grid.update(frames=args.frames, warmup=args.warmup, resolutions=[args.resolution], reference_every=args.reference_every,
-                implementations=args.implementations.split(","))
+    grid.update(frames=args.frames, warmup=args.warmup, resolutions=[args.resolution],
+                reference_every=args.reference_every, implementations=args.implementations.split(","))
     result = {"benchmark": "sweep_scaling", **provenance(), "device": args.device, "cpus": os.cpu_count(),
               "grid": grid, "modes": {}}
     with tempfile.TemporaryDirectory() as tmp:
