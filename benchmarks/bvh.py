@@ -162,7 +162,8 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
             res.update(_agreement(hits, karras_hits))
         out[key] = res
 
-    for constructor in ("lbvh", "sah"):
+    # Warp builds lbvh and cuBQL trees on CUDA devices only (on the CPU it would build SAH under their name)
+    for constructor in ("lbvh", "sah", "cubql") if device.is_cuda else ("sah",):
         def construct(constructor=constructor):
             return wp.Mesh(points=points, indices=indices, bvh_constructor=constructor)
 
@@ -202,16 +203,12 @@ def main() -> int:
     for count in (int(c) for c in args.sizes.split(",")):
         row = bench_size(count, device, (width, height), args.random_rays, args.repeats)
         result["sizes"].append(row)
-        o, m, pl = row["ours"], row["wp_mesh_lbvh"], row["ours_ploc"]
-        print(f"{row['triangles']:>9,} tris | build {o['build_ms']:.3f} ms (wp.Mesh lbvh {m['build_ms']:.3f}, "
-              f"sah {row['wp_mesh_sah']['build_ms']:.3f}) | refit {o['refit_ms']:.3f} ms "
-              f"(wp.Mesh {m['refit_ms']:.3f}) | coherent {o['coherent_mrays_per_s']:.0f} Mrays/s "
-              f"(wp.Mesh lbvh {m['coherent_mrays_per_s']:.0f}, sah {row['wp_mesh_sah']['coherent_mrays_per_s']:.0f})"
-              f" | incoherent {o['incoherent_mrays_per_s']:.0f} (lbvh {m['incoherent_mrays_per_s']:.0f}, "
-              f"sah {row['wp_mesh_sah']['incoherent_mrays_per_s']:.0f}) | agree {m['coherent_t_agreement']:.4f}"
-              f" | ploc: build {pl['build_ms']:.3f} ms, SAH {pl['sah_cost']:.1f} (karras {o['sah_cost']:.1f}), "
-              f"coherent {pl['coherent_mrays_per_s']:.0f}, incoherent {pl['incoherent_mrays_per_s']:.0f} Mrays/s",
-              flush=True)
+        print(f"{row['triangles']:>9,} tris:", flush=True)
+        for key in ("ours", "ours_ploc", *(k for k in row if k.startswith("wp_mesh_"))):
+            r = row[key]
+            print(f"  {key:14s} build {r['build_ms']:8.3f} ms, refit {r['refit_ms']:7.3f} ms, "
+                  f"coherent {r['coherent_mrays_per_s']:6.0f}, incoherent {r['incoherent_mrays_per_s']:6.0f} Mrays/s"
+                  + (f", SAH {r['sah_cost']:.1f}" if "sah_cost" in r else ""), flush=True)
         if args.out:
             write_json(args.out, result)
     return 0

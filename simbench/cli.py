@@ -367,7 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="spawn seed (overrides dynamic.seed)")
     p.add_argument("--device", help="Warp device: cpu, cuda, cuda:N (default: CUDA if present, else CPU)")
     p.add_argument("--implementations", default="simbench,rebuild,wp.Mesh",
-                   help="comma-separated: simbench (two LBVHs, refit), rebuild (one LBVH, rebuilt), wp.Mesh")
+                   help="comma-separated: simbench (two LBVHs, refit), rebuild (one LBVH, rebuilt), wp.Mesh "
+                        "(Warp's BVH, its default builder), wp.Mesh:lbvh, wp.Mesh:sah, wp.Mesh:cubql")
     p.add_argument("--reference-every", type=int, default=50, metavar="K",
                    help="SSIM/RMSE against the reference every K measured frames (0: never; default 50)")
     p.add_argument("--resume", action="store_true", help="keep the rows already in OUT/table.json")

@@ -19,7 +19,10 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
+import warp as wp
+
 from simbench.errors import InputError
+from simbench.render.accel import check_implementation
 from simbench.scenario import Overrides, load_scenario, parse_set, resolve_scenario_path
 from simbench.table import TableSpec, add_rows, run_table, start_table, write_outputs
 
@@ -85,6 +88,10 @@ def run_distributed(jobs: list[Job], cluster: str, device: str | None, resume: b
     resources, task_device = _connect(cluster, device)
     try:
         device_name = ray.get(ray.remote(**resources)(_device_name).remote(task_device))
+        if task_device == "cpu":  # what a CPU worker cannot build is said once, here
+            for job in jobs:
+                for impl in job.spec.implementations:
+                    check_implementation(impl, wp.get_device("cpu"))
         measure = ray.remote(max_retries=RETRIES, retry_exceptions=True, **resources)(_measure)
         tables, rows = [], []
         for job in jobs:

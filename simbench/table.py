@@ -24,7 +24,7 @@ from simbench import metrics, paper
 from simbench.errors import InputError
 from simbench.files import write_atomic
 from simbench.provenance import provenance
-from simbench.render.accel import IMPLEMENTATIONS
+from simbench.render.accel import IMPLEMENTATIONS, check_implementation
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
 from simbench.scene import Scene, build_scene
@@ -167,7 +167,24 @@ def markdown(table: dict) -> str:
         for p in rows:
             lines.append(f"| {p['objects']} | {p['triangles_k']} | {p['dynamic_k']} | {p['mean_ms']} +- {p['std_ms']} "
                          f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – | – | – | – | – |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + _verdict(table["rows"])
+
+
+def _verdict(rows: list[dict]) -> str:
+    """Per count: our render against the fastest peer's (every other implementation of the row)."""
+    lines = []
+    for count in dict.fromkeys(r["objects"] for r in rows):
+        ours = [r for r in rows if r["objects"] == count and r["implementation"] == "simbench"]
+        peers = [r for r in rows if r["objects"] == count and r["implementation"] != "simbench"]
+        if ours and peers:
+            best = min(peers, key=lambda r: r["mean_ms"])
+            ratio = best["mean_ms"] / ours[0]["mean_ms"]
+            verdict = "faster than" if ratio > 1 else "slower than"
+            lines.append(f"- {count} objects: simbench {ours[0]['mean_ms']:.3f} ms, {verdict} the fastest peer "
+                         f"({best['implementation']}, {best['mean_ms']:.3f} ms) by {max(ratio, 1 / ratio):.2f}x")
+    if not lines:
+        return ""
+    return "\nVerdict (render, against the fastest other implementation of each count):\n\n" + "\n".join(lines) + "\n"
 
 
 def _versions(meta: dict) -> str:
@@ -267,6 +284,8 @@ def measure_row(spec: TableSpec, count: int, implementations: list[str], device:
 def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = False, progress: bool = True) -> dict:
     """Measure every (count, implementation) row not already in OUT/table.json (with `resume`), saving
     the files after each count."""
+    for impl in spec.implementations:
+        check_implementation(impl, device)
     table, todo = start_table(spec, device.name if device.is_cuda else "cpu", out, resume)
     bar = None
     if progress:

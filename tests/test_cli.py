@@ -107,3 +107,23 @@ def test_report_of_a_run_render_and_table_is_one_valid_page_with_its_images(tmp_
         assert "table" in page.tags
     bad = _simbench("report", str(tmp_path))
     assert bad.returncode == 2 and "expected metrics.json, render.json or table.json" in bad.stderr
+
+
+def test_a_builder_the_device_lacks_is_one_line(tmp_path):
+    result = _simbench("table", "bunnies", "--counts", "2", "--frames", "1", "--resolution", "16x9", "--device", "cpu",
+                       "--implementations", "simbench,wp.Mesh:cubql", "--out", str(tmp_path / "t"))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "simbench: error: --implementations: wp.Mesh:cubql: Warp builds cubql trees on CUDA devices only, not on cpu"]
+    assert not (tmp_path / "t" / "table.json").exists()
+
+
+def test_the_table_says_how_we_compare_with_the_fastest_peer(tmp_path):
+    result = _simbench("table", "bunnies", "--counts", "2", "--frames", "2", "--warmup", "0", "--resolution", "16x9",
+                       "--device", "cpu", "--implementations", "simbench,wp.Mesh,wp.Mesh:sah", "--reference-every", "0",
+                       "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    rows = json.loads((tmp_path / "table.json").read_text())["rows"]
+    fastest = min((r for r in rows if r["implementation"] != "simbench"), key=lambda r: r["mean_ms"])
+    verdict = [line for line in (tmp_path / "table.md").read_text().splitlines() if line.startswith("- 2 objects")]
+    assert len(verdict) == 1 and f"({fastest['implementation']}, {fastest['mean_ms']:.3f} ms)" in verdict[0]

@@ -190,17 +190,20 @@ def test_shadow_maps_agree_with_ray_traced_shadows(device):
     assert (images["raytrace"][lit].max(axis=1) < 0.25).sum() > 100
 
 
-def test_the_three_implementations_render_the_same_images(device):
-    from simbench.render.accel import IMPLEMENTATIONS
+def test_every_implementation_renders_the_same_images(device):
+    """Ours, the rebuild and wp.Mesh with each builder the CPU has (lbvh and cuBQL are CUDA's)."""
+    from simbench.render.accel import CUDA_ONLY_BUILDERS, IMPLEMENTATIONS, WP_MESH_BUILDERS
 
     scene = build_scene(load_scenario("reflective_bunnies", Overrides(resolution=(96, 54), count=6)), device)
     images = {}
-    for implementation in IMPLEMENTATIONS:
+    available = [i for i in IMPLEMENTATIONS if WP_MESH_BUILDERS.get(i) not in CUDA_ONLY_BUILDERS]
+    assert "wp.Mesh:sah" in available
+    for implementation in available:
         renderer = HybridRenderer(scene, implementation=implementation)
         images[implementation] = (renderer.to_numpy(renderer.render(HYBRID)),
                                   renderer.to_numpy(renderer.render_reference()))
     ours = images["simbench"]
-    for implementation in ("rebuild", "wp.Mesh"):
+    for implementation in available[1:]:
         for a, b in zip(ours, images[implementation]):
             # equal but where two structures break a hit tie between triangles differently
             assert (np.abs(a - b).max(axis=2) > 2e-3).mean() < 0.003, implementation

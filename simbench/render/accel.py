@@ -4,7 +4,9 @@
   list refit every frame; traversed separately, nearest hit wins. Both are built once, so by PLOC
   clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes.
 - `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids).
-- `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer.
+- `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer, with
+  Warp's default builder; `wp.Mesh:lbvh`, `wp.Mesh:sah`, `wp.Mesh:cubql` name the builder
+  (`bvh_constructor`). Warp builds lbvh and cuBQL trees on CUDA devices only.
 
 Kernels call `scene_closest_hit` / `scene_any_hit` with the `Geometry` struct; triangle ids they
 return are global: static ids first, then num_static + dynamic id.
@@ -15,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.errors import InputError
 from simbench.render.bvh import LBVH, BVHView, any_hit_two_lists, closest_hit_two_lists
 from simbench.render.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
 from simbench.render.types import Hit, Ray
@@ -22,7 +25,20 @@ from simbench.scene import Scene
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
-IMPLEMENTATIONS = ("simbench", "rebuild", "wp.Mesh")
+WP_MESH_BUILDERS = {"wp.Mesh": None, "wp.Mesh:lbvh": "lbvh", "wp.Mesh:sah": "sah", "wp.Mesh:cubql": "cubql"}
+IMPLEMENTATIONS = ("simbench", "rebuild", *WP_MESH_BUILDERS)
+CUDA_ONLY_BUILDERS = ("lbvh", "cubql")  # on the CPU Warp would build another tree under the same name
+
+
+def check_implementation(implementation: str, device: wp.Device) -> None:
+    """One line (InputError) for an implementation that does not exist or that `device` cannot build."""
+    if implementation not in IMPLEMENTATIONS:
+        raise InputError("--implementations", implementation,
+                         f"unknown implementation (expected some of: {', '.join(IMPLEMENTATIONS)})")
+    builder = WP_MESH_BUILDERS.get(implementation)
+    if builder in CUDA_ONLY_BUILDERS and not device.is_cuda:
+        raise InputError("--implementations", implementation,
+                         f"Warp builds {builder} trees on CUDA devices only, not on {device.alias}")
 _LBVH = 0
 _WP_MESH = 1
 
@@ -147,8 +163,7 @@ class SceneAccel:
     """Builds one implementation for a scene; `update()` runs once per frame, before tracing."""
 
     def __init__(self, scene: Scene, implementation: str = "simbench"):
-        if implementation not in IMPLEMENTATIONS:
-            raise ValueError(f"unknown implementation {implementation!r}")
+        check_implementation(implementation, scene.device)
         self.scene = scene
         self.implementation = implementation
         s, d = scene.static, scene.dynamic
@@ -186,8 +201,11 @@ class SceneAccel:
             g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.union_bvh.view, empty.view
         else:
             g.backend, g.static_bvh, g.dynamic_bvh = _WP_MESH, empty.view, empty.view
-            self.static_mesh = wp.Mesh(points=s.points, indices=s.indices) if s.num_triangles else None
-            self.dynamic_mesh = wp.Mesh(points=d.points, indices=d.indices) if d.num_triangles else None
+            builder = WP_MESH_BUILDERS[implementation]
+            self.static_mesh = (wp.Mesh(points=s.points, indices=s.indices, bvh_constructor=builder)
+                                if s.num_triangles else None)
+            self.dynamic_mesh = (wp.Mesh(points=d.points, indices=d.indices, bvh_constructor=builder)
+                                 if d.num_triangles else None)
             g.static_mesh = wp.uint64(self.static_mesh.id if self.static_mesh else 0)
             g.dynamic_mesh = wp.uint64(self.dynamic_mesh.id if self.dynamic_mesh else 0)
 
