@@ -85,7 +85,7 @@ def run(
             record = {"frame": frame, "ms": ms, "ssr_pixels": stats.ssr_pixels,
                       "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
                       "rays_per_bounce": stats.rays_per_bounce,
-                      "shadow_rays": stats.shadow_rays}
+                      "shadow_rays": stats.shadow_rays, "bvh_cost": stats.bvh_cost}
             image = renderer.to_numpy(renderer.image)
             images.write_png(out / "frames" / f"frame_{frame:04d}.png", image)
             if writer is not None:

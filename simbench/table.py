@@ -33,7 +33,7 @@ from simbench.simulation import Simulation, check_limits
 CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "mean_ms", "std_ms", "min_ms",
                "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min", "rmse_mean",
                "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
-               "frame_speedup_vs_cuda", "frame_speedup_vs_optix"]
+               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +60,7 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
-    samples = [{"render": [], "ssim": [], "rmse": []} for _ in implementations]
+    samples = [{"render": [], "ssim": [], "rmse": [], "bvh_cost": []} for _ in implementations]
     physics, vertices = [], []
     for f in range(spec.warmup + spec.frames):
         sim.advance()
@@ -69,6 +69,8 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
             stats = sim.render(renderers[k])
             if measured:
                 samples[k]["render"].append(stats.ms["frame"])
+                if stats.bvh_cost is not None:
+                    samples[k]["bvh_cost"].append(stats.bvh_cost)
         if measured and spec.reference_every and (f - spec.warmup) % spec.reference_every == 0:
             # one reference for the frame: every implementation's image is compared with the same one
             reference = sim.renderer.to_numpy(sim.renderer.render_reference())
@@ -88,7 +90,8 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
 
 
 def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, list[float]]) -> dict:
-    """A row from one implementation's per-frame samples: render, physics, vertices (ms), ssim, rmse."""
+    """A row from one implementation's per-frame samples: render, physics, vertices (ms), ssim, rmse and
+    (simbench) the refit tree's SAH cost over its cost when built."""
     render, physics, vertices = samples["render"], samples["physics"], samples["vertices"]
     ssim, rmse = samples["ssim"], samples["rmse"]
     kind = scene.dynamic.kind
@@ -122,6 +125,7 @@ def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, lis
         "speedup_vs_optix": optix["mean_ms"] / mean if optix else None,
         "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda else None,
         "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix else None,
+        "bvh_cost_max": max(samples["bvh_cost"]) if samples["bvh_cost"] else None,
     }
 
 

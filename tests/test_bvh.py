@@ -316,3 +316,33 @@ def test_a_ploc_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, mo
     monkeypatch.setattr(bvh_module, "STACK_SIZE", 4)  # no tree over 300 leaves is that shallow
     fallback = _bvh(v, f, device, "ploc")
     assert np.array_equal(fallback.child.numpy(), karras.child.numpy())
+
+
+@pytest.mark.parametrize("builder", BUILDERS)
+def test_sah_cost_on_the_device_is_the_host_ones(device, builder):
+    mesh = meshes.load_bunny()
+    bvh = _bvh(mesh.vertices, mesh.faces, device, builder)
+    cost = wp.zeros(1, dtype=wp.float32, device=device)
+    bvh.sah_cost_into(cost, traversal_cost=1.0, intersection_cost=2.0)
+    assert float(cost.numpy()[0]) == pytest.approx(bvh.sah_cost(traversal_cost=1.0, intersection_cost=2.0), rel=1e-5)
+
+
+def test_the_refit_trees_cost_is_watched_every_frame(device):
+    """stats().bvh_cost: 1 for the tree as built; more once the dynamic list has moved apart and the
+    tree was refit, as much as the host's cost of that tree says."""
+    from simbench.render.renderer import HYBRID, HybridRenderer
+    from simbench.scenario import Overrides, load_scenario
+    from simbench.scene import build_scene
+
+    scene = build_scene(load_scenario("bunnies", Overrides(count=20, resolution=(16, 9))), device)
+    renderer = HybridRenderer(scene)
+    built = renderer.accel.dynamic_bvh.sah_cost()
+    renderer.render(HYBRID)
+    assert renderer.stats().bvh_cost == pytest.approx(1.0, rel=1e-5)
+    moved = scene.dynamic.points.numpy() * np.float32(3.0)  # the bodies spread three times as far apart
+    moved[: len(moved) // 2] *= -1
+    scene.dynamic.points.assign(moved)
+    renderer.render(HYBRID)
+    ratio = renderer.stats().bvh_cost
+    assert ratio > 1.2
+    assert ratio == pytest.approx(renderer.accel.dynamic_bvh.sah_cost() / built, rel=1e-4)

@@ -180,11 +180,15 @@ class SceneAccel:
         g.bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._update_bounds()
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
+        # the dynamic tree's SAH cost over its cost when built: how far refitting has stretched it
+        self.dynamic_cost = wp.ones(2, dtype=wp.float32, device=dev)  # [now, when built]
         if implementation == "simbench":
             # both built once, so by clustering (a better tree than Karras'); the dynamic one is then refit
             self.static_bvh = LBVH(s.points, s.indices, builder="ploc")
             self.dynamic_bvh = LBVH(d.points, d.indices, builder="ploc")
             g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.static_bvh.view, self.dynamic_bvh.view
+            self.dynamic_bvh.sah_cost_into(self.dynamic_cost[1:])
+            wp.copy(self.dynamic_cost, self.dynamic_cost, dest_offset=0, src_offset=1, count=1)
         elif implementation == "rebuild":
             self.union_points = wp.zeros(s.num_vertices + d.num_vertices, dtype=wp.vec3, device=dev)
             union_indices = wp.zeros(s.indices.shape[0] + d.indices.shape[0], dtype=wp.int32, device=dev)
@@ -220,10 +224,11 @@ class SceneAccel:
 
     def update(self) -> None:
         """Bring the structure and the scene's box up to the dynamic list's current vertices (no
-        allocation, no sync)."""
+        allocation, no sync); with refit, also the tree's SAH cost (`dynamic_cost`)."""
         self._update_bounds()
         if self.implementation == "simbench":
             self.dynamic_bvh.refit(self.scene.dynamic.points)
+            self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
         elif self.implementation == "rebuild":
             self._copy_dynamic()
             self.union_bvh.rebuild()

@@ -326,6 +326,36 @@ def _depth_kernel(
     wp.atomic_max(depth, 0, d)
 
 
+@wp.func
+def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    e = wp.max(hi - lo, wp.vec3(0.0))
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+
+
+@wp.kernel
+def _child_areas_kernel(
+    child: wp.array(dtype=wp.int32),
+    child_lower: wp.array(dtype=wp.vec3),
+    child_upper: wp.array(dtype=wp.vec3),
+    sums: wp.array(dtype=wp.float32),  # [internal nodes' areas, leaves' areas], zeroed before
+):
+    slot = wp.tid()
+    area = _half_area(child_lower[slot], child_upper[slot])
+    wp.atomic_add(sums, wp.where(child[slot] < 0, 1, 0), area)
+
+
+@wp.kernel
+def _sah_cost_kernel(
+    root_bounds: wp.array(dtype=wp.vec3),
+    sums: wp.array(dtype=wp.float32),
+    traversal_cost: float,
+    intersection_cost: float,
+    cost: wp.array(dtype=wp.float32),
+):
+    root = wp.max(_half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
+    cost[0] = (traversal_cost * (root + sums[0]) + intersection_cost * sums[1]) / root
+
+
 BUILDERS = ("karras", "ploc")
 
 
@@ -365,6 +395,7 @@ class LBVH:
         self.leaf_v2 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._area_sums = wp.zeros(2, dtype=wp.float32, device=dev)
         self.leaf_triangle = self._values[: max(n, 1)]
         self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
@@ -421,6 +452,17 @@ class LBVH:
             outputs=[self.child_lower, self.child_upper, self.leaf_v0, self.leaf_v1, self.leaf_v2, self.root_bounds],
             device=self.device,
         )
+
+    def sah_cost_into(self, cost: wp.array, traversal_cost: float = 1.0, intersection_cost: float = 1.0) -> None:
+        """cost[0] = sah_cost(), on the device (three launches, no read-back: inside the frame loop)."""
+        if self.num_triangles <= 1:
+            cost.fill_(intersection_cost * self.num_triangles)
+            return
+        self._area_sums.zero_()
+        wp.launch(_child_areas_kernel, self.child.shape[0], inputs=[self.child, self.child_lower, self.child_upper],
+                  outputs=[self._area_sums], device=self.device)
+        wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_sums, traversal_cost, intersection_cost],
+                  outputs=[cost], device=self.device)
 
     # --- host-side tools (tests, tables, diagnostics); not for the frame loop ---------------------
 
