@@ -282,7 +282,7 @@ class HybridRenderer:
         )
 
     def _bvh_cost(self) -> float | None:
-        if self.accel.implementation != "simbench":
+        if self.accel.implementation != "simbench" or self.scene.dynamic.num_triangles == 0:
             return None
         now, built = self.accel.dynamic_cost.numpy()
         return float(now / built)
