@@ -76,6 +76,7 @@ def run(
         from tqdm import tqdm
 
         bar = tqdm(total=frames, unit="frame", desc=scene.scenario.name)
+    rebuilds = 0
     try:
         for frame in range(frames):
             if before_frame:
@@ -85,7 +86,9 @@ def run(
             record = {"frame": frame, "ms": ms, "ssr_pixels": stats.ssr_pixels,
                       "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
                       "rays_per_bounce": stats.rays_per_bounce,
-                      "shadow_rays": stats.shadow_rays, "bvh_cost": stats.bvh_cost}
+                      "shadow_rays": stats.shadow_rays, "bvh_cost": stats.bvh_cost,
+                      "bvh_rebuilt": stats.bvh_rebuilds > rebuilds}
+            rebuilds = stats.bvh_rebuilds
             image = renderer.to_numpy(renderer.image)
             images.write_png(out / "frames" / f"frame_{frame:04d}.png", image)
             if writer is not None:

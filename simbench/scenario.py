@@ -106,6 +106,13 @@ class BlurConfig:
 
 
 @dataclass(frozen=True)
+class BVHConfig:
+    # rebuild the refit dynamic tree (Karras, in the frame) when its SAH cost passes this many times its
+    # cost when built; 0: never (refit only, the paper's method)
+    rebuild_when_cost_grows: float = _bounded(0.0, None, default=0.0)
+
+
+@dataclass(frozen=True)
 class RenderConfig:
     resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))  # width, height (--resolution)
     max_bounces: int = _bounded(0, 16, default=2)  # reflections followed from a pixel
@@ -117,6 +124,7 @@ class RenderConfig:
     ambient: float = _bounded(0.0, 1.0, default=0.1)  # light reaching shadowed surfaces
     ssr: SSRConfig = field(default_factory=SSRConfig)
     blur: BlurConfig = field(default_factory=BlurConfig)
+    bvh: BVHConfig = field(default_factory=BVHConfig)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,8 @@ from simbench.simulation import Simulation, check_limits
 CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "mean_ms", "std_ms", "min_ms",
                "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min", "rmse_mean",
                "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
-               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max"]
+               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max",
+               "bvh_rebuilds_per_100_frames"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +61,8 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
-    samples = [{"render": [], "ssim": [], "rmse": [], "bvh_cost": []} for _ in implementations]
+    samples = [{"render": [], "ssim": [], "rmse": [], "bvh_cost": [], "bvh_rebuilds": 0} for _ in implementations]
+    rebuilds_before = [0] * len(implementations)
     physics, vertices = [], []
     for f in range(spec.warmup + spec.frames):
         sim.advance()
@@ -71,6 +73,8 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
                 samples[k]["render"].append(stats.ms["frame"])
                 if stats.bvh_cost is not None:
                     samples[k]["bvh_cost"].append(stats.bvh_cost)
+                samples[k]["bvh_rebuilds"] += stats.bvh_rebuilds - rebuilds_before[k]
+            rebuilds_before[k] = stats.bvh_rebuilds
         if measured and spec.reference_every and (f - spec.warmup) % spec.reference_every == 0:
             # one reference for the frame: every implementation's image is compared with the same one
             reference = sim.renderer.to_numpy(sim.renderer.render_reference())
@@ -126,6 +130,7 @@ def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, lis
         "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda else None,
         "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix else None,
         "bvh_cost_max": max(samples["bvh_cost"]) if samples["bvh_cost"] else None,
+        "bvh_rebuilds_per_100_frames": 100 * samples["bvh_rebuilds"] / len(render),
     }
 
 

@@ -346,3 +346,35 @@ def test_the_refit_trees_cost_is_watched_every_frame(device):
     ratio = renderer.stats().bvh_cost
     assert ratio > 1.2
     assert ratio == pytest.approx(renderer.accel.dynamic_bvh.sah_cost() / built, rel=1e-4)
+
+
+@pytest.mark.parametrize("graph", [False, True], ids=["launched", "captured"])
+def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, graph):
+    """render.bvh.rebuild_when_cost_grows = 1.2: no rebuild while the tree is as built; once the bodies
+    have spread apart, a rebuild in the frame (a conditional branch when the frame is captured), after
+    which the tree costs what a fresh Karras tree of those vertices costs."""
+    from simbench.render.renderer import HybridRenderer
+    from simbench.scenario import Overrides, load_scenario
+    from simbench.scene import build_scene
+
+    scenario = load_scenario("bunnies", Overrides(count=20, resolution=(16, 9),
+                                                  sets=("render.bvh.rebuild_when_cost_grows=1.2",)))
+    scene = build_scene(scenario, device)
+    renderer = HybridRenderer(scene)
+
+    def frame():
+        if graph:
+            renderer.render_graph()
+        else:
+            renderer.render()
+        return renderer.stats()
+
+    assert frame().bvh_rebuilds == 0
+    moved = scene.dynamic.points.numpy() * np.float32(3.0)
+    moved[: len(moved) // 2] *= -1
+    scene.dynamic.points.assign(moved)
+    stats = frame()
+    assert stats.bvh_rebuilds == 1 and stats.bvh_cost == pytest.approx(1.0, rel=1e-5)
+    fresh = LBVH(scene.dynamic.points, scene.dynamic.indices, builder="karras").sah_cost()
+    assert renderer.accel.dynamic_bvh.sah_cost() == pytest.approx(fresh, rel=1e-5)
+    assert frame().bvh_rebuilds == 1  # nothing moved since: no second rebuild

@@ -104,6 +104,20 @@ def scene_triangle(geometry: Geometry, tri: int):
 
 
 @wp.kernel
+def _rebuild_flag_kernel(cost: wp.array(dtype=wp.float32), bound: float, flag: wp.array(dtype=wp.int32),
+                         rebuilds: wp.array(dtype=wp.int32)):
+    """flag = the tree's cost (cost[0]) over its cost when built (cost[1]) passes `bound`; counted."""
+    rebuild = wp.where(cost[0] > bound * cost[1], 1, 0)
+    flag[0] = rebuild
+    rebuilds[0] = rebuilds[0] + rebuild
+
+
+@wp.kernel
+def _rebuilt_cost_kernel(cost: wp.array(dtype=wp.float32)):
+    cost[1] = cost[0]  # the fresh tree's cost is the new reference
+
+
+@wp.kernel
 def _copy_into_kernel(src: wp.array(dtype=wp.vec3), offset: int, dst: wp.array(dtype=wp.vec3)):
     i = wp.tid()
     dst[offset + i] = src[i]
@@ -182,6 +196,9 @@ class SceneAccel:
         empty = LBVH(wp.zeros(0, dtype=wp.vec3, device=dev), wp.zeros(0, dtype=wp.int32, device=dev))
         # the dynamic tree's SAH cost over its cost when built: how far refitting has stretched it
         self.dynamic_cost = wp.ones(2, dtype=wp.float32, device=dev)  # [now, when built]
+        self.rebuild_bound = scene.scenario.render.bvh.rebuild_when_cost_grows
+        self._rebuild_flag = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)  # rebuilds so far (rebuild_when_cost_grows)
         if implementation == "simbench":
             # both built once, so by clustering (a better tree than Karras'); the dynamic one is then refit
             self.static_bvh = LBVH(s.points, s.indices, builder="ploc")
@@ -219,6 +236,13 @@ class SceneAccel:
             wp.launch(_copy_into_kernel, d.num_vertices, inputs=[d.points, self.scene.static.num_vertices],
                       outputs=[self.union_points], device=self.scene.device)
 
+    def _rebuild_dynamic(self) -> None:
+        """In the frame, on the device's word (a conditional branch when captured): a fresh tree, whose
+        cost becomes the reference."""
+        self.dynamic_bvh.rebuild_karras()
+        self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
+        wp.launch(_rebuilt_cost_kernel, 1, outputs=[self.dynamic_cost], device=self.scene.device)
+
     def _update_bounds(self) -> None:
         grow_bounds(self._static_bounds, self.scene.dynamic.points, self._bounds_partial, self.geometry.bounds)
 
@@ -229,6 +253,10 @@ class SceneAccel:
         if self.implementation == "simbench":
             self.dynamic_bvh.refit(self.scene.dynamic.points)
             self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
+            if self.rebuild_bound > 0.0 and self.scene.dynamic.num_triangles > 1:
+                wp.launch(_rebuild_flag_kernel, 1, inputs=[self.dynamic_cost, self.rebuild_bound],
+                          outputs=[self._rebuild_flag, self.rebuilds], device=self.scene.device)
+                wp.capture_if(self._rebuild_flag, on_true=self._rebuild_dynamic)
         elif self.implementation == "rebuild":
             self._copy_dynamic()
             self.union_bvh.rebuild()

@@ -333,6 +333,12 @@ def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 
 @wp.kernel
+def _clear_sums_kernel(sums: wp.array(dtype=wp.float32)):
+    sums[0] = 0.0
+    sums[1] = 0.0
+
+
+@wp.kernel
 def _child_areas_kernel(
     child: wp.array(dtype=wp.int32),
     child_lower: wp.array(dtype=wp.vec3),
@@ -428,6 +434,17 @@ class LBVH:
             self._measure_depth()
         self.refit()
 
+    def rebuild_karras(self) -> None:
+        """Full rebuild by the Karras build whatever `builder` says: launches only (no read-back), so it
+        can run inside a captured frame, even in a conditional branch."""
+        n = self.num_triangles
+        if n == 0:
+            return
+        morton_order(self.points, self.indices, n, self._bounds, self._keys, self._values)
+        if n > 1:
+            self._karras_hierarchy()
+        self.refit()
+
     def _karras_hierarchy(self) -> None:
         karras_hierarchy(self._keys, self.num_triangles, self.tree)
         self._measure_depth()
@@ -454,11 +471,12 @@ class LBVH:
         )
 
     def sah_cost_into(self, cost: wp.array, traversal_cost: float = 1.0, intersection_cost: float = 1.0) -> None:
-        """cost[0] = sah_cost(), on the device (three launches, no read-back: inside the frame loop)."""
+        """cost[0] = sah_cost(), on the device (three launches, no read-back: inside the frame loop, even
+        in a conditional branch of a captured frame)."""
         if self.num_triangles <= 1:
             cost.fill_(intersection_cost * self.num_triangles)
             return
-        self._area_sums.zero_()
+        wp.launch(_clear_sums_kernel, 1, outputs=[self._area_sums], device=self.device)
         wp.launch(_child_areas_kernel, self.child.shape[0], inputs=[self.child, self.child_lower, self.child_upper],
                   outputs=[self._area_sums], device=self.device)
         wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_sums, traversal_cost, intersection_cost],

@@ -100,12 +100,13 @@ class FrameStats:
     failures: dict[str, int] = field(default_factory=dict)
     ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell skips, descents): SSR's work
     bvh_cost: float | None = None  # the refit dynamic tree's SAH cost over its cost when built (simbench only)
+    bvh_rebuilds: int = 0  # rebuilds of the dynamic tree so far (render.bvh.rebuild_when_cost_grows)
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "ms": self.ms, "ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
                 "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
                 "shadow_rays": self.shadow_rays, "shadow_undecided_pixels": self.shadow_undecided_pixels,
-                "ssr_failures": self.failures, "bvh_cost": self.bvh_cost,
+                "ssr_failures": self.failures, "bvh_cost": self.bvh_cost, "bvh_rebuilds": self.bvh_rebuilds,
                 "ssr_march_passes": self.ssr_march_passes}
 
 
@@ -278,7 +279,7 @@ class HybridRenderer:
             failures=failures, ssr_march_passes=march_passes,
             shadow_undecided_pixels=int(self.frame.shadow_undecided.count.numpy()[0])
             if self.shadow_mode == SHADOW_HYBRID else 0,
-            bvh_cost=self._bvh_cost(),
+            bvh_cost=self._bvh_cost(), bvh_rebuilds=int(self.accel.rebuilds.numpy()[0]),
         )
 
     def _bvh_cost(self) -> float | None:
