@@ -16,13 +16,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _resolution(text: str) -> tuple[int, int]:
+    from simbench.scenario import parse_resolution
+
     try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 1280x720, got {text!r}") from None
-    if not (1 <= w <= 16384 and 1 <= h <= 16384):
-        raise argparse.ArgumentTypeError(f"expected sizes in [1, 16384], got {text!r}")
-    return w, h
+        return parse_resolution(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:

@@ -192,6 +192,17 @@ class Overrides:
     sets: tuple[str, ...] = ()  # "KEY.PATH=VALUE" (--set), VALUE a TOML value or a bare string
 
 
+def parse_resolution(text: str) -> tuple[int, int]:
+    """"1920x1080" -> (1920, 1080); ValueError (what was expected) for anything else."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"expected WIDTHxHEIGHT such as 1280x720, got {text!r}") from None
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise ValueError(f"expected sizes in [1, 16384], got {text!r}")
+    return w, h
+
+
 def parse_set(text: str) -> tuple[list[str], Any]:
     """`physics.rigid.backend=mujoco_warp` -> (["physics", "rigid", "backend"], "mujoco_warp"); the value is
     read as TOML (numbers, booleans, arrays, quoted strings), else taken as a bare string."""

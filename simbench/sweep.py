@@ -23,7 +23,7 @@ import warp as wp
 
 from simbench.errors import InputError
 from simbench.render.accel import check_implementation
-from simbench.scenario import Overrides, load_scenario, parse_set, resolve_scenario_path
+from simbench.scenario import Overrides, load_scenario, parse_resolution, parse_set, resolve_scenario_path
 from simbench.table import TableSpec, add_rows, run_table, start_table, write_outputs
 
 RETRIES = 1  # a failed row is measured once more (a lost worker and an exception alike), then reported
@@ -177,10 +177,9 @@ def load_sweep(path: Path, out: Path) -> list[Job]:
     resolutions = []
     for text in strings("resolutions"):
         try:
-            w, h = (int(v) for v in text.lower().split("x"))
-        except ValueError:
-            raise InputError(src, "resolutions", f"expected WIDTHxHEIGHT such as 1920x1080, got {text!r}") from None
-        resolutions.append((w, h))
+            resolutions.append(parse_resolution(text))
+        except ValueError as exc:
+            raise InputError(src, "resolutions", str(exc)) from None
     implementations = strings("implementations", ["simbench", "rebuild", "wp.Mesh"])
     sets = raw.get("set", [])
     if not isinstance(sets, list) or not all(isinstance(v, str) for v in sets):

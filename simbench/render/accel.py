@@ -256,6 +256,8 @@ class SceneAccel:
             if self.rebuild_bound > 0.0 and self.scene.dynamic.num_triangles > 1:
                 wp.launch(_rebuild_flag_kernel, 1, inputs=[self.dynamic_cost, self.rebuild_bound],
                           outputs=[self._rebuild_flag, self.rebuilds], device=self.scene.device)
+                # captured: a conditional node; launched as is, capture_if reads the flag (a sync per
+                # frame, only with the key set)
                 wp.capture_if(self._rebuild_flag, on_true=self._rebuild_dynamic)
         elif self.implementation == "rebuild":
             self._copy_dynamic()

@@ -333,33 +333,29 @@ def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 
 @wp.kernel
-def _clear_sums_kernel(sums: wp.array(dtype=wp.float32)):
-    sums[0] = 0.0
-    sums[1] = 0.0
-
-
-@wp.kernel
-def _child_areas_kernel(
+def _weighted_areas_kernel(
     child: wp.array(dtype=wp.int32),
     child_lower: wp.array(dtype=wp.vec3),
     child_upper: wp.array(dtype=wp.vec3),
-    sums: wp.array(dtype=wp.float32),  # [internal nodes' areas, leaves' areas], zeroed before
+    traversal_cost: float,
+    intersection_cost: float,
+    weighted: wp.array(dtype=wp.float32),
 ):
+    """Each child box's half-area times its cost: C_i for a leaf, C_t for an internal node."""
     slot = wp.tid()
-    area = _half_area(child_lower[slot], child_upper[slot])
-    wp.atomic_add(sums, wp.where(child[slot] < 0, 1, 0), area)
+    weighted[slot] = _half_area(child_lower[slot], child_upper[slot]) * wp.where(
+        child[slot] < 0, intersection_cost, traversal_cost)
 
 
 @wp.kernel
 def _sah_cost_kernel(
     root_bounds: wp.array(dtype=wp.vec3),
-    sums: wp.array(dtype=wp.float32),
+    total: wp.array(dtype=wp.float32),
     traversal_cost: float,
-    intersection_cost: float,
     cost: wp.array(dtype=wp.float32),
 ):
     root = wp.max(_half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
-    cost[0] = (traversal_cost * (root + sums[0]) + intersection_cost * sums[1]) / root
+    cost[0] = (traversal_cost * root + total[0]) / root
 
 
 BUILDERS = ("karras", "ploc")
@@ -401,7 +397,8 @@ class LBVH:
         self.leaf_v2 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._area_sums = wp.zeros(2, dtype=wp.float32, device=dev)
+        self._weighted_areas = wp.zeros(slots, dtype=wp.float32, device=dev)  # sah_cost_into's
+        self._area_total = wp.zeros(1, dtype=wp.float32, device=dev)
         self.leaf_triangle = self._values[: max(n, 1)]
         self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
@@ -471,15 +468,16 @@ class LBVH:
         )
 
     def sah_cost_into(self, cost: wp.array, traversal_cost: float = 1.0, intersection_cost: float = 1.0) -> None:
-        """cost[0] = sah_cost(), on the device (three launches, no read-back: inside the frame loop, even
-        in a conditional branch of a captured frame)."""
+        """cost[0] = sah_cost(), on the device: per-box terms, a reduction, the root's term (launches
+        only, no read-back: inside the frame loop, even in a conditional branch of a captured frame)."""
         if self.num_triangles <= 1:
             cost.fill_(intersection_cost * self.num_triangles)
             return
-        wp.launch(_clear_sums_kernel, 1, outputs=[self._area_sums], device=self.device)
-        wp.launch(_child_areas_kernel, self.child.shape[0], inputs=[self.child, self.child_lower, self.child_upper],
-                  outputs=[self._area_sums], device=self.device)
-        wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_sums, traversal_cost, intersection_cost],
+        wp.launch(_weighted_areas_kernel, self.child.shape[0],
+                  inputs=[self.child, self.child_lower, self.child_upper, traversal_cost, intersection_cost],
+                  outputs=[self._weighted_areas], device=self.device)
+        wp.utils.array_sum(self._weighted_areas, out=self._area_total)
+        wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_total, traversal_cost],
                   outputs=[cost], device=self.device)
 
     # --- host-side tools (tests, tables, diagnostics); not for the frame loop ---------------------

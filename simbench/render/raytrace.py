@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.accel import Geometry, scene_closest_hit, scene_triangle
+from simbench.render.accel import Geometry, scene_closest_hit
 from simbench.render.frame import FrameBuffers, FrameInputs
-from simbench.render.material import albedo_at
 from simbench.render.raster import GBuffer
-from simbench.render.shading import DIRECT_SHADING, SHADOW_RAYTRACE, Lighting, per_shadow_mode
-from simbench.render.triangles import shading_normal, triangle_object
+from simbench.render.shading import SHADE_HIT, SHADOW_RAYTRACE, Lighting, per_shadow_mode
 from simbench.render.types import PinholeView, make_ray, mirror_direction, offset_ray_origin, pixel_direction
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -24,7 +22,7 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 def _path_tracer_for(shadow_mode: int):
     """`trace_path` for one shadow mode, fixed when compiled (see shading.DIRECT_SHADING: with shadow
     maps, no shadow-ray traversal holds registers)."""
-    direct_shading = DIRECT_SHADING[shadow_mode]
+    shade_hit = SHADE_HIT[shadow_mode]
 
     @wp.func
     def trace_path(
@@ -49,16 +47,8 @@ def _path_tracer_for(shadow_mode: int):
             if hit.triangle < 0:
                 color += weight * lighting.background
                 break
-            v0, v1, v2, material = scene_triangle(geometry, hit.triangle)
             hp = o + hit.t * d
-            ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
-            if wp.dot(ng, d) > 0.0:
-                ng = -ng
-            ns = shading_normal(geometry.triangles, hit.triangle, v0, v1, v2, hp, ng)
-            r = lighting.materials.reflectivity[material]
-            obj = triangle_object(geometry.triangles, hit.triangle)
-            shade, shadows = direct_shading(hp, ng, ns, obj, albedo_at(lighting.materials, material, hp), r, lighting,
-                                            geometry)
+            shade, shadows, ng, ns, r = shade_hit(geometry, lighting, hit.triangle, hp, d)
             color += weight * shade
             shadow_rays += shadows
             if r <= 0.0:

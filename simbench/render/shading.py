@@ -15,9 +15,10 @@ from typing import TypeVar
 import numpy as np
 import warp as wp
 
-from simbench.render.accel import Geometry, scene_any_hit
-from simbench.render.material import MaterialTable
+from simbench.render.accel import Geometry, scene_any_hit, scene_triangle
+from simbench.render.material import MaterialTable, albedo_at
 from simbench.render.raster import float_from_bits
+from simbench.render.triangles import shading_normal, triangle_object
 from simbench.render.types import PinholeView, make_ray, offset_ray_origin, screen_point
 from simbench.scene import Light
 
@@ -79,21 +80,30 @@ def light_direction(lights: Lights, i: int, p: wp.vec3):
 
 
 @wp.func
-def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> float:
-    """Bilinear PCF: the four texels around p's projection, each lit or not, weighted by distance
-    (sub-texel edges, a one-texel penumbra). Bias policy, slope-scaled: a tap counts as lit within
-    (CONSTANT + SLOPE x tan(angle to the light)) texels of depth, at most MAX_BIAS_TEXELS, a texel
-    measured at p's depth from the light."""
+def _map_projection(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3):
+    """p seen from light i's map: its depth z (<= 0: behind the map's eye), the depth bias there and
+    its position in texels (a map's view is resolution x resolution). Bias policy, slope-scaled:
+    (CONSTANT + SLOPE x tan(angle to the light)) texels, at most MAX_BIAS_TEXELS, a texel measured at
+    p's depth from the light."""
     view = maps.views[light]
     a = p - view.eye
     z = wp.dot(a, view.forward)
     if z <= 0.0:
-        return 1.0
+        return z, 0.0, wp.vec2(0.0)
     texel = maps.texel[light] * z
     cos = wp.clamp(wp.abs(wp.dot(n, wp.normalize(-a))), 0.05, 1.0)
     tan = wp.sqrt(1.0 - cos * cos) / cos
     depth_bias = texel * wp.min(CONSTANT_BIAS_TEXELS + SLOPE_BIAS_TEXELS * tan, MAX_BIAS_TEXELS)
-    s = screen_point(view, a, z)  # in texels: a map's view is resolution x resolution
+    return z, depth_bias, screen_point(view, a, z)
+
+
+@wp.func
+def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> float:
+    """Bilinear PCF: the four texels around p's projection, each lit or not, weighted by distance
+    (sub-texel edges, a one-texel penumbra); a tap counts as lit within the bias (_map_projection)."""
+    z, depth_bias, s = _map_projection(maps, light, p, n)
+    if z <= 0.0:
+        return 1.0
     fu = s[0] - 0.5
     fv = s[1] - 0.5
     x0 = int(wp.floor(fu))
@@ -127,16 +137,9 @@ def shadow_map_undecided(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3, o
     """Whether the map's answer at p (on object `obj`) may be wrong: see UNDECIDED_TAPS and
     BAND_BIASES (bias as in shadow_map_visibility)."""
     own_surface_stored = maps.in_map[obj] != 0
-    view = maps.views[light]
-    a = p - view.eye
-    z = wp.dot(a, view.forward)
+    z, depth_bias, s = _map_projection(maps, light, p, n)
     if z <= 0.0:
         return False
-    texel = maps.texel[light] * z
-    cos = wp.clamp(wp.abs(wp.dot(n, wp.normalize(-a))), 0.05, 1.0)
-    tan = wp.sqrt(1.0 - cos * cos) / cos
-    depth_bias = texel * wp.min(CONSTANT_BIAS_TEXELS + SLOPE_BIAS_TEXELS * tan, MAX_BIAS_TEXELS)
-    s = screen_point(view, a, z)
     x0 = int(wp.floor(s[0] - 0.5)) - (UNDECIDED_TAPS // 2 - 1)
     y0 = int(wp.floor(s[1] - 0.5)) - (UNDECIDED_TAPS // 2 - 1)
     lit = int(0)
@@ -253,3 +256,27 @@ def per_shadow_mode(make: Callable[[int], T]) -> dict[int, T]:
 
 
 DIRECT_SHADING = per_shadow_mode(_direct_shading_for)  # the shading function kernels of each mode call
+
+
+def _hit_shading_for(shadow_mode: int):
+    direct_shading = DIRECT_SHADING[shadow_mode]
+
+    @wp.func
+    def shade_hit(geometry: Geometry, lighting: Lighting, tri: int, p: wp.vec3, d: wp.vec3):
+        """Direct shading at point p of global triangle `tri`, reached along direction d, as every ray
+        hit is shaded (the fallback's, the reference's, an SSR hit's): (colour, shadow rays, the
+        geometric normal facing where d came from, the shading normal, the reflectivity)."""
+        v0, v1, v2, material = scene_triangle(geometry, tri)
+        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+        if wp.dot(ng, d) > 0.0:
+            ng = -ng
+        ns = shading_normal(geometry.triangles, tri, v0, v1, v2, p, ng)
+        r = lighting.materials.reflectivity[material]
+        shade, shadow_rays = direct_shading(p, ng, ns, triangle_object(geometry.triangles, tri),
+                                            albedo_at(lighting.materials, material, p), r, lighting, geometry)
+        return shade, shadow_rays, ng, ns, r
+
+    return shade_hit
+
+
+SHADE_HIT = per_shadow_mode(_hit_shading_for)  # a ray hit's shading, per shadow mode

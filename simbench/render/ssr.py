@@ -47,11 +47,9 @@ import warp as wp
 from simbench.render.accel import Geometry, scene_triangle
 from simbench.render.bvh import intersect_triangle
 from simbench.render.frame import FrameBuffers, FrameInputs
-from simbench.render.material import albedo_at
 from simbench.render.pixel_list import list_flagged
 from simbench.render.raster import NEAR, GBuffer
-from simbench.render.shading import DIRECT_SHADING, Lighting, per_shadow_mode
-from simbench.render.triangles import shading_normal, triangle_object
+from simbench.render.shading import SHADE_HIT, Lighting, per_shadow_mode
 from simbench.render.types import (
     BACKFACE,
     BEHIND,
@@ -521,7 +519,7 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
 
 
 def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
-    direct_shading = DIRECT_SHADING[shadow_mode]
+    shade_hit = SHADE_HIT[shadow_mode]
 
     @wp.kernel
     def _hit_shading_kernel(
@@ -541,16 +539,8 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
         pixel = wp.tid()
         if status[pixel] != SSR_HIT:
             return
-        tri = hit_triangle[pixel]
         hp = hit_point[pixel]
-        v0, v1, v2, material = scene_triangle(geometry, tri)
-        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
-        if wp.dot(ng, hp - gbuffer.position[pixel]) > 0.0:  # face the reflected ray
-            ng = -ng
-        ns = shading_normal(geometry.triangles, tri, v0, v1, v2, hp, ng)
-        shade, rays = direct_shading(hp, ng, ns, triangle_object(geometry.triangles, tri),
-                                     albedo_at(lighting.materials, material, hp),
-                                     lighting.materials.reflectivity[material], lighting, geometry)
+        shade, rays, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - gbuffer.position[pixel])
         reflection[pixel] = shade
         shadow_rays[pixel] = shadow_rays[pixel] + rays
 
