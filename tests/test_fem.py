@@ -7,7 +7,13 @@ import warp as wp
 from keys import overrides
 from scipy.spatial import cKDTree
 
-from simbench.physics.deform import DeformableSolver, _apply_contacts_kernel, _predict_kernel, colour_tets
+from simbench.physics.deform import (
+    DeformableSolver,
+    _apply_contacts_kernel,
+    _predict_kernel,
+    _track_rotation,
+    colour_tets,
+)
 from simbench.scenario import load_scenario
 from simbench.scene import build_scene, posed_vertices
 
@@ -203,3 +209,37 @@ def test_teapot_dropped_on_a_static_bunny_rests_on_it(device):
         results[with_bunny] = below, v[:, 2].min()
     assert results[True][0] < 0.1 and results[True][1] > 0.3  # on the bunny (0.75 m tall)
     assert results[False][0] > 0.5 and results[False][1] < 0.2  # through it, down towards the floor
+
+
+@wp.kernel
+def _track_rotations_kernel(f: wp.array(dtype=wp.mat33), steps: int, q: wp.array(dtype=wp.quat)):
+    i = wp.tid()
+    for _ in range(steps):
+        q[i] = _track_rotation(f[i], q[i])
+
+
+def test_tracked_rotation_converges_to_the_polar_rotation(device):
+    """The rotation tracker (Mueller et al.'s extraction, warm-started) against scipy's polar
+    decomposition: deformation gradients rotated up to 60 degrees past the start, stretched by up to
+    30% and sheared, one of them inverted; each step shrinks a small error about threefold."""
+    from scipy.linalg import polar
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    start = Rotation.random(64, random_state=rng)
+    turn = Rotation.from_rotvec(rng.normal(size=(64, 3)) * 0.6)
+    stretch = np.eye(3) + rng.uniform(-0.3, 0.3, size=(64, 3, 3))
+    f = (turn * start).as_matrix() @ (stretch + np.transpose(stretch, (0, 2, 1))) / 2
+    f[0] = f[0] @ np.diag([1.0, 1.0, -0.2])  # inverted: the closest rotation is still a rotation
+    q0 = start.as_quat()  # x y z w, as Warp's
+    expected = np.stack([polar(m)[0] for m in f[1:]])
+    errors = []
+    for steps in (1, 2, 40):
+        q = wp.array(q0.astype(np.float32), dtype=wp.quat, device=device)
+        wp.launch(_track_rotations_kernel, 64, inputs=[wp.array(f.astype(np.float32), dtype=wp.mat33, device=device),
+                                                       steps, q], device=device)
+        r = Rotation.from_quat(q.numpy().astype(np.float64)).as_matrix()
+        assert np.allclose(np.linalg.det(r), 1.0, atol=1e-5)
+        errors.append(np.abs(r[1:] - expected).max())
+    assert errors[2] < 1e-5
+    assert errors[1] < errors[0] < np.abs(start.as_matrix()[1:] - expected).max()

@@ -8,7 +8,8 @@ in one tetrahedron of its cell and keeps its 4 barycentric weights; each frame o
 surface from the lattice nodes straight into the dynamic vertex buffer.
 
 Material: fixed co-rotated elasticity (Stomakhin et al. 2012), energy V (mu |F - R|^2 + lambda/2 (J - 1)^2)
-with R the rotation of F's polar decomposition (from wp.svd3), as two XPBD constraints per tetrahedron:
+with R the rotation of F's polar decomposition (tracked per tetrahedron from pass to pass: _track_rotation),
+as two XPBD constraints per tetrahedron:
 C_dev = |F - R|_F with compliance 1/(2 mu V) and C_vol = det F - 1 with compliance 1/(lambda V). Both
 vanish at rest, so an object at rest stays exactly at rest whatever the iteration count.
 
@@ -48,7 +49,8 @@ DEFAULT_ITERATIONS = {"jacobi": 6, "gauss_seidel": 2}  # passes per substep when
 OMEGA_STIFF = 1.0
 OMEGA_SOFT = 3.0
 MAX_INDEX = 2**31 - 1  # lattice nodes, tetrahedra and their corners are indexed by int32
-BYTES_PER_TET = 4 * 16 + 36 + 4 + 8 + 4 * 12 + 4  # tets, Dm^-1, volume, multipliers, corrections, colour
+# tets, Dm^-1, volume, multipliers, rotation, corrections and their slots, colour
+BYTES_PER_TET = 4 * 16 + 36 + 4 + 8 + 16 + 4 * (12 + 4) + 4
 
 
 @dataclass(frozen=True)
@@ -210,17 +212,30 @@ def _predict_kernel(
     wp.atomic_max(bounds_upper, obj, p)
 
 
+# Steps of the rotation tracker per pass: each shrinks a small rotation error to about a third
+# (Mueller et al. 2016), and the warm start leaves only what a pass rotated the tetrahedron.
+ROTATION_STEPS = 2
+
+
 @wp.func
-def _rotation(f: wp.mat33) -> wp.mat33:
-    """The rotation of F's polar decomposition, reflection-free."""
-    u = wp.mat33()
-    sigma = wp.vec3()
-    v = wp.mat33()
-    wp.svd3(f, u, sigma, v)
-    if wp.determinant(u) * wp.determinant(v) < 0.0:
-        u = wp.matrix_from_cols(wp.vec3(u[0, 0], u[1, 0], u[2, 0]), wp.vec3(u[0, 1], u[1, 1], u[2, 1]),
-                                -wp.vec3(u[0, 2], u[1, 2], u[2, 2]))
-    return u * wp.transpose(v)
+def _track_rotation(f: wp.mat33, q: wp.quat) -> wp.quat:
+    """F's polar rotation, by ROTATION_STEPS of Mueller et al.'s extraction ("A Robust Method to
+    Extract the Rotational Part of Deformations", 2016) from q, the tetrahedron's rotation at its
+    last pass: a short chain of arithmetic where an SVD is a long one, and robust to inversion."""
+    a0 = wp.vec3(f[0, 0], f[1, 0], f[2, 0])
+    a1 = wp.vec3(f[0, 1], f[1, 1], f[2, 1])
+    a2 = wp.vec3(f[0, 2], f[1, 2], f[2, 2])
+    for _ in range(ROTATION_STEPS):
+        r = wp.quat_to_matrix(q)
+        r0 = wp.vec3(r[0, 0], r[1, 0], r[2, 0])
+        r1 = wp.vec3(r[0, 1], r[1, 1], r[2, 1])
+        r2 = wp.vec3(r[0, 2], r[1, 2], r[2, 2])
+        omega = (wp.cross(r0, a0) + wp.cross(r1, a1) + wp.cross(r2, a2)) / (
+            wp.abs(wp.dot(r0, a0) + wp.dot(r1, a1) + wp.dot(r2, a2)) + 1.0e-9)
+        angle = wp.length(omega)
+        if angle > 1.0e-9:
+            q = wp.normalize(wp.quat_from_axis_angle(omega / angle, angle) * q)
+    return q
 
 
 @wp.kernel
@@ -230,6 +245,7 @@ def _corotated_kernel(
     first: int,
     dt: float,
     multipliers: wp.array(dtype=wp.vec2),
+    rotations: wp.array(dtype=wp.quat),
     x: wp.array(dtype=wp.vec3),
 ):
     t = colour_tets[first + wp.tid()]
@@ -237,7 +253,9 @@ def _corotated_kernel(
     volume = model.rest_volume[t]
     lam = multipliers[t]
     # deviatoric: C = |F - R|_F, dC/dF = (F - R) / C (R held fixed, as fixed co-rotated does)
-    diff = f - _rotation(f)
+    q = _track_rotation(f, rotations[t])
+    rotations[t] = q
+    diff = f - wp.quat_to_matrix(q)
     norm = wp.sqrt(wp.ddot(diff, diff))
     d_h = float(0.0)
     if norm > 1.0e-9:
@@ -250,10 +268,10 @@ def _corotated_kernel(
 
 
 @wp.func
-def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam: wp.vec2, split: float,
-                          x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, x3: wp.vec3):
+def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam: wp.vec2, q: wp.quat,
+                          split: float, x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, x3: wp.vec3):
     """Both constraints of tetrahedron t, one after the other, on local copies of its nodes: the
-    moves of its 4 nodes and the multipliers' increments. The XPBD update of _project, with the
+    moves of its 4 nodes, the multipliers' increments and its tracked rotation. The XPBD update of _project, with the
     nodes' inverse masses divided by `split` (their mass shared among the tetrahedra that move them
     in the same pass): a constraint softer than that moves as in Gauss-Seidel, a stiffer one by a
     1/split share of its full projection."""
@@ -261,7 +279,8 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
     volume = model.rest_volume[t]
     w = _inverse_masses(model, tet)
     f = wp.matrix_from_cols(x1 - x0, x2 - x0, x3 - x0) * rest_inverse
-    diff = f - _rotation(f)
+    q = _track_rotation(f, q)
+    diff = f - wp.quat_to_matrix(q)
     norm = wp.sqrt(wp.ddot(diff, diff))
     d0 = wp.vec3(0.0)
     d1 = wp.vec3(0.0)
@@ -290,7 +309,7 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
         d1 += w[1] * d_d * g1
         d2 += w[2] * d_d * g2
         d3 += w[3] * d_d * g3
-    return d0, d1, d2, d3, wp.vec2(d_h, d_d)
+    return d0, d1, d2, d3, wp.vec2(d_h, d_d), q
 
 
 @wp.kernel
@@ -298,13 +317,15 @@ def _corotated_jacobi_kernel(
     # Model:
     model: TetModel,
     tet_split: wp.array(dtype=wp.float32),
+    corner_slot: wp.array(dtype=wp.int32),  # where corner 4 * t + k's move goes: its node's run of moves
     dt: float,
     first_pass: int,
     # Data in:
     x: wp.array(dtype=wp.vec3),
     # Data out:
     multipliers: wp.array(dtype=wp.vec2),
-    corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, in its node order
+    rotations: wp.array(dtype=wp.quat),
+    corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, grouped by node (corner_slot)
 ):
     """Every tetrahedron against the same positions: its 4 node moves and its multipliers (reset on a
     substep's first pass, so no separate clearing launch is needed)."""
@@ -313,29 +334,31 @@ def _corotated_jacobi_kernel(
     lam = wp.vec2(0.0)
     if first_pass == 0:
         lam = multipliers[t]
-    d0, d1, d2, d3, d_lam = _corotated_projection(model, tet, t, dt, lam, tet_split[t], x[tet[0]], x[tet[1]],
-                                                  x[tet[2]], x[tet[3]])
+    d0, d1, d2, d3, d_lam, q = _corotated_projection(model, tet, t, dt, lam, rotations[t], tet_split[t],
+                                                     x[tet[0]], x[tet[1]], x[tet[2]], x[tet[3]])
     multipliers[t] = lam + d_lam
-    corrections[4 * t + 0] = d0
-    corrections[4 * t + 1] = d1
-    corrections[4 * t + 2] = d2
-    corrections[4 * t + 3] = d3
+    rotations[t] = q
+    corrections[corner_slot[4 * t + 0]] = d0
+    corrections[corner_slot[4 * t + 1]] = d1
+    corrections[corner_slot[4 * t + 2]] = d2
+    corrections[corner_slot[4 * t + 3]] = d3
 
 
 @wp.kernel
 def _gather_corrections_kernel(
     # Model:
-    node_first: wp.array(dtype=wp.int32),  # CSR: node i's corners are node_corners[node_first[i]:node_first[i+1]]
-    node_corners: wp.array(dtype=wp.int32),  # 4 * tetrahedron + corner
+    node_first: wp.array(dtype=wp.int32),  # node i's moves are corrections[node_first[i]:node_first[i+1]]
     # Data in:
     corrections: wp.array(dtype=wp.vec3),
     # Data out:
     x: wp.array(dtype=wp.vec3),
 ):
+    """Each node's moves, summed in corner order: contiguous and independent loads, so a node's
+    thread has them all in flight at once rather than one index lookup after another."""
     i = wp.tid()
     total = wp.vec3(0.0)
     for k in range(node_first[i], node_first[i + 1]):
-        total += corrections[node_corners[k]]
+        total += corrections[k]
     x[i] = x[i] + total
 
 
@@ -608,12 +631,15 @@ def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
     return out, meshes
 
 
-def node_corners(tets: np.ndarray, num_nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """CSR of the corners (4 * tetrahedron + k) at each node, in increasing order: (first, corners)."""
+def corner_slots(tets: np.ndarray, num_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The corners (4 * tetrahedron + k) grouped by node, each node's in increasing order: (first,
+    slot) with node i's corners at slots first[i]:first[i+1], and slot[c] the slot of corner c."""
     corners = np.argsort(tets.reshape(-1), kind="stable")
     first = np.zeros(num_nodes + 1, np.int64)
     np.cumsum(np.bincount(tets.reshape(-1), minlength=num_nodes), out=first[1:])
-    return first, corners
+    slot = np.empty_like(corners)
+    slot[corners] = np.arange(len(corners))
+    return first, slot
 
 
 def tet_splits(tets: np.ndarray, rest_inverse: np.ndarray, inverse_mass: np.ndarray, compliance: np.ndarray
@@ -693,12 +719,15 @@ class DeformableSolver:
         self._bounds_lower = wp.full(n_obj, wp.vec3(np.inf), dtype=wp.vec3, device=dev)
         self._bounds_upper = wp.full(n_obj, wp.vec3(-np.inf), dtype=wp.vec3, device=dev)
         self._multipliers = wp.zeros(len(tets), dtype=wp.vec2, device=dev)
+        # each tetrahedron's rotation, tracked from pass to pass; at the spawn pose, its object's (x y z w)
+        self._rotations = wp.array(np.repeat(dyn.spawn_quaternions[:, [1, 2, 3, 0]], nt, axis=0).astype(np.float32),
+                                   dtype=wp.quat, device=dev)
         self.solver = cfg.deformable.solver
         self.iterations = cfg.deformable.iterations or DEFAULT_ITERATIONS[self.solver]
         if self.solver == "jacobi":
-            first, corners = node_corners(tets, len(x0))
+            first, slot = corner_slots(tets, len(x0))
             self._node_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
-            self._node_corners = wp.array(corners.astype(np.int32), dtype=wp.int32, device=dev)
+            self._corner_slot = wp.array(slot.astype(np.int32), dtype=wp.int32, device=dev)
             stiffer = max(2 * self.model.mu, self.model.lam)
             compliance = 1.0 / (stiffer * volumes * cfg.timestep**2)
             splits = tet_splits(tets, rest_inverse, inverse_mass, compliance)
@@ -757,17 +786,16 @@ class DeformableSolver:
         if self.solver == "jacobi":
             for k in range(self.iterations):
                 wp.launch(_corotated_jacobi_kernel, self.model.tets.shape[0],
-                          inputs=[self.model, self._tet_split, self.dt, int(k == 0), self.x],
-                          outputs=[self._multipliers, self._corrections], device=dev)
+                          inputs=[self.model, self._tet_split, self._corner_slot, self.dt, int(k == 0), self.x],
+                          outputs=[self._multipliers, self._rotations, self._corrections], device=dev)
                 wp.launch(_gather_corrections_kernel, self.x.shape[0],
-                          inputs=[self._node_first, self._node_corners, self._corrections], outputs=[self.x],
-                          device=dev)
+                          inputs=[self._node_first, self._corrections], outputs=[self.x], device=dev)
             return
         self._multipliers.zero_()
         for _ in range(self.iterations):
             for first, size in self._colour_ranges:
                 wp.launch(_corotated_kernel, size, inputs=[self.model, self._colour_tets, first, self.dt],
-                          outputs=[self._multipliers, self.x], device=dev)
+                          outputs=[self._multipliers, self._rotations, self.x], device=dev)
 
     def _substeps(self) -> None:
         dev = self.scene.device
