@@ -12,7 +12,6 @@ are compared as a sanity check.
 from __future__ import annotations
 
 import argparse
-import datetime
 import math
 import statistics
 import sys
@@ -28,7 +27,8 @@ from measure import device_samples, graph_samples, wall_samples
 from simbench import meshes
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render.bvh import LBVH
+from simbench.provenance import provenance
+from simbench.render.bvh import IN_FRAME_BUILDERS, LBVH
 from simbench.render.bvh_query import closest_hits
 from simbench.render.types import Hit
 
@@ -135,6 +135,9 @@ def _agreement(hits: dict, reference: dict) -> dict:
                                                     rtol=1e-4).mean()) for name, t in hits.items()}
 
 
+OUR_BUILDERS = {"ours": "karras", "ours_ploc": "ploc", "ours_hploc": "hploc"}  # result key: builder
+
+
 def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, repeats: int) -> dict:
     v, f = bunny_field(count)
     points = wp.array(v, dtype=wp.vec3, device=device)
@@ -148,9 +151,12 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
     out = {"bunnies": count, "triangles": len(f) // 3}
 
     karras_hits = None
-    for key, builder in (("ours", "karras"), ("ours_ploc", "ploc")):
+    for key, builder in OUR_BUILDERS.items():
         ours = LBVH(points, indices, builder=builder)
         res = {"build_ms": _median(wall_samples(ours.rebuild, device, repeats)),
+               # in the frame: launches only, replayed as a graph (PLOC's trees rebuild by H-PLOC there)
+               "build_graph_ms": (_median(graph_samples(ours.rebuild_in_frame, device, repeats))
+                                  if builder in IN_FRAME_BUILDERS else None),
                "refit_ms": _median(device_samples(ours.refit, device, repeats)),
                "refit_graph_ms": _median(graph_samples(ours.refit, device, repeats)),
                "sah_cost": ours.sah_cost(), "depth": ours.depth()}
@@ -191,20 +197,20 @@ def main() -> int:
     width, height = (int(x) for x in args.resolution.split("x"))
     result = {
         "benchmark": "bvh",
+        **provenance(),
         "device": device.name if device.is_cuda else "cpu",
         "device_alias": device.alias,
-        "warp": wp.config.version,
-        "date": datetime.date.today().isoformat(),
         "resolution": [width, height],
         "random_rays": args.random_rays,
-        "timing": "build: synchronised wall time, median; refit and rays: CUDA events (CPU: wall), median",
+        "timing": "build: synchronised wall time, median; build_graph, refit and rays: CUDA events (CPU: wall), "
+                  "median",
         "sizes": [],
     }
     for count in (int(c) for c in args.sizes.split(",")):
         row = bench_size(count, device, (width, height), args.random_rays, args.repeats)
         result["sizes"].append(row)
         print(f"{row['triangles']:>9,} tris:", flush=True)
-        for key in ("ours", "ours_ploc", *(k for k in row if k.startswith("wp_mesh_"))):
+        for key in (*OUR_BUILDERS, *(k for k in row if k.startswith("wp_mesh_"))):
             r = row[key]
             print(f"  {key:14s} build {r['build_ms']:8.3f} ms, refit {r['refit_ms']:7.3f} ms, "
                   f"coherent {r['coherent_mrays_per_s']:6.0f}, incoherent {r['incoherent_mrays_per_s']:6.0f} Mrays/s"

@@ -107,8 +107,11 @@ class BlurConfig:
 
 @dataclass(frozen=True)
 class BVHConfig:
-    # rebuild the refit dynamic tree (Karras, in the frame) when its SAH cost passes this many times its
-    # cost when built; 0: never (refit only, the paper's method)
+    # how our two lists' trees are built (simbench.render.bvh): both are built once, so by default with
+    # the best SAH cost whatever the build's time (PLOC); karras and hploc build in one launch
+    builder: Literal["ploc", "hploc", "karras"] = "ploc"
+    # rebuild the refit dynamic tree (in the frame: PLOC's by H-PLOC) when its SAH cost passes this many
+    # times its cost when built; 0: never (refit only, the paper's method)
     rebuild_when_cost_grows: float = _bounded(0.0, None, default=0.0)
 
 

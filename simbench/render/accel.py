@@ -1,9 +1,11 @@
 """The ray tracer's acceleration structures, three ways, behind one device interface.
 
 - `simbench` (the paper's method): our LBVH of the static list built once, our LBVH of the dynamic
-  list refit every frame; traversed separately, nearest hit wins. Both are built once, so by PLOC
-  clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes.
-- `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids).
+  list refit every frame; traversed separately, nearest hit wins. Both are built once, so by default
+  by PLOC clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes
+  (`render.bvh.builder`).
+- `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids),
+  by H-PLOC (hploc.py): PLOC's tree quality in one launch.
 - `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer, with
   Warp's default builder; `wp.Mesh:lbvh`, `wp.Mesh:sah`, `wp.Mesh:cubql` name the builder
   (`bvh_constructor`). Warp builds lbvh and cuBQL trees on CUDA devices only.
@@ -200,9 +202,9 @@ class SceneAccel:
         self._rebuild_flag = wp.zeros(1, dtype=wp.int32, device=dev)
         self.rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)  # rebuilds so far (rebuild_when_cost_grows)
         if implementation == "simbench":
-            # both built once, so by clustering (a better tree than Karras'); the dynamic one is then refit
-            self.static_bvh = LBVH(s.points, s.indices, builder="ploc")
-            self.dynamic_bvh = LBVH(d.points, d.indices, builder="ploc")
+            builder = scene.scenario.render.bvh.builder
+            self.static_bvh = LBVH(s.points, s.indices, builder=builder)
+            self.dynamic_bvh = LBVH(d.points, d.indices, builder=builder)  # then refit
             g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.static_bvh.view, self.dynamic_bvh.view
             self.dynamic_bvh.sah_cost_into(self.dynamic_cost[1:])
             wp.copy(self.dynamic_cost, self.dynamic_cost, dest_offset=0, src_offset=1, count=1)
@@ -217,7 +219,7 @@ class SceneAccel:
                                                                          s.indices.shape[0]],
                       outputs=[union_indices], device=dev)
             self._copy_dynamic()
-            self.union_bvh = LBVH(self.union_points, union_indices)
+            self.union_bvh = LBVH(self.union_points, union_indices, builder="hploc")
             # one list whose ids are already global: the "static" slot, an empty dynamic one
             g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.union_bvh.view, empty.view
         else:
@@ -239,7 +241,7 @@ class SceneAccel:
     def _rebuild_dynamic(self) -> None:
         """In the frame, on the device's word (a conditional branch when captured): a fresh tree, whose
         cost becomes the reference."""
-        self.dynamic_bvh.rebuild_karras()
+        self.dynamic_bvh.rebuild_in_frame()
         self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
         wp.launch(_rebuilt_cost_kernel, 1, outputs=[self.dynamic_cost], device=self.scene.device)
 
@@ -261,6 +263,6 @@ class SceneAccel:
                 wp.capture_if(self._rebuild_flag, on_true=self._rebuild_dynamic)
         elif self.implementation == "rebuild":
             self._copy_dynamic()
-            self.union_bvh.rebuild()
+            self.union_bvh.rebuild_in_frame()
         elif self.dynamic_mesh is not None:
             self.dynamic_mesh.refit()

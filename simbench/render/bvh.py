@@ -30,7 +30,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy, karras_hierarchy, morton_order
+from simbench.render.bvh_build import Hierarchy, karras_hierarchy, morton_order, threadfence
+from simbench.render.hploc import HPLOCBuffers, build_hploc_hierarchy
 from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.triangles import indexed_triangle
 from simbench.render.types import Hit, Ray
@@ -57,14 +58,6 @@ class BVHView:
 
 
 # --- device functions -----------------------------------------------------------------------------
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-__threadfence();
-#endif
-""")
-def _threadfence(): ...
 
 
 @wp.func
@@ -296,11 +289,11 @@ def _refit_kernel(
     child_upper[slot] = hi
     while slot >= 0:
         node = slot // 2
-        _threadfence()  # our box is visible before the sibling's thread can see our arrival
+        threadfence()  # our box is visible before the sibling's thread can see our arrival
         if wp.atomic_add(arrivals, node, 1) == 0:
             return  # first child here: the sibling's thread finishes this node
         arrivals[node] = 0  # second and last arrival: reset for the next refit, no memset needed
-        _threadfence()
+        threadfence()
         s = 2 * node
         lo = wp.min(child_lower[s], child_lower[s + 1])
         hi = wp.max(child_upper[s], child_upper[s + 1])
@@ -358,16 +351,23 @@ def _sah_cost_kernel(
     cost[0] = (traversal_cost * root + total[0]) / root
 
 
-BUILDERS = ("karras", "ploc")
+BUILDERS = ("karras", "ploc", "hploc")
+IN_FRAME_BUILDERS = ("karras", "hploc")  # launches only: a rebuild inside a captured frame
+
+
+@wp.kernel
+def _too_deep_kernel(depth: wp.array(dtype=wp.int32), too_deep: wp.array(dtype=wp.int32)):
+    too_deep[0] = wp.where(depth[0] > STACK_SIZE, 1, 0)
 
 
 class LBVH:
     """A Linear BVH over the triangles of a vertex buffer (vec3) and a flat int32 index buffer.
 
-    `builder` makes the hierarchy over the Morton-ordered leaves: "karras" (one launch, no host
-    synchronisation: for rebuilding every frame) or "ploc" (clustering rounds, a lower SAH cost: for
-    a list built once; see ploc.py). Buffers are allocated once per topology; `refit` and `rebuild`
-    reuse them.
+    `builder` makes the hierarchy over the Morton-ordered leaves: "karras" (one launch), "hploc"
+    (one launch, PLOC's clustering within the Karras tree: a lower SAH cost; hploc.py) or "ploc"
+    (clustering rounds, each reading a count back; ploc.py). Karras and H-PLOC rebuilds are launches
+    only, so they can run inside a captured frame. Buffers are allocated once per topology; `refit`
+    and `rebuild` reuse them.
     """
 
     def __init__(self, points: wp.array, indices: wp.array, builder: str = "karras"):
@@ -412,35 +412,43 @@ class LBVH:
         self.view.depth = self._depth
         self.view.num_leaves = n
         self._ploc = PLOCBuffers(n, dev) if builder == "ploc" else None
+        self._hploc = HPLOCBuffers(n, dev) if builder in ("ploc", "hploc") else None
+        self._too_deep = wp.zeros(1, dtype=wp.int32, device=dev)
         self.rebuild()
 
     def rebuild(self) -> None:
         """Full rebuild from the current vertex buffer, in place (new Morton order and hierarchy)."""
+        self._rebuild(self.builder)
+
+    def rebuild_in_frame(self) -> None:
+        """Full rebuild by launches only (no read-back), so that it can run inside a captured frame,
+        even in a conditional branch: PLOC's trees are rebuilt by H-PLOC, the others by their builder."""
+        self._rebuild("hploc" if self.builder == "ploc" else self.builder)
+
+    def _rebuild(self, builder: str) -> None:
         n = self.num_triangles
         if n == 0:
             return
         morton_order(self.points, self.indices, n, self._bounds, self._keys, self._values)
-        if n > 1 and self._ploc is not None:
+        if n == 1:
+            self._measure_depth()
+        elif builder == "ploc":
             build_ploc_hierarchy(self.points, self.indices, self.leaf_triangle, self._ploc, self.tree)
-            self._measure_depth()
-            if self.depth() > STACK_SIZE:  # clustering has no depth bound: keep the one Karras guarantees
-                self._karras_hierarchy()
-        elif n > 1:
-            self._karras_hierarchy()
+            self._keep_within_the_stack()
+        elif builder == "hploc":
+            build_hploc_hierarchy(self.points, self.indices, self._keys, self.leaf_triangle, self._hploc, self.tree)
+            self._keep_within_the_stack()
         else:
-            self._measure_depth()
+            self._karras_hierarchy()
         self.refit()
 
-    def rebuild_karras(self) -> None:
-        """Full rebuild by the Karras build whatever `builder` says: launches only (no read-back), so it
-        can run inside a captured frame, even in a conditional branch."""
-        n = self.num_triangles
-        if n == 0:
-            return
-        morton_order(self.points, self.indices, n, self._bounds, self._keys, self._values)
-        if n > 1:
-            self._karras_hierarchy()
-        self.refit()
+    def _keep_within_the_stack(self) -> None:
+        """Clustering has no depth bound: a tree deeper than the traversal stack is replaced by the
+        Karras tree (which Karras' bound keeps within it), decided on the device (a conditional
+        branch when captured)."""
+        self._measure_depth()
+        wp.launch(_too_deep_kernel, 1, inputs=[self._depth], outputs=[self._too_deep], device=self.device)
+        wp.capture_if(self._too_deep, on_true=self._karras_hierarchy)
 
     def _karras_hierarchy(self) -> None:
         karras_hierarchy(self._keys, self.num_triangles, self.tree)

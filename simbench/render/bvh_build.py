@@ -34,6 +34,14 @@ return x == 0ull ? 64 : __builtin_clzll(x);
 def _clz64(x: wp.uint64) -> int: ...
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+__threadfence();
+#endif
+""")
+def threadfence(): ...  # this thread's earlier writes are visible device-wide before its later ones
+
+
 @wp.kernel
 def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
     for a in range(3):
@@ -101,7 +109,7 @@ def _morton_kernel(
 
 
 @wp.func
-def _prefix_length(keys: wp.array(dtype=wp.uint64), n: int, i: int, j: int) -> int:
+def prefix_length(keys: wp.array(dtype=wp.uint64), n: int, i: int, j: int) -> int:
     """Karras' delta: common prefix length of augmented keys i and j; -1 outside [0, n)."""
     if j < 0 or j >= n:
         return -1
@@ -124,25 +132,25 @@ def _hierarchy_kernel(
     each child, the slot (2 * i + side) where that child's box lives."""
     i = wp.tid()
     d = int(1)
-    if _prefix_length(keys, n, i, i + 1) < _prefix_length(keys, n, i, i - 1):
+    if prefix_length(keys, n, i, i + 1) < prefix_length(keys, n, i, i - 1):
         d = -1
-    delta_min = _prefix_length(keys, n, i, i - d)
+    delta_min = prefix_length(keys, n, i, i - d)
     length_max = int(2)
-    while _prefix_length(keys, n, i, i + length_max * d) > delta_min:
+    while prefix_length(keys, n, i, i + length_max * d) > delta_min:
         length_max *= 2
     length = int(0)
     step = length_max // 2
     while step >= 1:
-        if _prefix_length(keys, n, i, i + (length + step) * d) > delta_min:
+        if prefix_length(keys, n, i, i + (length + step) * d) > delta_min:
             length += step
         step //= 2
     j = i + length * d
-    delta_node = _prefix_length(keys, n, i, j)
+    delta_node = prefix_length(keys, n, i, j)
     split = int(0)
     step = length
     while step > 1:
         step = (step + 1) // 2
-        if _prefix_length(keys, n, i, i + (split + step) * d) > delta_node:
+        if prefix_length(keys, n, i, i + (split + step) * d) > delta_node:
             split += step
     gamma = i + split * d + wp.min(d, 0)
     first = wp.min(i, j)
