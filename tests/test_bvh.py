@@ -295,8 +295,9 @@ def test_barycentrics_reconstruct_the_hit_point(device, rng):
     assert np.allclose(p, q, atol=1e-5)
 
 
-def test_ploc_trees_cost_less_than_karras_trees_on_the_scenes(device):
-    """The reason to have PLOC: a lower SAH cost for the lists of the paper's scenes."""
+def test_clustered_trees_cost_less_than_karras_trees_on_the_scenes(device):
+    """The reason to have PLOC: a lower SAH cost for the lists of the paper's scenes; H-PLOC's, in one
+    launch, within a few percent of PLOC's."""
     from simbench.scenario import Overrides, load_scenario
     from simbench.scene import build_scene
 
@@ -305,16 +306,19 @@ def test_ploc_trees_cost_less_than_karras_trees_on_the_scenes(device):
         for triangles in (scene.static, scene.dynamic):
             karras = LBVH(triangles.points, triangles.indices, builder="karras").sah_cost()
             ploc = LBVH(triangles.points, triangles.indices, builder="ploc").sah_cost()
+            hploc = LBVH(triangles.points, triangles.indices, builder="hploc").sah_cost()
             assert ploc < 0.9 * karras, (name, karras, ploc)
+            assert hploc < 1.05 * ploc, (name, ploc, hploc)
 
 
-def test_a_ploc_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, monkeypatch):
+@pytest.mark.parametrize("builder", ["ploc", "hploc"])
+def test_a_clustered_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, monkeypatch, builder):
     from simbench.render import bvh as bvh_module
 
     v, f = _soup(rng, 300)
     karras = _bvh(v, f, device, "karras")
     monkeypatch.setattr(bvh_module, "STACK_SIZE", 4)  # no tree over 300 leaves is that shallow
-    fallback = _bvh(v, f, device, "ploc")
+    fallback = _bvh(v, f, device, builder)
     assert np.array_equal(fallback.child.numpy(), karras.child.numpy())
 
 
@@ -352,7 +356,7 @@ def test_the_refit_trees_cost_is_watched_every_frame(device):
 def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, graph):
     """render.bvh.rebuild_when_cost_grows = 1.2: no rebuild while the tree is as built; once the bodies
     have spread apart, a rebuild in the frame (a conditional branch when the frame is captured), after
-    which the tree costs what a fresh Karras tree of those vertices costs."""
+    which the tree costs what a fresh tree of those vertices costs (H-PLOC's: PLOC reads counts back)."""
     from simbench.render.renderer import HybridRenderer
     from simbench.scenario import Overrides, load_scenario
     from simbench.scene import build_scene
@@ -375,6 +379,6 @@ def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, gr
     scene.dynamic.points.assign(moved)
     stats = frame()
     assert stats.bvh_rebuilds == 1 and stats.bvh_cost == pytest.approx(1.0, rel=1e-5)
-    fresh = LBVH(scene.dynamic.points, scene.dynamic.indices, builder="karras").sah_cost()
+    fresh = LBVH(scene.dynamic.points, scene.dynamic.indices, builder="hploc").sah_cost()
     assert renderer.accel.dynamic_bvh.sah_cost() == pytest.approx(fresh, rel=1e-5)
     assert frame().bvh_rebuilds == 1  # nothing moved since: no second rebuild

@@ -356,8 +356,8 @@ IN_FRAME_BUILDERS = ("karras", "hploc")  # launches only: a rebuild inside a cap
 
 
 @wp.kernel
-def _too_deep_kernel(depth: wp.array(dtype=wp.int32), too_deep: wp.array(dtype=wp.int32)):
-    too_deep[0] = wp.where(depth[0] > STACK_SIZE, 1, 0)
+def _too_deep_kernel(depth: wp.array(dtype=wp.int32), stack_size: int, too_deep: wp.array(dtype=wp.int32)):
+    too_deep[0] = wp.where(depth[0] > stack_size, 1, 0)
 
 
 class LBVH:
@@ -447,7 +447,7 @@ class LBVH:
         Karras tree (which Karras' bound keeps within it), decided on the device (a conditional
         branch when captured)."""
         self._measure_depth()
-        wp.launch(_too_deep_kernel, 1, inputs=[self._depth], outputs=[self._too_deep], device=self.device)
+        wp.launch(_too_deep_kernel, 1, inputs=[self._depth, STACK_SIZE], outputs=[self._too_deep], device=self.device)
         wp.capture_if(self._too_deep, on_true=self._karras_hierarchy)
 
     def _karras_hierarchy(self) -> None:
