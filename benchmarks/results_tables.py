@@ -103,6 +103,21 @@ def fem_solvers(name: str) -> str:
     return "\n".join(lines)
 
 
+def fem_versions(versions: list[tuple[str, str]]) -> str:
+    """The same FEM cases measured, in one call on one card, at successive versions of the FEM:
+    (label, result file) from the oldest; each row a case, each version its ms per frame."""
+    data = [(label, _load(name)) for label, name in versions]
+    lines = _header("teapots", "solver, passes per substep", "launches per frame",
+                    *(f"{label} (ms)" for label, _ in data), "speed-up")
+    for r in data[-1][1]["fem"]:
+        times = [next(x["median_ms"] for x in d["fem"] if (x["count"], x["case"]) == (r["count"], r["case"]))
+                 for _, d in data]
+        lines.append(f"| {r['count']} | {r['case']} | {r['launches_per_frame']} | "
+                     + " | ".join(f"{t:.3f}" for t in times) + f" | {times[0] / times[-1]:.1f}x |")
+    lines += _footer(data[-1][1], "FEM physics and its vertex kernel, median of the frames", *(n for _, n in versions))
+    return "\n".join(lines)
+
+
 def rigid_backends(name: str) -> str:
     data = _load(name)
     lines = _header(
