@@ -168,8 +168,7 @@ def test_sah_cost_of_two_triangles_is_the_analytic_one(device):
 def _check_invariants(bvh, vertices, faces):
     n = len(faces)
     child = bvh.child.numpy()[: 2 * (n - 1)]
-    lower = bvh.child_lower.numpy()[: 2 * (n - 1)]
-    upper = bvh.child_upper.numpy()[: 2 * (n - 1)]
+    lower, upper = (a[: 2 * (n - 1)] for a in bvh.child_lower_upper())
     leaf_tri = bvh.leaf_triangle.numpy()[:n]
     leaf_slot = bvh.leaf_slot.numpy()[:n]
     internal_slot = bvh.internal_slot.numpy()[: n - 1]

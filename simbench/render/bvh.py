@@ -3,9 +3,11 @@
 
 Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
 node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
-(right): `child[slot]` is an internal node index, or ~leaf for a leaf, and `child_lower/upper[slot]`
-is that child's box, so one visit reads both children's boxes side by side. Leaf k holds the triangle
-`leaf_triangle[k]` (k is its Morton order) and a copy of its three vertices for the ray test.
+(right): `child[slot]` is an internal node index, or ~leaf for a leaf, and `child_box[slot]` is that
+child's box (lower and upper corners together), so one visit reads both children's boxes from 48
+contiguous bytes. Leaf k holds the triangle `leaf_triangle[k]` (k is its Morton order) and a copy of
+its three vertices, together, for the ray test (`leaf_vertices[k]`). On a large tree each read is a
+cache miss, so fields a visit reads together are stored together.
 
 Keys are 63-bit Morton codes of triangle centroids (21 bits per axis) within the centroid bounds;
 equal codes are made unique by appending the leaf's sorted position (Karras' augmented keys). The
@@ -43,16 +45,26 @@ SHORT_STACK_SIZE = 32
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
 
 @wp.struct
+class Box:
+    lower: wp.vec3
+    upper: wp.vec3
+
+
+@wp.struct
+class LeafVertices:
+    v0: wp.vec3
+    v1: wp.vec3
+    v2: wp.vec3
+
+
+@wp.struct
 class BVHView:
     """What a kernel needs to traverse one LBVH."""
 
     child: wp.array(dtype=wp.int32)  # 2 per internal node: internal index, or ~leaf
-    child_lower: wp.array(dtype=wp.vec3)
-    child_upper: wp.array(dtype=wp.vec3)
+    child_box: wp.array(dtype=Box)  # per slot, as child
     leaf_triangle: wp.array(dtype=wp.int32)
-    leaf_v0: wp.array(dtype=wp.vec3)
-    leaf_v1: wp.array(dtype=wp.vec3)
-    leaf_v2: wp.array(dtype=wp.vec3)
+    leaf_vertices: wp.array(dtype=LeafVertices)
     depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
     num_leaves: int
 
@@ -102,13 +114,15 @@ def _box_entry(ray: Ray, lower: wp.vec3, upper: wp.vec3, t_max: float) -> float:
 
 @wp.func
 def _hits_leaf(bvh: BVHView, ray: Ray, leaf: int, t_max: float) -> bool:
-    found, _t, _u, _v = intersect_triangle(ray, bvh.leaf_v0[leaf], bvh.leaf_v1[leaf], bvh.leaf_v2[leaf], t_max)
+    tri = bvh.leaf_vertices[leaf]
+    found, _t, _u, _v = intersect_triangle(ray, tri.v0, tri.v1, tri.v2, t_max)
     return found
 
 
 @wp.func
 def _test_leaf(bvh: BVHView, ray: Ray, leaf: int, hit: Hit) -> Hit:
-    found, t, u, v = intersect_triangle(ray, bvh.leaf_v0[leaf], bvh.leaf_v1[leaf], bvh.leaf_v2[leaf], hit.t)
+    tri = bvh.leaf_vertices[leaf]
+    found, t, u, v = intersect_triangle(ray, tri.v0, tri.v1, tri.v2, hit.t)
     if found:
         hit.t = t
         hit.triangle = bvh.leaf_triangle[leaf]
@@ -136,8 +150,10 @@ def _closest_hit_with_stack(stack_size: int):
             s = 2 * node
             left = bvh.child[s]
             right = bvh.child[s + 1]
-            tl = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], hit.t)
-            tr = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], hit.t)
+            box_left = bvh.child_box[s]
+            box_right = bvh.child_box[s + 1]
+            tl = _box_entry(ray, box_left.lower, box_left.upper, hit.t)
+            tr = _box_entry(ray, box_right.lower, box_right.upper, hit.t)
             if left < 0 and tl < hit.t:
                 hit = _test_leaf(bvh, ray, ~left, hit)
                 tl = hit.t
@@ -196,8 +212,10 @@ def _any_hit_with_stack(stack_size: int):
             s = 2 * node
             left = bvh.child[s]
             right = bvh.child[s + 1]
-            go_left = _box_entry(ray, bvh.child_lower[s], bvh.child_upper[s], t_max) < t_max
-            go_right = _box_entry(ray, bvh.child_lower[s + 1], bvh.child_upper[s + 1], t_max) < t_max
+            box_left = bvh.child_box[s]
+            box_right = bvh.child_box[s + 1]
+            go_left = _box_entry(ray, box_left.lower, box_left.upper, t_max) < t_max
+            go_right = _box_entry(ray, box_right.lower, box_right.upper, t_max) < t_max
             if left < 0 and go_left:
                 if _hits_leaf(bvh, ray, ~left, t_max):
                     return True
@@ -265,28 +283,27 @@ def _refit_kernel(
     leaf_slot: wp.array(dtype=wp.int32),
     internal_slot: wp.array(dtype=wp.int32),
     arrivals: wp.array(dtype=wp.int32),
-    child_lower: wp.array(dtype=wp.vec3),
-    child_upper: wp.array(dtype=wp.vec3),
-    leaf_v0: wp.array(dtype=wp.vec3),
-    leaf_v1: wp.array(dtype=wp.vec3),
-    leaf_v2: wp.array(dtype=wp.vec3),
+    child_box: wp.array(dtype=Box),
+    leaf_vertices: wp.array(dtype=LeafVertices),
     root_bounds: wp.array(dtype=wp.vec3),
 ):
     leaf = wp.tid()
     tri = leaf_triangle[leaf]
     v0, v1, v2 = indexed_triangle(points, indices, tri)
-    leaf_v0[leaf] = v0
-    leaf_v1[leaf] = v1
-    leaf_v2[leaf] = v2
-    lo = wp.min(wp.min(v0, v1), v2)
-    hi = wp.max(wp.max(v0, v1), v2)
+    corners = LeafVertices()
+    corners.v0 = v0
+    corners.v1 = v1
+    corners.v2 = v2
+    leaf_vertices[leaf] = corners
+    box = Box()
+    box.lower = wp.min(wp.min(v0, v1), v2)
+    box.upper = wp.max(wp.max(v0, v1), v2)
     slot = leaf_slot[leaf]
     if slot < 0:  # a single-triangle tree: its leaf is the root
-        root_bounds[0] = lo
-        root_bounds[1] = hi
+        root_bounds[0] = box.lower
+        root_bounds[1] = box.upper
         return
-    child_lower[slot] = lo
-    child_upper[slot] = hi
+    child_box[slot] = box
     while slot >= 0:
         node = slot // 2
         threadfence()  # our box is visible before the sibling's thread can see our arrival
@@ -294,15 +311,15 @@ def _refit_kernel(
             return  # first child here: the sibling's thread finishes this node
         arrivals[node] = 0  # second and last arrival: reset for the next refit, no memset needed
         threadfence()
-        s = 2 * node
-        lo = wp.min(child_lower[s], child_lower[s + 1])
-        hi = wp.max(child_upper[s], child_upper[s + 1])
+        left = child_box[2 * node]
+        right = child_box[2 * node + 1]
+        box.lower = wp.min(left.lower, right.lower)
+        box.upper = wp.max(left.upper, right.upper)
         slot = internal_slot[node]
         if slot >= 0:
-            child_lower[slot] = lo
-            child_upper[slot] = hi
-    root_bounds[0] = lo
-    root_bounds[1] = hi
+            child_box[slot] = box
+    root_bounds[0] = box.lower
+    root_bounds[1] = box.upper
 
 
 @wp.kernel
@@ -328,15 +345,15 @@ def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 @wp.kernel
 def _weighted_areas_kernel(
     child: wp.array(dtype=wp.int32),
-    child_lower: wp.array(dtype=wp.vec3),
-    child_upper: wp.array(dtype=wp.vec3),
+    child_box: wp.array(dtype=Box),
     traversal_cost: float,
     intersection_cost: float,
     weighted: wp.array(dtype=wp.float32),
 ):
     """Each child box's half-area times its cost: C_i for a leaf, C_t for an internal node."""
     slot = wp.tid()
-    weighted[slot] = _half_area(child_lower[slot], child_upper[slot]) * wp.where(
+    box = child_box[slot]
+    weighted[slot] = _half_area(box.lower, box.upper) * wp.where(
         child[slot] < 0, intersection_cost, traversal_cost)
 
 
@@ -387,14 +404,11 @@ class LBVH:
         self._values = wp.empty(2 * max(n, 1), dtype=wp.int32, device=dev)
         self._bounds = wp.empty(6, dtype=wp.float32, device=dev)
         self.child = wp.empty(slots, dtype=wp.int32, device=dev)
-        self.child_lower = wp.empty(slots, dtype=wp.vec3, device=dev)
-        self.child_upper = wp.empty(slots, dtype=wp.vec3, device=dev)
+        self.child_box = wp.empty(slots, dtype=Box, device=dev)
         self.internal_slot = wp.empty(max(n - 1, 1), dtype=wp.int32, device=dev)
         self.leaf_slot = wp.full(max(n, 1), -1, dtype=wp.int32, device=dev)
         self._arrivals = wp.zeros(max(n - 1, 1), dtype=wp.int32, device=dev)
-        self.leaf_v0 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
-        self.leaf_v1 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
-        self.leaf_v2 = wp.empty(max(n, 1), dtype=wp.vec3, device=dev)
+        self.leaf_vertices = wp.empty(max(n, 1), dtype=LeafVertices, device=dev)
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
         self._weighted_areas = wp.zeros(slots, dtype=wp.float32, device=dev)  # sah_cost_into's
@@ -403,12 +417,9 @@ class LBVH:
         self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
         self.view.child = self.child
-        self.view.child_lower = self.child_lower
-        self.view.child_upper = self.child_upper
+        self.view.child_box = self.child_box
         self.view.leaf_triangle = self.leaf_triangle
-        self.view.leaf_v0 = self.leaf_v0
-        self.view.leaf_v1 = self.leaf_v1
-        self.view.leaf_v2 = self.leaf_v2
+        self.view.leaf_vertices = self.leaf_vertices
         self.view.depth = self._depth
         self.view.num_leaves = n
         self._ploc = PLOCBuffers(n, dev) if builder == "ploc" else None
@@ -471,7 +482,7 @@ class LBVH:
         wp.launch(
             _refit_kernel, n,
             inputs=[self.points, self.indices, self.leaf_triangle, self.leaf_slot, self.internal_slot, self._arrivals],
-            outputs=[self.child_lower, self.child_upper, self.leaf_v0, self.leaf_v1, self.leaf_v2, self.root_bounds],
+            outputs=[self.child_box, self.leaf_vertices, self.root_bounds],
             device=self.device,
         )
 
@@ -482,7 +493,7 @@ class LBVH:
             cost.fill_(intersection_cost * self.num_triangles)
             return
         wp.launch(_weighted_areas_kernel, self.child.shape[0],
-                  inputs=[self.child, self.child_lower, self.child_upper, traversal_cost, intersection_cost],
+                  inputs=[self.child, self.child_box, traversal_cost, intersection_cost],
                   outputs=[self._weighted_areas], device=self.device)
         wp.utils.array_sum(self._weighted_areas, out=self._area_total)
         wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_total, traversal_cost],
@@ -500,7 +511,7 @@ class LBVH:
         n = self.num_triangles
         if n <= 1:
             return intersection_cost * float(n)
-        lo, hi = self.child_lower.numpy(), self.child_upper.numpy()
+        lo, hi = self.child_lower_upper()
         ext = np.maximum(hi - lo, 0.0)
         area = ext[:, 0] * ext[:, 1] + ext[:, 1] * ext[:, 2] + ext[:, 2] * ext[:, 0]
         is_leaf = self.child.numpy() < 0
@@ -509,6 +520,11 @@ class LBVH:
         root_area = max(float(e[0] * e[1] + e[1] * e[2] + e[2] * e[0]), 1e-30)
         internal_area = root_area + area[~is_leaf].sum()
         return float((traversal_cost * internal_area + intersection_cost * area[is_leaf].sum()) / root_area)
+
+    def child_lower_upper(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every slot's box, as (lower, upper) arrays of shape (slots, 3)."""
+        boxes = self.child_box.numpy()
+        return np.asarray(boxes["lower"]), np.asarray(boxes["upper"])
 
     def depth(self) -> int:
         """Internal nodes on the longest root-to-leaf path (at most STACK_SIZE by construction)."""
