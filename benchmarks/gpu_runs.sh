@@ -2,7 +2,7 @@
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
 #   STAGE: physics | fem | physics2000 | render | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
-#          bvh | tuning
+#          bvh | pile | tuning
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
 set -euo pipefail
@@ -46,8 +46,14 @@ case "$stage" in
     done ;;
   bench)  # the gpu regression suite's baseline
     python3 -m simbench bench --suite gpu --baseline "$out/baseline_gpu.json" --update-baseline ;;
-  bvh)  # our LBVH (Karras, PLOC) against wp.Mesh
+  bvh)  # our LBVH's builders (Karras, PLOC, H-PLOC) against wp.Mesh's
     python3 benchmarks/bvh.py --device cuda --out "$out/bvh.json" ;;
+  pile)  # 300 frames of a 2,000-bunny pile (MJWarp): refit, rebuild every frame, and rebuilt when the cost grows
+    python3 -m simbench table bunnies --counts 2000 --device cuda --resolution $res --frames 300 --reference-every 300 \
+      --implementations simbench,rebuild --set physics.rigid.backend=mujoco_warp --resume --out "$out/table_pile"
+    python3 -m simbench table bunnies --counts 2000 --device cuda --resolution $res --frames 300 --reference-every 300 \
+      --implementations simbench --set physics.rigid.backend=mujoco_warp --set render.bvh.rebuild_when_cost_grows=1.5 \
+      --resume --out "$out/table_pile_rebuild_1.5" ;;
   tuning)  # register caps and block sizes of the heaviest kernels
     python3 benchmarks/kernel_tuning.py --device cuda --out "$out/kernel_tuning.json" ;;
   *) echo "gpu_runs.sh: unknown stage '$stage' (expected one of the STAGEs above)" >&2
