@@ -27,7 +27,7 @@ from simbench.render.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
-KEEP = 8  # clusters a node passes up; its merging sees twice as many
+KEEP = 16  # clusters a node passes up (the paper's half warp); its merging sees twice as many
 _LIST = 2 * KEEP
 _ids_type = wp.types.vector(length=_LIST, dtype=wp.int32)
 _floats_type = wp.types.vector(length=_LIST, dtype=wp.float32)
