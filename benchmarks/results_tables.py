@@ -407,6 +407,11 @@ BLOCKS: dict[str, Callable[[], str]] = {
     ),
     "frame_table2": lambda: whole_frame(f"table2_teapots_{H200}_1920x1080_2026-12-16"),
     "fem_solvers": lambda: fem_solvers(f"physics_backends_{H200}_2026-12-16_run1.json"),
+    "fem_versions_cpu": lambda: fem_versions([
+        ("an SVD a pass", "physics_fem_cpu2_warp1.20.1_2026-12-16_svd_nocull.json"),
+        ("+ contact boxes", "physics_fem_cpu2_warp1.20.1_2026-12-16_svd.json"),
+        ("+ tracked rotations, contiguous gather", "physics_fem_cpu2_warp1.20.1_2026-12-16.json"),
+    ]),
     "rigid_backends": lambda: rigid_backends(f"physics_backends_{H200}_2026-12-16_run2.json"),
 }
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)

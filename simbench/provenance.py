@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime
 import importlib.metadata as md
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -42,7 +43,7 @@ def commit() -> str | None:
 def command() -> str:
     """The command line that is running, as a user would type it."""
     program = "simbench" if sys.argv[0].endswith(("simbench", "__main__.py")) else f"python3 {sys.argv[0]}"
-    return " ".join([program, *sys.argv[1:]])
+    return " ".join([program, shlex.join(sys.argv[1:])])
 
 
 def provenance() -> dict:
