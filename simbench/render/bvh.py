@@ -1,13 +1,14 @@
 """Linear BVH over triangles, in Warp: the tree, its in-place refit and ray traversal (the Karras
-2012 build is in bvh_build.py, PLOC in ploc.py, host ray queries in bvh_query.py).
+2012 build is in bvh_build.py, PLOC in ploc.py, H-PLOC in hploc.py, host ray queries in bvh_query.py).
 
 Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
 node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
-(right): `child[slot]` is an internal node index, or ~leaf for a leaf, and `child_box[slot]` is that
-child's box (lower and upper corners together), so one visit reads both children's boxes from 48
-contiguous bytes. Leaf k holds the triangle `leaf_triangle[k]` (k is its Morton order) and a copy of
-its three vertices, together, for the ray test (`leaf_vertices[k]`). On a large tree each read is a
-cache miss, so fields a visit reads together are stored together.
+(right): `child[slot]` is an internal node index, or ~leaf for a leaf (what the builders write), and
+`child_box[slot]` is that child's record for traversal: its box and, again, its index (refit writes
+both), 32 bytes, so one visit reads a node's two children from one aligned 64-byte block. Leaf k
+holds the triangle `leaf_triangle[k]` (k is its Morton order) and a copy of its three vertices,
+together, for the ray test (`leaf_vertices[k]`). On a large tree each read is a cache miss, so what a
+visit reads is stored together.
 
 Keys are 63-bit Morton codes of triangle centroids (21 bits per axis) within the centroid bounds;
 equal codes are made unique by appending the leaf's sorted position (Karras' augmented keys). The
@@ -45,9 +46,11 @@ SHORT_STACK_SIZE = 32
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
 
 @wp.struct
-class Box:
+class ChildSlot:
     lower: wp.vec3
+    child: wp.int32  # as BVHView.child
     upper: wp.vec3
+    unused: wp.int32  # pads the record to 32 bytes: a node's two slots fill an aligned 64-byte block
 
 
 @wp.struct
@@ -62,7 +65,7 @@ class BVHView:
     """What a kernel needs to traverse one LBVH."""
 
     child: wp.array(dtype=wp.int32)  # 2 per internal node: internal index, or ~leaf
-    child_box: wp.array(dtype=Box)  # per slot, as child
+    child_box: wp.array(dtype=ChildSlot)  # per slot, as child
     leaf_triangle: wp.array(dtype=wp.int32)
     leaf_vertices: wp.array(dtype=LeafVertices)
     depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
@@ -147,11 +150,10 @@ def _closest_hit_with_stack(stack_size: int):
         depth = int(0)
         node = int(0)
         while node >= 0:
-            s = 2 * node
-            left = bvh.child[s]
-            right = bvh.child[s + 1]
-            box_left = bvh.child_box[s]
-            box_right = bvh.child_box[s + 1]
+            box_left = bvh.child_box[2 * node]
+            box_right = bvh.child_box[2 * node + 1]
+            left = box_left.child
+            right = box_right.child
             tl = _box_entry(ray, box_left.lower, box_left.upper, hit.t)
             tr = _box_entry(ray, box_right.lower, box_right.upper, hit.t)
             if left < 0 and tl < hit.t:
@@ -209,11 +211,10 @@ def _any_hit_with_stack(stack_size: int):
         depth = int(0)
         node = int(0)
         while node >= 0:
-            s = 2 * node
-            left = bvh.child[s]
-            right = bvh.child[s + 1]
-            box_left = bvh.child_box[s]
-            box_right = bvh.child_box[s + 1]
+            box_left = bvh.child_box[2 * node]
+            box_right = bvh.child_box[2 * node + 1]
+            left = box_left.child
+            right = box_right.child
             go_left = _box_entry(ray, box_left.lower, box_left.upper, t_max) < t_max
             go_right = _box_entry(ray, box_right.lower, box_right.upper, t_max) < t_max
             if left < 0 and go_left:
@@ -283,7 +284,7 @@ def _refit_kernel(
     leaf_slot: wp.array(dtype=wp.int32),
     internal_slot: wp.array(dtype=wp.int32),
     arrivals: wp.array(dtype=wp.int32),
-    child_box: wp.array(dtype=Box),
+    child_box: wp.array(dtype=ChildSlot),
     leaf_vertices: wp.array(dtype=LeafVertices),
     root_bounds: wp.array(dtype=wp.vec3),
 ):
@@ -295,8 +296,9 @@ def _refit_kernel(
     corners.v1 = v1
     corners.v2 = v2
     leaf_vertices[leaf] = corners
-    box = Box()
+    box = ChildSlot()
     box.lower = wp.min(wp.min(v0, v1), v2)
+    box.child = ~leaf
     box.upper = wp.max(wp.max(v0, v1), v2)
     slot = leaf_slot[leaf]
     if slot < 0:  # a single-triangle tree: its leaf is the root
@@ -314,6 +316,7 @@ def _refit_kernel(
         left = child_box[2 * node]
         right = child_box[2 * node + 1]
         box.lower = wp.min(left.lower, right.lower)
+        box.child = node
         box.upper = wp.max(left.upper, right.upper)
         slot = internal_slot[node]
         if slot >= 0:
@@ -344,8 +347,7 @@ def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 @wp.kernel
 def _weighted_areas_kernel(
-    child: wp.array(dtype=wp.int32),
-    child_box: wp.array(dtype=Box),
+    child_box: wp.array(dtype=ChildSlot),
     traversal_cost: float,
     intersection_cost: float,
     weighted: wp.array(dtype=wp.float32),
@@ -354,7 +356,7 @@ def _weighted_areas_kernel(
     slot = wp.tid()
     box = child_box[slot]
     weighted[slot] = _half_area(box.lower, box.upper) * wp.where(
-        child[slot] < 0, intersection_cost, traversal_cost)
+        box.child < 0, intersection_cost, traversal_cost)
 
 
 @wp.kernel
@@ -404,7 +406,7 @@ class LBVH:
         self._values = wp.empty(2 * max(n, 1), dtype=wp.int32, device=dev)
         self._bounds = wp.empty(6, dtype=wp.float32, device=dev)
         self.child = wp.empty(slots, dtype=wp.int32, device=dev)
-        self.child_box = wp.empty(slots, dtype=Box, device=dev)
+        self.child_box = wp.zeros(slots, dtype=ChildSlot, device=dev)
         self.internal_slot = wp.empty(max(n - 1, 1), dtype=wp.int32, device=dev)
         self.leaf_slot = wp.full(max(n, 1), -1, dtype=wp.int32, device=dev)
         self._arrivals = wp.zeros(max(n - 1, 1), dtype=wp.int32, device=dev)
@@ -492,8 +494,8 @@ class LBVH:
         if self.num_triangles <= 1:
             cost.fill_(intersection_cost * self.num_triangles)
             return
-        wp.launch(_weighted_areas_kernel, self.child.shape[0],
-                  inputs=[self.child, self.child_box, traversal_cost, intersection_cost],
+        wp.launch(_weighted_areas_kernel, self.child_box.shape[0],
+                  inputs=[self.child_box, traversal_cost, intersection_cost],
                   outputs=[self._weighted_areas], device=self.device)
         wp.utils.array_sum(self._weighted_areas, out=self._area_total)
         wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_total, traversal_cost],
