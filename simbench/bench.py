@@ -178,7 +178,8 @@ def history_line(result: dict, status: dict[str, str]) -> dict:
     """What `--history FILE` appends, one JSON line per run."""
     keep = ("date", "commit", "device", "warp", "mujoco", "mujoco_warp", "suite", "repeats")
     return {**{k: result.get(k) for k in keep},
-            "cases": {name: {"status": status.get(name), "time_ratio": case["time_ratio"], "noise": case["noise"]}
+            "cases": {name: {"status": status.get(name), "time_ratio": case["time_ratio"], "noise": case["noise"],
+                             "ratios": case["ratios"]}
                       for name, case in result["cases"].items()}}
 
 
