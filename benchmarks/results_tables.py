@@ -368,6 +368,25 @@ def bench_runs(name: str) -> str:
     return "\n".join(lines)
 
 
+def bench_catch(history: str, baseline: str) -> str:
+    """Which slowdowns the bench would catch: each unchanged run of `history` against `baseline`, its
+    time ratios scaled as if the code were that much slower, judged by the bench's own band."""
+    from simbench.bench import band
+
+    runs = [json.loads(line) for line in (RESULTS / history).read_text().splitlines() if line.strip()]
+    then = _load(baseline)["cases"]
+    slowdowns = (1.15, 1.2, 1.3)
+    lines = _header("case", "runs", "false alarms", *(f"{s - 1:.0%} slower: caught" for s in slowdowns))
+    for case in then:
+        now = [r["cases"][case] for r in runs]
+        alarms = sum(n["status"] != "unchanged" for n in now)
+        caught = [sum(s * n["time_ratio"] / then[case]["time_ratio"] > 1 + band(n, then[case]) for n in now)
+                  for s in slowdowns]
+        lines.append(f"| {case} | {len(now)} | {alarms} | " + " | ".join(f"{c} of {len(now)}" for c in caught) + " |")
+    lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case, against one baseline", history, baseline)
+    return "\n".join(lines)
+
+
 def index() -> str:
     """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
     lines = _header("result", "benchmark", "device", "Warp", "date", "commit")
@@ -399,6 +418,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "bench_runs_band5": lambda: bench_runs("bench_ci_unchanged_runs_band5_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "bench_runs20": lambda: bench_runs("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16.jsonl"),
+    "bench_catch": lambda: bench_catch("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16_rerecorded.jsonl",
+                                       "bench_ci_baseline_cpu2_warp1.20.1_2026-12-16_rerecorded.json"),
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,
