@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from simbench.physics.deform import (
     DeformableSolver,
-    _apply_contacts_kernel,
+    _finish_substep_kernel,
     _predict_kernel,
     _track_rotation,
     colour_tets,
@@ -131,11 +131,12 @@ def _launches_of_one_frame(solver, monkeypatch) -> int:
 
 
 def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, monkeypatch):
-    """Jacobi: 2 launches per pass + 4 per substep; Gauss-Seidel: one per colour per pass."""
+    """Jacobi: 2 launches per pass, 2 per substep (contacts; their end with the next prediction) and the
+    frame's first prediction; Gauss-Seidel: one per colour per pass."""
     _, jacobi = _teapot_solver(device)
     _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
-    assert _launches_of_one_frame(jacobi, monkeypatch) == jacobi.substeps * (4 + 2 * jacobi.iterations) == 128
-    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 128
+    assert _launches_of_one_frame(jacobi, monkeypatch) == 1 + jacobi.substeps * (2 + 2 * jacobi.iterations) == 113
+    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 113
 
 
 def test_teapots_collide_with_each_other(device):
@@ -149,18 +150,26 @@ def test_teapots_collide_with_each_other(device):
 
 def test_object_boxes_bound_each_objects_predicted_nodes(device):
     """The boxes that let a node far from every other object skip the contact query: per object, the
-    min and max of its predicted nodes (against numpy), and cleared again at the substep's end."""
+    min and max of its predicted nodes (against numpy), in the substep's set; a substep's end clears
+    its set and, predicting the next substep, fills the other."""
     _, solver = _teapot_solver(device, count=3, spawn_z=(0.2, 1.0))
     solver.step()
     n = solver.x.shape[0]
-    wp.launch(_predict_kernel, n, inputs=[solver.model.inverse_mass, solver.model.node_object, solver.gravity,
-                                          solver.damping, solver.dt],
-              outputs=[solver.x, solver.v, solver.x_prev, solver._bounds_lower, solver._bounds_upper], device=device)
+    model = [solver.model.node_object, solver.gravity, solver.damping, solver.dt]
+    boxes = [solver._bounds_lower, solver._bounds_upper]
+    wp.launch(_predict_kernel, n, inputs=[*model, 0], outputs=[solver.x, solver.v, solver.x_prev, *boxes],
+              device=device)
     x = solver.x.numpy().reshape(3, -1, 3)
-    np.testing.assert_array_equal(solver._bounds_lower.numpy(), x.min(axis=1))
-    np.testing.assert_array_equal(solver._bounds_upper.numpy(), x.max(axis=1))
-    wp.launch(_apply_contacts_kernel, n, inputs=[solver.dt, solver.x_prev, solver.x, solver._delta, solver._count],
-              outputs=[solver.v, solver._bounds_lower, solver._bounds_upper], device=device)
+    np.testing.assert_array_equal(solver._bounds_lower.numpy()[0], x.min(axis=1))
+    np.testing.assert_array_equal(solver._bounds_upper.numpy()[0], x.max(axis=1))
+    assert np.all(solver._bounds_lower.numpy()[1] == np.inf) and np.all(solver._bounds_upper.numpy()[1] == -np.inf)
+    finish = [solver.x_prev, solver.x, solver._delta, solver._count, solver.v, *boxes]
+    wp.launch(_finish_substep_kernel, n, inputs=[*model, 0, 1], outputs=finish, device=device)
+    x = solver.x.numpy().reshape(3, -1, 3)
+    assert np.all(solver._bounds_lower.numpy()[0] == np.inf) and np.all(solver._bounds_upper.numpy()[0] == -np.inf)
+    np.testing.assert_array_equal(solver._bounds_lower.numpy()[1], x.min(axis=1))
+    np.testing.assert_array_equal(solver._bounds_upper.numpy()[1], x.max(axis=1))
+    wp.launch(_finish_substep_kernel, n, inputs=[*model, 1, 0], outputs=finish, device=device)
     assert np.all(solver._bounds_lower.numpy() == np.inf) and np.all(solver._bounds_upper.numpy() == -np.inf)
 
 

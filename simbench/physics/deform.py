@@ -23,7 +23,8 @@ Two solvers of the same constraints (`physics.deformable.solver`):
   one launch per colour (33 for the teapot's lattice), which bounds a frame on a GPU.
 Each substep: predict under gravity with velocity damping, solve, resolve contacts (floors, spheres,
 walls and static meshes of the static list; nodes of other objects through a wp.HashGrid), and derive
-velocities from positions. A frame's substeps are captured once as a graph and replayed.
+velocities from positions; a substep's contacts are one launch, and its end shares a launch with the
+next substep's prediction. A frame's substeps are captured once as a graph and replayed.
 """
 from __future__ import annotations
 
@@ -186,30 +187,49 @@ def _project(model: TetModel, tet: wp.vec4i, t: int, c: float, grad_f: wp.mat33,
     return d_lam
 
 
-@wp.kernel
-def _predict_kernel(
-    # Model:
-    inverse_mass: wp.array(dtype=wp.float32),
+@wp.func
+def _predict_node(
+    i: int,
     node_object: wp.array(dtype=wp.int32),
     gravity: wp.vec3,
     damping: float,
     dt: float,
-    # Data out:
+    box_set: int,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     x_prev: wp.array(dtype=wp.vec3),
-    bounds_lower: wp.array(dtype=wp.vec3),  # per object, of the predicted positions (cleared by the
-    bounds_upper: wp.array(dtype=wp.vec3),  # previous substep's _apply_contacts_kernel)
+    bounds_lower: wp.array2d(dtype=wp.vec3),
+    bounds_upper: wp.array2d(dtype=wp.vec3),
 ):
-    i = wp.tid()
+    """Node i's velocity under gravity with damping, and its predicted position, which extends its
+    object's box in set box_set."""
     vel = (v[i] + gravity * dt) * (1.0 - damping)
     v[i] = vel
     x_prev[i] = x[i]
     p = x[i] + vel * dt
     x[i] = p
     obj = node_object[i]
-    wp.atomic_min(bounds_lower, obj, p)  # a compare-and-swap only where this node extends the box
-    wp.atomic_max(bounds_upper, obj, p)
+    wp.atomic_min(bounds_lower, box_set, obj, p)  # a compare-and-swap only where this node extends the box
+    wp.atomic_max(bounds_upper, box_set, obj, p)
+
+
+@wp.kernel
+def _predict_kernel(
+    # Model:
+    node_object: wp.array(dtype=wp.int32),
+    gravity: wp.vec3,
+    damping: float,
+    dt: float,
+    box_set: int,
+    # Data out:
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    x_prev: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array2d(dtype=wp.vec3),  # (2, objects): two sets of boxes of predicted positions, one
+    bounds_upper: wp.array2d(dtype=wp.vec3),  # per substep in turn (the other is being cleared)
+):
+    """A frame's first prediction; later substeps' are made by _finish_substep_kernel."""
+    _predict_node(wp.tid(), node_object, gravity, damping, dt, box_set, x, v, x_prev, bounds_lower, bounds_upper)
 
 
 # Steps of the rotation tracker per pass: each shrinks a small rotation error to about a third
@@ -443,8 +463,9 @@ def _obstacle_correction(obstacles: Obstacles, p: wp.vec3, p_prev: wp.vec3) -> w
     return correction
 
 
-@wp.kernel
-def _surface_contacts_kernel(
+@wp.func
+def _surface_contact(
+    vertex: int,
     embedding: Embedding,
     obstacles: Obstacles,
     friction: float,
@@ -453,9 +474,9 @@ def _surface_contacts_kernel(
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
 ):
-    """Surface vertices against floors, spheres, walls and static meshes; a vertex's correction goes to its tet's nodes
-    weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
-    tet, w = _embedding_of(embedding, wp.tid())
+    """A surface vertex against floors, spheres, walls and static meshes; its correction goes to its
+    tet's nodes weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
+    tet, w = _embedding_of(embedding, vertex)
     p = _embedded(tet, w, x)
     q = _embedded(tet, w, x_prev)
     correction = wp.vec3(0.0)
@@ -475,13 +496,13 @@ def _surface_contacts_kernel(
 
 
 @wp.func
-def _near_another_object(p: wp.vec3, mine: int, reach: float, bounds_lower: wp.array(dtype=wp.vec3),
-                         bounds_upper: wp.array(dtype=wp.vec3)) -> bool:
+def _near_another_object(p: wp.vec3, mine: int, reach: float, box_set: int, bounds_lower: wp.array2d(dtype=wp.vec3),
+                         bounds_upper: wp.array2d(dtype=wp.vec3)) -> bool:
     grow = wp.vec3(reach)
-    for k in range(bounds_lower.shape[0]):
+    for k in range(bounds_lower.shape[1]):
         if k != mine:
-            lo = bounds_lower[k] - grow
-            hi = bounds_upper[k] + grow
+            lo = bounds_lower[box_set, k] - grow
+            hi = bounds_upper[box_set, k] + grow
             inside = p[0] >= lo[0] and p[1] >= lo[1] and p[2] >= lo[2]
             if inside and p[0] <= hi[0] and p[1] <= hi[1] and p[2] <= hi[2]:
                 return True
@@ -493,26 +514,24 @@ def _near_another_object(p: wp.vec3, mine: int, reach: float, bounds_lower: wp.a
 BOUNDS_REACH = 2.0
 
 
-@wp.kernel
-def _object_contacts_kernel(
-    # Model:
+@wp.func
+def _object_contact(
+    i: int,
     grid: wp.uint64,
     node_object: wp.array(dtype=wp.int32),
     contact_radius: float,
-    # Data in:
+    box_set: int,
     x: wp.array(dtype=wp.vec3),
-    bounds_lower: wp.array(dtype=wp.vec3),
-    bounds_upper: wp.array(dtype=wp.vec3),
-    # Data out:
+    bounds_lower: wp.array2d(dtype=wp.vec3),
+    bounds_upper: wp.array2d(dtype=wp.vec3),
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
 ):
-    """Lattice nodes of different objects closer than contact_radius push each other apart. A node
-    outside every other object's box skips the grid query, which is what the kernel's time is."""
-    i = wp.tid()
+    """Lattice node i against nodes of other objects closer than contact_radius: they push each other
+    apart. A node outside every other object's box skips the grid query, which is what contacts cost."""
     p = x[i]
     mine = node_object[i]
-    if not _near_another_object(p, mine, BOUNDS_REACH * contact_radius, bounds_lower, bounds_upper):
+    if not _near_another_object(p, mine, BOUNDS_REACH * contact_radius, box_set, bounds_lower, bounds_upper):
         return
     correction = wp.vec3(0.0)
     query = wp.hash_grid_query(grid, p, contact_radius)
@@ -529,23 +548,60 @@ def _object_contacts_kernel(
 
 
 @wp.kernel
-def _apply_contacts_kernel(
+def _contacts_kernel(
+    # Model:
+    embedding: Embedding,
+    obstacles: Obstacles,
+    friction: float,
+    grid: wp.uint64,
+    node_object: wp.array(dtype=wp.int32),
+    contact_radius: float,
+    box_set: int,
+    # Data in:
+    x_prev: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array2d(dtype=wp.vec3),
+    bounds_upper: wp.array2d(dtype=wp.vec3),
+    # Data out:
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    """Every contact of a substep in one launch: threads [0, surface vertices) take the surface
+    against the static list, the rest a lattice node each against other objects."""
+    t = wp.tid()
+    vertices = embedding.vertex_local.shape[0]
+    if t < vertices:
+        _surface_contact(t, embedding, obstacles, friction, x_prev, x, delta, count)
+    else:
+        _object_contact(t - vertices, grid, node_object, contact_radius, box_set, x, bounds_lower, bounds_upper,
+                        delta, count)
+
+
+@wp.kernel
+def _finish_substep_kernel(
+    # Model:
+    node_object: wp.array(dtype=wp.int32),
+    gravity: wp.vec3,
+    damping: float,
     dt: float,
+    box_set: int,
+    predict_next: int,
+    # Data out:
     x_prev: wp.array(dtype=wp.vec3),
     x: wp.array(dtype=wp.vec3),
     delta: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     v: wp.array(dtype=wp.vec3),
-    bounds_lower: wp.array(dtype=wp.vec3),
-    bounds_upper: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array2d(dtype=wp.vec3),
+    bounds_upper: wp.array2d(dtype=wp.vec3),
 ):
     """The substep's end: the average of each node's contact corrections, then its velocity from its
-    move (XPBD's v = (x - x_prev) / dt); clears the contact sums and the objects' boxes for the next
-    substep."""
+    move (XPBD's v = (x - x_prev) / dt); clears the contact sums and this substep's boxes. With
+    predict_next, also the next substep's prediction, into the other set of boxes (one launch, not two)."""
     i = wp.tid()
-    if i < bounds_lower.shape[0]:
-        bounds_lower[i] = wp.vec3(wp.inf)
-        bounds_upper[i] = wp.vec3(-wp.inf)
+    if i < bounds_lower.shape[1]:
+        bounds_lower[box_set, i] = wp.vec3(wp.inf)
+        bounds_upper[box_set, i] = wp.vec3(-wp.inf)
     c = count[i]
     p = x[i]
     if c > 0:
@@ -554,6 +610,8 @@ def _apply_contacts_kernel(
     v[i] = (p - x_prev[i]) / dt
     delta[i] = wp.vec3(0.0)
     count[i] = 0
+    if predict_next != 0:
+        _predict_node(i, node_object, gravity, damping, dt, 1 - box_set, x, v, x_prev, bounds_lower, bounds_upper)
 
 
 @wp.kernel
@@ -716,8 +774,8 @@ class DeformableSolver:
         self.x_prev = wp.zeros_like(self.x)
         self._delta = wp.zeros_like(self.x)
         self._count = wp.zeros(len(x0), dtype=wp.int32, device=dev)
-        self._bounds_lower = wp.full(n_obj, wp.vec3(np.inf), dtype=wp.vec3, device=dev)
-        self._bounds_upper = wp.full(n_obj, wp.vec3(-np.inf), dtype=wp.vec3, device=dev)
+        self._bounds_lower = wp.full((2, n_obj), wp.vec3(np.inf), dtype=wp.vec3, device=dev)
+        self._bounds_upper = wp.full((2, n_obj), wp.vec3(-np.inf), dtype=wp.vec3, device=dev)
         self._multipliers = wp.zeros(len(tets), dtype=wp.vec2, device=dev)
         # each tetrahedron's rotation, tracked from pass to pass; at the spawn pose, its object's (x y z w)
         self._rotations = wp.array(np.repeat(dyn.spawn_quaternions[:, [1, 2, 3, 0]], nt, axis=0).astype(np.float32),
@@ -798,23 +856,24 @@ class DeformableSolver:
                           outputs=[self._multipliers, self._rotations, self.x], device=dev)
 
     def _substeps(self) -> None:
+        """Substep k predicts into box set k % 2 and its end clears that set while the next prediction
+        fills the other, so the end and the next prediction share a launch."""
         dev = self.scene.device
         n = self.x.shape[0]
-        for _ in range(self.substeps):
-            wp.launch(_predict_kernel, n,
-                      inputs=[self.model.inverse_mass, self.model.node_object, self.gravity, self.damping, self.dt],
-                      outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
+        dyn = self.scene.dynamic
+        model = [self.model.node_object, self.gravity, self.damping, self.dt]
+        wp.launch(_predict_kernel, n, inputs=[*model, 0],
+                  outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
+        for k in range(self.substeps):
             self._solve()
-            dyn = self.scene.dynamic
-            wp.launch(_surface_contacts_kernel, dyn.num_vertices,
-                      inputs=[self.embedding, self.obstacles, self.friction, self.x_prev, self.x],
+            wp.launch(_contacts_kernel, dyn.num_vertices + n,
+                      inputs=[self.embedding, self.obstacles, self.friction, self.grid.id, self.model.node_object,
+                              self.contact_radius, k % 2, self.x_prev, self.x, self._bounds_lower,
+                              self._bounds_upper],
                       outputs=[self._delta, self._count], device=dev)
-            wp.launch(_object_contacts_kernel, n,
-                      inputs=[self.grid.id, self.model.node_object, self.contact_radius, self.x,
-                              self._bounds_lower, self._bounds_upper],
-                      outputs=[self._delta, self._count], device=dev)
-            wp.launch(_apply_contacts_kernel, n, inputs=[self.dt, self.x_prev, self.x, self._delta, self._count],
-                      outputs=[self.v, self._bounds_lower, self._bounds_upper], device=dev)
+            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)],
+                      outputs=[self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower,
+                               self._bounds_upper], device=dev)
 
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""
