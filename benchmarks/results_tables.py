@@ -105,16 +105,17 @@ def fem_solvers(name: str) -> str:
 
 def fem_versions(versions: list[tuple[str, str]]) -> str:
     """The same FEM cases measured, in one call on one card, at successive versions of the FEM:
-    (label, result file) from the oldest; each row a case, each version its ms per frame."""
+    (label, result file) from the oldest; each row a case, each version its ms and launches per frame."""
     data = [(label, _load(name)) for label, name in versions]
-    lines = _header("teapots", "solver, passes per substep", "launches per frame",
-                    *(f"{label} (ms)" for label, _ in data), "speed-up")
+    lines = _header("teapots", "solver, passes per substep", *(f"{label}: ms (launches)" for label, _ in data),
+                    "speed-up")
     for r in data[-1][1]["fem"]:
-        times = [next(x["median_ms"] for x in d["fem"] if (x["count"], x["case"]) == (r["count"], r["case"]))
-                 for _, d in data]
-        lines.append(f"| {r['count']} | {r['case']} | {r['launches_per_frame']} | "
-                     + " | ".join(f"{t:.3f}" for t in times) + f" | {times[0] / times[-1]:.1f}x |")
-    lines += _footer(data[-1][1], "FEM physics and its vertex kernel, median of the frames", *(n for _, n in versions))
+        runs = [next(x for x in d["fem"] if (x["count"], x["case"]) == (r["count"], r["case"])) for _, d in data]
+        lines.append(f"| {r['count']} | {r['case']} | "
+                     + " | ".join(f"{x['median_ms']:.1f} ({x['launches_per_frame']})" for x in runs)
+                     + f" | {runs[0]['median_ms'] / runs[-1]['median_ms']:.1f}x |")
+    lines += _footer(data[-1][1], "FEM physics and its vertex kernel per frame, median of the frames",
+                     *(n for _, n in versions))
     return "\n".join(lines)
 
 
@@ -431,7 +432,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "fem_versions_cpu": lambda: fem_versions([
         ("an SVD a pass", "physics_fem_cpu2_warp1.20.1_2026-12-16_svd_nocull.json"),
         ("+ contact boxes", "physics_fem_cpu2_warp1.20.1_2026-12-16_svd.json"),
-        ("+ tracked rotations, contiguous gather", "physics_fem_cpu2_warp1.20.1_2026-12-16.json"),
+        ("+ tracked rotations, contiguous gather, fused launches", "physics_fem_cpu2_warp1.20.1_2026-12-16.json"),
     ]),
     "rigid_backends": lambda: rigid_backends(f"physics_backends_{H200}_2026-12-16_run2.json"),
 }
