@@ -253,30 +253,6 @@ def quality_by_shadow(name: str) -> str:
     return "\n".join(lines)
 
 
-def shadow_costs(shadows: str, flat: str) -> str:
-    """What hybrid shadows and smooth shading cost: the frame as a graph with shadow maps and with
-    hybrid shadows (one run), and with maps and flat shading (a second run on the same card)."""
-    data, flat_data = _load(shadows), _load(flat)
-
-    def frame(rows: list[dict], scenario: str, count: int, shadow: str) -> dict:
-        return next(t for t in rows if (t["scenario"], t["count"], t["shadow"]) == (scenario, count, shadow))
-
-    lines = _header("scene", "maps (ms)", "hybrid (ms)", "hybrid / maps", "pixels with shadow rays",
-                    "maps, flat shading (ms)", "smooth / flat")
-    for scenario, count in dict.fromkeys((t["scenario"], t["count"]) for t in data["timing"]):
-        maps, hybrid = frame(data["timing"], scenario, count, "map"), frame(data["timing"], scenario, count, "hybrid")
-        flat_maps = frame(flat_data["timing"], scenario, count, "map")
-        m, h, f = (t["graph_frame_ms"]["median"] for t in (maps, hybrid, flat_maps))
-        pixels = hybrid["resolution"][0] * hybrid["resolution"][1]
-        lines.append(f"| {scenario} x{count} | {m:.3f} | {h:.3f} | {h / m:.2f} | "
-                     f"{hybrid['shadow_undecided_pixels']:,} ({hybrid['shadow_undecided_pixels'] / pixels:.1%}) | "
-                     f"{f:.3f} | {m / f:.2f} |")
-    t0 = data["timing"][0]
-    lines += _footer(data, f"{t0['resolution'][0]}x{t0['resolution'][1]}, render only (the vertices stage's "
-                     "normals are not in it), the frame replayed as a graph, median", shadows, flat)
-    return "\n".join(lines)
-
-
 def sweep_scaling(name: str) -> str:
     """`benchmarks/sweep_scaling.py`: one sweep serially and as Ray tasks."""
     data = _load(name)

@@ -43,7 +43,7 @@ def commit() -> str | None:
 def command() -> str:
     """The command line that is running, as a user would type it."""
     program = "simbench" if sys.argv[0].endswith(("simbench", "__main__.py")) else f"python3 {sys.argv[0]}"
-    return " ".join([program, shlex.join(sys.argv[1:])])
+    return " ".join([program, *map(shlex.quote, sys.argv[1:])])
 
 
 def provenance() -> dict:

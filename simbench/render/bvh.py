@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy, karras_hierarchy, morton_order, threadfence
+from simbench.render.bvh_build import Hierarchy, half_area, karras_hierarchy, morton_order, threadfence
 from simbench.render.hploc import HPLOCBuffers, build_hploc_hierarchy
 from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.triangles import indexed_triangle
@@ -45,10 +45,11 @@ STACK_SIZE = 96
 SHORT_STACK_SIZE = 32
 _BOX_SLACK = 1.0 + 4.0 * 1.1920929e-07  # robust slab test: grow t_far by a few ulps (Ize 2013)
 
+
 @wp.struct
 class ChildSlot:
     lower: wp.vec3
-    child: wp.int32  # as BVHView.child
+    child: wp.int32  # as LBVH.child: an internal index, or ~leaf
     upper: wp.vec3
     unused: wp.int32  # pads the record to 32 bytes: a node's two slots fill an aligned 64-byte block
 
@@ -64,8 +65,7 @@ class LeafVertices:
 class BVHView:
     """What a kernel needs to traverse one LBVH."""
 
-    child: wp.array(dtype=wp.int32)  # 2 per internal node: internal index, or ~leaf
-    child_box: wp.array(dtype=ChildSlot)  # per slot, as child
+    child_box: wp.array(dtype=ChildSlot)  # 2 per internal node: slots 2i and 2i + 1
     leaf_triangle: wp.array(dtype=wp.int32)
     leaf_vertices: wp.array(dtype=LeafVertices)
     depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
@@ -339,12 +339,6 @@ def _depth_kernel(
     wp.atomic_max(depth, 0, d)
 
 
-@wp.func
-def _half_area(lo: wp.vec3, hi: wp.vec3) -> float:
-    e = wp.max(hi - lo, wp.vec3(0.0))
-    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
-
-
 @wp.kernel
 def _weighted_areas_kernel(
     child_box: wp.array(dtype=ChildSlot),
@@ -355,7 +349,7 @@ def _weighted_areas_kernel(
     """Each child box's half-area times its cost: C_i for a leaf, C_t for an internal node."""
     slot = wp.tid()
     box = child_box[slot]
-    weighted[slot] = _half_area(box.lower, box.upper) * wp.where(
+    weighted[slot] = half_area(box.lower, box.upper) * wp.where(
         box.child < 0, intersection_cost, traversal_cost)
 
 
@@ -366,7 +360,7 @@ def _sah_cost_kernel(
     traversal_cost: float,
     cost: wp.array(dtype=wp.float32),
 ):
-    root = wp.max(_half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
+    root = wp.max(half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
     cost[0] = (traversal_cost * root + total[0]) / root
 
 
@@ -418,7 +412,6 @@ class LBVH:
         self.leaf_triangle = self._values[: max(n, 1)]
         self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
-        self.view.child = self.child
         self.view.child_box = self.child_box
         self.view.leaf_triangle = self.leaf_triangle
         self.view.leaf_vertices = self.leaf_vertices
@@ -458,7 +451,7 @@ class LBVH:
     def _keep_within_the_stack(self) -> None:
         """Clustering has no depth bound: a tree deeper than the traversal stack is replaced by the
         Karras tree (which Karras' bound keeps within it), decided on the device (a conditional
-        branch when captured)."""
+        branch when captured; launched, capture_if reads the flag back)."""
         self._measure_depth()
         wp.launch(_too_deep_kernel, 1, inputs=[self._depth, STACK_SIZE], outputs=[self._too_deep], device=self.device)
         wp.capture_if(self._too_deep, on_true=self._karras_hierarchy)

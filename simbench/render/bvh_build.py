@@ -42,6 +42,26 @@ __threadfence();
 def threadfence(): ...  # this thread's earlier writes are visible device-wide before its later ones
 
 
+@wp.func
+def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    """Half a box's surface area (xy + yz + zx), the SAH's measure; 0 for an empty box."""
+    e = wp.max(hi - lo, wp.vec3(0.0))
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+
+
+@wp.func
+def link_children(node: int, left: int, right: int, child: wp.array(dtype=wp.int32),
+                  internal_slot: wp.array(dtype=wp.int32), leaf_slot: wp.array(dtype=wp.int32)):
+    """Make `left` and `right` (internal indices, or ~leaf) node's children in the Hierarchy layout."""
+    for side in range(2):
+        c = wp.where(side == 0, left, right)
+        child[2 * node + side] = c
+        if c >= 0:
+            internal_slot[c] = 2 * node + side
+        else:
+            leaf_slot[~c] = 2 * node + side
+
+
 @wp.kernel
 def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
     for a in range(3):

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy, prefix_length, threadfence
+from simbench.render.bvh_build import Hierarchy, half_area, link_children, prefix_length, threadfence
 from simbench.render.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -30,7 +30,7 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 KEEP = 16  # clusters a node passes up (the paper's half warp); its merging sees twice as many
 _LIST = 2 * KEEP
 _ids_type = wp.types.vector(length=_LIST, dtype=wp.int32)
-_floats_type = wp.types.vector(length=_LIST, dtype=wp.float32)
+_corners_type = wp.types.matrix(shape=(_LIST, 3), dtype=wp.float32)  # a vec3 per row
 
 
 @wp.func_native("""
@@ -45,20 +45,13 @@ def _load_l2_int(a: wp.array(dtype=wp.int32), i: int) -> int: ...
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __ldcg(a.data + i);
+const float* f = (const float*)(a.data + i);
+return wp::vec3(__ldcg(f), __ldcg(f + 1), __ldcg(f + 2));
 #else
 return a.data[i];
 #endif
 """)
-def _load_l2_float(a: wp.array(dtype=wp.float32), i: int) -> float: ...
-
-
-@wp.func
-def _area(lx: float, ly: float, lz: float, hx: float, hy: float, hz: float) -> float:
-    ex = hx - lx
-    ey = hy - ly
-    ez = hz - lz
-    return ex * ey + ey * ez + ez * ex
+def _load_l2_vec3(a: wp.array(dtype=wp.vec3), i: int) -> wp.vec3: ...
 
 
 @wp.kernel
@@ -73,7 +66,8 @@ def _hploc_kernel(
     boundary: wp.array(dtype=wp.int32),  # per Karras node: its first child's far end, -1 until one arrives
     cluster_count: wp.array(dtype=wp.int32),  # clusters kept by the subtree whose range starts here
     cluster: wp.array(dtype=wp.int32),  # those clusters (internal index, or ~leaf)...
-    cluster_box: wp.array(dtype=wp.float32),  # ...and their boxes, 6 floats each
+    cluster_lower: wp.array(dtype=wp.vec3),  # ...and their boxes
+    cluster_upper: wp.array(dtype=wp.vec3),
     next_node: wp.array(dtype=wp.int32),  # [0]: the next internal index to take (node 0 is the root's)
     # Data out:
     child: wp.array(dtype=wp.int32),
@@ -82,22 +76,15 @@ def _hploc_kernel(
 ):
     leaf = wp.tid()
     v0, v1, v2 = indexed_triangle(points, indices, leaf_triangle[leaf])
-    lo = wp.min(wp.min(v0, v1), v2)
-    hi = wp.max(wp.max(v0, v1), v2)
     cluster[leaf] = ~leaf
-    for k in range(3):
-        cluster_box[6 * leaf + k] = lo[k]
-        cluster_box[6 * leaf + 3 + k] = hi[k]
+    cluster_lower[leaf] = wp.min(wp.min(v0, v1), v2)
+    cluster_upper[leaf] = wp.max(wp.max(v0, v1), v2)
     cluster_count[leaf] = 1
     first = leaf
     last = leaf
     ids = _ids_type()
-    lx = _floats_type()
-    ly = _floats_type()
-    lz = _floats_type()
-    hx = _floats_type()
-    hy = _floats_type()
-    hz = _floats_type()
+    lower = _corners_type()
+    upper = _corners_type()
     nearest = _ids_type()
     while True:
         # the parent is on the side whose neighbouring key shares the longer prefix (Apetrei 2014)
@@ -120,12 +107,8 @@ def _hploc_kernel(
         for k in range(m):
             src = wp.where(k < left_count, first + k, split + 1 + k - left_count)
             ids[k] = _load_l2_int(cluster, src)
-            lx[k] = _load_l2_float(cluster_box, 6 * src + 0)
-            ly[k] = _load_l2_float(cluster_box, 6 * src + 1)
-            lz[k] = _load_l2_float(cluster_box, 6 * src + 2)
-            hx[k] = _load_l2_float(cluster_box, 6 * src + 3)
-            hy[k] = _load_l2_float(cluster_box, 6 * src + 4)
-            hz[k] = _load_l2_float(cluster_box, 6 * src + 5)
+            lower[k] = _load_l2_vec3(cluster_lower, src)
+            upper[k] = _load_l2_vec3(cluster_upper, src)
         root = first == 0 and last == n - 1
         target = wp.where(root, 1, KEEP)
         while m > target:
@@ -135,8 +118,7 @@ def _hploc_kernel(
                 best_area = float(wp.inf)
                 for b in range(m):
                     if b != a:
-                        area = _area(wp.min(lx[a], lx[b]), wp.min(ly[a], ly[b]), wp.min(lz[a], lz[b]),
-                                     wp.max(hx[a], hx[b]), wp.max(hy[a], hy[b]), wp.max(hz[a], hz[b]))
+                        area = half_area(wp.min(lower[a], lower[b]), wp.max(upper[a], upper[b]))
                         if area < best_area:  # b rises, so the first of equal areas is the smaller pair
                             best_area = area
                             best = b
@@ -152,31 +134,17 @@ def _hploc_kernel(
                     node = int(0)
                     if not (root and left == 2):
                         node = wp.atomic_add(next_node, 0, 1)
-                    for side in range(2):
-                        c = ids[wp.where(side == 0, a, b)]
-                        child[2 * node + side] = c
-                        if c >= 0:
-                            internal_slot[c] = 2 * node + side
-                        else:
-                            leaf_slot[~c] = 2 * node + side
+                    link_children(node, ids[a], ids[b], child, internal_slot, leaf_slot)
                     ids[kept] = node
-                    lx[kept] = wp.min(lx[a], lx[b])
-                    ly[kept] = wp.min(ly[a], ly[b])
-                    lz[kept] = wp.min(lz[a], lz[b])
-                    hx[kept] = wp.max(hx[a], hx[b])
-                    hy[kept] = wp.max(hy[a], hy[b])
-                    hz[kept] = wp.max(hz[a], hz[b])
+                    lower[kept] = wp.min(lower[a], lower[b])
+                    upper[kept] = wp.max(upper[a], upper[b])
                     left -= 1
                 else:
                     if b >= 0 and nearest[b] == a and a < b:
                         nearest[b] = -1  # the target was reached: b stays a cluster of its own
                     ids[kept] = ids[a]
-                    lx[kept] = lx[a]
-                    ly[kept] = ly[a]
-                    lz[kept] = lz[a]
-                    hx[kept] = hx[a]
-                    hy[kept] = hy[a]
-                    hz[kept] = hz[a]
+                    lower[kept] = lower[a]
+                    upper[kept] = upper[a]
                 kept += 1
             m = kept
         if root:
@@ -184,12 +152,8 @@ def _hploc_kernel(
             return
         for k in range(m):
             cluster[first + k] = ids[k]
-            cluster_box[6 * (first + k) + 0] = lx[k]
-            cluster_box[6 * (first + k) + 1] = ly[k]
-            cluster_box[6 * (first + k) + 2] = lz[k]
-            cluster_box[6 * (first + k) + 3] = hx[k]
-            cluster_box[6 * (first + k) + 4] = hy[k]
-            cluster_box[6 * (first + k) + 5] = hz[k]
+            cluster_lower[first + k] = lower[k]
+            cluster_upper[first + k] = upper[k]
         cluster_count[first] = m
 
 
@@ -201,7 +165,8 @@ class HPLOCBuffers:
         self.boundary = wp.full(size, -1, dtype=wp.int32, device=device)
         self.cluster_count = wp.zeros(size, dtype=wp.int32, device=device)
         self.cluster = wp.zeros(size, dtype=wp.int32, device=device)
-        self.cluster_box = wp.zeros(6 * size, dtype=wp.float32, device=device)
+        self.cluster_lower = wp.zeros(size, dtype=wp.vec3, device=device)
+        self.cluster_upper = wp.zeros(size, dtype=wp.vec3, device=device)
         self.next_node = wp.ones(1, dtype=wp.int32, device=device)
 
 
@@ -213,5 +178,5 @@ def build_hploc_hierarchy(points: wp.array, indices: wp.array, keys: wp.array, l
     buffers.next_node.fill_(1)
     wp.launch(_hploc_kernel, n,
               inputs=[points, indices, keys, leaf_triangle, n, buffers.boundary, buffers.cluster_count, buffers.cluster,
-                      buffers.cluster_box, buffers.next_node],
+                      buffers.cluster_lower, buffers.cluster_upper, buffers.next_node],
               outputs=[tree.child, tree.internal_slot, tree.leaf_slot], device=points.device)

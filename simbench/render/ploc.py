@@ -19,18 +19,12 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy
+from simbench.render.bvh_build import Hierarchy, half_area, link_children
 from simbench.render.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 RADIUS = 16  # clusters searched on each side: the paper's quality/speed sweet spot
-
-
-@wp.func
-def _area(lo: wp.vec3, hi: wp.vec3) -> float:
-    e = hi - lo
-    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 
 
 @wp.kernel
@@ -70,7 +64,7 @@ def _nearest_kernel(
     best_area = float(wp.inf)
     for j in range(wp.max(k - radius, 0), wp.min(k + radius + 1, count)):
         if j != k:
-            a = _area(wp.min(lower[k], lower[j]), wp.max(upper[k], upper[j]))
+            a = half_area(wp.min(lower[k], lower[j]), wp.max(upper[k], upper[j]))
             if a < best_area or (a == best_area and _pair_before(j, best, k)):
                 best_area = a
                 best = j
@@ -121,13 +115,7 @@ def _merge_kernel(
         return
     j = nearest[k]
     node = first_node + merges_so_far[k] - 1
-    for side in range(2):
-        c = wp.where(side == 0, cluster[k], cluster[j])
-        child[2 * node + side] = c
-        if c >= 0:
-            internal_slot[c] = 2 * node + side
-        else:
-            leaf_slot[~c] = 2 * node + side
+    link_children(node, cluster[k], cluster[j], child, internal_slot, leaf_slot)
     next_cluster[out] = node
     next_lower[out] = wp.min(lower[k], lower[j])
     next_upper[out] = wp.max(upper[k], upper[j])
