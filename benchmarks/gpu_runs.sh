@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
+#   (several stages in one call, each under a time limit: benchmarks/gpu_session.sh)
 #   STAGE: physics | fem | physics2000 | render | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
 #          bvh | pile | tuning
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.

@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 import warp as wp
@@ -7,8 +9,11 @@ from simbench.device import init_device
 
 @pytest.fixture(scope="session")
 def device() -> wp.Device:
-    """Tests run on Warp's CPU device: CI has no GPU, and results must not depend on one."""
-    return init_device("cpu")
+    """Tests run on Warp's CPU device: CI has no GPU, and results must not depend on one.
+
+    SIMBENCH_TEST_DEVICE=cuda runs the same assertions on a GPU, where threads really run at once.
+    """
+    return init_device(os.environ.get("SIMBENCH_TEST_DEVICE", "cpu"))
 
 
 @pytest.fixture
