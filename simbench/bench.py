@@ -4,10 +4,12 @@ Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays pe
 decimals) must equal the baseline's. Times are ratios to a calibration kernel timed right after each
 measurement, so a slower machine is no regression. Each case is measured `repeats` times, each time
 simulated afresh from the same spawn (the fastest of its frames); its median ratio is compared with
-the baseline's, against a band that the spread of both runs' repeats sets (`band`), not a fixed
-margin. Every case ends as one of: unchanged,
-slower, faster (beyond the band: the baseline is stale, re-record it), changed (a figure), missing
-(in the baseline, not run) or new (run, not in the baseline); all but unchanged and new fail.
+the baseline's, against a band that the spread of the baseline's repeats sets (`band`), not a fixed
+margin. A case that lands outside the band is measured again (`CONFIRM` times at most): a change
+stands only if every measurement shows it, since a busy machine slows a run for seconds at a time,
+not a whole run. Every case ends as one of: unchanged, slower, faster (beyond the band: the baseline
+is stale, re-record it), changed (a figure), missing (in the baseline, not run) or new (run, not in
+the baseline); all but unchanged and new fail.
 """
 
 from __future__ import annotations
@@ -78,14 +80,14 @@ def calibration_ms(device: wp.Device, repeats: int = 5) -> float:
     return best
 
 
-REPEATS = 5  # measurements of each case; their spread sets the band
-# The band: this many times the larger of the two runs' spreads (a repeat's largest distance from the
-# median is about two standard deviations; the median of 5 repeats about half of one).
+REPEATS = 5  # measurements of each case; the baseline's spread sets the band
+# The band: this many times the baseline's spread (a repeat's largest distance from the median is about
+# two standard deviations; the median of 5 repeats about half of one)...
 NOISE_FACTOR = 1.5
-# ...and never narrower than this: repeats in one process usually agree to a few percent, but separate
-# runs of unchanged code wander by up to about 12% on the 2-core CI machine
-# (benchmarks/results/bench_ci_unchanged_runs_*).
-MIN_BAND = 0.14
+# ...and never narrower than this: most separate runs of unchanged code agree to a few percent on the
+# 2-core CI machine, a few are far off (benchmarks/results/bench_ci_unchanged_runs*).
+MIN_BAND = 0.08
+CONFIRM = 2  # further measurements of a case outside the band, before it is called changed
 
 
 def _figures(sim: Simulation) -> dict:
@@ -125,19 +127,41 @@ def spread(ratios: list[float]) -> float:
     return max(abs(r / median - 1.0) for r in ratios)
 
 
-def run_suite(suite: str, device: wp.Device, repeats: int = REPEATS) -> dict:
+def run_suite(suite: str, device: wp.Device, repeats: int = REPEATS, baseline: dict | None = None) -> dict:
+    """Every case of the suite; against a baseline, each case outside its band is measured again."""
     calibration = calibration_ms(device)
     cases = {case.name: run_case(case, device, repeats) for case in SUITES[suite]}
-    return {"suite": suite, "device": device.name if device.is_cuda else "cpu", **provenance(),
-            "calibration_ms": calibration, "repeats": repeats, "cases": cases}
+    result = {"suite": suite, "device": device.name if device.is_cuda else "cpu", **provenance(),
+              "calibration_ms": calibration, "repeats": repeats, "cases": cases}
+    if baseline is not None:
+        confirm(result, baseline, device)
+    return result
+
+
+def confirm(result: dict, baseline: dict, device: wp.Device) -> None:
+    """Measure each case whose time left the band again, up to CONFIRM times or until one measurement
+    lands inside; every measurement's median ratio is kept in the case's `attempts`."""
+    for case in SUITES[result["suite"]]:
+        now, then = result["cases"][case.name], baseline["cases"].get(case.name)
+        now["attempts"] = [now["time_ratio"]]
+        while then is not None and timing(now, then) != "unchanged" and len(now["attempts"]) <= CONFIRM:
+            now["attempts"].append(run_case(case, device, result["repeats"])["time_ratio"])
 
 
 FAILING = ("slower", "faster", "changed", "missing")
 
 
-def band(now: dict, then: dict) -> float:
-    """How far a median ratio may move before it is a change: NOISE_FACTOR x the larger spread."""
-    return max(MIN_BAND, NOISE_FACTOR * max(now.get("noise", 0.0), then.get("noise", 0.0)))
+def band(then: dict) -> float:
+    """How far a median ratio may move before it is a change: NOISE_FACTOR x the baseline's spread."""
+    return max(MIN_BAND, NOISE_FACTOR * then.get("noise", 0.0))
+
+
+def timing(now: dict, then: dict) -> str:
+    """slower or faster only if every measurement of the case (`attempts`) lies beyond the band on that
+    side, else unchanged."""
+    allowed = band(then)
+    ratios = [ratio / then["time_ratio"] for ratio in now.get("attempts", [now["time_ratio"]])]
+    return "slower" if min(ratios) > 1 + allowed else "faster" if max(ratios) < 1 - allowed else "unchanged"
 
 
 def compare(current: dict, baseline: dict) -> tuple[list[str], dict[str, str]]:
@@ -154,12 +178,12 @@ def compare(current: dict, baseline: dict) -> tuple[list[str], dict[str, str]]:
         for key, value in now["figures"].items():
             lines.append(f"{name:<20} {key:<17} {value!s:>22} baseline {then['figures'].get(key)!s:>22}"
                          f"  {'CHANGED' if key in changed else 'ok'}")
-        ratio, allowed = now["time_ratio"] / then["time_ratio"], band(now, then)
-        timing = "slower" if ratio > 1 + allowed else "faster" if ratio < 1 - allowed else "unchanged"
-        status[name] = "changed" if changed else timing
+        verdict_of_time = timing(now, then)
+        status[name] = "changed" if changed else verdict_of_time
+        ratios = ", ".join(f"{ratio / then['time_ratio']:.2f}x" for ratio in now.get("attempts", [now["time_ratio"]]))
         lines.append(f"{name:<20} {'time / calibration':<17} {now['time_ratio']:>22.3f} baseline "
-                     f"{then['time_ratio']:>22.3f}  {ratio:.2f}x (band ±{allowed:.0%}) "
-                     f"{timing.upper() if timing != 'unchanged' else 'ok'}")
+                     f"{then['time_ratio']:>22.3f}  {ratios} (band ±{band(then):.0%}) "
+                     f"{verdict_of_time.upper() if verdict_of_time != 'unchanged' else 'ok'}")
     return lines, status
 
 
@@ -179,7 +203,7 @@ def history_line(result: dict, status: dict[str, str]) -> dict:
     keep = ("date", "commit", "device", "warp", "mujoco", "mujoco_warp", "suite", "repeats")
     return {**{k: result.get(k) for k in keep},
             "cases": {name: {"status": status.get(name), "time_ratio": case["time_ratio"], "noise": case["noise"],
-                             "ratios": case["ratios"]}
+                             "ratios": case["ratios"], "attempts": case.get("attempts", [case["time_ratio"]])}
                       for name, case in result["cases"].items()}}
 
 

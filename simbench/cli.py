@@ -305,7 +305,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     path = Path(args.baseline) if args.baseline else bench.baseline_path(args.suite)
     baseline = None if args.update_baseline else bench.load_baseline(path)
     device = init_device(args.device or ("cpu" if args.suite == "ci" else "cuda"))
-    result = bench.run_suite(args.suite, device, args.repeats)
+    result = bench.run_suite(args.suite, device, args.repeats, baseline)
     if args.update_baseline:
         bench.write_baseline(path, result)
         print(f"wrote {path} ({len(result['cases'])} cases, calibration {result['calibration_ms']:.3f} ms)")

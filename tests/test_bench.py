@@ -19,9 +19,9 @@ def test_figures_equal_the_committed_baseline_and_a_run_equals_itself(current):
                                                                       baseline["cases"].items()}
     _, status = bench.compare(current, current)
     assert set(status.values()) == {"unchanged"} and bench.verdict(status) == "no change"
-    for case in current["cases"].values():  # the band comes from the repeats' spread
+    for case in current["cases"].values():  # the band comes from the baseline's spread of repeats
         assert len(case["ratios"]) == 3 and case["noise"] == bench.spread(case["ratios"])
-        assert bench.band(case, case) == max(bench.MIN_BAND, bench.NOISE_FACTOR * case["noise"])
+        assert bench.band(case) == max(bench.MIN_BAND, bench.NOISE_FACTOR * case["noise"])
 
 
 def test_an_edited_baseline_names_every_case_that_differs(current):
@@ -52,11 +52,30 @@ def test_a_slowdown_of_15_percent_is_caught_when_the_repeats_agree(current):
     slower = copy.deepcopy(current)
     for case in slower["cases"].values():
         case["time_ratio"] *= 1.15
-        case["noise"] = 0.01
     quiet = copy.deepcopy(current)
     for case in quiet["cases"].values():
         case["noise"] = 0.01
     assert set(bench.compare(slower, quiet)[1].values()) == {"slower"}
+
+
+def test_a_change_stands_only_if_every_measurement_shows_it(current):
+    then = {"time_ratio": 1.0, "noise": 0.0}
+    assert bench.timing({"time_ratio": 1.3, "attempts": [1.3, 1.2, 1.1]}, then) == "slower"
+    assert bench.timing({"time_ratio": 1.3, "attempts": [1.3, 1.01]}, then) == "unchanged"  # one busy moment
+    assert bench.timing({"time_ratio": 0.7, "attempts": [0.7, 0.8]}, then) == "faster"
+    assert bench.timing({"time_ratio": 1.3, "attempts": [1.3, 0.7]}, then) == "unchanged"  # no side holds
+
+
+def test_a_case_outside_the_band_is_measured_again(current, device):
+    result = copy.deepcopy(current)
+    baseline = copy.deepcopy(current)
+    baseline["cases"]["mirrors"]["time_ratio"] /= 3  # this run looks 3x slower than the baseline
+    bench.confirm(result, baseline, device)
+    attempts = {name: case["attempts"] for name, case in result["cases"].items()}
+    assert len(attempts["mirrors"]) == 1 + bench.CONFIRM
+    assert len(attempts["bunnies-5"]) == len(attempts["teapots-2"]) == 1
+    assert all(2.0 < a / baseline["cases"]["mirrors"]["time_ratio"] < 4.5 for a in attempts["mirrors"])
+    assert bench.compare(result, baseline)[1]["mirrors"] == "slower"
 
 
 def test_bench_cli_exit_codes_and_history(tmp_path):
