@@ -330,6 +330,39 @@ def bvh_table(name: str) -> str:
     return "\n".join(lines)
 
 
+def _graph_frame_ms(timing: dict) -> float:
+    """A render timing's median frame: replayed as a graph where it was (CUDA), else launched."""
+    return timing["graph_frame_ms"]["median"] if "graph_frame_ms" in timing else timing["ms_median"]["frame"]
+
+
+def shadow_cost(shadows: str, flat: str) -> str:
+    """The frame (as a graph) with shadow maps, with hybrid shadows and, with maps, flat-shaded: what
+    hybrid shadows and smooth shading cost."""
+    timed = {(t["scenario"], t["count"], t["shadow"]): t for t in _load(shadows)["timing"]}
+    flat_timed = {(t["scenario"], t["count"]): t for t in _load(flat)["timing"]}
+    lines = _header("scenario", "objects", "maps (ms)", "hybrid (ms)", "hybrid's cost", "pixels with shadow rays",
+                    "maps, flat-shaded (ms)", "smooth shading's cost")
+    for (name, count, shadow), t in timed.items():
+        if shadow != "map" or (name, count, "hybrid") not in timed:
+            continue
+        maps, hybrid = _graph_frame_ms(t), _graph_frame_ms(timed[name, count, "hybrid"])
+        pixels = timed[name, count, "hybrid"]["shadow_undecided_pixels"]
+        share = pixels / (t["resolution"][0] * t["resolution"][1])
+        row = f"| {name} | {count} | {maps:.3f} | {hybrid:.3f} | {hybrid / maps - 1:+.1%} | {pixels:,} ({share:.0%}) |"
+        f = flat_timed.get((name, count))
+        if f is None:
+            row += " – | – |"
+        else:
+            flat_ms = _graph_frame_ms(f)
+            row += f" {flat_ms:.3f} | {maps / flat_ms - 1:+.1%} |"
+        lines.append(row)
+    meta = _load(shadows)
+    res = next(iter(timed.values()))["resolution"]
+    how = "as a CUDA graph" if "graph_frame_ms" in t else "launched"
+    lines += _footer(meta, f"{res[0]}x{res[1]}, median frame {how}", shadows, flat)
+    return "\n".join(lines)
+
+
 def bench_runs(name: str) -> str:
     """Repeated `simbench bench` runs on unchanged code (`--history`): each case's verdicts and spread."""
     runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
@@ -347,19 +380,25 @@ def bench_runs(name: str) -> str:
 
 def bench_catch(history: str, baseline: str) -> str:
     """Which slowdowns the bench would catch: each unchanged run of `history` against `baseline`, its
-    time ratios scaled as if the code were that much slower, judged by the bench's own band."""
-    from simbench.bench import band
+    time ratios scaled as if the code were that much slower, judged by the bench's own rule (`timing`).
+    A case outside the band is measured again: here the next runs' first measurements stand in for
+    those, as the runs are separate processes a few seconds apart."""
+    from simbench.bench import CONFIRM, timing
 
     runs = [json.loads(line) for line in (RESULTS / history).read_text().splitlines() if line.strip()]
     then = _load(baseline)["cases"]
-    slowdowns = (1.15, 1.2, 1.3)
-    lines = _header("case", "runs", "false alarms", *(f"{s - 1:.0%} slower: caught" for s in slowdowns))
+    slowdowns = (1.1, 1.15, 1.2)
+    lines = _header("case", "runs", "measured again", "false alarms",
+                    *(f"{s - 1:.0%} slower: caught" for s in slowdowns))
     for case in then:
-        now = [r["cases"][case] for r in runs]
-        alarms = sum(n["status"] != "unchanged" for n in now)
-        caught = [sum(s * n["time_ratio"] / then[case]["time_ratio"] > 1 + band(n, then[case]) for n in now)
+        first = [r["cases"][case]["attempts"][0] for r in runs]
+        again = sum(len(r["cases"][case]["attempts"]) > 1 for r in runs)
+        alarms = sum(r["cases"][case]["status"] != "unchanged" for r in runs)
+        caught = [sum(timing({"attempts": [s * first[(i + k) % len(runs)] for k in range(1 + CONFIRM)]},
+                             then[case]) == "slower" for i in range(len(runs)))
                   for s in slowdowns]
-        lines.append(f"| {case} | {len(now)} | {alarms} | " + " | ".join(f"{c} of {len(now)}" for c in caught) + " |")
+        lines.append(f"| {case} | {len(runs)} | {again} | {alarms} | "
+                     + " | ".join(f"{c} of {len(runs)}" for c in caught) + " |")
     lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case, against one baseline", history, baseline)
     return "\n".join(lines)
 
@@ -395,7 +434,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "bench_runs_band5": lambda: bench_runs("bench_ci_unchanged_runs_band5_cpu2_warp1.20.1_2026-12-16.jsonl"),
     "bench_runs20": lambda: bench_runs("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16.jsonl"),
-    "bench_catch": lambda: bench_catch("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16_rerecorded.jsonl",
+    "bench_catch": lambda: bench_catch("bench_ci_unchanged_runs20_confirm_cpu2_warp1.20.1_2026-12-16.jsonl",
                                        "bench_ci_baseline_cpu2_warp1.20.1_2026-12-16_rerecorded.json"),
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),

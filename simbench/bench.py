@@ -143,7 +143,7 @@ def confirm(result: dict, baseline: dict, device: wp.Device) -> None:
     lands inside; every measurement's median ratio is kept in the case's `attempts`."""
     for case in SUITES[result["suite"]]:
         now, then = result["cases"][case.name], baseline["cases"].get(case.name)
-        now["attempts"] = [now["time_ratio"]]
+        now["attempts"] = attempts(now)
         while then is not None and timing(now, then) != "unchanged" and len(now["attempts"]) <= CONFIRM:
             now["attempts"].append(run_case(case, device, result["repeats"])["time_ratio"])
 
@@ -156,11 +156,16 @@ def band(then: dict) -> float:
     return max(MIN_BAND, NOISE_FACTOR * then.get("noise", 0.0))
 
 
+def attempts(case: dict) -> list[float]:
+    """Every median time ratio measured for a case: the first, then any measured again."""
+    return case["attempts"] if "attempts" in case else [case["time_ratio"]]
+
+
 def timing(now: dict, then: dict) -> str:
     """slower or faster only if every measurement of the case (`attempts`) lies beyond the band on that
     side, else unchanged."""
     allowed = band(then)
-    ratios = [ratio / then["time_ratio"] for ratio in now.get("attempts", [now["time_ratio"]])]
+    ratios = [ratio / then["time_ratio"] for ratio in attempts(now)]
     return "slower" if min(ratios) > 1 + allowed else "faster" if max(ratios) < 1 - allowed else "unchanged"
 
 
@@ -180,7 +185,7 @@ def compare(current: dict, baseline: dict) -> tuple[list[str], dict[str, str]]:
                          f"  {'CHANGED' if key in changed else 'ok'}")
         verdict_of_time = timing(now, then)
         status[name] = "changed" if changed else verdict_of_time
-        ratios = ", ".join(f"{ratio / then['time_ratio']:.2f}x" for ratio in now.get("attempts", [now["time_ratio"]]))
+        ratios = ", ".join(f"{ratio / then['time_ratio']:.2f}x" for ratio in attempts(now))
         lines.append(f"{name:<20} {'time / calibration':<17} {now['time_ratio']:>22.3f} baseline "
                      f"{then['time_ratio']:>22.3f}  {ratios} (band ±{band(then):.0%}) "
                      f"{verdict_of_time.upper() if verdict_of_time != 'unchanged' else 'ok'}")
@@ -203,7 +208,7 @@ def history_line(result: dict, status: dict[str, str]) -> dict:
     keep = ("date", "commit", "device", "warp", "mujoco", "mujoco_warp", "suite", "repeats")
     return {**{k: result.get(k) for k in keep},
             "cases": {name: {"status": status.get(name), "time_ratio": case["time_ratio"], "noise": case["noise"],
-                             "ratios": case["ratios"], "attempts": case.get("attempts", [case["time_ratio"]])}
+                             "ratios": case["ratios"], "attempts": attempts(case)}
                       for name, case in result["cases"].items()}}
 
 
