@@ -3,7 +3,7 @@ the renderer's modules ahead of time (`wp.compile_aot_module`) and the counts ar
 `.nv.info` records (the figures `cuobjdump --dump-resource-usage` prints). A stack frame means local
 memory: spills, or an array indexed at run time.
 
-    python3 benchmarks/kernel_registers.py [--arch 90] [--modules ssr,compose,raytrace]
+    python3 benchmarks/kernel_registers.py [--arch 90] [--modules ssr,compose,raytrace,physics.deform]
 """
 
 from __future__ import annotations
@@ -70,12 +70,13 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability, e.g. 90 (H100, H200)")
     p.add_argument("--modules", default="ssr,compose,raytrace,raster,accel,bvh,counters",
-                   help="simbench.render modules to compile")
+                   help="modules to compile: simbench.render's by name, others by their path in simbench "
+                        "(physics.deform)")
     args = p.parse_args()
     init_device("cpu")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.modules.split(","):
-            module = importlib.import_module(f"simbench.render.{name}")
+            module = importlib.import_module(f"simbench.{name}" if "." in name else f"simbench.render.{name}")
             for cubin in wp.compile_aot_module(module, arch=args.arch, module_dir=tmp, use_ptx=False):
                 for kernel, res in sorted(kernel_resources(Path(cubin)).items()):
                     short = kernel.removesuffix("_cuda_kernel_forward")

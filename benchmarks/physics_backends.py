@@ -50,6 +50,8 @@ FEM_CASES = {
     "jacobi-4": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=4"],
     "jacobi-6": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=6"],
     "jacobi-8": ["physics.deformable.solver=jacobi", "physics.deformable.iterations=8"],
+    **{f"jacobi-{n}-block{t}": ["physics.deformable.solver=jacobi", f"physics.deformable.iterations={n}",
+                                f"physics.deformable.threads_per_object={t}"] for n in (4, 6) for t in (128, 256, 512)},
 }
 
 

@@ -157,6 +157,9 @@ class DeformableConfig:
     # jacobi: every tetrahedron at once (two launches a pass); gauss_seidel: one launch per colour a pass
     solver: Literal["jacobi", "gauss_seidel"] = "jacobi"
     iterations: int = _bounded(0, 1000, default=0)  # solver passes per substep; 0: the solver's own default
+    # jacobi: 0, a launch a step over all objects; N, each object's substep in one block of N threads
+    # (CUDA; at most 512, which the kernel's registers allow)
+    threads_per_object: int = _bounded(0, 512, default=0)
 
 
 @dataclass(frozen=True)

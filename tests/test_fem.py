@@ -18,9 +18,9 @@ from simbench.scenario import load_scenario
 from simbench.scene import build_scene, posed_vertices
 
 
-def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1, solver="jacobi"):
+def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1, solver="jacobi", threads_per_object=0):
     keys = {"dynamic.spawn_min": [-0.2, -0.2, spawn_z[0]], "dynamic.spawn_max": [0.2, 0.2, spawn_z[1]],
-            "physics.deformable.solver": solver,
+            "physics.deformable.solver": solver, "physics.deformable.threads_per_object": threads_per_object,
             "static": static or [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}]}
     scene = build_scene(load_scenario("teapots", overrides(keys, count=count)), device)
     return scene, DeformableSolver(scene)
@@ -137,6 +137,30 @@ def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, 
     _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
     assert _launches_of_one_frame(jacobi, monkeypatch) == 1 + jacobi.substeps * (2 + 2 * jacobi.iterations) == 113
     assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 113
+    _, per_object = _teapot_solver(device, threads_per_object=256)  # a launch a substep, then its contacts
+    assert _launches_of_one_frame(per_object, monkeypatch) == 2 * per_object.substeps + 1 == 17
+
+
+def test_a_block_per_object_moves_every_node_as_the_launches_per_pass_do(device):
+    """The same arithmetic in the same order: on the CPU (one thread per object) the same state bit for
+    bit, frame after frame, for teapots that fall, land and touch."""
+    solvers = [_teapot_solver(device, spawn_z=(0.05, 0.2), count=3, threads_per_object=t)[1] for t in (0, 128)]
+    for _ in range(12):
+        for solver in solvers:
+            solver.step()
+        for name in ("x", "v", "x_prev", "_rotations", "_multipliers", "_bounds_lower", "_bounds_upper"):
+            assert np.array_equal(getattr(solvers[0], name).numpy(), getattr(solvers[1], name).numpy()), name
+    assert np.abs(solvers[1].v.numpy()).max() > 0.1  # they moved
+
+
+def test_a_block_per_object_needs_the_jacobi_solver(device):
+    from simbench.errors import InputError
+    from simbench.physics.deform import check_limits
+
+    scenario = load_scenario("teapots", overrides({"physics.deformable.solver": "gauss_seidel",
+                                                   "physics.deformable.threads_per_object": 64}))
+    with pytest.raises(InputError, match="threads_per_object"):
+        check_limits(scenario, device)
 
 
 def test_teapots_collide_with_each_other(device):

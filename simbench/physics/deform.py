@@ -18,6 +18,9 @@ Two solvers of the same constraints (`physics.deformable.solver`):
   its nodes' masses split among the tetrahedra that share them (tet_splits: so that the moves summed
   at a node do not overshoot), and writes its 4 node moves; a second launch gathers them per node (no
   atomics: the same sums in the same order on every run). Two launches a pass, whatever the mesh.
+  With `physics.deformable.threads_per_object`, each object's substep (its end, prediction and
+  passes) is one thread block instead, with barriers between the steps: objects share no node, so a
+  substep is one launch, then its contacts.
 - gauss_seidel: the tetrahedra are greedily coloured so that no two of a colour share a node, and
   each colour is one launch that moves its nodes directly: converges in fewer passes, but a pass is
   one launch per colour (33 for the teapot's lattice), which bounds a frame on a GPU.
@@ -332,6 +335,46 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
     return d0, d1, d2, d3, wp.vec2(d_h, d_d), q
 
 
+@wp.func
+def _jacobi_tet(
+    t: int,
+    model: TetModel,
+    tet_split: wp.array(dtype=wp.float32),
+    corner_slot: wp.array(dtype=wp.int32),
+    dt: float,
+    first_pass: int,
+    x: wp.array(dtype=wp.vec3),
+    multipliers: wp.array(dtype=wp.vec2),
+    rotations: wp.array(dtype=wp.quat),
+    corrections: wp.array(dtype=wp.vec3),
+):
+    """Tetrahedron t against the current positions: its 4 node moves into their slots, and its
+    multipliers (reset on a substep's first pass, so no separate clearing launch is needed)."""
+    tet = model.tets[t]
+    lam = wp.vec2(0.0)
+    if first_pass == 0:
+        lam = multipliers[t]
+    d0, d1, d2, d3, d_lam, q = _corotated_projection(model, tet, t, dt, lam, rotations[t], tet_split[t],
+                                                     x[tet[0]], x[tet[1]], x[tet[2]], x[tet[3]])
+    multipliers[t] = lam + d_lam
+    rotations[t] = q
+    corrections[corner_slot[4 * t + 0]] = d0
+    corrections[corner_slot[4 * t + 1]] = d1
+    corrections[corner_slot[4 * t + 2]] = d2
+    corrections[corner_slot[4 * t + 3]] = d3
+
+
+@wp.func
+def _gather_node(i: int, node_first: wp.array(dtype=wp.int32), corrections: wp.array(dtype=wp.vec3),
+                 x: wp.array(dtype=wp.vec3)):
+    """Node i's moves, summed in corner order: contiguous and independent loads, so a node's thread
+    has them all in flight at once rather than one index lookup after another."""
+    total = wp.vec3(0.0)
+    for k in range(node_first[i], node_first[i + 1]):
+        total += corrections[k]
+    x[i] = x[i] + total
+
+
 @wp.kernel
 def _corotated_jacobi_kernel(
     # Model:
@@ -347,21 +390,8 @@ def _corotated_jacobi_kernel(
     rotations: wp.array(dtype=wp.quat),
     corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, grouped by node (corner_slot)
 ):
-    """Every tetrahedron against the same positions: its 4 node moves and its multipliers (reset on a
-    substep's first pass, so no separate clearing launch is needed)."""
-    t = wp.tid()
-    tet = model.tets[t]
-    lam = wp.vec2(0.0)
-    if first_pass == 0:
-        lam = multipliers[t]
-    d0, d1, d2, d3, d_lam, q = _corotated_projection(model, tet, t, dt, lam, rotations[t], tet_split[t],
-                                                     x[tet[0]], x[tet[1]], x[tet[2]], x[tet[3]])
-    multipliers[t] = lam + d_lam
-    rotations[t] = q
-    corrections[corner_slot[4 * t + 0]] = d0
-    corrections[corner_slot[4 * t + 1]] = d1
-    corrections[corner_slot[4 * t + 2]] = d2
-    corrections[corner_slot[4 * t + 3]] = d3
+    """Every tetrahedron against the same positions."""
+    _jacobi_tet(wp.tid(), model, tet_split, corner_slot, dt, first_pass, x, multipliers, rotations, corrections)
 
 
 @wp.kernel
@@ -373,13 +403,7 @@ def _gather_corrections_kernel(
     # Data out:
     x: wp.array(dtype=wp.vec3),
 ):
-    """Each node's moves, summed in corner order: contiguous and independent loads, so a node's
-    thread has them all in flight at once rather than one index lookup after another."""
-    i = wp.tid()
-    total = wp.vec3(0.0)
-    for k in range(node_first[i], node_first[i + 1]):
-        total += corrections[k]
-    x[i] = x[i] + total
+    _gather_node(wp.tid(), node_first, corrections, x)
 
 
 @wp.struct
@@ -577,6 +601,21 @@ def _contacts_kernel(
                         delta, count)
 
 
+@wp.func
+def _finish_node(i: int, dt: float, x_prev: wp.array(dtype=wp.vec3), x: wp.array(dtype=wp.vec3),
+                 delta: wp.array(dtype=wp.vec3), count: wp.array(dtype=wp.int32), v: wp.array(dtype=wp.vec3)):
+    """Node i's substep end: the average of its contact corrections, then its velocity from its move
+    (XPBD's v = (x - x_prev) / dt); clears its contact sums."""
+    c = count[i]
+    p = x[i]
+    if c > 0:
+        p = p + delta[i] / float(c)
+        x[i] = p
+    v[i] = (p - x_prev[i]) / dt
+    delta[i] = wp.vec3(0.0)
+    count[i] = 0
+
+
 @wp.kernel
 def _finish_substep_kernel(
     # Model:
@@ -595,23 +634,77 @@ def _finish_substep_kernel(
     bounds_lower: wp.array2d(dtype=wp.vec3),
     bounds_upper: wp.array2d(dtype=wp.vec3),
 ):
-    """The substep's end: the average of each node's contact corrections, then its velocity from its
-    move (XPBD's v = (x - x_prev) / dt); clears the contact sums and this substep's boxes. With
-    predict_next, also the next substep's prediction, into the other set of boxes (one launch, not two)."""
+    """The substep's end (_finish_node); clears this substep's boxes. With predict_next, also the next
+    substep's prediction, into the other set of boxes (one launch, not two)."""
     i = wp.tid()
     if i < bounds_lower.shape[1]:
         bounds_lower[box_set, i] = wp.vec3(wp.inf)
         bounds_upper[box_set, i] = wp.vec3(-wp.inf)
-    c = count[i]
-    p = x[i]
-    if c > 0:
-        p = p + delta[i] / float(c)
-        x[i] = p
-    v[i] = (p - x_prev[i]) / dt
-    delta[i] = wp.vec3(0.0)
-    count[i] = 0
+    _finish_node(i, dt, x_prev, x, delta, count, v)
     if predict_next != 0:
         _predict_node(i, node_object, gravity, damping, dt, 1 - box_set, x, v, x_prev, bounds_lower, bounds_upper)
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+__syncthreads();
+#endif
+""")
+def _block_barrier(): ...  # the block's earlier writes are visible to all its threads (one thread on the CPU)
+
+
+@wp.kernel
+def _object_substep_kernel(
+    # Model:
+    model: TetModel,
+    tet_split: wp.array(dtype=wp.float32),
+    corner_slot: wp.array(dtype=wp.int32),
+    node_first: wp.array(dtype=wp.int32),
+    gravity: wp.vec3,
+    damping: float,
+    dt: float,
+    nodes_per_object: int,
+    tets_per_object: int,
+    lanes: int,  # threads per object: the launch's block size (1 on the CPU, whose threads run in turn)
+    passes: int,
+    box_set: int,
+    finish_previous: int,
+    # Data out:
+    x_prev: wp.array(dtype=wp.vec3),
+    x: wp.array(dtype=wp.vec3),
+    delta: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    v: wp.array(dtype=wp.vec3),
+    bounds_lower: wp.array2d(dtype=wp.vec3),
+    bounds_upper: wp.array2d(dtype=wp.vec3),
+    multipliers: wp.array(dtype=wp.vec2),
+    rotations: wp.array(dtype=wp.quat),
+    corrections: wp.array(dtype=wp.vec3),
+):
+    """One object's substep in one thread block: the last substep's end (finish_previous), this
+    substep's prediction, then `passes` Jacobi passes, the same arithmetic in the same order as the
+    launches per pass. Objects share no node or tetrahedron, so a barrier of the block is all that
+    orders one step after another: a substep is one launch, not two a pass."""
+    obj, lane = wp.tid()
+    first_node = obj * nodes_per_object
+    first_tet = obj * tets_per_object
+    if lane == 0:  # only this object's nodes extend its boxes: this substep's, and the last one's (read)
+        for b in range(2):
+            bounds_lower[b, obj] = wp.vec3(wp.inf)
+            bounds_upper[b, obj] = wp.vec3(-wp.inf)
+    _block_barrier()
+    for i in range(first_node + lane, first_node + nodes_per_object, lanes):
+        if finish_previous != 0:
+            _finish_node(i, dt, x_prev, x, delta, count, v)
+        _predict_node(i, model.node_object, gravity, damping, dt, box_set, x, v, x_prev, bounds_lower, bounds_upper)
+    _block_barrier()
+    for k in range(passes):
+        for t in range(first_tet + lane, first_tet + tets_per_object, lanes):
+            _jacobi_tet(t, model, tet_split, corner_slot, dt, int(k == 0), x, multipliers, rotations, corrections)
+        _block_barrier()
+        for i in range(first_node + lane, first_node + nodes_per_object, lanes):
+            _gather_node(i, node_first, corrections, x)
+        _block_barrier()
 
 
 @wp.kernel
@@ -718,6 +811,10 @@ def tet_splits(tets: np.ndarray, rest_inverse: np.ndarray, inverse_mass: np.ndar
 def check_limits(scenario: Scenario, device: wp.Device) -> None:
     """The FEM's sizes, from the scenario alone, before anything is built (InputError: exit 2)."""
     dyn, cfg = scenario.dynamic, scenario.physics.deformable
+    if cfg.threads_per_object and cfg.solver != "jacobi":
+        raise InputError(scenario.source, "physics.deformable.threads_per_object",
+                         f"expected 0 with the {cfg.solver} solver (a block per object runs Jacobi passes), got "
+                         f"{cfg.threads_per_object}")
     template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
     extent = template.vertices.max(axis=0) - template.vertices.min(axis=0)
     cells = float(np.prod(np.ceil(extent / cfg.cell_size) + 4))  # the lattice's box: an upper bound
@@ -782,6 +879,7 @@ class DeformableSolver:
                                    dtype=wp.quat, device=dev)
         self.solver = cfg.deformable.solver
         self.iterations = cfg.deformable.iterations or DEFAULT_ITERATIONS[self.solver]
+        self.threads_per_object = cfg.deformable.threads_per_object
         if self.solver == "jacobi":
             first, slot = corner_slots(tets, len(x0))
             self._node_first = wp.array(first.astype(np.int32), dtype=wp.int32, device=dev)
@@ -860,20 +958,43 @@ class DeformableSolver:
         fills the other, so the end and the next prediction share a launch."""
         dev = self.scene.device
         n = self.x.shape[0]
-        dyn = self.scene.dynamic
         model = [self.model.node_object, self.gravity, self.damping, self.dt]
+        ends = [self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower, self._bounds_upper]
+        if self.threads_per_object:
+            self._object_substeps()
+            wp.launch(_finish_substep_kernel, n, inputs=[*model, (self.substeps - 1) % 2, 0], outputs=ends, device=dev)
+            return
         wp.launch(_predict_kernel, n, inputs=[*model, 0],
                   outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
         for k in range(self.substeps):
             self._solve()
-            wp.launch(_contacts_kernel, dyn.num_vertices + n,
-                      inputs=[self.embedding, self.obstacles, self.friction, self.grid.id, self.model.node_object,
-                              self.contact_radius, k % 2, self.x_prev, self.x, self._bounds_lower,
-                              self._bounds_upper],
-                      outputs=[self._delta, self._count], device=dev)
-            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)],
+            self._contacts(k % 2)
+            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)], outputs=ends,
+                      device=dev)
+
+    def _object_substeps(self) -> None:
+        """Jacobi with `threads_per_object`: each substep's end, prediction and passes in one launch of
+        a thread block per object, then its contacts; the frame's last end follows (_substeps)."""
+        dev = self.scene.device
+        lanes = self.threads_per_object if dev.is_cuda else 1
+        lat = self.lattice
+        for k in range(self.substeps):
+            wp.launch(_object_substep_kernel, (self.scene.dynamic.count, lanes),
+                      inputs=[self.model, self._tet_split, self._corner_slot, self._node_first, self.gravity,
+                              self.damping, self.dt, len(lat.nodes), len(lat.tets), lanes, self.iterations, k % 2,
+                              int(k > 0)],
                       outputs=[self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower,
-                               self._bounds_upper], device=dev)
+                               self._bounds_upper, self._multipliers, self._rotations, self._corrections],
+                      block_dim=lanes, device=dev)
+            self._contacts(k % 2)
+
+    def _contacts(self, box_set: int) -> None:
+        """Every contact of a substep (surface against the static list, nodes against other objects)."""
+        dyn = self.scene.dynamic
+        wp.launch(_contacts_kernel, dyn.num_vertices + self.x.shape[0],
+                  inputs=[self.embedding, self.obstacles, self.friction, self.grid.id, self.model.node_object,
+                          self.contact_radius, box_set, self.x_prev, self.x, self._bounds_lower, self._bounds_upper],
+                  outputs=[self._delta, self._count], device=self.scene.device)
 
     def check(self, far: float) -> tuple[int, str] | None:
         """(object, what) if a node is NaN/inf or farther than `far` from the origin, else None."""
