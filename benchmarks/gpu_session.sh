@@ -14,7 +14,7 @@ for item in "$@"; do
   seconds=${item##*:}
   start=$(date +%s)
   if [ "$stage" = tests ]; then
-    SIMBENCH_TEST_DEVICE=cuda timeout "$seconds" python3 -m pytest -q --maxfail=3 -p no:cacheprovider \
+    SIMBENCH_TEST_DEVICE=cuda timeout "$seconds" python3 -m pytest -v --maxfail=3 -p no:cacheprovider \
       tests/test_bvh.py tests/test_fem.py >"$out/stage.log" 2>&1
   else
     timeout "$seconds" bash benchmarks/gpu_runs.sh "$stage" "$out/work" >"$out/stage.log" 2>&1
