@@ -3,7 +3,7 @@
 # slot (10 minutes) is used fully and a stage that overruns still leaves the others' results:
 #   bash benchmarks/gpu_session.sh OUT_DIR STAGE:SECONDS [STAGE:SECONDS ...]
 # STAGE `tests` runs the BVH and FEM tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where threads
-# really run at once. The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
+# really run at once (GPU_TESTS_K=EXPR: only those pytest -k selects). The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
 # and the table folders are packed into OUT_DIR/tables.tgz, since a device call brings back few files.
 set -uo pipefail
 out=$1
@@ -15,7 +15,7 @@ for item in "$@"; do
   start=$(date +%s)
   if [ "$stage" = tests ]; then
     SIMBENCH_TEST_DEVICE=cuda timeout "$seconds" python3 -m pytest -v --maxfail=3 -p no:cacheprovider \
-      tests/test_bvh.py tests/test_fem.py >"$out/stage.log" 2>&1
+      -k "${GPU_TESTS_K:-}" tests/test_bvh.py tests/test_fem.py >"$out/stage.log" 2>&1
   else
     timeout "$seconds" bash benchmarks/gpu_runs.sh "$stage" "$out/work" >"$out/stage.log" 2>&1
   fi
