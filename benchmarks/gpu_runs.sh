@@ -17,7 +17,7 @@ case "$stage" in
       --out "$out/physics_backends.json" ;;
   fem)  # the FEM alone: the shipped solver, fewer passes, a block per object; 5 and 30 teapots, 120 frames
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts "" --fem-counts 5,30 --fem-frames 120 \
-      --fem-cases jacobi-6,jacobi-4,jacobi-6-block128,jacobi-6-block256,jacobi-6-block512,jacobi-4-block256 \
+      --fem-cases jacobi-6,jacobi-4,jacobi-6-block128,jacobi-6-block256,jacobi-4-block256,jacobi-6-block512 \
       --out "$out/physics_fem.json" ;;
   physics2000)  # the pile: MuJoCo C on its pool (a few frames) and MJWarp's settings, 100 frames each
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 2000 --rigid-frames 100 --fem-counts "" \

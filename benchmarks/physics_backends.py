@@ -154,7 +154,13 @@ def main() -> None:
               "fem": [], "rigid": []}
     for count in (int(c) for c in args.fem_counts.split(",") if c):
         for name in (c for c in args.fem_cases.split(",") if c):
-            r = {"case": name, **fem_case(count, FEM_CASES[name], args.fem_frames, args.warmup, device)}
+            try:
+                r = {"case": name, **fem_case(count, FEM_CASES[name], args.fem_frames, args.warmup, device)}
+            except Exception as exc:  # e.g. a block larger than the kernel's registers allow: the others still run
+                result.setdefault("failed", []).append({"case": name, "count": count, "error": str(exc)})
+                print(f"{count:>5} teapots {name:<16} FAILED: {exc}", flush=True)
+                write_json(args.out, result)
+                continue
             result["fem"].append(r)
             print(f"{count:>5} teapots {name:<16} {r['median_ms']:8.3f} ms/frame, {r['launches_per_frame']} launches, "
                   f"strain peak {r['peak_median_strain']:.3f} final {r['final_median_strain']:.3f}; kernels (ms): "
