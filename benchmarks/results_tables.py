@@ -330,39 +330,6 @@ def bvh_table(name: str) -> str:
     return "\n".join(lines)
 
 
-def _graph_frame_ms(timing: dict) -> float:
-    """A render timing's median frame: replayed as a graph where it was (CUDA), else launched."""
-    return timing["graph_frame_ms"]["median"] if "graph_frame_ms" in timing else timing["ms_median"]["frame"]
-
-
-def shadow_cost(shadows: str, flat: str) -> str:
-    """The frame (as a graph) with shadow maps, with hybrid shadows and, with maps, flat-shaded: what
-    hybrid shadows and smooth shading cost."""
-    timed = {(t["scenario"], t["count"], t["shadow"]): t for t in _load(shadows)["timing"]}
-    flat_timed = {(t["scenario"], t["count"]): t for t in _load(flat)["timing"]}
-    lines = _header("scenario", "objects", "maps (ms)", "hybrid (ms)", "hybrid's cost", "pixels with shadow rays",
-                    "maps, flat-shaded (ms)", "smooth shading's cost")
-    for (name, count, shadow), t in timed.items():
-        if shadow != "map" or (name, count, "hybrid") not in timed:
-            continue
-        maps, hybrid = _graph_frame_ms(t), _graph_frame_ms(timed[name, count, "hybrid"])
-        pixels = timed[name, count, "hybrid"]["shadow_undecided_pixels"]
-        share = pixels / (t["resolution"][0] * t["resolution"][1])
-        row = f"| {name} | {count} | {maps:.3f} | {hybrid:.3f} | {hybrid / maps - 1:+.1%} | {pixels:,} ({share:.0%}) |"
-        f = flat_timed.get((name, count))
-        if f is None:
-            row += " – | – |"
-        else:
-            flat_ms = _graph_frame_ms(f)
-            row += f" {flat_ms:.3f} | {maps / flat_ms - 1:+.1%} |"
-        lines.append(row)
-    meta = _load(shadows)
-    res = next(iter(timed.values()))["resolution"]
-    how = "as a CUDA graph" if "graph_frame_ms" in t else "launched"
-    lines += _footer(meta, f"{res[0]}x{res[1]}, median frame {how}", shadows, flat)
-    return "\n".join(lines)
-
-
 def bench_runs(name: str) -> str:
     """Repeated `simbench bench` runs on unchanged code (`--history`): each case's verdicts and spread."""
     runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
