@@ -58,7 +58,7 @@ def test_a_slowdown_of_15_percent_is_caught_when_the_repeats_agree(current):
     assert set(bench.compare(slower, quiet)[1].values()) == {"slower"}
 
 
-def test_a_change_stands_only_if_every_measurement_shows_it(current):
+def test_a_change_stands_only_if_every_measurement_shows_it():
     then = {"time_ratio": 1.0, "noise": 0.0}
     assert bench.timing({"time_ratio": 1.3, "attempts": [1.3, 1.2, 1.1]}, then) == "slower"
     assert bench.timing({"time_ratio": 1.3, "attempts": [1.3, 1.01]}, then) == "unchanged"  # one busy moment

@@ -688,7 +688,8 @@ def _object_substep_kernel(
     obj, lane = wp.tid()
     first_node = obj * nodes_per_object
     first_tet = obj * tets_per_object
-    if lane == 0:  # only this object's nodes extend its boxes: this substep's, and the last one's (read)
+    # only this object's nodes extend its boxes; both sets are cleared, as the launches per pass leave them
+    if lane == 0:
         for b in range(2):
             bounds_lower[b, obj] = wp.vec3(wp.inf)
             bounds_upper[b, obj] = wp.vec3(-wp.inf)
@@ -954,27 +955,33 @@ class DeformableSolver:
                           outputs=[self._multipliers, self._rotations, self.x], device=dev)
 
     def _substeps(self) -> None:
+        """A frame's substeps: launches per pass, or with `threads_per_object` a block per object."""
+        if self.threads_per_object:
+            self._substeps_by_object()
+        else:
+            self._substeps_by_pass()
+
+    def _node_state(self) -> list[wp.array]:
+        """The per-node state and object boxes that a substep's end and prediction write."""
+        return [self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower, self._bounds_upper]
+
+    def _substeps_by_pass(self) -> None:
         """Substep k predicts into box set k % 2 and its end clears that set while the next prediction
         fills the other, so the end and the next prediction share a launch."""
         dev = self.scene.device
         n = self.x.shape[0]
         model = [self.model.node_object, self.gravity, self.damping, self.dt]
-        ends = [self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower, self._bounds_upper]
-        if self.threads_per_object:
-            self._object_substeps()
-            wp.launch(_finish_substep_kernel, n, inputs=[*model, (self.substeps - 1) % 2, 0], outputs=ends, device=dev)
-            return
         wp.launch(_predict_kernel, n, inputs=[*model, 0],
                   outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
         for k in range(self.substeps):
             self._solve()
             self._contacts(k % 2)
-            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)], outputs=ends,
-                      device=dev)
+            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)],
+                      outputs=self._node_state(), device=dev)
 
-    def _object_substeps(self) -> None:
-        """Jacobi with `threads_per_object`: each substep's end, prediction and passes in one launch of
-        a thread block per object, then its contacts; the frame's last end follows (_substeps)."""
+    def _substeps_by_object(self) -> None:
+        """Jacobi with `threads_per_object`: each substep's end (of the one before), prediction and passes
+        in one launch of a thread block per object, then its contacts; the frame's last end at the end."""
         dev = self.scene.device
         lanes = self.threads_per_object if dev.is_cuda else 1
         lat = self.lattice
@@ -983,10 +990,12 @@ class DeformableSolver:
                       inputs=[self.model, self._tet_split, self._corner_slot, self._node_first, self.gravity,
                               self.damping, self.dt, len(lat.nodes), len(lat.tets), lanes, self.iterations, k % 2,
                               int(k > 0)],
-                      outputs=[self.x_prev, self.x, self._delta, self._count, self.v, self._bounds_lower,
-                               self._bounds_upper, self._multipliers, self._rotations, self._corrections],
+                      outputs=[*self._node_state(), self._multipliers, self._rotations, self._corrections],
                       block_dim=lanes, device=dev)
             self._contacts(k % 2)
+        wp.launch(_finish_substep_kernel, self.x.shape[0],
+                  inputs=[self.model.node_object, self.gravity, self.damping, self.dt, (self.substeps - 1) % 2, 0],
+                  outputs=self._node_state(), device=dev)
 
     def _contacts(self, box_set: int) -> None:
         """Every contact of a substep (surface against the static list, nodes against other objects)."""
