@@ -32,11 +32,14 @@ case "$stage" in
       --out "$out/render_shadows.json"
     python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map \
       --set render.smooth_normals=false --out "$out/render_flat.json" ;;
-  table1)  # the paper's Table I (rigid bunnies), with each rigid backend
+  table1)  # the paper's Table I (rigid bunnies), with each rigid backend, and MuJoCo C without overlap
     for b in mujoco mujoco_warp; do
       python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \
         --set physics.rigid.backend=$b --resume --out "$out/table_bunnies_$b"
-    done ;;
+    done
+    python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \
+      --implementations simbench --set physics.rigid.backend=mujoco --set physics.rigid.overlap=false --resume \
+      --out "$out/table_bunnies_mujoco_sequential" ;;
   table2)  # the paper's Table II (deformable teapots, our FEM)
     python3 -m simbench table teapots --device cuda --resolution $res --frames 300 --reference-every 150 \
       --resume --out "$out/table_teapots" ;;

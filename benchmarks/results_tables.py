@@ -70,7 +70,8 @@ def whole_frame(*tables: str) -> str:
             if r["implementation"] != "simbench":
                 continue
             lines.append(
-                f"| {r['objects']} | {r['physics']} | {r['mean_ms']:.2f} | {r['physics_ms']:.2f} | "
+                f"| {r['objects']} | {r['physics']}{', overlapped' if r.get('overlap') else ''} | "
+                f"{r['mean_ms']:.2f} | {r['physics_ms']:.2f} | "
                 f"{r['vertices_ms']:.3f} | {r['frame_ms']:.2f} | {_x(r['frame_speedup_vs_cuda'])} / "
                 f"{_x(r['frame_speedup_vs_optix'])} | {_x(r['speedup_vs_cuda'])} / "
                 f"{_x(r['speedup_vs_optix'])} |"

@@ -143,6 +143,8 @@ class RigidConfig:
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
     sleep: bool = False  # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped
     threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
+    # MuJoCo C steps the next frame on the host while the device renders this one (physics.rigid)
+    overlap: bool = True
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
     njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
 

@@ -4,9 +4,12 @@ Owns the scene, the physics backend of its dynamic objects (chosen by the scenar
 `physics.dynamics` and `physics.rigid.backend`) and the hybrid renderer. Inside a frame nothing
 crosses to the host except MuJoCo C's body poses (when that backend runs); after the frame, the
 counters and the backend's state check (NaN, runaway, full buffers) are read back for the metrics.
+MuJoCo C steps the next frame while the device renders this one (`physics.rigid.overlap`).
 """
 
 from __future__ import annotations
+
+import time
 
 import warp as wp
 
@@ -57,61 +60,114 @@ def make_physics(scene: Scene) -> PhysicsBackend:
 
 class Simulation:
     """`render_graph`: render each frame by replaying a captured graph (`HybridRenderer.render_graph`):
-    no host launch cost, but the render is timed as a whole, without per-pass times."""
+    no host launch cost, but the render is timed as a whole, without per-pass times.
+
+    A frame is `begin_frame` (its vertex buffers), `enqueue_render` for each renderer, `physics_ahead`,
+    `finish_render` for each, `end_frame`; `step` is that for one renderer. When the backend steps on
+    the host (MuJoCo C, `physics.rigid.overlap`), the physics of the next frame runs in `physics_ahead`,
+    while the device renders this frame, and the frame is timed by the wall clock from its start to its
+    first renderer's counters; otherwise the physics runs in `begin_frame` and the frame is the sum of
+    its stages (physics + vertices + render), each timed where it runs."""
 
     def __init__(self, scene: Scene, implementation: str = "simbench", render_graph: bool = False):
         self.scene = scene
         self.render_graph = render_graph
         self.backend = backend_name(scene.scenario, scene.device)
+        self.overlap = self.backend == "mujoco" and scene.scenario.physics.rigid.overlap
         self.physics = make_physics(scene)
         self.renderer = HybridRenderer(scene, implementation=implementation)
         self.timer = PassTimer(scene.device)
         self.frame = 0
+        self._stepped_ahead = False  # overlap: the physics of the frame to render has already run
+        self._pending: Problem = None  # overlap: what the physics stepped ahead found, raised in its frame
+        self._physics_ms = 0.0
+        self._frame_start = 0.0
+        self._wall_ms: float | None = None
 
     def step(self) -> dict[str, float]:
-        """Simulate and render one frame; returns the time of each stage in ms. `frame` is physics +
-        vertices + render: the stages run one after another, each timed where it runs."""
-        self.advance()
-        self.stats = self.render()
+        """Simulate and render one frame; returns the time of each stage in ms and the whole `frame`."""
+        self.begin_frame()
+        self.enqueue_render()
+        self.physics_ahead()
+        self.stats = self.finish_render()
         ms = self.end_frame()
         ms.update({k: v for k, v in self.stats.ms.items() if k != "frame"})
         ms["render"] = self.stats.ms["frame"]
-        ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
+        if not self.overlap:
+            ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
         return ms
 
-    def advance(self) -> None:
-        """The next frame's physics and vertex buffers, before any render (timed, read at `end_frame`:
-        no synchronisation here)."""
-        self.timer.start()
-        self._raise(self.physics.step())
-        self.timer.lap("physics")  # MuJoCo C's host time, or MJWarp's or the FEM's device time
+    def begin_frame(self) -> None:
+        """This frame's physics (unless it ran ahead) and vertex buffers, before any render (timed, read
+        at `end_frame`: no synchronisation here)."""
+        self._frame_start = time.perf_counter()
+        self._wall_ms = None
+        if self.overlap:
+            if not self._stepped_ahead:  # the first frame
+                self._step_host()
+            self._stepped_ahead = False
+            self._raise(self._pending)
+            self.timer.start()
+        else:
+            self.timer.start()
+            self._raise(self.physics.step())
+            self.timer.lap("physics")  # MJWarp's or the FEM's device time
         self.physics.write_vertices()
         self.scene.dynamic.update_normals()
         self.timer.lap("vertices")  # the vertex buffer and its shading normals
 
-    def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
-        """Render the current state with `renderer` (this simulation's own by default: several renderers
-        may draw the same frame); its counters and pass times, read back after the frame."""
+    def enqueue_render(self, renderer: HybridRenderer | None = None) -> None:
+        """Queue the render of the current state with `renderer` (this simulation's own by default:
+        several renderers may draw the same frame); read it with `finish_render`."""
         renderer = renderer or self.renderer
         if self.render_graph:
             renderer.render_graph()
         else:
             renderer.render(HYBRID)
-        return renderer.stats()
+
+    def physics_ahead(self) -> None:
+        """With overlap, the next frame's physics on the host while the device renders this frame; its
+        problems are raised when that frame begins. Otherwise nothing."""
+        if self.overlap:
+            self._step_host()
+            self._stepped_ahead = True
+
+    def finish_render(self, renderer: HybridRenderer | None = None) -> FrameStats:
+        """The counters and pass times of `renderer`'s render (a read-back); the first in a frame ends
+        the frame's wall time."""
+        stats = (renderer or self.renderer).stats()
+        if self._wall_ms is None:
+            self._wall_ms = (time.perf_counter() - self._frame_start) * 1e3
+        return stats
+
+    def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
+        """Render the current state with `renderer` and read its counters and pass times."""
+        self.enqueue_render(renderer)
+        return self.finish_render(renderer)
 
     def end_frame(self) -> dict[str, float]:
-        """After the frame's renders: the physics and vertex times in ms, the state check (a read-back),
-        then the frame counter."""
+        """After the frame's renders: the physics and vertex times in ms (with overlap also the frame's
+        wall time, `frame`), the state check (a read-back), then the frame counter."""
         ms = self.timer.milliseconds()
         del ms["frame"]
-        self._raise(self.physics.check(RUNAWAY_DISTANCE))
+        if self.overlap:
+            ms = {"physics": self._physics_ms, **ms, "frame": self._wall_ms}
+        else:
+            self._raise(self.physics.check(RUNAWAY_DISTANCE))
         self.frame += 1
         return ms
 
     def close(self) -> None:
         self.physics.close()
 
+    def _step_host(self) -> None:
+        start = time.perf_counter()
+        problem = self.physics.step()
+        self._physics_ms = (time.perf_counter() - start) * 1e3
+        self._pending = self._pending or problem or self.physics.check(RUNAWAY_DISTANCE)
+
     def _raise(self, problem: Problem) -> None:
         if problem:
+            self._pending = None
             obj = "physics" if problem[0] < 0 else f"object {problem[0]} ({self.scene.dynamic.kind})"
             raise SimulationError(self.frame, obj, problem[1])

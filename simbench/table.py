@@ -30,11 +30,10 @@ from simbench.scenario import Overrides, Scenario, load_scenario
 from simbench.scene import Scene, build_scene
 from simbench.simulation import Simulation, check_limits
 
-CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "mean_ms", "std_ms", "min_ms",
-               "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min", "rmse_mean",
-               "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
-               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max",
-               "bvh_rebuilds_per_100_frames"]
+CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "overlap", "mean_ms", "std_ms",
+               "min_ms", "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min",
+               "rmse_mean", "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
+               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max", "bvh_rebuilds_per_100_frames"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,14 +60,20 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
-    samples = [{"render": [], "ssim": [], "rmse": [], "bvh_cost": [], "bvh_rebuilds": 0} for _ in implementations]
+    samples = [{"render": [], "frame": [], "ssim": [], "rmse": [], "bvh_cost": [], "bvh_rebuilds": 0}
+               for _ in implementations]
     rebuilds_before = [0] * len(implementations)
     physics, vertices = [], []
     for f in range(spec.warmup + spec.frames):
-        sim.advance()
+        sim.begin_frame()
         measured = f >= spec.warmup
-        for k in [(j + f) % len(renderers) for j in range(len(renderers))]:
-            stats = sim.render(renderers[k])
+        order = [(j + f) % len(renderers) for j in range(len(renderers))]
+        # the frame's first renderer draws while the host physics (with overlap) steps the next frame;
+        # its frame is timed whole, the others are timed as renders only
+        sim.enqueue_render(renderers[order[0]])
+        sim.physics_ahead()
+        for j, k in enumerate(order):
+            stats = sim.finish_render(renderers[k]) if j == 0 else sim.render(renderers[k])
             if measured:
                 samples[k]["render"].append(stats.ms["frame"])
                 if stats.bvh_cost is not None:
@@ -86,16 +91,19 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
         if measured:
             physics.append(ms["physics"])
             vertices.append(ms["vertices"])
+            if sim.overlap:
+                samples[order[0]]["frame"].append(ms["frame"])
         if progress:
             progress.update(1)
     sim.close()
-    return [_row(scene, impl, sim.backend, {**samples[k], "physics": physics, "vertices": vertices})
+    return [_row(scene, impl, sim.backend, sim.overlap, {**samples[k], "physics": physics, "vertices": vertices})
             for k, impl in enumerate(implementations)]
 
 
-def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, list[float]]) -> dict:
-    """A row from one implementation's per-frame samples: render, physics, vertices (ms), ssim, rmse and
-    (simbench) the refit tree's SAH cost over its cost when built."""
+def _row(scene: Scene, implementation: str, backend: str, overlap: bool, samples: dict[str, list[float]]) -> dict:
+    """A row from one implementation's per-frame samples: render, physics, vertices (ms), ssim, rmse,
+    (simbench) the refit tree's SAH cost over its cost when built and, with overlap, the wall time of
+    the frames this implementation drew first (else a frame is physics + vertices + render)."""
     render, physics, vertices = samples["render"], samples["physics"], samples["vertices"]
     ssim, rmse = samples["ssim"], samples["rmse"]
     kind = scene.dynamic.kind
@@ -103,14 +111,15 @@ def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, lis
     cuda = paper.paper_row(kind, "CUDA", count)
     optix = paper.paper_row(kind, "OptiX", count)
     mean = statistics.fmean(render)
-    frames = [p + v + r for p, v, r in zip(physics, vertices, render)]
-    frame = statistics.fmean(frames)
+    frames = samples["frame"] if overlap else [p + v + r for p, v, r in zip(physics, vertices, render)]
+    frame = statistics.fmean(frames) if frames else None  # with overlap, fewer frames than implementations
     return {
         "objects": count,
         "triangles_k": scene.num_triangles / 1e3,
         "dynamic_k": scene.dynamic.num_triangles / 1e3,
         "implementation": implementation,
         "physics": backend,
+        "overlap": overlap,
         "mean_ms": mean,
         "std_ms": statistics.pstdev(render),
         "min_ms": min(render),
@@ -118,7 +127,7 @@ def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, lis
         "physics_ms": statistics.fmean(physics),
         "vertices_ms": statistics.fmean(vertices),
         "frame_ms": frame,
-        "frame_std_ms": statistics.pstdev(frames),
+        "frame_std_ms": statistics.pstdev(frames) if frames else None,
         "ssim_mean": statistics.fmean(ssim) if ssim else None,
         "ssim_min": min(ssim) if ssim else None,
         "rmse_mean": statistics.fmean(rmse) if rmse else None,
@@ -127,8 +136,8 @@ def _row(scene: Scene, implementation: str, backend: str, samples: dict[str, lis
         "paper_optix_ms": optix["mean_ms"] if optix else None,
         "speedup_vs_cuda": cuda["mean_ms"] / mean if cuda else None,
         "speedup_vs_optix": optix["mean_ms"] / mean if optix else None,
-        "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda else None,
-        "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix else None,
+        "frame_speedup_vs_cuda": cuda["mean_ms"] / frame if cuda and frame else None,
+        "frame_speedup_vs_optix": optix["mean_ms"] / frame if optix and frame else None,
         "bvh_cost_max": max(samples["bvh_cost"]) if samples["bvh_cost"] else None,
         "bvh_rebuilds_per_100_frames": 100 * samples["bvh_rebuilds"] / len(render),
     }
@@ -155,7 +164,10 @@ def markdown(table: dict) -> str:
         "Columns: *render* is the frame's rendering including the refit (the paper's time column; timed by "
         f"{meta.get('render_timing', 'per-pass events')}); *physics* the backend's frame (MuJoCo C: host time; "
         "MJWarp and the FEM: device time) and *vertices* the kernel that writes the dynamic vertex buffer, "
-        "each timed where it runs; *frame* = physics + vertices + render (the stages run one after another). "
+        "each timed where it runs; *frame* = physics + vertices + render (the stages run one after another), "
+        "except where *physics* says *overlapped*: MuJoCo C steps the next frame on the host while the device "
+        "renders this one, and *frame* is the wall time from the frame's start to its counters read back, "
+        "over the frames this implementation drew first. "
         "The speed-ups divide the paper's time by our render, then by our whole frame. Paper: "
         + paper.CITATION + ".",
         "",
@@ -167,8 +179,9 @@ def markdown(table: dict) -> str:
     for r in table["rows"]:
         lines.append(
             f"| {r['objects']} | {r['triangles_k']:.1f} | {r['dynamic_k']:.1f} | {r['mean_ms']:.3f} +- "
-            f"{r['std_ms']:.3f} | {r['min_ms']:.3f}, {r['max_ms']:.3f} | {r['implementation']} | {r['physics']} | "
-            f"{r['physics_ms']:.3f} | {r['vertices_ms']:.3f} | {r['frame_ms']:.3f} | "
+            f"{r['std_ms']:.3f} | {r['min_ms']:.3f}, {r['max_ms']:.3f} | {r['implementation']} | {r['physics']}"
+            f"{', overlapped' if r.get('overlap') else ''} | "
+            f"{r['physics_ms']:.3f} | {r['vertices_ms']:.3f} | {_fmt(r['frame_ms'], '.3f')} | "
             f"{_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
             f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} | "
             f"{_speedup(r['frame_speedup_vs_cuda'])} / {_speedup(r['frame_speedup_vs_optix'])} |")

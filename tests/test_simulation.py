@@ -14,8 +14,10 @@ from simbench.scene import build_scene
 from simbench.simulation import Simulation
 
 
-def _run(device, tmp_path, name, frames=4, count=5, **kw):
-    scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(64, 36), seed=3)), device)
+def _run(device, tmp_path, name, frames=4, count=5, overlap=True, **kw):
+    sets = (f"physics.rigid.overlap={'true' if overlap else 'false'}",)
+    scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(64, 36), seed=3, sets=sets)),
+                        device)
     return run(Simulation(scene), frames, tmp_path / name, progress=False, **kw)
 
 
@@ -31,9 +33,9 @@ def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
     assert {"scenario", "count", "device", "resolution", "triangles", "frames", "summary"} <= set(saved)
     rec = saved["frames"][0]
     assert {"physics", "vertices", "refit", "raster", "ssr", "raytrace", "compose", "render", "frame"} <= set(rec["ms"])
-    for r in saved["frames"]:  # the whole frame: no less than its slowest stage, no more than all of them
+    for r in saved["frames"]:  # overlapped, the frame's wall time; on the CPU nothing runs at once
         stages = [r["ms"][k] for k in ("physics", "vertices", "render")]
-        assert max(stages) <= r["ms"]["frame"] <= sum(stages) * (1 + 1e-9)
+        assert r["ms"]["frame"] >= sum(stages)
     assert saved["physics"] == "mujoco" and {"physics_ms", "vertices_ms", "render_ms"} <= set(saved["summary"])
     assert "ssim" in rec and "ssim" not in saved["frames"][1]
     assert set(saved["summary"]["frame_ms"]) == {"mean", "std", "min", "max"}
@@ -48,17 +50,38 @@ def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
         assert np.array_equal(iio.imread(tmp_path / "a" / name), iio.imread(tmp_path / "b" / name))
 
 
-def test_injected_nan_stops_with_a_clear_error_and_keeps_the_metrics(device, tmp_path):
+@pytest.mark.parametrize("overlap", [False, True])
+def test_injected_nan_stops_with_a_clear_error_and_keeps_the_metrics(device, tmp_path, overlap):
+    """Poisoned before frame 2: the physics stepped next is frame 2's, or with overlap frame 3's (frame
+    2's ran while frame 1 rendered); the error names that frame and keeps every frame before it."""
     def poison(sim):
         if sim.frame == 2:
             sim.physics.world.data.qvel[3] = np.nan
 
     with pytest.raises(SimulationError) as err:
-        _run(device, tmp_path, "nan", frames=6, before_frame=poison)
-    assert str(err.value).startswith("frame 2: object 0 (bunny): ")
+        _run(device, tmp_path, "nan", frames=6, overlap=overlap, before_frame=poison)
+    bad = 3 if overlap else 2
+    assert str(err.value).startswith(f"frame {bad}: object 0 (bunny): ")
     saved = json.loads((tmp_path / "nan" / "metrics.json").read_text())
-    assert len(saved["frames"]) == 2 and saved["status"].startswith("stopped: frame 2")
-    assert len(list((tmp_path / "nan" / "frames").iterdir())) == 2
+    assert len(saved["frames"]) == bad and saved["status"].startswith(f"stopped: frame {bad}")
+    assert len(list((tmp_path / "nan" / "frames").iterdir())) == bad
+
+
+def test_overlapped_physics_draws_the_same_frames(device, tmp_path):
+    """MuJoCo C stepping the next frame while this one renders changes no image and no counter; without
+    overlap the frame is the sum of its stages."""
+    a = _run(device, tmp_path, "a", frames=5, count=4, overlap=True)
+    b = _run(device, tmp_path, "b", frames=5, count=4, overlap=False)
+    for ra, rb in zip(a["frames"], b["frames"]):
+        assert ra["ssr_pixels"] == rb["ssr_pixels"] and ra["raytraced_pixels"] == rb["raytraced_pixels"]
+        assert rb["ms"]["frame"] == pytest.approx(rb["ms"]["physics"] + rb["ms"]["vertices"] + rb["ms"]["render"])
+    import imageio.v3 as iio
+
+    first, last = (iio.imread(tmp_path / "b" / f"frames/frame_{i:04d}.png") for i in (0, 4))
+    assert not np.array_equal(first, last)  # the bunnies fall: a frame drawn a frame late would differ
+    for i in range(5):
+        name = f"frames/frame_{i:04d}.png"
+        assert np.array_equal(iio.imread(tmp_path / "a" / name), iio.imread(tmp_path / "b" / name))
 
 
 def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):

@@ -8,9 +8,9 @@ from simbench.scenario import Overrides
 from simbench.table import CSV_COLUMNS, TableSpec, run_table
 
 
-def _table(device, out, counts, **kw):
-    spec = TableSpec("bunnies", Overrides(resolution=(32, 18)), counts, ["simbench", "rebuild", "wp.Mesh"], frames=2,
-                     warmup=1, reference_every=1)
+def _table(device, out, counts, sets=(), frames=3, **kw):
+    spec = TableSpec("bunnies", Overrides(resolution=(32, 18), sets=sets), counts, ["simbench", "rebuild", "wp.Mesh"],
+                     frames=frames, warmup=1, reference_every=1)
     return run_table(spec, device, out, progress=False, **kw)
 
 
@@ -27,11 +27,9 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         assert r["paper_cuda_ms"] == {5: 15.2, 10: 18.4}[r["objects"]]
         assert r["speedup_vs_optix"] == pytest.approx(r["paper_optix_ms"] / r["mean_ms"])
         assert 0.9 < r["ssim_min"] <= 1.0
-        # the whole frame: no less than its slowest stage, no more than the stages one after another
-        stages = (r["physics_ms"], r["vertices_ms"], r["mean_ms"])
-        assert max(stages) <= r["frame_ms"] <= sum(stages) * (1 + 1e-9)
+        # MuJoCo C overlapped: each implementation draws first (and is timed whole) in one of the 3 frames
+        assert r["physics"] == "mujoco" and r["overlap"] and r["frame_std_ms"] == 0
         assert r["frame_speedup_vs_cuda"] == pytest.approx(r["paper_cuda_ms"] / r["frame_ms"])
-        assert r["frame_speedup_vs_cuda"] < r["speedup_vs_cuda"] and r["physics"] == "mujoco"
     # one simulation drawn by all three: the same images whatever the structure (but where two structures
     # break a hit tie between triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
     for count in (5, 10):
@@ -43,10 +41,25 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
     md = (tmp_path / "table.md").read_text()
     assert "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | render mean +- std (ms)" in md
     assert "| physics (ms) | vertices (ms) | frame (ms) |" in md and "*frame* = physics + vertices + render" in md
+    assert "| mujoco, overlapped |" in md
     assert "paper CUDA" in md and "paper OptiX" in md
     meta = json.loads((tmp_path / "table.json").read_text())["meta"]
     assert {"device", "warp", "mujoco", "mujoco_warp", "resolution", "date", "commit"} <= set(meta)
     assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_without_overlap_the_frame_is_its_stages_one_after_another(device, tmp_path):
+    rows = _table(device, tmp_path, [5], sets=("physics.rigid.overlap=false",))["rows"]
+    for r in rows:
+        assert not r["overlap"]
+        assert r["frame_ms"] == pytest.approx(r["physics_ms"] + r["vertices_ms"] + r["mean_ms"])
+        assert r["frame_speedup_vs_cuda"] < r["speedup_vs_cuda"]
+
+
+def test_an_implementation_that_never_drew_first_has_no_overlapped_frame(device, tmp_path):
+    rows = _table(device, tmp_path, [5], frames=2)["rows"]  # frames 1 and 2 of 3: rebuild and wp.Mesh first
+    assert [r["frame_ms"] is None for r in rows] == [True, False, False]
+    assert "| mujoco, overlapped | " in (tmp_path / "table.md").read_text()
 
 
 def test_resume_skips_finished_rows(device, tmp_path):
@@ -57,7 +70,7 @@ def test_resume_skips_finished_rows(device, tmp_path):
 
 
 def test_resume_adds_missing_implementations_of_a_count(device, tmp_path):
-    run_table(TableSpec("bunnies", Overrides(resolution=(32, 18)), [5], ["wp.Mesh"], frames=2, warmup=1), device,
+    run_table(TableSpec("bunnies", Overrides(resolution=(32, 18)), [5], ["wp.Mesh"], frames=3, warmup=1), device,
               tmp_path, progress=False)
     first = json.loads((tmp_path / "table.json").read_text())["rows"]
     again = _table(device, tmp_path, [5], resume=True)
