@@ -32,17 +32,21 @@ case "$stage" in
       --out "$out/render_shadows.json"
     python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map \
       --set render.smooth_normals=false --out "$out/render_flat.json" ;;
-  table1)  # the paper's Table I (rigid bunnies), with each rigid backend, and MuJoCo C without overlap
+  table1)  # the paper's Table I (rigid bunnies), with each rigid backend; then ours without overlap
     for b in mujoco mujoco_warp; do
       python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \
         --set physics.rigid.backend=$b --resume --out "$out/table_bunnies_$b"
     done
-    python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \
-      --implementations simbench --set physics.rigid.backend=mujoco --set physics.rigid.overlap=false --resume \
-      --out "$out/table_bunnies_mujoco_sequential" ;;
-  table2)  # the paper's Table II (deformable teapots, our FEM)
+    for b in mujoco mujoco_warp; do
+      python3 -m simbench table bunnies --device cuda --resolution $res --frames 300 --reference-every 150 \
+        --implementations simbench --set physics.rigid.backend=$b --set physics.overlap=false --resume \
+        --out "$out/table_bunnies_${b}_sequential"
+    done ;;
+  table2)  # the paper's Table II (deformable teapots, our FEM); then ours without overlap
     python3 -m simbench table teapots --device cuda --resolution $res --frames 300 --reference-every 150 \
-      --resume --out "$out/table_teapots" ;;
+      --resume --out "$out/table_teapots"
+    python3 -m simbench table teapots --device cuda --resolution $res --frames 300 --reference-every 150 \
+      --implementations simbench --set physics.overlap=false --resume --out "$out/table_teapots_sequential" ;;
   large|large_mujoco|large_mujoco_warp)  # past the paper, the largest first; `large` runs both backends
     backends=${stage#large_}; [ "$stage" = large ] && backends="mujoco_warp mujoco"
     for b in $backends; do

@@ -2,8 +2,8 @@
 # Several gpu_runs.sh stages in one device call, each under its own time limit, so that one call's
 # slot (10 minutes) is used fully and a stage that overruns still leaves the others' results:
 #   bash benchmarks/gpu_session.sh OUT_DIR STAGE:SECONDS [STAGE:SECONDS ...]
-# STAGE `tests` runs the BVH and FEM tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where threads
-# really run at once (GPU_TESTS_K=EXPR: only those pytest -k selects). The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
+# STAGE `tests` runs the BVH, FEM and frame-loop tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where
+# threads and streams really run at once (GPU_TESTS_K=EXPR: only those pytest -k selects). The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
 # and the table folders are packed into OUT_DIR/tables.tgz, since a device call brings back few files.
 set -uo pipefail
 out=$1
@@ -15,7 +15,8 @@ for item in "$@"; do
   start=$(date +%s)
   if [ "$stage" = tests ]; then
     SIMBENCH_TEST_DEVICE=cuda timeout "$seconds" python3 -m pytest -v --maxfail=3 -p no:cacheprovider \
-      -k "${GPU_TESTS_K:-}" tests/test_bvh.py tests/test_fem.py >"$out/stage.log" 2>&1
+      -k "${GPU_TESTS_K:-}" tests/test_bvh.py tests/test_fem.py tests/test_simulation.py \
+      tests/test_rigid_warp.py >"$out/stage.log" 2>&1
   else
     timeout "$seconds" bash benchmarks/gpu_runs.sh "$stage" "$out/work" >"$out/stage.log" 2>&1
   fi

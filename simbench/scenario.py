@@ -143,8 +143,6 @@ class RigidConfig:
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
     sleep: bool = False  # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped
     threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
-    # MuJoCo C steps the next frame on the host while the device renders this one (physics.rigid)
-    overlap: bool = True
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
     njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
 
@@ -170,6 +168,7 @@ class PhysicsConfig:
     substeps: int = _bounded(1, 10_000, default=10)  # physics steps per rendered frame
     gravity: Vec3 = (0.0, 0.0, -9.81)  # m/s^2, Z up
     dynamics: Literal["rigid", "deformable"] = "rigid"  # how the dynamic objects move (physics.*)
+    overlap: bool = True  # step the next frame while this one renders: on the host or a 2nd stream (simulation.py)
     rigid: RigidConfig = field(default_factory=RigidConfig)
     deformable: DeformableConfig = field(default_factory=DeformableConfig)
 

@@ -4,7 +4,7 @@ Owns the scene, the physics backend of its dynamic objects (chosen by the scenar
 `physics.dynamics` and `physics.rigid.backend`) and the hybrid renderer. Inside a frame nothing
 crosses to the host except MuJoCo C's body poses (when that backend runs); after the frame, the
 counters and the backend's state check (NaN, runaway, full buffers) are read back for the metrics.
-MuJoCo C steps the next frame while the device renders this one (`physics.rigid.overlap`).
+The physics steps the next frame while the device renders this one (`physics.overlap`).
 """
 
 from __future__ import annotations
@@ -63,24 +63,31 @@ class Simulation:
     no host launch cost, but the render is timed as a whole, without per-pass times.
 
     A frame is `begin_frame` (its vertex buffers), `enqueue_render` for each renderer, `physics_ahead`,
-    `finish_render` for each, `end_frame`; `step` is that for one renderer. When the backend steps on
-    the host (MuJoCo C, `physics.rigid.overlap`), the physics of the next frame runs in `physics_ahead`,
-    while the device renders this frame, and the frame is timed by the wall clock from its start to its
-    first renderer's counters; otherwise the physics runs in `begin_frame` and the frame is the sum of
-    its stages (physics + vertices + render), each timed where it runs."""
+    `finish_render` for each, `end_frame`; `step` is that for one renderer. With `physics.overlap` the
+    physics of the next frame runs in `physics_ahead`, while the device renders this frame (MuJoCo C
+    on the host; MJWarp and the FEM on a second stream of a CUDA device, ordered against the vertex
+    writes by events), and the frame is timed by the wall clock from its start to its first renderer's
+    counters. Without, the physics runs in `begin_frame` and the frame is the sum of its stages
+    (physics + vertices + render). Each stage is timed where it runs."""
 
     def __init__(self, scene: Scene, implementation: str = "simbench", render_graph: bool = False):
         self.scene = scene
         self.render_graph = render_graph
         self.backend = backend_name(scene.scenario, scene.device)
-        self.overlap = self.backend == "mujoco" and scene.scenario.physics.rigid.overlap
+        self.overlap = scene.scenario.physics.overlap
         self.physics = make_physics(scene)
         self.renderer = HybridRenderer(scene, implementation=implementation)
         self.timer = PassTimer(scene.device)
+        on_host = self.backend == "mujoco"
+        self.physics_timer = PassTimer(wp.get_device("cpu") if on_host else scene.device)
+        self._stream = None  # overlap on a CUDA device: the device physics' own stream and its two events
+        if self.overlap and not on_host and scene.device.is_cuda:
+            self._stream = wp.Stream(scene.device)
+            self._vertices_written = wp.Event(scene.device)  # the physics may overwrite the poses they read
+            self._physics_done = wp.Event(scene.device)  # the vertices may read the next frame's state
         self.frame = 0
         self._stepped_ahead = False  # overlap: the physics of the frame to render has already run
         self._pending: Problem = None  # overlap: what the physics stepped ahead found, raised in its frame
-        self._physics_ms = 0.0
         self._frame_start = 0.0
         self._wall_ms: float | None = None
 
@@ -104,17 +111,22 @@ class Simulation:
         self._wall_ms = None
         if self.overlap:
             if not self._stepped_ahead:  # the first frame
-                self._step_host()
+                self._step_physics()
+                self._pending = self._pending or self.physics.check(RUNAWAY_DISTANCE)
             self._stepped_ahead = False
             self._raise(self._pending)
+            if self._stream:
+                wp.wait_event(self._physics_done)
             self.timer.start()
         else:
             self.timer.start()
             self._raise(self.physics.step())
-            self.timer.lap("physics")  # MJWarp's or the FEM's device time
+            self.timer.lap("physics")  # MuJoCo C's host time, or MJWarp's or the FEM's device time
         self.physics.write_vertices()
         self.scene.dynamic.update_normals()
         self.timer.lap("vertices")  # the vertex buffer and its shading normals
+        if self._stream:
+            wp.record_event(self._vertices_written)
 
     def enqueue_render(self, renderer: HybridRenderer | None = None) -> None:
         """Queue the render of the current state with `renderer` (this simulation's own by default:
@@ -126,15 +138,22 @@ class Simulation:
             renderer.render(HYBRID)
 
     def physics_ahead(self) -> None:
-        """With overlap, the next frame's physics on the host while the device renders this frame; its
-        problems are raised when that frame begins. Otherwise nothing."""
-        if self.overlap:
-            self._step_host()
-            self._stepped_ahead = True
+        """With overlap, the next frame's physics while the device renders this frame; what it finds is
+        raised when that frame begins. Otherwise nothing."""
+        if not self.overlap:
+            return
+        if self._stream:
+            with wp.ScopedStream(self._stream):
+                wp.wait_event(self._vertices_written)
+                self._step_physics()
+                wp.record_event(self._physics_done)
+        else:
+            self._step_physics()
+        self._stepped_ahead = True
 
     def finish_render(self, renderer: HybridRenderer | None = None) -> FrameStats:
-        """The counters and pass times of `renderer`'s render (a read-back); the first in a frame ends
-        the frame's wall time."""
+        """The counters and pass times of `renderer`'s render (a read-back that waits for the device, the
+        physics stepped ahead included); the first in a frame ends the frame's wall time."""
         stats = (renderer or self.renderer).stats()
         if self._wall_ms is None:
             self._wall_ms = (time.perf_counter() - self._frame_start) * 1e3
@@ -147,24 +166,25 @@ class Simulation:
 
     def end_frame(self) -> dict[str, float]:
         """After the frame's renders: the physics and vertex times in ms (with overlap also the frame's
-        wall time, `frame`), the state check (a read-back), then the frame counter."""
+        wall time, `frame`), the state check (a read-back; with overlap of the next frame's state), then
+        the frame counter."""
         ms = self.timer.milliseconds()
         del ms["frame"]
         if self.overlap:
-            ms = {"physics": self._physics_ms, **ms, "frame": self._wall_ms}
-        else:
-            self._raise(self.physics.check(RUNAWAY_DISTANCE))
+            ms = {"physics": self.physics_timer.milliseconds()["physics"], **ms, "frame": self._wall_ms}
+        self._pending = self._pending or self.physics.check(RUNAWAY_DISTANCE)
+        if not self.overlap:
+            self._raise(self._pending)
         self.frame += 1
         return ms
 
     def close(self) -> None:
         self.physics.close()
 
-    def _step_host(self) -> None:
-        start = time.perf_counter()
-        problem = self.physics.step()
-        self._physics_ms = (time.perf_counter() - start) * 1e3
-        self._pending = self._pending or problem or self.physics.check(RUNAWAY_DISTANCE)
+    def _step_physics(self) -> None:
+        self.physics_timer.start()
+        self._pending = self._pending or self.physics.step()
+        self.physics_timer.lap("physics")
 
     def _raise(self, problem: Problem) -> None:
         if problem:

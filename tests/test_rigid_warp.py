@@ -107,13 +107,23 @@ def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
     assert 0 < len(saved["frames"]) < 40  # the frames before the overflow are kept
 
 
-def test_simulation_runs_mjwarp_with_whole_frame_times(device):
-    scenario = load_scenario("bunnies", overrides({"physics.rigid.backend": "mujoco_warp"}, count=3,
-                                                  resolution=(32, 18)))
-    sim = Simulation(build_scene(scenario, device))
-    assert sim.backend == "mujoco_warp"
-    for _ in range(3):
-        ms = sim.step()
-        assert max(ms["physics"], ms["vertices"], ms["render"]) <= ms["frame"]
-        assert ms["frame"] == pytest.approx(ms["physics"] + ms["vertices"] + ms["render"])
-    sim.close()
+def test_simulation_runs_mjwarp_with_whole_frame_times_and_overlap_changes_no_image(device):
+    """Overlapped, MJWarp steps the next frame while this one renders (on the CPU one after the other:
+    the wall time is at least the stages' sum); the images equal those of the frames run in turn."""
+    images = []
+    for overlap in (True, False):
+        scenario = load_scenario("bunnies", overrides({"physics.rigid.backend": "mujoco_warp",
+                                                       "physics.overlap": overlap}, count=3, resolution=(32, 18)))
+        sim = Simulation(build_scene(scenario, device))
+        assert sim.backend == "mujoco_warp"
+        frames = []
+        for _ in range(3):
+            ms = sim.step()
+            stages = ms["physics"] + ms["vertices"] + ms["render"]
+            assert ms["frame"] >= stages if overlap else ms["frame"] == pytest.approx(stages)
+            frames.append(sim.renderer.to_numpy(sim.renderer.image).copy())
+        images.append(frames)
+        sim.close()
+    assert not np.array_equal(images[1][0], images[1][-1])  # the bunnies fall
+    for overlapped, in_turn in zip(*images):
+        np.testing.assert_array_equal(overlapped, in_turn)

@@ -15,7 +15,7 @@ from simbench.simulation import Simulation
 
 
 def _run(device, tmp_path, name, frames=4, count=5, overlap=True, **kw):
-    sets = (f"physics.rigid.overlap={'true' if overlap else 'false'}",)
+    sets = (f"physics.overlap={'true' if overlap else 'false'}",)
     scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(64, 36), seed=3, sets=sets)),
                         device)
     return run(Simulation(scene), frames, tmp_path / name, progress=False, **kw)
@@ -92,6 +92,20 @@ def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
     lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
     assert len(lines) == 1 and "frame 0: object" in lines[0] and "Traceback" not in result.stderr
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"].startswith("stopped")
+
+
+def test_overlapped_fem_draws_the_same_frames(device):
+    """The FEM stepping the next frame while this one renders (a second stream on a GPU) changes no image."""
+    images = []
+    for overlap in (True, False):
+        sets = (f"physics.overlap={'true' if overlap else 'false'}",)
+        scene = build_scene(load_scenario("teapots", Overrides(count=2, resolution=(48, 27), sets=sets)), device)
+        sim = Simulation(scene)
+        images.append([(sim.step(), sim.renderer.to_numpy(sim.renderer.image).copy())[1] for _ in range(3)])
+        sim.close()
+    assert not np.array_equal(images[1][0], images[1][-1])  # the teapots fall
+    for overlapped, in_turn in zip(*images):
+        np.testing.assert_array_equal(overlapped, in_turn)
 
 
 def test_simulation_moves_deformable_teapots_by_the_fem(device, tmp_path):

@@ -49,7 +49,7 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
 
 
 def test_without_overlap_the_frame_is_its_stages_one_after_another(device, tmp_path):
-    rows = _table(device, tmp_path, [5], sets=("physics.rigid.overlap=false",))["rows"]
+    rows = _table(device, tmp_path, [5], sets=("physics.overlap=false",))["rows"]
     for r in rows:
         assert not r["overlap"]
         assert r["frame_ms"] == pytest.approx(r["physics_ms"] + r["vertices_ms"] + r["mean_ms"])
