@@ -143,7 +143,8 @@ class Simulation:
         if not self.overlap:
             return
         if self._stream:
-            with wp.ScopedStream(self._stream):
+            # not synchronised with the render's stream on entry (the default): only with the vertices
+            with wp.ScopedStream(self._stream, sync_enter=False):
                 wp.wait_event(self._vertices_written)
                 self._step_physics()
                 wp.record_event(self._physics_done)
