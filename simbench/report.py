@@ -98,6 +98,8 @@ def _run_sections(folder: Path, metrics: dict) -> list[str]:
         def stacked(ax):
             x = [r["frame"] for r in records]
             ax.stackplot(x, *[[r["ms"].get(s, 0.0) for r in records] for s in stages], labels=stages)
+            # with the physics overlapped, the frame takes less than its stages' sum
+            ax.plot(x, [r["ms"]["frame"] for r in records], color="black", linewidth=1, label="whole frame")
             ax.set_xlabel("frame")
             ax.set_ylabel("ms")
             ax.legend(fontsize=7, ncol=3, loc="upper right")
