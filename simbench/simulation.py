@@ -143,7 +143,7 @@ class Simulation:
         if not self.overlap:
             return
         if self._stream:
-            # not synchronised with the render's stream on entry (the default): only with the vertices
+            # by default the stream would wait for the render queued before it; it waits for the vertices
             with wp.ScopedStream(self._stream, sync_enter=False):
                 wp.wait_event(self._vertices_written)
                 self._step_physics()
