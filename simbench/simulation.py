@@ -171,11 +171,12 @@ class Simulation:
         the frame counter."""
         ms = self.timer.milliseconds()
         del ms["frame"]
+        problem = self.physics.check(RUNAWAY_DISTANCE)
         if self.overlap:
             ms = {"physics": self.physics_timer.milliseconds()["physics"], **ms, "frame": self._wall_ms}
-        self._pending = self._pending or self.physics.check(RUNAWAY_DISTANCE)
-        if not self.overlap:
-            self._raise(self._pending)
+            self._pending = self._pending or problem
+        else:
+            self._raise(problem)
         self.frame += 1
         return ms
 

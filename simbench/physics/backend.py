@@ -2,7 +2,9 @@
 
 A backend owns the state of the scene's dynamic objects. Each frame the simulation calls `step`
 (the frame's substeps), then `write_vertices` (the dynamic list's vertex buffer, on the device), and
-after the frame's render `check` (a read-back: NaN, runaway, overflowed buffers). Backends:
+after the frame's render `check` (a read-back: NaN, runaway, overflowed buffers). With
+`physics.overlap`, `step` runs while the device renders the frame before (a device backend on a
+second stream), so it must not write the vertex buffer: only `write_vertices` does. Backends:
 `rigid.MujocoSolver` (MuJoCo C on the host), `rigid_warp.MujocoWarpSolver` (MJWarp on the device),
 `deform.DeformableSolver` (our Warp FEM).
 """
