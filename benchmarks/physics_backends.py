@@ -4,7 +4,8 @@ Physics and the vertex kernel only (no render), `physics.substeps` steps per fra
 same spawn. Rigid cases (bunnies): a backend (MuJoCo C on 1 thread or its pool, MJWarp) and scenario
 keys (`--set` syntax); recorded per case: frame time (median of the frames after `--warmup`, and of the
 last 10, once the pile has formed), contacts, floor penetration (lowest vertex under the floor, in
-bunny heights), mean body height and energy at the end. FEM cases (teapots): the solver and its
+bunny heights), the deepest contact (bunny-bunny or bunny-floor, in bunny heights: the worst frame after
+`--warmup`, and of the last 10), mean body height and energy at the end. FEM cases (teapots): the solver and its
 passes; recorded: frame time, kernel launches per frame (counted at wp.launch) and the drop test's
 figures (peak and final median strain, rest-shape error).
 
@@ -33,17 +34,26 @@ from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import make_physics
 
+_C_1THREAD = ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"]
+_C_POOL = ["physics.rigid.backend=mujoco", f"physics.rigid.threads={max(2, (os.cpu_count() or 1) - 1)}"]
+_MJWARP = ["physics.rigid.backend=mujoco_warp"]
+_MJWARP_IT20 = [*_MJWARP, "physics.rigid.iterations=20"]
 RIGID_CASES = {  # name: --set keys
-    "mujoco-1thread": ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"],
-    "mujoco-pool": ["physics.rigid.backend=mujoco", f"physics.rigid.threads={max(2, (os.cpu_count() or 1) - 1)}"],
-    "mujoco_warp": ["physics.rigid.backend=mujoco_warp"],
-    "mujoco_warp-it20": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20"],
-    "mujoco_warp-it20-hull32": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20",
-                                "physics.rigid.maxhullvert=32"],
-    "mujoco_warp-it20-hull32-sleep": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=20",
-                                      "physics.rigid.maxhullvert=32", "physics.rigid.sleep=true"],
-    "mujoco_warp-it5-hull32": ["physics.rigid.backend=mujoco_warp", "physics.rigid.iterations=5",
-                               "physics.rigid.maxhullvert=32"],
+    "mujoco-1thread": _C_1THREAD,
+    "mujoco-pool": _C_POOL,
+    "mujoco_warp": _MJWARP,
+    "mujoco_warp-it20": _MJWARP_IT20,
+    "mujoco_warp-it20-hull32": [*_MJWARP_IT20, "physics.rigid.maxhullvert=32"],
+    "mujoco_warp-it20-hull32-sleep": [*_MJWARP_IT20, "physics.rigid.maxhullvert=32", "physics.rigid.sleep=true"],
+    "mujoco_warp-it5-hull32": [*_MJWARP, "physics.rigid.iterations=5", "physics.rigid.maxhullvert=32"],
+    "mujoco-1thread-it20": [*_C_1THREAD, "physics.rigid.iterations=20"],
+    "mujoco-1thread-tol1e-6": [*_C_1THREAD, "physics.rigid.tolerance=1e-6"],
+    "mujoco-1thread-hull32": [*_C_1THREAD, "physics.rigid.maxhullvert=32"],
+    # the same 16 ms a frame in fewer, longer steps
+    **{f"{name}-sub{n}": [*keys, f"physics.substeps={n}", f"physics.timestep={0.016 / n:g}"]
+       for n in (4, 2)
+       for name, keys in (("mujoco-1thread", _C_1THREAD), ("mujoco-pool", _C_POOL),
+                          ("mujoco_warp-it20", _MJWARP_IT20))},
 }
 FEM_CASES = {
     "gauss_seidel-2": ["physics.deformable.solver=gauss_seidel", "physics.deformable.iterations=2"],
@@ -102,18 +112,32 @@ def kernel_ms(physics, device: wp.Device) -> dict[str, float]:
     return out
 
 
+def _deepest_contact(physics) -> float:
+    """The deepest penetration (m) among the current contacts, bunny-bunny and bunny-floor alike."""
+    if hasattr(physics, "data"):  # MJWarp
+        dist = physics.data.contact.dist.numpy()[: int(physics.data.nacon.numpy()[0])]
+    else:
+        data = physics.world.data
+        dist = data.contact.dist[: data.ncon]
+    return float(max(0.0, -dist.min())) if len(dist) else 0.0
+
+
 def rigid_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
     scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
     scene = build_scene(scenario, device)
     physics = make_physics(scene)
-    ms = [_frame_ms(physics, device) for _ in range(frames)]
+    height = float(np.ptp(scene.dynamic.template.vertices[:, 2]))
+    ms, deepest = [], []
+    for _ in range(frames):
+        ms.append(_frame_ms(physics, device))
+        deepest.append(_deepest_contact(physics) / height)
     problem = physics.check(1e3)
     points = scene.dynamic.points.numpy()
-    height = float(np.ptp(scene.dynamic.template.vertices[:, 2]))
     poses = physics.body_poses()
     out = {"count": count, "settings": sets, "frames": frames, "median_ms": statistics.median(ms[warmup:]),
            "last10_ms": statistics.fmean(ms[-10:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
            "penetration_heights": float(max(0.0, -points[:, 2].min()) / height),
+           "deepest_contact_heights": max(deepest[warmup:]), "deepest_contact_last10_heights": max(deepest[-10:]),
            "mean_body_height_m": float(poses[:, 2].mean()), "energy_j": physics.energy(),
            "problem": problem[1] if problem else None}
     physics.close()
@@ -177,7 +201,8 @@ def main() -> None:
             r["wall_s"] = time.perf_counter() - t0
             result["rigid"].append(r)
             print(f"{count:>5} bunnies {name:<30} {r['median_ms']:9.2f} ms/frame (last 10 {r['last10_ms']:9.2f}), "
-                  f"penetration {r['penetration_heights']:.4f} h, mean z {r['mean_body_height_m']:.3f} m, "
+                  f"penetration {r['penetration_heights']:.4f} h, "
+                  f"deepest contact {r['deepest_contact_heights']:.4f} h, mean z {r['mean_body_height_m']:.3f} m, "
                   f"E {r['energy_j']:.1f} J{'; ' + r['problem'] if r['problem'] else ''}", flush=True)
             write_json(args.out, result)
 
