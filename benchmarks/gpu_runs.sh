@@ -12,8 +12,9 @@ out=$2
 mkdir -p "$out"
 res=1920x1080
 case "$stage" in
-  physics)  # rigid backends and their settings at 30 and 300 bunnies; FEM solvers (5 and 30 teapots)
-    python3 benchmarks/physics_backends.py --device cuda --rigid-counts 30,300 --fem-counts 5,30 \
+  physics)  # rigid backends and their settings at 30 and 300 bunnies (fewer, longer substeps included)
+    python3 benchmarks/physics_backends.py --device cuda --rigid-counts 30,300 --fem-counts "" \
+      --rigid-cases mujoco-1thread,mujoco-pool,mujoco-pool-sub4,mujoco-pool-sub2,mujoco_warp-it20,mujoco_warp-it20-sub4,mujoco_warp-it20-sub2 \
       --out "$out/physics_backends.json" ;;
   fem)  # the FEM alone: the shipped solver, fewer passes, a block per object; 5 and 30 teapots, 120 frames
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts "" --fem-counts 5,30 --fem-frames 120 \

@@ -120,7 +120,8 @@ def fem_versions(versions: list[tuple[str, str]]) -> str:
     return "\n".join(lines)
 
 
-def rigid_backends(name: str) -> str:
+def rigid_backends(name: str, host: str = "on the GPU machine's host CPU") -> str:
+    """The rigid backends and their settings: time per frame and what they do to the pile."""
     data = _load(name)
     lines = _header(
         "bunnies",
@@ -129,17 +130,17 @@ def rigid_backends(name: str) -> str:
         "median ms per frame",
         "last 10 frames ms",
         "floor penetration (bunny heights)",
+        "deepest contact, last 10 frames (bunny heights)",
         "energy (J)",
     )
     for r in data["rigid"]:
-        settings = ", ".join(s.removeprefix("physics.rigid.") for s in r["settings"])
+        settings = ", ".join(s.removeprefix("physics.rigid.").removeprefix("physics.") for s in r["settings"])
+        deepest = r.get("deepest_contact_last10_heights")
         lines.append(
             f"| {r['count']} | {settings} | {r['frames']} | {r['median_ms']:.1f} | {r['last10_ms']:.1f} | "
-            f"{r['penetration_heights']:.4f} | {r['energy_j']:.0f} |"
+            f"{r['penetration_heights']:.4f} | {'–' if deepest is None else f'{deepest:.4f}'} | {r['energy_j']:.0f} |"
         )
-    lines += _footer(
-        data, f"MuJoCo {data['mujoco']} (on the GPU machine's host CPU), MJWarp {data['mujoco_warp']}", name
-    )
+    lines += _footer(data, f"MuJoCo {data['mujoco']} ({host}), MJWarp {data['mujoco_warp']}", name)
     return "\n".join(lines)
 
 
@@ -418,6 +419,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
         ("+ tracked rotations, contiguous gather, fused launches", "physics_fem_cpu2_warp1.20.1_2026-12-16.json"),
     ]),
     "rigid_backends": lambda: rigid_backends(f"physics_backends_{H200}_2026-12-16_run2.json"),
+    "rigid_settings_cpu": lambda: rigid_backends("physics_rigid_settings_cpu2_mujoco4.1.0_2026-12-16.json",
+                                                 host="2 cores"),
 }
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 

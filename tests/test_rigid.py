@@ -34,6 +34,8 @@ def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device, cons
     v = scene.dynamic.points.numpy()
     height = scene.dynamic.template.vertices[:, 2].max()
     assert v[:, 2].min() > -0.02 * height  # penetration under 2% of a bunny's height
+    data = solver.world.data
+    assert data.ncon > 0 and -data.contact.dist[: data.ncon].min() < 0.02 * height  # bunny-bunny contacts too
     floor = scene.scenario.static[0]
     assert np.all(np.abs(v[:, :2]) < np.array(floor.size) / 2)  # on the floor
     qvel = solver.world.data.qvel.reshape(-1, 6)
