@@ -149,7 +149,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     march = rng.integers(0, 40, n)
     shadow = rng.integers(0, 3, n)
     fallback = np.stack([rng.integers(1, 5, n), rng.integers(0, 4, n)], axis=1)
-    counters = FrameCounters(device)
+    also = wp.array([7, -3], dtype=wp.int32, device=device)
+    counters = FrameCounters(device, also_read=[also])
 
     def arr(x, dtype=wp.int32):
         return wp.array(x.astype(np.int32), dtype=dtype, device=device)
@@ -158,7 +159,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     frame.status, frame.march_passes, frame.direct_shadow_rays = arr(status), arr(march), arr(shadow)
     frame.fallback_rays, frame.failures.count = arr(fallback, wp.vec2i), arr(np.array([listed]))
     for include in (True, False):
-        ssr, sky, failed, failures, per_bounce, shadow_rays, passes = counters.read(frame, include, 3)
+        ssr, sky, failed, failures, per_bounce, shadow_rays, passes, (also_read,) = counters.read(frame, include, 3)
+        assert also_read.tolist() == [7, -3]  # read back with the counts
         counts = np.bincount(status, minlength=NUM_STATUSES)
         assert (ssr, sky) == (counts[SSR_HIT] + counts[SSR_SKY], counts[SSR_SKY])
         assert failures == {name: counts[code] for code, name in STATUS_NAMES.items()}

@@ -3,9 +3,14 @@ per-pixel buffers: pixels per SSR status, SSR march passes, fallback rays reachi
 
 The passes write counts per pixel (or per fallback list entry) without atomics; here a fixed grid of
 threads sums strided ranges locally and adds its totals once, so few atomics meet on one address.
+The totals and any other small arrays the frame reports come back together: each is copied into its
+own pinned host buffer, then one wait for the device, so a frame pays one synchronisation.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -52,24 +57,39 @@ def _frame_counts_kernel(
             wp.atomic_add(counts, j, local[j])
 
 
+class FrameCounts(NamedTuple):
+    ssr_pixels: int  # resolved by SSR, those that see the background included
+    sky_pixels: int  # resolved by SSR as the background
+    failed: int  # SSR failures (the fallback's pixels)
+    failures: dict[str, int]  # failures by reason
+    rays_per_bounce: list[int]  # fallback rays reaching each bounce
+    shadow_rays: int
+    march_passes: int  # SSR march passes, all pixels
+    also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
+
+
 class FrameCounters:
-    """The reduction's output buffer, allocated once."""
+    """The reduction's output buffer and the host buffers of the read-back, allocated once."""
 
-    def __init__(self, device: wp.Device):
+    def __init__(self, device: wp.Device, also_read: Sequence[wp.array] = ()):
         self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
+        self._device = device
+        self._read = [(a, wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=device.is_cuda))
+                      for a in (self._counts, *also_read)]
 
-    def read(self, frame: FrameBuffers, include_fallback: bool,
-             bounces: int) -> tuple[int, int, int, dict[str, int], list[int], int, int]:
-        """(SSR-resolved pixels, of them those that see the background, failed pixels, failures by
-        reason, fallback rays per bounce, shadow rays, SSR march passes) of the last frame; one small
-        read-back."""
+    def read(self, frame: FrameBuffers, include_fallback: bool, bounces: int) -> FrameCounts:
+        """The last frame's counts, and the arrays of `also_read`: one read-back, which waits for every
+        stream of the device."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
                   inputs=[frame.status, frame.march_passes, frame.direct_shadow_rays, frame.fallback_rays,
                           frame.failures.count, int(include_fallback)],
-                  outputs=[self._counts], device=frame.status.device)
-        c = self._counts.numpy().astype(np.int64)
+                  outputs=[self._counts], device=self._device)
+        for src, host in self._read:
+            wp.copy(host, src)
+        wp.synchronize_device(self._device)
+        c, *also = (host.numpy() for _, host in self._read)
+        c = c.astype(np.int64)
         failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
-        return (int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
-                [int(x) for x in c[_RAYS: _RAYS + bounces]],
-                int(c[_SHADOW]), int(c[_MARCH]))
+        return FrameCounts(int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
+                           [int(x) for x in c[_RAYS: _RAYS + bounces]], int(c[_SHADOW]), int(c[_MARCH]), also)

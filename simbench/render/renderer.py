@@ -199,7 +199,9 @@ class HybridRenderer:
         self.background = wp.vec3(*cfg.background)
         self.frame = FrameBuffers(self.width, self.height, dev)
         self.pyramid = DepthPyramidBuffers(self.width, self.height, dev)
-        self.counters = FrameCounters(dev)
+        # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
+        self.counters = FrameCounters(dev, also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
+                                                      self.accel.rebuilds])
         self.reference_image = wp.zeros(pixels, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
         self._graph = None  # render_graph's capture
@@ -269,24 +271,19 @@ class HybridRenderer:
         return self.image
 
     def stats(self) -> FrameStats:
-        """Counters and pass times of the last `render` (reads back: call between frames)."""
+        """Counters and pass times of the last `render` (one read-back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
-        ssr_pixels, sky_pixels, failed, failures, rays_per_bounce, shadow_rays, march_passes = self.counters.read(
-            self.frame, traced, self.bounces)
+        counts = self.counters.read(self.frame, traced, self.bounces)
+        shadow_undecided, (cost_now, cost_built), rebuilds = counts.also
+        has_cost = self.accel.implementation == "simbench" and self.scene.dynamic.num_triangles > 0
         return FrameStats(
-            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=ssr_pixels, ssr_sky_pixels=sky_pixels,
-            raytraced_pixels=failed if traced else 0, rays_per_bounce=rays_per_bounce, shadow_rays=shadow_rays,
-            failures=failures, ssr_march_passes=march_passes,
-            shadow_undecided_pixels=int(self.frame.shadow_undecided.count.numpy()[0])
-            if self.shadow_mode == SHADOW_HYBRID else 0,
-            bvh_cost=self._bvh_cost(), bvh_rebuilds=int(self.accel.rebuilds.numpy()[0]),
+            mode=self._last_mode, ms=self.timer.milliseconds(), ssr_pixels=counts.ssr_pixels,
+            ssr_sky_pixels=counts.sky_pixels, raytraced_pixels=counts.failed if traced else 0,
+            rays_per_bounce=counts.rays_per_bounce, shadow_rays=counts.shadow_rays, failures=counts.failures,
+            ssr_march_passes=counts.march_passes,
+            shadow_undecided_pixels=int(shadow_undecided[0]) if self.shadow_mode == SHADOW_HYBRID else 0,
+            bvh_cost=float(cost_now / cost_built) if has_cost else None, bvh_rebuilds=int(rebuilds[0]),
         )
-
-    def _bvh_cost(self) -> float | None:
-        if self.accel.implementation != "simbench" or self.scene.dynamic.num_triangles == 0:
-            return None
-        now, built = self.accel.dynamic_cost.numpy()
-        return float(now / built)
 
     def render_reference(self) -> wp.array:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""
