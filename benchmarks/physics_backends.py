@@ -3,11 +3,11 @@
 Physics and the vertex kernel only (no render), `physics.substeps` steps per frame, each case from the
 same spawn. Rigid cases (bunnies): a backend (MuJoCo C on 1 thread or its pool, MJWarp) and scenario
 keys (`--set` syntax); recorded per case: frame time (median of the frames after `--warmup`, and of the
-last 10, once the pile has formed), contacts, floor penetration (lowest vertex under the floor, in
-bunny heights), the deepest contact (bunny-bunny or bunny-floor, in bunny heights: the worst frame after
-`--warmup`, and of the last 10), mean body height and energy at the end. FEM cases (teapots): the solver and its
-passes; recorded: frame time, kernel launches per frame (counted at wp.launch) and the drop test's
-figures (peak and final median strain, rest-shape error).
+last 10, once the pile has formed), floor penetration (lowest vertex under the floor, in bunny
+heights), the deepest contact (bunny on bunny or on the floor, in bunny heights: the worst frame after
+`--warmup`, and the worst of the last 10), mean body height and energy at the end. FEM cases
+(teapots): the solver and its passes; recorded: frame time, kernel launches per frame (counted at
+wp.launch) and the drop test's figures (peak and final median strain, rest-shape error).
 
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 30,300,2000 --out FILE
 """
