@@ -68,7 +68,7 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
         sim.begin_frame()
         measured = f >= spec.warmup
         order = [(j + f) % len(renderers) for j in range(len(renderers))]
-        # the frame's first renderer draws while the host physics (with overlap) steps the next frame;
+        # the frame's first renderer draws while the physics (with overlap) steps the next frame;
         # its frame is timed whole, the others are timed as renders only
         sim.enqueue_render(renderers[order[0]])
         sim.physics_ahead()
@@ -165,8 +165,9 @@ def markdown(table: dict) -> str:
         f"{meta.get('render_timing', 'per-pass events')}); *physics* the backend's frame (MuJoCo C: host time; "
         "MJWarp and the FEM: device time) and *vertices* the kernel that writes the dynamic vertex buffer, "
         "each timed where it runs; *frame* = physics + vertices + render (the stages run one after another), "
-        "except where *physics* says *overlapped*: MuJoCo C steps the next frame on the host while the device "
-        "renders this one, and *frame* is the wall time from the frame's start to its counters read back, "
+        "except where *physics* says *overlapped*: the physics steps the next frame (MuJoCo C on the host, "
+        "MJWarp and the FEM on a second stream) while the device renders this one, and *frame* is the wall time "
+        "from the frame's start to its counters read back, "
         "over the frames this implementation drew first. "
         "The speed-ups divide the paper's time by our render, then by our whole frame. Paper: "
         + paper.CITATION + ".",
