@@ -3,7 +3,7 @@ the renderer's modules ahead of time (`wp.compile_aot_module`) and the counts ar
 `.nv.info` records (the figures `cuobjdump --dump-resource-usage` prints). A stack frame means local
 memory: spills, or an array indexed at run time.
 
-    python3 benchmarks/kernel_registers.py [--arch 90] [--modules ssr,compose,raytrace,physics.deform]
+    python3 benchmarks/kernel_registers.py [--arch 90] [--modules ssr,compose,raytrace,physics.fem_elastic]
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main() -> int:
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability, e.g. 90 (H100, H200)")
     p.add_argument("--modules", default="ssr,compose,raytrace,raster,accel,bvh,counters",
                    help="modules to compile: simbench.render's by name, others by their path in simbench "
-                        "(physics.deform)")
+                        "(physics.fem_elastic)")
     args = p.parse_args()
     init_device("cpu")
     with tempfile.TemporaryDirectory() as tmp:

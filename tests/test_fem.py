@@ -7,13 +7,9 @@ import warp as wp
 from keys import overrides
 from scipy.spatial import cKDTree
 
-from simbench.physics.deform import (
-    DeformableSolver,
-    _finish_substep_kernel,
-    _predict_kernel,
-    _track_rotation,
-    colour_tets,
-)
+from simbench.physics.deform import DeformableSolver, _finish_substep_kernel, _predict_kernel
+from simbench.physics.fem_elastic import track_rotation
+from simbench.physics.fem_lattice import colour_tets
 from simbench.scenario import load_scenario
 from simbench.scene import build_scene, posed_vertices
 
@@ -248,7 +244,7 @@ def test_teapot_dropped_on_a_static_bunny_rests_on_it(device):
 def _track_rotations_kernel(f: wp.array(dtype=wp.mat33), steps: int, q: wp.array(dtype=wp.quat)):
     i = wp.tid()
     for _ in range(steps):
-        q[i] = _track_rotation(f[i], q[i])
+        q[i] = track_rotation(f[i], q[i])
 
 
 def test_tracked_rotation_converges_to_the_polar_rotation(device):
