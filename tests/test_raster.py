@@ -4,9 +4,11 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench.render.raster import Rasterizer
+from simbench.render.renderer import shadow_caster_bounds, static_casters
+from simbench.render.shadows import light_camera
 from simbench.render.types import pinhole_view
 from simbench.scenario import Overrides, load_scenario
-from simbench.scene import Camera, build_scene
+from simbench.scene import Camera, Light, build_scene
 
 W, H = 160, 90
 
@@ -21,13 +23,14 @@ def _pixel_rays(camera: Camera, width: int, height: int):
     return np.broadcast_to(camera.position, (width * height, 3)), d.reshape(-1, 3)
 
 
-def _brute_force_pixels(scene):
-    """Each pixel's ray (origin, direction), its nearest hit over every triangle of both lists (distance,
-    triangle, -1: none), and whether it is clear of ties and edges (margin over 1e-4)."""
+def _brute_force_pixels(scene, camera: Camera | None = None, width: int = W, height: int = H):
+    """Each pixel's ray (origin, direction) from `camera` (the scene's), its nearest hit over every
+    triangle of both lists (distance, triangle, -1: none), and whether it is clear of ties and edges
+    (margin over 1e-4)."""
     vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
     faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
                             scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
-    o, d = _pixel_rays(scene.camera, W, H)
+    o, d = _pixel_rays(camera or scene.camera, width, height)
     t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
                                                d.astype(np.float32).astype(np.float64))
     return o, d, t, tri, margin > 1e-4
@@ -78,6 +81,25 @@ def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device,
         assert np.allclose(depth[hit], t[hit], rtol=2e-5)
         assert np.all(np.isinf(depth[clear & (tri < 0)]))
         depth_bits.fill_(0)  # a stale map nearer than everything
+
+
+def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(device):
+    """A directional light's map looks from far back (shadows.DIRECTIONAL_EYE_RADII scene radii)
+    through a narrow frustum: the edge functions must keep the triangles' shape at that distance."""
+    scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H))), device)
+    direction = np.array([-0.3, 0.5, -1.0]) / np.linalg.norm([-0.3, 0.5, -1.0])
+    light = Light("directional", np.zeros(3), direction, np.ones(3))
+    camera = light_camera(light, *shadow_caster_bounds(scene, static_casters(scene)))
+    assert np.linalg.norm(camera.position) > 100  # the map's eye is hundreds of metres away
+    size = 128
+    _, _, t, tri, clear = _brute_force_pixels(scene, camera, size, size)
+    r = Rasterizer(size, size, scene.static, scene.dynamic, scene.materials, depth_only=True)
+    depth_bits = wp.zeros(size * size, dtype=wp.uint32, device=device)
+    r.rasterize_depth(pinhole_view(camera, size, size), depth_bits)
+    depth = depth_bits.numpy().view(np.float32)
+    hit = clear & (tri >= 0)
+    assert hit.mean() > 0.5
+    np.testing.assert_allclose(depth[hit], t[hit], rtol=0, atol=1e-3)  # a millimetre, hundreds of metres away
 
 
 def test_checker_albedo_follows_world_position(device):

@@ -50,9 +50,12 @@ _INF_BITS = wp.uint32(0x7F800000)  # +inf as float32 bits: an empty depth-map te
 
 
 @wp.func
-def _edge(view: PinholeView, a: wp.vec3, b: wp.vec3, sign: float) -> wp.vec3:
-    """Coefficients (A, B, C) of E(x, y) = A x + B y + C for the edge a -> b."""
-    m = wp.cross(a, b) * sign
+def _edge(view: PinholeView, a: wp.vec3, along: wp.vec3, sign: float) -> wp.vec3:
+    """Coefficients (A, B, C) of E(x, y) = A x + B y + C for the edge from eye-relative a along `along`
+    (b - a). a x b is taken as a x (b - a): the same plane, without the cancellation of two long,
+    nearly parallel vectors, which far from the eye (a directional light's map) tilts the edge's
+    plane enough to move it by many texels."""
+    m = wp.cross(a, along) * sign
     return wp.vec3(wp.dot(view.dx, m), wp.dot(view.dy, m), wp.dot(view.d0, m))
 
 
@@ -104,7 +107,7 @@ def _setup_kernel(
     a0 = v0 - view.eye
     a1 = v1 - view.eye
     a2 = v2 - view.eye
-    det = wp.dot(a0, wp.cross(a1, a2))
+    det = wp.dot(a0, wp.cross(v1 - v0, v2 - v0))  # a0 . (a1 x a2), without cancellation (see _edge)
     z0 = wp.dot(a0, view.forward)
     z1 = wp.dot(a1, view.forward)
     z2 = wp.dot(a2, view.forward)
@@ -112,9 +115,9 @@ def _setup_kernel(
     if det == 0.0 or (z0 < NEAR and z1 < NEAR and z2 < NEAR):
         return  # edge-on, or wholly behind the near plane: nothing to draw
     sign = wp.where(det > 0.0, 1.0, -1.0)
-    edges[tri, 0] = _edge(view, a1, a2, sign)  # zero on edge v1-v2: weight of v0
-    edges[tri, 1] = _edge(view, a2, a0, sign)
-    edges[tri, 2] = _edge(view, a0, a1, sign)
+    edges[tri, 0] = _edge(view, a1, v2 - v1, sign)  # zero on edge v1-v2: weight of v0
+    edges[tri, 1] = _edge(view, a2, v0 - v2, sign)
+    edges[tri, 2] = _edge(view, a0, v1 - v0, sign)
     # screen box of the part in front of the near plane: its corners, and where edges cross the plane
     box = wp.vec4(wp.inf, wp.inf, -wp.inf, -wp.inf)
     box = _grow_by_corner(view, box, a0, z0)
