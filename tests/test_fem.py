@@ -7,7 +7,7 @@ import warp as wp
 from keys import overrides
 from scipy.spatial import cKDTree
 
-from simbench.physics.deform import DeformableSolver, _finish_substep_kernel, _predict_kernel
+from simbench.physics.deform import DeformableSolver
 from simbench.physics.fem_elastic import track_rotation
 from simbench.physics.fem_lattice import colour_tets
 from simbench.scenario import load_scenario
@@ -174,22 +174,17 @@ def test_object_boxes_bound_each_objects_predicted_nodes(device):
     its set and, predicting the next substep, fills the other."""
     _, solver = _teapot_solver(device, count=3, spawn_z=(0.2, 1.0))
     solver.step()
-    n = solver.x.shape[0]
-    model = [solver.model.node_object, solver.gravity, solver.damping, solver.dt]
-    boxes = [solver._bounds_lower, solver._bounds_upper]
-    wp.launch(_predict_kernel, n, inputs=[*model, 0], outputs=[solver.x, solver.v, solver.x_prev, *boxes],
-              device=device)
+    solver._predict(0)
     x = solver.x.numpy().reshape(3, -1, 3)
     np.testing.assert_array_equal(solver._bounds_lower.numpy()[0], x.min(axis=1))
     np.testing.assert_array_equal(solver._bounds_upper.numpy()[0], x.max(axis=1))
     assert np.all(solver._bounds_lower.numpy()[1] == np.inf) and np.all(solver._bounds_upper.numpy()[1] == -np.inf)
-    finish = [solver.x_prev, solver.x, solver._delta, solver._count, solver.v, *boxes]
-    wp.launch(_finish_substep_kernel, n, inputs=[*model, 0, 1], outputs=finish, device=device)
+    solver._finish_substep(0, predict_next=True)
     x = solver.x.numpy().reshape(3, -1, 3)
     assert np.all(solver._bounds_lower.numpy()[0] == np.inf) and np.all(solver._bounds_upper.numpy()[0] == -np.inf)
     np.testing.assert_array_equal(solver._bounds_lower.numpy()[1], x.min(axis=1))
     np.testing.assert_array_equal(solver._bounds_upper.numpy()[1], x.max(axis=1))
-    wp.launch(_finish_substep_kernel, n, inputs=[*model, 1, 0], outputs=finish, device=device)
+    solver._finish_substep(1, predict_next=False)
     assert np.all(solver._bounds_lower.numpy() == np.inf) and np.all(solver._bounds_upper.numpy() == -np.inf)
 
 

@@ -380,16 +380,11 @@ class DeformableSolver:
     def _substeps_by_pass(self) -> None:
         """Substep k predicts into box set k % 2 and its end clears that set while the next prediction
         fills the other, so the end and the next prediction share a launch."""
-        dev = self.scene.device
-        n = self.x.shape[0]
-        model = [self.model.node_object, self.gravity, self.damping, self.dt]
-        wp.launch(_predict_kernel, n, inputs=[*model, 0],
-                  outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper], device=dev)
+        self._predict(0)
         for k in range(self.substeps):
             self._solve()
             self._contacts(k % 2)
-            wp.launch(_finish_substep_kernel, n, inputs=[*model, k % 2, int(k + 1 < self.substeps)],
-                      outputs=self._node_state(), device=dev)
+            self._finish_substep(k % 2, predict_next=k + 1 < self.substeps)
 
     def _substeps_by_object(self) -> None:
         """Jacobi with `threads_per_object`: each substep's end (of the one before), prediction and passes
@@ -405,9 +400,20 @@ class DeformableSolver:
                       outputs=[*self._node_state(), self._multipliers, self._rotations, self._corrections],
                       block_dim=lanes, device=dev)
             self._contacts(k % 2)
+        self._finish_substep((self.substeps - 1) % 2, predict_next=False)
+
+    def _predict(self, box_set: int) -> None:
+        """A frame's first prediction, into box set `box_set`."""
+        wp.launch(_predict_kernel, self.x.shape[0],
+                  inputs=[self.model.node_object, self.gravity, self.damping, self.dt, box_set],
+                  outputs=[self.x, self.v, self.x_prev, self._bounds_lower, self._bounds_upper],
+                  device=self.scene.device)
+
+    def _finish_substep(self, box_set: int, predict_next: bool) -> None:
+        """A substep's end, which clears box set `box_set`; with predict_next, the next prediction too."""
         wp.launch(_finish_substep_kernel, self.x.shape[0],
-                  inputs=[self.model.node_object, self.gravity, self.damping, self.dt, (self.substeps - 1) % 2, 0],
-                  outputs=self._node_state(), device=dev)
+                  inputs=[self.model.node_object, self.gravity, self.damping, self.dt, box_set, int(predict_next)],
+                  outputs=self._node_state(), device=self.scene.device)
 
     def _contacts(self, box_set: int) -> None:
         """Every contact of a substep (surface against the static list, nodes against other objects)."""
