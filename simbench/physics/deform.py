@@ -215,8 +215,15 @@ def _object_substep_kernel(
 
 
 @wp.kernel
-def _check_state_kernel(x: wp.array(dtype=wp.vec3), node_object: wp.array(dtype=wp.int32), far: float,
-                        bad: wp.array(dtype=wp.int32)):
+def _check_state_kernel(
+    # Model:
+    node_object: wp.array(dtype=wp.int32),
+    far: float,
+    # Data in:
+    x: wp.array(dtype=wp.vec3),
+    # Data out:
+    bad: wp.array(dtype=wp.int32),
+):
     """bad[0]: the lowest object with a node that is not finite or farther than `far` (else big)."""
     i = wp.tid()
     p = x[i]
@@ -427,7 +434,7 @@ class DeformableSolver:
         if n == 0:
             return None
         self._bad.fill_(2**31 - 1)
-        wp.launch(_check_state_kernel, n, inputs=[self.x, self.model.node_object, far], outputs=[self._bad],
+        wp.launch(_check_state_kernel, n, inputs=[self.model.node_object, far, self.x], outputs=[self._bad],
                   device=self.scene.device)
         obj = int(self._bad.numpy()[0])
         if obj == 2**31 - 1:

@@ -104,10 +104,12 @@ def track_rotation(f: wp.mat33, q: wp.quat) -> wp.quat:
 
 @wp.kernel
 def _corotated_kernel(
+    # Model:
     model: TetModel,
     colour_tets: wp.array(dtype=wp.int32),
     first: int,
     dt: float,
+    # Data out:
     multipliers: wp.array(dtype=wp.vec2),
     rotations: wp.array(dtype=wp.quat),
     x: wp.array(dtype=wp.vec3),
@@ -248,7 +250,14 @@ def _gather_corrections_kernel(
 
 
 @wp.kernel
-def _strain_kernel(model: TetModel, x: wp.array(dtype=wp.vec3), strain: wp.array(dtype=wp.float32)):
+def _strain_kernel(
+    # Model:
+    model: TetModel,
+    # Data in:
+    x: wp.array(dtype=wp.vec3),
+    # Data out:
+    strain: wp.array(dtype=wp.float32),
+):
     """Green strain magnitude |F^T F - I|_F of each tetrahedron."""
     t = wp.tid()
     _tet, f = _deformation(model, x, t)

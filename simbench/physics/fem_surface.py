@@ -32,8 +32,11 @@ def embedded(tet: wp.vec4i, w: wp.vec4, x: wp.array(dtype=wp.vec3)) -> wp.vec3:
 
 @wp.kernel
 def _embed_surface_kernel(
+    # Model:
     embedding: Embedding,
+    # Data in:
     x: wp.array(dtype=wp.vec3),
+    # Data out:
     points: wp.array(dtype=wp.vec3),
 ):
     v = wp.tid()
