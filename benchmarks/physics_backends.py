@@ -49,6 +49,8 @@ RIGID_CASES = {  # name: --set keys
     "mujoco-1thread-it20": [*_C_1THREAD, "physics.rigid.iterations=20"],
     "mujoco-1thread-tol1e-6": [*_C_1THREAD, "physics.rigid.tolerance=1e-6"],
     "mujoco-1thread-hull32": [*_C_1THREAD, "physics.rigid.maxhullvert=32"],
+    "mujoco-1thread-awake": [*_C_1THREAD, "physics.rigid.sleep=false"],
+    "mujoco-1thread-sleep": [*_C_1THREAD, "physics.rigid.sleep=true"],
     # the same 16 ms a frame in fewer, longer steps
     **{f"{name}-sub{n}": [*keys, f"physics.substeps={n}", f"physics.timestep={0.016 / n:g}"]
        for n in (4, 2)

@@ -141,7 +141,8 @@ class RigidConfig:
     iterations: int = _bounded(1, 10_000, default=100)  # MuJoCo's opt.iterations (its default)
     tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
-    sleep: bool = False  # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped
+    # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to 70 bodies
+    sleep: bool | Literal["auto"] = "auto"
     threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
     njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
@@ -316,6 +317,8 @@ def _unknown_material(name: str, scenario: Scenario) -> str:
 
 def _describe(tp: Any) -> str:
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # TOML has no null: an Optional is its type alone
+        return " or ".join(_describe(a) for a in typing.get_args(tp) if a is not type(None))
     if tp is float:
         return "a number"
     if tp is int:
@@ -325,7 +328,8 @@ def _describe(tp: Any) -> str:
     if tp is str:
         return "a string"
     if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+        choices = typing.get_args(tp)
+        return repr(choices[0]) if len(choices) == 1 else "one of " + ", ".join(repr(a) for a in choices)
     if origin is tuple:
         args = typing.get_args(tp)
         return f"an array of {len(args)} {'integers' if args[0] is int else 'numbers'}"
@@ -343,9 +347,16 @@ def _convert(tp: Any, value: Any, path: str, source: str, bounds: tuple | None =
         raise InputError(source, path or "(top level)", f"expected {expected}, got {_show(value)}")
 
     origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):  # Optional[X]: TOML has no null, so X alone
-        tp = next(a for a in typing.get_args(tp) if a is not type(None))
-        origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # TOML has no null: an Optional is its type alone
+        choices = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(choices) == 1:
+            return _convert(choices[0], value, path, source, bounds)
+        for choice in choices:  # a key of several types (true, false or "auto"): the first that takes the value
+            try:
+                return _convert(choice, value, path, source, bounds)
+            except InputError:
+                continue
+        fail(_describe(tp))
 
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
@@ -484,9 +495,7 @@ def keys_markdown() -> str:
                 default = "(none)" if f.default is None else json.dumps(f.default)
             else:
                 default = "required"
-            described = _describe(next((a for a in typing.get_args(tp) if a is not type(None)), tp)
-                                  if typing.get_origin(tp) in (typing.Union, types.UnionType) else tp)
-            rows.append(f"| `{path}` | {described}{_range_text(f.metadata.get('range'))} | {default} "
+            rows.append(f"| `{path}` | {_describe(tp)}{_range_text(f.metadata.get('range'))} | {default} "
                         f"| {comments.get(f.name, '')} |")
 
     walk(Scenario, "")

@@ -44,7 +44,7 @@ def check_limits(scenario: Scenario, device: wp.Device) -> None:
     if scenario.physics.dynamics == "deformable":
         deform.check_limits(scenario, device)
     else:
-        rigid.check_limits(scenario)
+        rigid.check_limits(scenario, rigid_backend(scenario, device))
 
 
 def make_physics(scene: Scene) -> PhysicsBackend:

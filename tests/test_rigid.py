@@ -23,7 +23,7 @@ def _solver(device, count=10, seed=1, rigid=None):
 
 @pytest.mark.parametrize("constraint_solver", ["newton", "cg"])
 def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device, constraint_solver):
-    scene, solver = _solver(device, rigid={"solver": constraint_solver})
+    scene, solver = _solver(device, rigid={"solver": constraint_solver, "sleep": False})  # contacts kept to the end
     assert solver.world.model.opt.solver == rigid.SOLVERS[constraint_solver]
     e0 = solver.energy()
     energies = []
@@ -43,6 +43,39 @@ def test_dropped_bunnies_come_to_rest_on_the_floor_inside_the_arena(device, cons
     assert max(energies) <= e0 + 0.01 * abs(e0)  # contacts add no energy
     assert energies[-1] < 0.5 * e0  # and take some away
     assert solver.check(1e3) is None
+
+
+def test_sleeping_bunnies_come_to_rest_and_then_stay_exactly_still(device):
+    """With MuJoCo's sleeping islands the pile rests as the awake one does (the checks above), every body
+    falls asleep (its velocity zero, its pose frozen) and with sleep off none does."""
+    scene, solver = _solver(device, rigid={"sleep": True, "solver": "cg"})  # MuJoCo C sleeps with CG too
+    data = solver.world.data
+    e0 = solver.energy()
+    for _ in range(300):
+        solver.step()
+        assert solver.energy() <= e0 + 0.01 * abs(e0)
+    assert data.ntree_awake == 0 and np.all(data.tree_asleep >= 0) and not data.qvel.any()
+    resting = data.qpos.copy()
+    for _ in range(5):
+        solver.step()
+    np.testing.assert_array_equal(data.qpos, resting)
+    solver.write_vertices()
+    v = scene.dynamic.points.numpy()
+    height = scene.dynamic.template.vertices[:, 2].max()
+    assert v[:, 2].min() > -0.02 * height
+    assert np.all(np.abs(v[:, :2]) < np.array(scene.scenario.static[0].size) / 2)
+    assert solver.check(1e3) is None
+    _, awake = _solver(device, rigid={"sleep": False})
+    for _ in range(300):
+        awake.step()
+    assert awake.world.data.ntree_awake == awake.world.model.ntree
+
+
+def test_auto_sleep_is_for_mujoco_c_up_to_seventy_bodies_and_never_for_mjwarp():
+    assert [rigid.sleeping("auto", "mujoco", n) for n in (1, 70, 71, 2000)] == [True, True, False, False]
+    assert not rigid.sleeping("auto", "mujoco_warp", 5)
+    assert rigid.sleeping(True, "mujoco_warp", 500) and not rigid.sleeping(False, "mujoco", 5)
+    assert rigid.constraint_solver("auto", 500, newton_required=True) == "newton"  # MJWarp's sleep needs it
 
 
 def test_auto_solver_is_newton_up_to_a_hundred_bodies_then_cg_and_iterations_reach_mujoco(device):

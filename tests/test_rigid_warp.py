@@ -28,7 +28,7 @@ def _quat_distance(a, b):
 @pytest.fixture(scope="module")
 def dropped(device):
     """Both backends from the same spawn: poses in free fall (frames 1-15) and after 150 frames."""
-    scenario = _scenario()
+    scenario = _scenario(sleep=False)  # the same physics on both sides: MuJoCo C would sleep by default
     c_scene, w_scene = build_scene(scenario, device), build_scene(scenario, device)
     c, w = MujocoSolver(c_scene), MujocoWarpSolver(w_scene, far=1e3)
     falling = []

@@ -59,26 +59,37 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
 # (benchmarks/rigid_solvers.py).
 AUTO_NEWTON_BODIES = 100
 AUTO_POOL_BODIES = 100  # benchmarks/physics_backends.py: the pool loses at 30 bunnies, wins at 300
+# benchmarks/physics_backends.py: sleeping islands save MuJoCo C's frame up to here, and cost at 100 bunnies
+AUTO_SLEEP_BODIES = 70
 MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
 PANEL_HALF_THICKNESS = 0.01  # metres: a wall's box reaches this far behind and in front of its face
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
             "pgs": mujoco.mjtSolver.mjSOL_PGS}
 
 
-def constraint_solver(choice: str, bodies: int, sleep: bool = False) -> str:
-    """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies (sleeping
-    islands need Newton: MJWarp refuses them otherwise)."""
+def sleeping(choice: bool | str, backend: str, bodies: int) -> bool:
+    """Whether MuJoCo's sleeping islands are on for `physics.rigid.sleep` (auto: for MuJoCo C up to
+    AUTO_SLEEP_BODIES bodies; MJWarp's sleeping costs more than it saves)."""
+    if choice != "auto":
+        return bool(choice)
+    return backend == "mujoco" and bodies <= AUTO_SLEEP_BODIES
+
+
+def constraint_solver(choice: str, bodies: int, newton_required: bool = False) -> str:
+    """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies
+    (`newton_required`: MJWarp's sleeping islands, which refuse the others)."""
     if choice != "auto":
         return choice
-    return "newton" if bodies <= AUTO_NEWTON_BODIES or sleep else "cg"
+    return "newton" if bodies <= AUTO_NEWTON_BODIES or newton_required else "cg"
 
 
-def check_limits(scenario: Scenario) -> None:
-    """MuJoCo's own limits, checked before anything is built (InputError: one line, exit 2)."""
+def check_limits(scenario: Scenario, backend: str) -> None:
+    """MuJoCo's own limits for `backend` (mujoco, mujoco_warp), checked before anything is built
+    (InputError: one line, exit 2)."""
     count, rigid = scenario.dynamic.count, scenario.physics.rigid
-    if rigid.sleep and rigid.solver not in ("auto", "newton"):
-        raise InputError(scenario.source, "physics.rigid.solver",
-                         f"expected 'auto' or 'newton' with physics.rigid.sleep = true, got {rigid.solver!r}")
+    if backend == "mujoco_warp" and rigid.sleep is True and rigid.solver not in ("auto", "newton"):
+        raise InputError(scenario.source, "physics.rigid.solver", "expected 'auto' or 'newton' with MJWarp and "
+                         f"physics.rigid.sleep = true (its sleeping needs Newton), got {rigid.solver!r}")
     if count > MAX_BODIES:
         raise InputError(scenario.source, "dynamic.count",
                          f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
@@ -99,18 +110,20 @@ class RigidWorld:
     body_ids: np.ndarray  # MuJoCo body id of each dynamic object, in scene order
 
 
-def build_model(scene: Scene) -> RigidWorld:
-    """The MuJoCo model of a scene whose dynamic objects are rigid."""
+def build_model(scene: Scene, backend: str = "mujoco") -> RigidWorld:
+    """The MuJoCo model of a scene whose dynamic objects are rigid, for `backend` to step."""
     scenario = scene.scenario
     phys = scenario.physics
+    sleep = sleeping(phys.rigid.sleep, backend, scene.dynamic.count)
     spec = mujoco.MjSpec()
     spec.option.timestep = phys.timestep
     spec.option.gravity = list(phys.gravity)
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
-    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count, phys.rigid.sleep)]
+    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count,
+                                                   newton_required=sleep and backend == "mujoco_warp")]
     spec.option.iterations = phys.rigid.iterations
     spec.option.tolerance = phys.rigid.tolerance
-    if phys.rigid.sleep:
+    if sleep:
         spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
     maxhullvert = phys.rigid.maxhullvert or -1  # MuJoCo's -1: no cap
     friction = [phys.rigid.friction, 0.005, 0.0001]

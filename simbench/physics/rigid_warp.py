@@ -92,7 +92,7 @@ class MujocoWarpSolver:
 
     def __init__(self, scene: Scene, far: float, use_graph: bool = True):
         self.scene = scene
-        self.world = build_model(scene)  # MuJoCo C's model and data: the source MJWarp copies
+        self.world = build_model(scene, "mujoco_warp")  # MuJoCo C's model and data: the source MJWarp copies
         self.substeps = scene.scenario.physics.substeps
         self.far = far
         self.use_graph = use_graph and scene.device.is_cuda
