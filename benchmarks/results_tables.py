@@ -421,6 +421,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "rigid_backends": lambda: rigid_backends(f"physics_backends_{H200}_2026-12-16_run2.json"),
     "rigid_settings_cpu": lambda: rigid_backends("physics_rigid_settings_cpu2_mujoco4.1.0_2026-12-16.json",
                                                  host="2 cores"),
+    "rigid_sleep_cpu": lambda: rigid_backends("physics_rigid_sleep_cpu2_mujoco4.1.0_2026-12-17.json", host="2 cores"),
 }
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 

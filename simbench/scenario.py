@@ -141,7 +141,7 @@ class RigidConfig:
     iterations: int = _bounded(1, 10_000, default=100)  # MuJoCo's opt.iterations (its default)
     tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
-    # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to 70 bodies
+    # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to 100 bodies
     sleep: bool | Literal["auto"] = "auto"
     threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene

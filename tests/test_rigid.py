@@ -71,8 +71,8 @@ def test_sleeping_bunnies_come_to_rest_and_then_stay_exactly_still(device):
     assert awake.world.data.ntree_awake == awake.world.model.ntree
 
 
-def test_auto_sleep_is_for_mujoco_c_up_to_seventy_bodies_and_never_for_mjwarp():
-    assert [rigid.sleeping("auto", "mujoco", n) for n in (1, 70, 71, 2000)] == [True, True, False, False]
+def test_auto_sleep_is_for_mujoco_c_up_to_a_hundred_bodies_and_never_for_mjwarp():
+    assert [rigid.sleeping("auto", "mujoco", n) for n in (1, 100, 101, 2000)] == [True, True, False, False]
     assert not rigid.sleeping("auto", "mujoco_warp", 5)
     assert rigid.sleeping(True, "mujoco_warp", 500) and not rigid.sleeping(False, "mujoco", 5)
     assert rigid.constraint_solver("auto", 500, newton_required=True) == "newton"  # MJWarp's sleep needs it

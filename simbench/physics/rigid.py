@@ -59,8 +59,8 @@ def pose_vertices(scene: Scene, poses: wp.array) -> None:
 # (benchmarks/rigid_solvers.py).
 AUTO_NEWTON_BODIES = 100
 AUTO_POOL_BODIES = 100  # benchmarks/physics_backends.py: the pool loses at 30 bunnies, wins at 300
-# benchmarks/physics_backends.py: sleeping islands save MuJoCo C's frame up to here, and cost at 100 bunnies
-AUTO_SLEEP_BODIES = 70
+# benchmarks/physics_backends.py: sleeping islands save MuJoCo C's frame up to here, and not at 300 bunnies
+AUTO_SLEEP_BODIES = 100
 MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
 PANEL_HALF_THICKNESS = 0.01  # metres: a wall's box reaches this far behind and in front of its face
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
