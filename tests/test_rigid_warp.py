@@ -4,15 +4,17 @@ import json
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 from keys import overrides
 
+from simbench.errors import InputError
 from simbench.physics.rigid import MujocoSolver
 from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes
 from simbench.scenario import SCENARIO_DIR, load_scenario
 from simbench.scene import build_scene
-from simbench.simulation import Simulation, backend_name
+from simbench.simulation import Simulation, backend_name, check_limits
 
 
 def _scenario(count=4, **rigid):
@@ -89,6 +91,15 @@ def test_auto_backend_is_mujoco_c_on_the_cpu_and_for_few_bodies(device):
     assert backend_name(_scenario(count=30), FakeCuda()) == "mujoco"
     assert backend_name(_scenario(count=2000), FakeCuda()) == "mujoco_warp"
     assert backend_name(_scenario(count=30, backend="mujoco_warp"), wp.get_device("cpu")) == "mujoco_warp"
+
+
+def test_mjwarps_sleep_with_another_solver_than_newton_is_refused_before_building_and_c_takes_it(device):
+    with pytest.raises(InputError, match=r"physics\.rigid\.solver: .*MJWarp"):
+        check_limits(_scenario(backend="mujoco_warp", sleep=True, solver="cg"), device)
+    check_limits(_scenario(backend="mujoco", sleep=True, solver="cg"), device)
+    world = MujocoWarpSolver(build_scene(_scenario(count=2, backend="mujoco_warp", sleep=True), device), far=1e3).world
+    assert world.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON  # auto: Newton, which MJWarp's sleeping needs
+    assert world.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
 
 
 def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
