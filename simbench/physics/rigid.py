@@ -110,7 +110,7 @@ class RigidWorld:
     body_ids: np.ndarray  # MuJoCo body id of each dynamic object, in scene order
 
 
-def build_model(scene: Scene, backend: str = "mujoco") -> RigidWorld:
+def build_model(scene: Scene, backend: str) -> RigidWorld:
     """The MuJoCo model of a scene whose dynamic objects are rigid, for `backend` to step."""
     scenario = scene.scenario
     phys = scenario.physics
@@ -181,7 +181,7 @@ class MujocoSolver:
 
     def __init__(self, scene: Scene):
         self.scene = scene
-        self.world = build_model(scene)
+        self.world = build_model(scene, "mujoco")
         self.substeps = scene.scenario.physics.substeps
         self.threads = thread_count(scene.scenario.physics.rigid.threads, scene.dynamic.count)
         if self.threads > 1:
