@@ -22,7 +22,7 @@ case "$stage" in
       --out "$out/physics_fem.json" ;;
   physics2000)  # the pile: MuJoCo C on its pool (a few frames) and MJWarp's settings, 100 frames each
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 2000 --rigid-frames 100 --fem-counts "" \
-      --rigid-cases mujoco-pool,mujoco_warp,mujoco_warp-it20,mujoco_warp-it20-hull32,mujoco_warp-it5-hull32 \
+      --rigid-cases mujoco-pool,mujoco_warp,mujoco_warp-it100,mujoco_warp-it20-hull32,mujoco_warp-it5-hull32 \
       --out "$out/physics_backends_2000.json" ;;
   render)  # per-pass, whole-frame (graph) and per-kernel times
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --compare-resolve-sky --cases "" \

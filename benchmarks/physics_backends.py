@@ -47,6 +47,8 @@ RIGID_CASES = {  # name: --set keys
     "mujoco_warp-it20-hull32-sleep": [*_MJWARP_IT20, "physics.rigid.maxhullvert=32", "physics.rigid.sleep=true"],
     "mujoco_warp-it5-hull32": [*_MJWARP, "physics.rigid.iterations=5", "physics.rigid.maxhullvert=32"],
     "mujoco-1thread-it20": [*_C_1THREAD, "physics.rigid.iterations=20"],
+    "mujoco-1thread-it100": [*_C_1THREAD, "physics.rigid.iterations=100"],  # MuJoCo's own default
+    "mujoco_warp-it100": [*_MJWARP, "physics.rigid.iterations=100"],
     "mujoco-1thread-tol1e-6": [*_C_1THREAD, "physics.rigid.tolerance=1e-6"],
     "mujoco-1thread-hull32": [*_C_1THREAD, "physics.rigid.maxhullvert=32"],
     "mujoco-1thread-awake": [*_C_1THREAD, "physics.rigid.sleep=false"],

@@ -138,7 +138,8 @@ class RigidConfig:
     backend: Literal["auto", "mujoco", "mujoco_warp"] = "auto"
     # MuJoCo's constraint solver; auto: Newton up to 100 free bodies, CG past them (physics.rigid)
     solver: Literal["auto", "newton", "cg", "pgs"] = "auto"
-    iterations: int = _bounded(1, 10_000, default=100)  # MuJoCo's opt.iterations (its default)
+    # MuJoCo's opt.iterations: 20, not MuJoCo's 100, which Newton stays under and CG's piles need not reach
+    iterations: int = _bounded(1, 10_000, default=20)
     tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
     # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to 100 bodies
