@@ -83,6 +83,7 @@ def test_auto_solver_is_newton_up_to_a_hundred_bodies_then_cg_and_iterations_rea
     assert rigid.constraint_solver("pgs", 5) == "pgs"
     _, solver = _solver(device, count=3, rigid={"solver": "pgs", "iterations": 7})
     assert (solver.world.model.opt.solver, solver.world.model.opt.iterations) == (mujoco.mjtSolver.mjSOL_PGS, 7)
+    assert _solver(device, count=3)[1].world.model.opt.iterations == 20  # the scenarios' cap, not MuJoCo's 100
 
 
 def test_device_vertices_equal_poses_times_template_and_mujocos_own_geometry(device):
