@@ -69,7 +69,7 @@ SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL
 
 def sleeping(choice: bool | str, backend: str, bodies: int) -> bool:
     """Whether MuJoCo's sleeping islands are on for `physics.rigid.sleep` (auto: for MuJoCo C up to
-    AUTO_SLEEP_BODIES bodies; MJWarp's sleeping costs more than it saves)."""
+    AUTO_SLEEP_BODIES bodies; never for MJWarp, whose sleeping cost more than it saved where measured)."""
     if choice != "auto":
         return bool(choice)
     return backend == "mujoco" and bodies <= AUTO_SLEEP_BODIES
