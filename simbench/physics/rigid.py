@@ -75,6 +75,11 @@ def sleeping(choice: bool | str, backend: str, bodies: int) -> bool:
     return backend == "mujoco" and bodies <= AUTO_SLEEP_BODIES
 
 
+def _mjwarp_sleeps(choice: bool | str, backend: str, bodies: int) -> bool:
+    """MJWarp with its sleeping islands on: they refuse every solver but Newton."""
+    return backend == "mujoco_warp" and sleeping(choice, backend, bodies)
+
+
 def constraint_solver(choice: str, bodies: int, newton_required: bool = False) -> str:
     """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies
     (`newton_required`: MJWarp's sleeping islands, which refuse the others)."""
@@ -87,9 +92,9 @@ def check_limits(scenario: Scenario, backend: str) -> None:
     """MuJoCo's own limits for `backend` (mujoco, mujoco_warp), checked before anything is built
     (InputError: one line, exit 2)."""
     count, rigid = scenario.dynamic.count, scenario.physics.rigid
-    if backend == "mujoco_warp" and rigid.sleep is True and rigid.solver not in ("auto", "newton"):
-        raise InputError(scenario.source, "physics.rigid.solver", "expected 'auto' or 'newton' with MJWarp and "
-                         f"physics.rigid.sleep = true (its sleeping needs Newton), got {rigid.solver!r}")
+    if _mjwarp_sleeps(rigid.sleep, backend, count) and rigid.solver not in ("auto", "newton"):
+        raise InputError(scenario.source, "physics.rigid.solver", "expected 'auto' or 'newton' with MJWarp's sleeping "
+                         f"islands on (physics.rigid.sleep), which need Newton, got {rigid.solver!r}")
     if count > MAX_BODIES:
         raise InputError(scenario.source, "dynamic.count",
                          f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
@@ -114,16 +119,16 @@ def build_model(scene: Scene, backend: str) -> RigidWorld:
     """The MuJoCo model of a scene whose dynamic objects are rigid, for `backend` to step."""
     scenario = scene.scenario
     phys = scenario.physics
-    sleep = sleeping(phys.rigid.sleep, backend, scene.dynamic.count)
+    count = scene.dynamic.count
     spec = mujoco.MjSpec()
     spec.option.timestep = phys.timestep
     spec.option.gravity = list(phys.gravity)
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
-    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, scene.dynamic.count,
-                                                   newton_required=sleep and backend == "mujoco_warp")]
+    spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, count,
+                                                   newton_required=_mjwarp_sleeps(phys.rigid.sleep, backend, count))]
     spec.option.iterations = phys.rigid.iterations
     spec.option.tolerance = phys.rigid.tolerance
-    if sleep:
+    if sleeping(phys.rigid.sleep, backend, count):
         spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
     maxhullvert = phys.rigid.maxhullvert or -1  # MuJoCo's -1: no cap
     friction = [phys.rigid.friction, 0.005, 0.0001]
