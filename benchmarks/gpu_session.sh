@@ -5,10 +5,15 @@
 # STAGE `tests` runs the BVH, FEM and frame-loop tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where
 # threads and streams really run at once (GPU_TESTS_K=EXPR: only those pytest -k selects). The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
 # and the table folders are packed into OUT_DIR/tables.tgz, since a device call brings back few files.
+# A kernel cache carried as .dev/kc (benchmarks/kernel_cache.py build .dev/kc) is used from a writable
+# copy, so no stage waits for simbench's kernels to compile.
 set -uo pipefail
 out=$1
 shift
 mkdir -p "$out"
+if [ -d .dev/kc ] && [ -z "${WARP_CACHE_PATH:-}" ]; then
+  mkdir -p /tmp/kc && cp -rn .dev/kc/. /tmp/kc/ && export WARP_CACHE_PATH=/tmp/kc
+fi
 for item in "$@"; do
   stage=${item%%:*}
   seconds=${item##*:}

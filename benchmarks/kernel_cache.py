@@ -1,0 +1,74 @@
+"""Warp's kernel cache for a CUDA architecture, built ahead of time without a GPU, so that a fresh GPU
+machine (which would otherwise compile every module on its first frame) starts measuring at once.
+Warp's NVRTC compiles each simbench module that holds kernels (`wp.compile_aot_module`) into
+DIR/<warp version>/, the layout Warp reads when WARP_CACHE_PATH=DIR.
+
+    python3 benchmarks/kernel_cache.py build DIR [--arch 90]    # compile what is missing
+    python3 benchmarks/kernel_cache.py check DIR                # exit 1 naming each module out of date
+
+On the GPU machine: copy DIR somewhere writable and `export WARP_CACHE_PATH=that/copy` before Python
+starts (benchmarks/README.md, "How to measure").
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import pkgutil
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def kernel_modules() -> list:
+    """The Warp modules of every simbench module that defines kernels, as imported."""
+    import warp as wp
+
+    import simbench
+
+    modules = []
+    for info in pkgutil.walk_packages(simbench.__path__, "simbench."):
+        if info.name.endswith("__main__"):
+            continue
+        python_module = importlib.import_module(info.name)
+        module = wp.get_module(python_module.__name__)
+        if any(not k.is_generic or k.overloads for k in module.kernels.values()):
+            modules.append(module)
+    return modules
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("action", choices=["build", "check"])
+    p.add_argument("dir", type=Path, help="the cache folder (WARP_CACHE_PATH on the GPU machine)")
+    p.add_argument("--arch", type=int, default=90, help="CUDA compute capability (90: H100, H200)")
+    args = p.parse_args()
+    # Warp reads WARP_CACHE_PATH when it initialises, so it is set before warp is imported.
+    os.environ["WARP_CACHE_PATH"] = str(args.dir.resolve())
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    root = args.dir.resolve() / wp.config.version
+    wanted = {m.get_module_identifier(): m for m in kernel_modules()}
+    suffix = f".sm{args.arch}.cubin"
+    have = {d.name for d in root.iterdir() if (d / f"{d.name}{suffix}").is_file()} if root.is_dir() else set()
+    missing = sorted(set(wanted) - have)
+    if args.action == "check":
+        for name in missing:
+            print(f"kernel_cache.py: {root}: no {name}{suffix} (the module changed since the cache was built)")
+        return 1 if missing else 0
+    for name in missing:
+        wp.compile_aot_module(wanted[name], arch=args.arch, use_ptx=False)
+        print(f"compiled {name}")
+    for stale in sorted(have - set(wanted)):
+        shutil.rmtree(root / stale)
+    print(f"{len(wanted)} modules for sm_{args.arch} in {root} ({len(missing)} compiled now)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
