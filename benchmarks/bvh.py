@@ -28,9 +28,9 @@ from simbench import meshes
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
-from simbench.render.bvh import IN_FRAME_BUILDERS, LBVH
-from simbench.render.bvh_query import closest_hits
-from simbench.render.types import Hit
+from simbench.render.bvh.lbvh import IN_FRAME_BUILDERS, LBVH
+from simbench.render.bvh.query import closest_hits
+from simbench.render.frame.types import Hit
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 

@@ -3,7 +3,7 @@ the renderer's modules ahead of time (`wp.compile_aot_module`) and the counts ar
 `.nv.info` records (the figures `cuobjdump --dump-resource-usage` prints). A stack frame means local
 memory: spills, or an array indexed at run time.
 
-    python3 benchmarks/kernel_registers.py [--arch 90] [--modules ssr,compose,raytrace,physics.fem_elastic]
+    python3 benchmarks/kernel_registers.py [--arch 90] [--modules passes.ssr,passes.raytrace,physics.fem_elastic]
 """
 
 from __future__ import annotations
@@ -69,14 +69,16 @@ def kernel_resources(cubin: Path) -> dict[str, dict[str, int]]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability, e.g. 90 (H100, H200)")
-    p.add_argument("--modules", default="ssr,compose,raytrace,raster,accel,bvh,counters",
-                   help="modules to compile: simbench.render's by name, others by their path in simbench "
-                        "(physics.fem_elastic)")
+    p.add_argument("--modules", default="passes.ssr,passes.compose,passes.raytrace,passes.raster,bvh.accel,bvh.lbvh,"
+                                        "frame.counters",
+                   help="modules to compile, by their path in simbench.render (passes.ssr), or in simbench if it "
+                        "starts with physics. (physics.fem_elastic)")
     args = p.parse_args()
     init_device("cpu")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.modules.split(","):
-            module = importlib.import_module(f"simbench.{name}" if "." in name else f"simbench.render.{name}")
+            package = "simbench" if name.startswith("physics.") else "simbench.render"
+            module = importlib.import_module(f"{package}.{name}")
             for cubin in wp.compile_aot_module(module, arch=args.arch, module_dir=tmp, use_ptx=False):
                 for kernel, res in sorted(kernel_resources(Path(cubin)).items()):
                     short = kernel.removesuffix("_cuda_kernel_forward")

@@ -2,7 +2,7 @@
 are, against copies compiled with a register cap or launched in blocks of 128 instead of 256, on the
 buffers of a real frame. Each variant's launch is captured 20 times in a CUDA graph; best of 5 replays.
 
-How the register caps and block sizes in `ssr.py`, `compose.py` and `raytrace.py` were chosen (the
+How the register caps and block sizes in `ssr.py`, `direct.py` and `raytrace.py` were chosen (the
 fastest variant summed over the scenes, where it beat the kernel as it was by 3% or more):
 
     python3 benchmarks/kernel_tuning.py --device cuda --out benchmarks/results/kernel_tuning_h100.json
@@ -24,9 +24,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render import compose, raytrace, ssr
-from simbench.render.renderer import HYBRID, HybridRenderer
-from simbench.render.shading import SHADOW_MAP
+from simbench.render.frame.types import HYBRID
+from simbench.render.passes import direct, raytrace, ssr
+from simbench.render.passes.shadows import SHADOW_MAP
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -71,15 +72,17 @@ def graph_ms(device: wp.Device, launch, reps: int = 20) -> float:
 def launches(r: HybridRenderer):
     """Per kernel, a launch of a given kernel object and block size on the renderer's buffers."""
     g, dev, f = r.gbuffer, r.device, r.frame
+    pyramid = r.pass_named("ssr").pyramid.pyramid
     return {
         "ssr": lambda k, b: wp.launch(
-            k, f.status.shape[0], inputs=[g, r.view, r.ssr, r.pyramid.pyramid, r.geometry, f.direct, r.background, 0],
-            outputs=[f.status, f.reflection, f.march_passes], device=dev, block_dim=b),
+            k, f.status.shape[0], inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0],
+            outputs=[f.ssr], device=dev, block_dim=b),
         "direct": lambda k, b: wp.launch(k, f.direct.shape[0], inputs=[g, r.lighting, r.geometry],
-                                         outputs=[f.direct, f.direct_shadow_rays], device=dev, block_dim=b),
+                                         outputs=[f.direct, f.direct_shadow_rays, f.shadow_undecided.flags],
+                                         device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(
             k, f.failures.pixels.shape[0],
-            inputs=[g, r.view, r.geometry, r.lighting, r.bounces, f.failures.pixels, f.failures.count],
+            inputs=[r.view, g, r.geometry, r.lighting, f.failures.pixels, f.failures.count, r.bounces],
             outputs=[f.reflection, f.fallback_rays], device=dev, block_dim=b),
     }
 
@@ -93,12 +96,13 @@ def main() -> int:
     device = init_device(args.device)
     resolution = tuple(int(v) for v in args.resolution.split("x"))
     kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48)),  # shadow maps: the scenarios' mode
-               "direct": variants(compose._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
+               "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
                "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (128, 96, 80, 64))}
     out = {"benchmark": "kernel_tuning", "device": device.name, "warp": wp.config.version,
            "date": datetime.date.today().isoformat(), "resolution": list(resolution), "results": []}
     for name, count in CASES:
-        r = HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=resolution, count=count)), device))
+        scene = build_scene(load_scenario(name, Overrides(resolution=resolution, count=count)), device)
+        r = HybridRenderer(scene.render)
         for _ in range(3 if device.is_cuda else 1):
             r.render(HYBRID, timed=False)
         launch = launches(r)

@@ -29,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.device import init_device
 from simbench.files import write_json
+from simbench.physics.registry import backend_for
 from simbench.provenance import provenance
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
-from simbench.simulation import make_physics
 
 _C_1THREAD = ["physics.rigid.backend=mujoco", "physics.rigid.threads=1"]
 _C_POOL = ["physics.rigid.backend=mujoco", f"physics.rigid.threads={max(2, (os.cpu_count() or 1) - 1)}"]
@@ -69,16 +69,22 @@ FEM_CASES = {
 }
 
 
-def _frame_ms(physics, device: wp.Device) -> float:
+def _build(scene):
+    """The scene's physics backend and a state at the spawn poses."""
+    physics = backend_for(scene.scenario, scene.device).build(scene.physics)
+    return physics, physics.make_state()
+
+
+def _frame_ms(physics, state, points: wp.array, device: wp.Device) -> float:
     wp.synchronize_device(device)
     t0 = time.perf_counter()
-    physics.step()
-    physics.write_vertices()
+    physics.step(state, state)
+    physics.write_vertices(state, points)
     wp.synchronize_device(device)
     return (time.perf_counter() - t0) * 1e3
 
 
-def count_launches(physics) -> int:
+def count_launches(physics, state) -> int:
     """Kernel launches of one frame (ungraphed), counted at wp.launch."""
     calls = [0]
     launch = wp.launch
@@ -91,14 +97,14 @@ def count_launches(physics) -> int:
     physics.use_graph = False
     wp.launch = counted
     try:
-        physics.step()
+        physics.step(state, state)
     finally:
         wp.launch = launch
         physics.use_graph = use_graph
     return calls[0]
 
 
-def kernel_ms(physics, device: wp.Device) -> dict[str, float]:
+def kernel_ms(physics, state, device: wp.Device) -> dict[str, float]:
     """GPU time of one frame's launches (ungraphed), summed per kernel: where a frame's time goes."""
     if not device.is_cuda:
         return {}
@@ -106,7 +112,7 @@ def kernel_ms(physics, device: wp.Device) -> dict[str, float]:
     physics.use_graph = False
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
     try:
-        physics.step()
+        physics.step(state, state)
     finally:
         results = wp.timing_end()
         physics.use_graph = use_graph
@@ -116,12 +122,12 @@ def kernel_ms(physics, device: wp.Device) -> dict[str, float]:
     return out
 
 
-def _deepest_contact(physics) -> float:
+def _deepest_contact(state) -> float:
     """The deepest penetration (m) among the current contacts, bunny-bunny and bunny-floor alike."""
-    if hasattr(physics, "data"):  # MJWarp
-        dist = physics.data.contact.dist.numpy()[: int(physics.data.nacon.numpy()[0])]
+    data = state.data
+    if hasattr(data, "nacon"):  # MJWarp
+        dist = data.contact.dist.numpy()[: int(data.nacon.numpy()[0])]
     else:
-        data = physics.world.data
         dist = data.contact.dist[: data.ncon]
     return float(max(0.0, -dist.min())) if len(dist) else 0.0
 
@@ -129,20 +135,20 @@ def _deepest_contact(physics) -> float:
 def rigid_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
     scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
     scene = build_scene(scenario, device)
-    physics = make_physics(scene)
-    height = float(np.ptp(scene.dynamic.template.vertices[:, 2]))
+    physics, state = _build(scene)
+    height = float(np.ptp(scene.physics.template.vertices[:, 2]))
     ms, deepest = [], []
     for _ in range(frames):
-        ms.append(_frame_ms(physics, device))
-        deepest.append(_deepest_contact(physics) / height)
-    problem = physics.check(1e3)
-    points = scene.dynamic.points.numpy()
-    poses = physics.body_poses()
+        ms.append(_frame_ms(physics, state, scene.render.dynamic.points, device))
+        deepest.append(_deepest_contact(state) / height)
+    problem = physics.check(state, 1e3)
+    points = scene.render.dynamic.points.numpy()
+    poses = physics.body_poses(state)
     out = {"count": count, "settings": sets, "frames": frames, "median_ms": statistics.median(ms[warmup:]),
            "last10_ms": statistics.fmean(ms[-10:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
            "penetration_heights": float(max(0.0, -points[:, 2].min()) / height),
            "deepest_contact_heights": max(deepest[warmup:]), "deepest_contact_last10_heights": max(deepest[-10:]),
-           "mean_body_height_m": float(poses[:, 2].mean()), "energy_j": physics.energy(),
+           "mean_body_height_m": float(poses[:, 2].mean()), "energy_j": physics.energy(state),
            "problem": problem[1] if problem else None}
     physics.close()
     return out
@@ -151,13 +157,13 @@ def rigid_case(count: int, sets: list[str], frames: int, warmup: int, device: wp
 def fem_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.Device) -> dict:
     scenario = load_scenario("teapots", Overrides(count=count, resolution=(16, 9), seed=1, sets=tuple(sets)))
     scene = build_scene(scenario, device)
-    physics = make_physics(scene)
-    launches = count_launches(physics)
+    physics, state = _build(scene)
+    launches = count_launches(physics, state)
     ms, strain = [], []
     for _ in range(frames):
-        ms.append(_frame_ms(physics, device))
-        strain.append(float(np.median(physics.strain())))
-    kernels = kernel_ms(physics, device)  # at the end: the teapots on the floor and against each other
+        ms.append(_frame_ms(physics, state, scene.render.dynamic.points, device))
+        strain.append(float(np.median(physics.strain(state))))
+    kernels = kernel_ms(physics, state, device)  # at the end: the teapots on the floor and against each other
     out = {"count": count, "settings": sets, "frames": frames, "launches_per_frame": launches, "kernel_ms": kernels,
            "median_ms": statistics.median(ms[warmup:]), "max_ms": max(ms[warmup:]), "frame_ms": ms,
            "peak_median_strain": max(strain), "final_median_strain": strain[-1]}

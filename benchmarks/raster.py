@@ -18,15 +18,15 @@ from measure import device_samples, summary
 
 from simbench.device import init_device
 from simbench.files import write_json
-from simbench.render.raster import Rasterizer
-from simbench.render.types import pinhole_view
+from simbench.render.frame.types import pinhole_view
+from simbench.render.passes.raster import Rasterizer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 
 def time_rasterize(scene, width: int, height: int, repeats: int) -> dict:
-    raster = Rasterizer(width, height, scene.static, scene.dynamic, scene.materials)
-    view = pinhole_view(scene.camera, width, height)
+    raster = Rasterizer(width, height, scene.render.static, scene.render.dynamic, scene.render.materials)
+    view = pinhole_view(scene.render.camera, width, height)
 
     def draw():
         raster.rasterize(view)

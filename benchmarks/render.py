@@ -26,7 +26,9 @@ from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
 from simbench.render import images
-from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer, PassTimer
+from simbench.render.frame.timer import PassTimer
+from simbench.render.frame.types import HYBRID, SSR_ONLY
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -45,7 +47,7 @@ def load(name: str, count: int, resolution: tuple[int, int], shadow_map_resoluti
 def quality(name: str, count: int, resolution: tuple[int, int], device, image_dir: Path | None,
             shadow_map_resolution: int | None = None, shadow: str | None = None, sets: tuple[str, ...] = ()) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution, sets), device)
-    r = HybridRenderer(scene, shadow=shadow)
+    r = HybridRenderer(scene.render, shadow=shadow)
     r.render(HYBRID)
     hybrid = r.to_numpy(r.render(HYBRID))
     stats = r.stats()
@@ -91,7 +93,7 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
            shadow_map_resolution: int | None = None, kernels: bool = False, resolve_sky: bool = True,
            shadow: str | None = None, sets: tuple[str, ...] = ()) -> dict:
     scene = build_scene(load(name, count, resolution, shadow_map_resolution, sets), device)
-    r = HybridRenderer(scene, shadow=shadow)
+    r = HybridRenderer(scene.render, shadow=shadow)
     r.ssr.resolve_sky = int(resolve_sky)
     for _ in range(3):
         r.render(HYBRID)

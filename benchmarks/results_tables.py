@@ -1,6 +1,7 @@
-"""The Markdown that is generated: results tables from benchmarks/results/, and docs/scenarios.md.
+"""The Markdown that is generated: results tables from benchmarks/results/, the `auto` rules of
+simbench/policy.py, and docs/scenarios.md.
 
-In README.md and benchmarks/README.md a block is `<!-- results:NAME -->` ... `<!-- /results -->`;
+In README.md, benchmarks/README.md and docs/physics.md a block is `<!-- results:NAME -->` ... `<!-- /results -->`;
 this script rewrites each known block from the result files it names (so every number in it comes
 from a file), and docs/scenarios.md from the scenario schema (simbench.scenario.keys_markdown).
 `--check` exits 1, naming what is stale, when a committed file differs from what this would write.
@@ -22,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 SCENARIO_KEYS = ROOT / "docs" / "scenarios.md"
 RESULTS = ROOT / "benchmarks" / "results"
-DOCUMENTS = [ROOT / "README.md", ROOT / "benchmarks" / "README.md"]
+DOCUMENTS = [ROOT / "README.md", ROOT / "benchmarks" / "README.md", ROOT / "docs" / "physics.md"]
 H200 = "h200_warp1.20.1_mujoco4.1.0"
 H100 = "h100_warp1.19.0_1920x1080_2026-12-12"
 
@@ -423,6 +424,16 @@ BLOCKS: dict[str, Callable[[], str]] = {
                                                  host="2 cores"),
     "rigid_sleep_cpu": lambda: rigid_backends("physics_rigid_sleep_cpu2_mujoco4.1.0_2026-12-17.json", host="2 cores"),
 }
+def policy_table() -> str:
+    """The `auto` rules and their numbers, from simbench.policy (code, not a result file)."""
+    from simbench.policy import RULES
+
+    lines = _header("key", "bodies", "auto means", "why")
+    lines += [f"| `{key}` | {n} | {rule} | {why} |" for key, (n, rule, why) in RULES.items()]
+    return "\n".join([*lines, "", "From `simbench/policy.py`, which the code reads."])
+
+
+BLOCKS["policy"] = policy_table
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 
 

@@ -34,14 +34,15 @@ from simbench.scene import build_scene
 def time_frames(count: int, solver: str, frames: int, budget_s: float, device: wp.Device) -> dict:
     scenario = load_scenario("bunnies", Overrides(count=count, resolution=(16, 9), seed=1,
                                                   sets=(f"physics.rigid.solver={solver}",)))
-    physics = MujocoSolver(build_scene(scenario, device))
+    physics = MujocoSolver(build_scene(scenario, device).physics)
+    state = physics.make_state()
     frame_s, contacts = [], []
     start = time.perf_counter()
     for _ in range(frames):
         t0 = time.perf_counter()
-        physics.step()
+        physics.step(state, state)
         frame_s.append(time.perf_counter() - t0)
-        contacts.append(int(physics.world.data.ncon))
+        contacts.append(int(state.data.ncon))
         if time.perf_counter() - start > budget_s:
             break
     return {"count": count, "solver": solver, "frames_done": len(frame_s), "total_s": sum(frame_s),

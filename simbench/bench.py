@@ -57,7 +57,12 @@ SUITES = {
 
 
 @wp.kernel
-def _calibration_kernel(x: wp.array(dtype=wp.float32), rounds: int):
+def _calibration_kernel(
+    # Data out:
+    x: wp.array(dtype=wp.float32),
+    # In:
+    rounds: int,
+):
     i = wp.tid()
     v = x[i]
     for _ in range(rounds):

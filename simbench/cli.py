@@ -52,15 +52,16 @@ def _load(args: argparse.Namespace):
 
 def _cmd_scene(args: argparse.Namespace) -> int:
     from simbench.device import init_device
+    from simbench.physics.registry import backend_for
     from simbench.scene import build_scene
-    from simbench.simulation import backend_name, check_limits
+    from simbench.simulation import check_limits
 
     scenario = _load(args)
     device = init_device(args.device)
     check_limits(scenario, device)
     scene = build_scene(scenario, device)
     info = scene.summary()
-    info["physics"] = backend_name(scenario, device)
+    info["physics"] = backend_for(scenario, device).name
     if args.json:
         print(json.dumps(info))
         return 0
@@ -105,95 +106,25 @@ def _shadow_modes(text: str) -> list[str]:
 def _cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    import numpy as np
-
-    from simbench import metrics
     from simbench.device import init_device
-    from simbench.files import write_json
-    from simbench.provenance import provenance
-    from simbench.render import images
-    from simbench.render.renderer import HYBRID, SSR_ONLY, HybridRenderer
-    from simbench.scene import build_scene
-    from simbench.simulation import check_limits
+    from simbench.snapshot import render_snapshot
 
     scenario = _load(args)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(str(out), "--out", f"expected a writable folder ({exc.strerror})") from None
-    device = init_device(args.device)
-    check_limits(scenario, device)
-    scene = build_scene(scenario, device)
-    modes = args.shadow or [scenario.render.shadow]
-    per_mode, reference = {}, None
-    for k, mode in enumerate(modes):
-        renderer = HybridRenderer(scene, shadow=mode)
-        renderer.render(HYBRID)  # warm-up: the first launch of each kernel compiles or loads it
-        renderer.render(HYBRID)
-        stats = renderer.stats()
-        hybrid = renderer.to_numpy(renderer.image)
-        undecided = renderer.frame.shadow_undecided.flags.numpy().reshape(renderer.height, renderer.width) > 0
-        raydist = images.ray_distribution(hybrid, renderer.ssr_mask(),
-                                          shadow_rays=undecided if mode == "hybrid" else None)
-        if k == 0:  # the first mode's frame: G-buffer views, SSR alone and the reference
-            g = renderer.gbuffer
-            shape = (renderer.height, renderer.width)
-            drawn = g.triangle.numpy().reshape(shape) >= 0
-            views = {
-                "depth.png": images.depth_view(g.depth.numpy().reshape(shape)),
-                "normal.png": images.normal_view(g.normal.numpy().reshape(*shape, 3), drawn),
-                "albedo.png": np.where(drawn[..., None], g.albedo.numpy().reshape(*shape, 3), 0.0),
-                "object.png": images.id_view(g.object.numpy().reshape(shape)),
-            }
-            renderer.render(SSR_ONLY)
-            ssr_stats = renderer.stats()
-            ssr_only = renderer.to_numpy(renderer.image)
-            reference = renderer.to_numpy(renderer.render_reference())
-            main = (mode, stats, hybrid)
-        suffix = "" if k == 0 else f"_{mode}"
-        images.write_png(out / f"hybrid{suffix}.png", hybrid)
-        images.write_png(out / f"raydist{suffix}.png", raydist)
-        images.write_png(out / f"error{suffix}.png", images.error_map(hybrid, reference))
-        per_mode[mode] = {"ssim": metrics.ssim(hybrid, reference), "rmse": metrics.rmse(hybrid, reference),
-                          "frame_ms": stats.ms["frame"], "shadow_rays": stats.shadow_rays,
-                          "shadow_undecided_pixels": stats.shadow_undecided_pixels}
-    mode, hybrid_stats, hybrid = main
-    images.write_png(out / "ssr_only.png", ssr_only)
-    images.write_png(out / "reference.png", reference)
-    for name, rgb in views.items():
-        images.write_png(out / name, rgb)
-    info = scene.summary()
-    report = {
-        "scenario": scenario.name,
-        "count": scene.dynamic.count,
-        "device": info["device"],
-        "resolution": [renderer.width, renderer.height],
-        "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
-        "shadow": mode,
-        "max_bounces": scenario.render.max_bounces,
-        **provenance(),
-        "hybrid": hybrid_stats.as_dict(),
-        "ssr_only": ssr_stats.as_dict(),
-        "ssim": {"hybrid": metrics.ssim(hybrid, reference), "ssr_only": metrics.ssim(ssr_only, reference)},
-        "rmse": {"hybrid": metrics.rmse(hybrid, reference), "ssr_only": metrics.rmse(ssr_only, reference)},
-        "shadow_modes": per_mode,
-        "error_scale": images.ERROR_SCALE,
-    }
-    write_json(out / "render.json", report)
-    ms = hybrid_stats.ms
-    print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {info['triangles']['total']} triangles, "
-          f"{renderer.width}x{renderer.height} on {info['device']}")
-    print(f"hybrid frame ({mode} shadows) {ms['frame']:.3f} ms ("
+    report = render_snapshot(scenario, init_device(args.device), Path(args.out), args.shadow)
+    hybrid, ms = report["hybrid"], report["hybrid"]["ms"]
+    print(f"{scenario.name}: {report['count']} x {scenario.dynamic.kind}, {report['triangles']['total']} triangles, "
+          f"{report['resolution'][0]}x{report['resolution'][1]} on {report['device']}")
+    print(f"hybrid frame ({report['shadow']} shadows) {ms['frame']:.3f} ms ("
           + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "frame") + ")")
-    print(f"pixels: SSR {hybrid_stats.ssr_pixels} ({hybrid_stats.ssr_sky_pixels} of them the background), "
-          f"ray traced {hybrid_stats.raytraced_pixels}; "
-          f"rays per bounce {hybrid_stats.rays_per_bounce}; shadow rays {hybrid_stats.shadow_rays}")
+    print(f"pixels: SSR {hybrid['ssr_pixels']} ({hybrid['ssr_sky_pixels']} of them the background), "
+          f"ray traced {hybrid['raytraced_pixels']}; "
+          f"rays per bounce {hybrid['rays_per_bounce']}; shadow rays {hybrid['shadow_rays']}")
     print(f"SSIM SSR alone {report['ssim']['ssr_only']:.4f}, RMSE {report['rmse']['ssr_only']:.4f}")
-    for m, r in per_mode.items():
+    for m, r in report["shadow_modes"].items():
         print(f"SSIM hybrid with {m} shadows {r['ssim']:.4f}, RMSE {r['rmse']:.4f}")
-    print(f"wrote {out}/hybrid.png, reference.png, ssr_only.png, raydist.png, error.png, G-buffer views, render.json"
-          + "".join(f", hybrid_{m}.png, error_{m}.png" for m in modes[1:]))
+    modes = list(report["shadow_modes"])
+    print(f"wrote {args.out}/hybrid.png, reference.png, ssr_only.png, raydist.png, error.png, G-buffer views, "
+          "render.json" + "".join(f", hybrid_{m}.png, error_{m}.png" for m in modes[1:]))
     return 0
 
 
@@ -213,12 +144,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scene = build_scene(scenario, device)
     sim = Simulation(scene)
     try:
-        report = run(sim, scenario.frames, Path(args.out), args.reference_every, args.video, progress=True)
+        report = run(sim, scenario.frames, Path(args.out), args.reference_every, args.video)
     finally:
         sim.close()
     s = report["summary"]
-    print(f"{scenario.name}: {scene.dynamic.count} x {scene.dynamic.kind}, {len(report['frames'])} frames at "
-          f"{sim.renderer.width}x{sim.renderer.height} on {report['device']}, physics {sim.backend}")
+    print(f"{scenario.name}: {scene.physics.count} x {scene.physics.kind}, {len(report['frames'])} frames at "
+          f"{sim.renderer.width}x{sim.renderer.height} on {report['device']}, physics {sim.backend.name}")
     print(f"frame {s['frame_ms']['mean']:.2f} ± {s['frame_ms']['std']:.2f} ms (physics {s['physics_ms']['mean']:.2f}, "
           f"vertices {s['vertices_ms']['mean']:.2f}, render {s['render_ms']['mean']:.2f} ms)"
           + (f"; SSIM mean {s['ssim']['mean']:.4f} min {s['ssim']['min']:.4f}, RMSE mean {s['rmse']['mean']:.4f}"

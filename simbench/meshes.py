@@ -227,3 +227,8 @@ def uv_sphere(centre: tuple[float, float, float], radius: float, slices: int, st
     last = 1 + (stacks - 2) * slices
     faces.append(np.stack([last + j, np.full(slices, bottom), last + jn], 1))
     return Mesh(v * radius + centre, np.concatenate(faces).astype(np.int32))
+
+
+# The meshes a scenario can instance (`dynamic.kind`) or place as a static mesh (`static[].kind`), by
+# name, each made for a tessellation (`segments`, for patch meshes): a new mesh kind is one entry here.
+TEMPLATES = {"bunny": lambda segments: load_bunny(), "teapot": teapot}

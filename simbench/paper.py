@@ -30,11 +30,15 @@ TABLE_II = {  # deformable teapots; CUDA at 5 objects: min and max 13.6, 13.6 as
 }
 
 
-def paper_table(kind: str) -> dict[str, list[dict]]:
-    """The paper's rows for 'bunny' (Table I) or 'teapot' (Table II), as dicts."""
-    table = TABLE_I if kind == "bunny" else TABLE_II
-    return {impl: [dict(zip(_COLUMNS, row)) for row in rows] for impl, rows in table.items()}
+TITLES = {"table1": "Table I (rigid Stanford bunnies)", "table2": "Table II (deformable Utah teapots)"}
+_TABLES = {"table1": TABLE_I, "table2": TABLE_II}
+NAMES = ("none", *_TABLES)  # a scenario's `paper` key: the published table it reproduces, if any
 
 
-def paper_row(kind: str, implementation: str, objects: int) -> dict | None:
-    return next((r for r in paper_table(kind)[implementation] if r["objects"] == objects), None)
+def paper_table(name: str) -> dict[str, list[dict]]:
+    """The rows of the paper's table `name` (table1, table2; none: no rows) per implementation, as dicts."""
+    return {impl: [dict(zip(_COLUMNS, row)) for row in rows] for impl, rows in _TABLES.get(name, {}).items()}
+
+
+def paper_row(name: str, implementation: str, objects: int) -> dict | None:
+    return next((r for r in paper_table(name).get(implementation, []) if r["objects"] == objects), None)

@@ -43,7 +43,6 @@ def run(
     out: Path,
     reference_every: int = 0,
     video: bool = False,
-    progress: bool = True,
     before_frame: Callable[[Simulation], None] | None = None,
 ) -> dict:
     """Simulate and render `frames` frames into `out`; returns the metrics written to metrics.json.
@@ -61,21 +60,19 @@ def run(
     info = scene.summary()
     report = {
         "scenario": scene.scenario.name,
-        "count": scene.dynamic.count,
+        "count": scene.physics.count,
         "device": info["device"],
         "resolution": [renderer.width, renderer.height],
         "triangles": {k: info["triangles"][k] for k in ("total", "static", "dynamic")},
-        "physics": sim.backend,
+        "physics": sim.backend.name,
         **provenance(),
         "status": "running",
         "frames": [],
         "summary": {},
     }
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        bar = tqdm(total=frames, unit="frame", desc=scene.scenario.name)
+    bar = tqdm(total=frames, unit="frame", desc=scene.scenario.name, disable=None)  # off unless a terminal
     rebuilds = 0
     try:
         for frame in range(frames):
@@ -83,11 +80,7 @@ def run(
                 before_frame(sim)
             ms = sim.step()
             stats = sim.stats
-            record = {"frame": frame, "ms": ms, "ssr_pixels": stats.ssr_pixels,
-                      "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
-                      "rays_per_bounce": stats.rays_per_bounce,
-                      "shadow_rays": stats.shadow_rays, "bvh_cost": stats.bvh_cost,
-                      "bvh_rebuilt": stats.bvh_rebuilds > rebuilds}
+            record = {"frame": frame, "ms": ms, **stats.figures(), "bvh_rebuilt": stats.bvh_rebuilds > rebuilds}
             rebuilds = stats.bvh_rebuilds
             image = renderer.to_numpy(renderer.image)
             images.write_png(out / "frames" / f"frame_{frame:04d}.png", image)
@@ -102,8 +95,7 @@ def run(
             report["frames"].append(record)
             report["summary"] = _summary(report["frames"])
             write_json(out / "metrics.json", report)
-            if bar:
-                bar.update(1)
+            bar.update(1)
         report["status"] = "complete"
     except SimulationError as exc:
         report["status"] = f"stopped: {exc}"
@@ -114,8 +106,7 @@ def run(
     finally:
         report["summary"] = _summary(report["frames"])
         write_json(out / "metrics.json", report)
-        if bar:
-            bar.close()
+        bar.close()
         if writer is not None:
             writer.close()
     return report

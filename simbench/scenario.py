@@ -23,7 +23,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from simbench import meshes, paper, policy
 from simbench.errors import InputError
+from simbench.physics.registry import RIGID
 
 Vec3 = tuple[float, float, float]
 
@@ -58,7 +60,7 @@ class MaterialConfig:
     reflectivity: float = _bounded(0.0, 1.0, default=0.0)  # 1 = perfect mirror
 
 
-StaticKind = Literal["floor", "sphere", "wall", "curved_wall", "bunny", "teapot"]
+StaticKind = Literal[("floor", "sphere", "wall", "curved_wall", *meshes.TEMPLATES)]
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,7 @@ class StaticConfig:
 
 @dataclass(frozen=True)
 class DynamicConfig:
-    kind: Literal["bunny", "teapot"]  # the template every dynamic object is an instance of
+    kind: Literal[tuple(meshes.TEMPLATES)]  # the template every dynamic object is an instance of
     count: int = _bounded(0, 1_000_000)  # how many (--count)
     material: str  # a key of [materials]
     spawn_min: Vec3 = (-1.0, -1.0, 0.5)  # spawn region, an axis-aligned box
@@ -95,8 +97,8 @@ class SSRConfig:
     thickness: float = _bounded(0.0, None, default=0.02)  # metres of assumed depth behind each pixel
     max_distance: float = _bounded(1e-6, None, default=20.0)  # metres along the reflected ray
     resolve_sky: bool = True  # a ray leaving the scene's box unobstructed on screen shows the background
-    shade_hits: bool = True  # a hit is shaded at the point the ray hits (false: the colour of the pixel it
-    # lands in, as the paper's SSR)
+    # a hit is shaded at the point the ray hits (false: the colour of the pixel it lands in, as the paper's SSR)
+    shade_hits: bool = True
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ class BlurConfig:
 
 @dataclass(frozen=True)
 class BVHConfig:
-    # how our two lists' trees are built (simbench.render.bvh): both are built once, so by default with
+    # how our two lists' trees are built (simbench.render.bvh.lbvh): both are built once, so by default with
     # the best SAH cost whatever the build's time (PLOC); karras and hploc build in one launch
     builder: Literal["ploc", "hploc", "karras"] = "ploc"
     # rebuild the refit dynamic tree (in the frame: PLOC's by H-PLOC) when its SAH cost passes this many
@@ -119,8 +121,8 @@ class BVHConfig:
 class RenderConfig:
     resolution: tuple[int, int] = _bounded(1, 16384, default=(1280, 720))  # width, height (--resolution)
     max_bounces: int = _bounded(0, 16, default=2)  # reflections followed from a pixel
-    shadow: Literal["map", "raytrace", "hybrid"] = "map"  # shadow maps; shadow rays through both lists; or maps
-    # with shadow rays where they are undecided
+    # shadow maps; shadow rays through both lists; or maps with shadow rays where they are undecided
+    shadow: Literal["map", "raytrace", "hybrid"] = "map"
     shadow_map_resolution: int = _bounded(16, 16384, default=2048)  # texels per side
     smooth_normals: bool = True  # shade curved meshes with interpolated normals (normals.py); false: flat
     background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))  # the sky's colour
@@ -134,17 +136,19 @@ class RenderConfig:
 class RigidConfig:
     density: float = _bounded(1e-6, None, default=1000.0)  # kg/m^3
     friction: float = _bounded(0.0, None, default=0.8)  # sliding friction, rigid and deformable contacts
-    # who steps the bodies: MuJoCo C on the host, MJWarp on the render's device, or auto (physics.rigid)
-    backend: Literal["auto", "mujoco", "mujoco_warp"] = "auto"
-    # MuJoCo's constraint solver; auto: Newton up to 100 free bodies, CG past them (physics.rigid)
+    # who steps the bodies: MuJoCo C on the host, MJWarp on the render's device, or auto: MJWarp on a CUDA
+    # device from {AUTO_WARP_BODIES} bodies, MuJoCo C below and on the CPU (physics.registry)
+    backend: Literal[("auto", *RIGID)] = "auto"
+    # MuJoCo's constraint solver; auto: Newton up to {AUTO_NEWTON_BODIES} free bodies, CG past them
     solver: Literal["auto", "newton", "cg", "pgs"] = "auto"
     # MuJoCo's opt.iterations: 20, not MuJoCo's 100, which Newton stays under and CG's piles need not reach
     iterations: int = _bounded(1, 10_000, default=20)
     tolerance: float = _bounded(0.0, 1.0, default=1e-8)  # MuJoCo's opt.tolerance: the solver stops below it
     maxhullvert: int = _bounded(0, 10_000, default=0)  # vertices of each collision hull; 0: the whole hull
-    # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to 100 bodies
+    # MuJoCo's sleeping islands (mjENBL_SLEEP): bodies at rest stop being stepped; auto: on for MuJoCo C to
+    # {AUTO_SLEEP_BODIES} bodies
     sleep: bool | Literal["auto"] = "auto"
-    threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from 100 bodies (physics.rigid)
+    threads: int = _bounded(0, 1024, default=0)  # MuJoCo C's pool; 0: cores - 1 from {AUTO_POOL_BODIES} bodies
     nconmax: int = _bounded(0, 100_000_000, default=0)  # MJWarp's contact buffer; 0: sized from the scene
     njmax: int = _bounded(0, 400_000_000, default=0)  # MJWarp's constraint rows; 0: sized from the scene
 
@@ -184,6 +188,8 @@ class Scenario:
     static: list[StaticConfig]
     dynamic: DynamicConfig
     description: str = ""  # one line for people
+    # the published table `simbench table` compares with: table1 (rigid bunnies), table2 (deformable teapots), none
+    paper: Literal[paper.NAMES] = "none"
     frames: int = _bounded(1, 10_000_000, default=300)  # frames simulated by `simbench run` (--frames)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
@@ -455,14 +461,15 @@ def _show(value: Any) -> str:
 
 
 def _field_comments(cls: type) -> dict[str, str]:
-    """The comment after each field's line in `cls`'s source: the schema's own documentation."""
+    """The comment of each field in `cls`'s source, the schema's own documentation: the one after the
+    field's line, or else the comment lines above it."""
     import inspect
 
     comments, above = {}, ""
     for line in inspect.getsource(cls).splitlines():
         alone = re.match(r"\s+#\s*(.+)$", line)
         if alone:
-            above = alone.group(1).strip()
+            above = f"{above} {alone.group(1).strip()}".strip()
             continue
         match = re.match(r"\s+(\w+): [^#]*(?:#\s*(.+))?$", line)
         if match:
@@ -497,7 +504,7 @@ def keys_markdown() -> str:
             else:
                 default = "required"
             rows.append(f"| `{path}` | {_describe(tp)}{_range_text(f.metadata.get('range'))} | {default} "
-                        f"| {comments.get(f.name, '')} |")
+                        f"| {comments.get(f.name, '').format(**policy.VALUES)} |")
 
     walk(Scenario, "")
     return "\n".join(["| key | expected | default | meaning |", "|---|---|---|---|", *rows])

@@ -17,7 +17,7 @@ import warp as wp
 
 from simbench.meshes import Mesh
 from simbench.normals import CREASE_DEG, CornerFaces, compute_corner_normals, make_corner_faces
-from simbench.scenario import MaterialConfig, Scenario
+from simbench.scenario import MaterialConfig, PhysicsConfig, RenderConfig, Scenario
 from simbench.shapes import Shape, Sphere, static_shapes, template_mesh
 
 
@@ -100,17 +100,33 @@ def triangle_list(points: np.ndarray, faces: np.ndarray, material: np.ndarray, o
 
 
 @dataclass
-class DynamicList(TriangleList):
-    """Instances of one template. Vertex v belongs to instance `vertex_instance[v]` and is template
-    vertex `vertex_local[v]`; instance i owns vertices [i * V, (i + 1) * V) of the buffer."""
+class VertexLayout:
+    """How the physics fills the dynamic list's vertex buffer: vertex v is template vertex
+    `vertex_local[v]` of object `vertex_instance[v]`; object i owns vertices [i * V, (i + 1) * V)."""
 
-    template: Mesh
-    kind: str
     template_points: wp.array  # vec3, the template's rest vertices (scaled), body frame
     vertex_instance: wp.array  # int32
     vertex_local: wp.array  # int32
-    spawn_positions: np.ndarray  # (N, 3)
+
+    @property
+    def num_vertices(self) -> int:
+        return self.vertex_instance.shape[0]
+
+
+@dataclass
+class PhysicsScene:
+    """What the physics needs: its settings, the static shapes it collides with, the dynamic objects'
+    template and spawn poses, and the layout of the vertex buffer it writes."""
+
+    config: PhysicsConfig
+    source: str  # the scenario file, named in errors
+    device: wp.Device
+    shapes: list[Shape]
+    kind: str  # the template's kind, named in errors
+    template: Mesh
+    spawn_positions: np.ndarray  # (N, 3): each body's origin
     spawn_quaternions: np.ndarray  # (N, 4), w x y z (MuJoCo's order)
+    layout: VertexLayout
 
     @property
     def count(self) -> int:
@@ -118,45 +134,62 @@ class DynamicList(TriangleList):
 
 
 @dataclass
-class Scene:
-    scenario: Scenario
+class RenderScene:
+    """What the renderer needs: its settings, the camera, lights and materials, both triangle lists,
+    which objects cast shadows, and the box the dynamic objects can reach (the shadow maps' extent)."""
+
+    config: RenderConfig
     device: wp.Device
     camera: Camera
     lights: list[Light]
     materials: Materials
     static: TriangleList
-    dynamic: DynamicList
-    static_names: list[str]
-    shapes: list[Shape]  # the static objects as the physics and the shadow maps see them (shapes.py)
+    dynamic: TriangleList  # its vertex buffer is the one the physics writes each frame
+    casts_shadow: np.ndarray  # per object id (static objects, then dynamic ones): 1 if it casts shadows
+    dynamic_reach: tuple[np.ndarray, np.ndarray] | None  # (lo, hi) round every place a dynamic object can be
 
     @property
     def num_triangles(self) -> int:
         return self.static.num_triangles + self.dynamic.num_triangles
 
+
+@dataclass
+class Scene:
+    scenario: Scenario
+    device: wp.Device
+    physics: PhysicsScene
+    render: RenderScene
+    static_names: list[str]
+
+    @property
+    def num_triangles(self) -> int:
+        return self.render.num_triangles
+
     def summary(self) -> dict:
         lo, hi = self.static_bounds()
+        render = self.render
         return {
             "scenario": self.scenario.name,
-            "count": self.dynamic.count,
-            "kind": self.dynamic.kind,
+            "count": self.physics.count,
+            "kind": self.physics.kind,
             "triangles": {
                 "total": self.num_triangles,
-                "static": self.static.num_triangles,
-                "dynamic": self.dynamic.num_triangles,
-                "per_instance": self.dynamic.template.num_triangles,
+                "static": render.static.num_triangles,
+                "dynamic": render.dynamic.num_triangles,
+                "per_instance": self.physics.template.num_triangles,
             },
-            "vertices": {"static": self.static.num_vertices, "dynamic": self.dynamic.num_vertices},
+            "vertices": {"static": render.static.num_vertices, "dynamic": render.dynamic.num_vertices},
             "static_objects": self.static_names,
-            "materials": self.materials.names,
-            "lights": [light.kind for light in self.lights],
-            "resolution": list(self.scenario.render.resolution),
+            "materials": render.materials.names,
+            "lights": [light.kind for light in render.lights],
+            "resolution": list(render.config.resolution),
             "frames": self.scenario.frames,
             "device": str(self.device),
             "static_bounds": [lo.tolist(), hi.tolist()],
         }
 
     def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        p = self.static.points.numpy()
+        p = self.render.static.points.numpy()
         return p.min(axis=0), p.max(axis=0)
 
 
@@ -264,7 +297,7 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
     first_object = len(scenario.static)
     n = dyn.count
     faces = (template.faces[None] + (np.arange(n) * nv)[:, None, None]).reshape(-1)
-    dynamic = DynamicList(
+    dynamic = TriangleList(
         points=wp.array(posed_vertices(template.vertices, positions, quats).astype(np.float32),
                         dtype=wp.vec3, device=device),
         indices=wp.array(faces.astype(np.int32), dtype=wp.int32, device=device),
@@ -273,16 +306,15 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
                                  dtype=wp.int32, device=device),
         corner_faces=make_corner_faces(template.vertices, template.faces.reshape(-1), device, crease),
         normals=wp.zeros(len(faces), dtype=wp.vec3, device=device),
-        template=template,
-        kind=dyn.kind,
+    )
+    dynamic.update_normals()  # the physics backends write vertices; Simulation then updates these
+    layout = VertexLayout(
         template_points=wp.array(template.vertices.astype(np.float32), dtype=wp.vec3, device=device),
         vertex_instance=wp.array(np.repeat(np.arange(n, dtype=np.int32), nv), dtype=wp.int32, device=device),
         vertex_local=wp.array(np.tile(np.arange(nv, dtype=np.int32), n), dtype=wp.int32, device=device),
-        spawn_positions=positions,
-        spawn_quaternions=quats,
     )
-
-    dynamic.update_normals()  # the physics backends write vertices; Simulation then updates these
+    physics = PhysicsScene(scenario.physics, scenario.source, device, shapes, dyn.kind, template, positions, quats,
+                           layout)
 
     cam = scenario.camera
     camera = Camera(np.asarray(cam.position, float), np.asarray(cam.target, float), np.asarray(cam.up, float),
@@ -293,6 +325,21 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
         lights.append(Light(lc.kind, np.asarray(lc.position, float),
                             direction / max(np.linalg.norm(direction), 1e-12),
                             np.asarray(lc.color, float) * lc.intensity))
+    casts_shadow = np.array([shape.casts_shadow for shape in shapes] + [True] * n, np.int32)
+    render = RenderScene(scenario.render, device, camera, lights, _materials(scenario.materials, device), static,
+                         dynamic, casts_shadow, _dynamic_reach(scenario, template, static.points.numpy()))
     names = [f"{obj.kind}:{obj.material}" for obj in scenario.static]
-    return Scene(scenario, device, camera, lights, _materials(scenario.materials, device), static, dynamic, names,
-                 shapes)
+    return Scene(scenario, device, physics, render, names)
+
+
+def _dynamic_reach(scenario: Scenario, template: Mesh, static_points: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The spawn box grown by an object's size, down to the lowest static point: where the dynamic
+    objects can be (None without any)."""
+    if not scenario.dynamic.count:
+        return None
+    size = float(np.linalg.norm(template.vertices.max(0) - template.vertices.min(0)))
+    lo = np.array(scenario.dynamic.spawn_min) - size
+    hi = np.array(scenario.dynamic.spawn_max) + size
+    lo[2] = min(lo[2], static_points[:, 2].min() if len(static_points) else 0.0)
+    return lo, hi

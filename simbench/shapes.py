@@ -62,8 +62,8 @@ Shape = Plane | Sphere | Panels | MeshShape
 
 
 def template_mesh(kind: str, scale: float, segments: int) -> Mesh:
-    """A bunny or teapot template (the meshes' placement rule), scaled."""
-    base = meshes.load_bunny() if kind == "bunny" else meshes.teapot(segments)
+    """The template `kind` (meshes.TEMPLATES), scaled; `segments`: a patch mesh's tessellation."""
+    base = meshes.TEMPLATES[kind](segments)
     return Mesh(base.vertices * scale, base.faces)
 
 

@@ -1,7 +1,8 @@
 """One simulation: physics -> vertex buffers -> refit -> render, each stage timed.
 
-Owns the scene, the physics backend of its dynamic objects (chosen by the scenario's
-`physics.dynamics` and `physics.rigid.backend`) and the hybrid renderer. Inside a frame nothing
+Owns the scene, the physics backend of its dynamic objects (physics/registry.py: chosen by the
+scenario's `physics.dynamics` and `physics.rigid.backend`), its state, and the hybrid renderer; the
+physics writes the dynamic list's vertex buffer, the one thing it hands the renderer. Inside a frame nothing
 crosses to the host except MuJoCo C's body poses (when that backend runs); after the frame, the
 counters and the backend's state check (NaN, runaway, full buffers) are read back for the metrics.
 The physics steps the next frame while the device renders this one (`physics.overlap`).
@@ -14,48 +15,27 @@ import time
 import warp as wp
 
 from simbench.errors import SimulationError
-from simbench.physics import deform, rigid
-from simbench.physics.backend import PhysicsBackend, Problem
-from simbench.render.renderer import HYBRID, FrameStats, HybridRenderer, PassTimer
+from simbench.physics.registry import Backend, backend_for
+from simbench.physics.types import PhysicsBackend, Problem
+from simbench.render.frame.counters import FrameStats
+from simbench.render.frame.timer import PassTimer
+from simbench.render.frame.types import HYBRID
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Scenario
 from simbench.scene import Scene
 
 RUNAWAY_DISTANCE = 1.0e3  # metres from the origin: a body this far away has exploded
-# MJWarp steps one world of a few bodies slower than MuJoCo C does on the host (its launches dominate),
-# and a pile of hundreds faster (benchmarks/physics_backends.py): auto picks it from this many bodies.
-AUTO_WARP_BODIES = 200
 
 
-def rigid_backend(scenario: Scenario, device: wp.Device) -> str:
-    """What `physics.rigid.backend` means for this scenario on `device`."""
-    choice = scenario.physics.rigid.backend
-    if choice != "auto":
-        return choice
-    return "mujoco_warp" if device.is_cuda and scenario.dynamic.count >= AUTO_WARP_BODIES else "mujoco"
-
-
-def backend_name(scenario: Scenario, device: wp.Device) -> str:
-    """The physics backend a scenario runs on `device`: mujoco, mujoco_warp or fem."""
-    return "fem" if scenario.physics.dynamics == "deformable" else rigid_backend(scenario, device)
+def sequential_frame_ms(physics: float, vertices: float, render: float) -> float:
+    """A frame's time when its stages run one after another (`physics.overlap = false`): their sum."""
+    return physics + vertices + render
 
 
 def check_limits(scenario: Scenario, device: wp.Device) -> None:
-    """Each backend's limits, from the scenario alone, before anything is built (InputError: exit 2)."""
-    if scenario.physics.dynamics == "deformable":
-        deform.check_limits(scenario, device)
-    else:
-        rigid.check_limits(scenario, rigid_backend(scenario, device))
-
-
-def make_physics(scene: Scene) -> PhysicsBackend:
-    name = backend_name(scene.scenario, scene.device)
-    if name == "fem":
-        return deform.DeformableSolver(scene)
-    if name == "mujoco_warp":
-        from simbench.physics.rigid_warp import MujocoWarpSolver  # imported when used: it loads MJWarp
-
-        return MujocoWarpSolver(scene, RUNAWAY_DISTANCE)
-    return rigid.MujocoSolver(scene)
+    """The limits of the backend the scenario runs on `device`, from the scenario alone, before
+    anything is built (InputError: exit 2)."""
+    backend_for(scenario, device).check_limits(scenario, device)
 
 
 class Simulation:
@@ -73,12 +53,14 @@ class Simulation:
     def __init__(self, scene: Scene, implementation: str = "simbench", render_graph: bool = False):
         self.scene = scene
         self.render_graph = render_graph
-        self.backend = backend_name(scene.scenario, scene.device)
+        self.backend: Backend = backend_for(scene.scenario, scene.device)
         self.overlap = scene.scenario.physics.overlap
-        self.physics = make_physics(scene)
-        self.renderer = HybridRenderer(scene, implementation=implementation)
+        self.physics: PhysicsBackend = self.backend.build(scene.physics)
+        self.state = self.physics.make_state()
+        self.points = scene.render.dynamic.points  # the one buffer the physics hands the renderer
+        self.renderer = HybridRenderer(scene.render, implementation=implementation)
         self.timer = PassTimer(scene.device)
-        on_host = self.backend == "mujoco"
+        on_host = self.backend.on_host
         self.physics_timer = PassTimer(wp.get_device("cpu") if on_host else scene.device)
         self._stream = None  # overlap on a CUDA device: the device physics' own stream and its two events
         if self.overlap and not on_host and scene.device.is_cuda:
@@ -101,7 +83,7 @@ class Simulation:
         ms.update({k: v for k, v in self.stats.ms.items() if k != "frame"})
         ms["render"] = self.stats.ms["frame"]
         if not self.overlap:
-            ms["frame"] = ms["physics"] + ms["vertices"] + ms["render"]
+            ms["frame"] = sequential_frame_ms(ms["physics"], ms["vertices"], ms["render"])
         return ms
 
     def begin_frame(self) -> None:
@@ -112,7 +94,7 @@ class Simulation:
         if self.overlap:
             if not self._stepped_ahead:  # the first frame
                 self._step_physics()
-                self._pending = self._pending or self.physics.check(RUNAWAY_DISTANCE)
+                self._pending = self._pending or self.physics.check(self.state, RUNAWAY_DISTANCE)
             self._stepped_ahead = False
             self._raise(self._pending)
             if self._stream:
@@ -120,10 +102,10 @@ class Simulation:
             self.timer.start()
         else:
             self.timer.start()
-            self._raise(self.physics.step())
+            self._raise(self.physics.step(self.state, self.state))
             self.timer.lap("physics")  # MuJoCo C's host time, or MJWarp's or the FEM's device time
-        self.physics.write_vertices()
-        self.scene.dynamic.update_normals()
+        self.physics.write_vertices(self.state, self.points)
+        self.scene.render.dynamic.update_normals()
         self.timer.lap("vertices")  # the vertex buffer and its shading normals
         if self._stream:
             wp.record_event(self._vertices_written)
@@ -171,7 +153,7 @@ class Simulation:
         the frame counter."""
         ms = self.timer.milliseconds()
         del ms["frame"]
-        problem = self.physics.check(RUNAWAY_DISTANCE)
+        problem = self.physics.check(self.state, RUNAWAY_DISTANCE)
         if self.overlap:
             ms = {"physics": self.physics_timer.milliseconds()["physics"], **ms, "frame": self._wall_ms}
             self._pending = self._pending or problem
@@ -185,11 +167,11 @@ class Simulation:
 
     def _step_physics(self) -> None:
         self.physics_timer.start()
-        self._pending = self._pending or self.physics.step()
+        self._pending = self._pending or self.physics.step(self.state, self.state)
         self.physics_timer.lap("physics")
 
     def _raise(self, problem: Problem) -> None:
         if problem:
             self._pending = None
-            obj = "physics" if problem[0] < 0 else f"object {problem[0]} ({self.scene.dynamic.kind})"
+            obj = "physics" if problem[0] < 0 else f"object {problem[0]} ({self.scene.physics.kind})"
             raise SimulationError(self.frame, obj, problem[1])

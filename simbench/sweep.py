@@ -22,7 +22,7 @@ except ModuleNotFoundError:  # Python < 3.11
 import warp as wp
 
 from simbench.errors import InputError
-from simbench.render.accel import check_implementation
+from simbench.render.bvh.accel import check_implementation
 from simbench.scenario import Overrides, load_scenario, parse_resolution, parse_set, resolve_scenario_path
 from simbench.table import TableSpec, add_rows, run_table, start_table, write_outputs
 

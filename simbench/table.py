@@ -24,11 +24,11 @@ from simbench import metrics, paper
 from simbench.errors import InputError
 from simbench.files import write_atomic
 from simbench.provenance import provenance
-from simbench.render.accel import IMPLEMENTATIONS, check_implementation
+from simbench.render.bvh.accel import IMPLEMENTATIONS, check_implementation
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, Scenario, load_scenario
 from simbench.scene import Scene, build_scene
-from simbench.simulation import Simulation, check_limits
+from simbench.simulation import Simulation, check_limits, sequential_frame_ms
 
 CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "overlap", "mean_ms", "std_ms",
                "min_ms", "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min",
@@ -59,7 +59,7 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     check_limits(scenario, device)
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
-    renderers = [sim.renderer] + [HybridRenderer(scene, implementation=i) for i in implementations[1:]]
+    renderers = [sim.renderer] + [HybridRenderer(scene.render, implementation=i) for i in implementations[1:]]
     samples = [{"render": [], "frame": [], "ssim": [], "rmse": [], "bvh_cost": [], "bvh_rebuilds": 0}
                for _ in implementations]
     rebuilds_before = [0] * len(implementations)
@@ -96,7 +96,7 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
         if progress:
             progress.update(1)
     sim.close()
-    return [_row(scene, impl, sim.backend, sim.overlap, {**samples[k], "physics": physics, "vertices": vertices})
+    return [_row(scene, impl, sim.backend.name, sim.overlap, {**samples[k], "physics": physics, "vertices": vertices})
             for k, impl in enumerate(implementations)]
 
 
@@ -106,17 +106,17 @@ def _row(scene: Scene, implementation: str, backend: str, overlap: bool, samples
     the frames this implementation drew first (else a frame is physics + vertices + render)."""
     render, physics, vertices = samples["render"], samples["physics"], samples["vertices"]
     ssim, rmse = samples["ssim"], samples["rmse"]
-    kind = scene.dynamic.kind
-    count = scene.dynamic.count
-    cuda = paper.paper_row(kind, "CUDA", count)
-    optix = paper.paper_row(kind, "OptiX", count)
+    count = scene.physics.count
+    cuda = paper.paper_row(scene.scenario.paper, "CUDA", count)
+    optix = paper.paper_row(scene.scenario.paper, "OptiX", count)
     mean = statistics.fmean(render)
-    frames = samples["frame"] if overlap else [p + v + r for p, v, r in zip(physics, vertices, render)]
+    stages = zip(physics, vertices, render)
+    frames = samples["frame"] if overlap else [sequential_frame_ms(*frame) for frame in stages]
     frame = statistics.fmean(frames) if frames else None  # with overlap, fewer frames than implementations
     return {
         "objects": count,
         "triangles_k": scene.num_triangles / 1e3,
-        "dynamic_k": scene.dynamic.num_triangles / 1e3,
+        "dynamic_k": scene.render.dynamic.num_triangles / 1e3,
         "implementation": implementation,
         "physics": backend,
         "overlap": overlap,
@@ -153,10 +153,10 @@ def _speedup(x: float | None) -> str:
 
 def markdown(table: dict) -> str:
     meta = table["meta"]
-    kind = meta["kind"]
-    title = "Table I (rigid Stanford bunnies)" if kind == "bunny" else "Table II (deformable Utah teapots)"
+    published = meta.get("paper_table", "none")
+    title = f"{paper.TITLES[published]}, reproduced" if published in paper.TITLES else "scalability"
     lines = [
-        f"# {meta['scenario']}: {title}, reproduced",
+        f"# {meta['scenario']}: {title}",
         "",
         f"{meta['device']}, Warp {meta['warp']}, {meta['resolution'][0]}x{meta['resolution'][1]}, "
         f"{meta['frames']} frames after {meta['warmup']} warm-up, {meta['date']}, {_versions(meta)}.",
@@ -186,7 +186,7 @@ def markdown(table: dict) -> str:
             f"{_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
             f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} | "
             f"{_speedup(r['frame_speedup_vs_cuda'])} / {_speedup(r['frame_speedup_vs_optix'])} |")
-    for impl, rows in paper.paper_table(kind).items():
+    for impl, rows in paper.paper_table(published).items():
         for p in rows:
             lines.append(f"| {p['objects']} | {p['triangles_k']} | {p['dynamic_k']} | {p['mean_ms']} +- {p['std_ms']} "
                          f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – | – | – | – | – |")
@@ -234,7 +234,7 @@ def plot_png(table: dict) -> bytes:
     for impl in dict.fromkeys(r["implementation"] for r in rows):
         pts = sorted((r["dynamic_k"] * 1e3, r["mean_ms"]) for r in rows if r["implementation"] == impl)
         ax.plot(*zip(*pts), marker="o", label=f"simbench: {impl}")
-    for impl, prows in paper.paper_table(table["meta"]["kind"]).items():
+    for impl, prows in paper.paper_table(table["meta"].get("paper_table", "none")).items():
         ax.plot([p["dynamic_k"] * 1e3 for p in prows], [p["mean_ms"] for p in prows], linestyle="--", marker="s",
                 label=f"paper {impl}")
     ax.set_xscale("log")
@@ -269,7 +269,8 @@ def start_table(spec: TableSpec, device_name: str, out: Path, resume: bool = Fal
                              f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
     base = load_scenario(spec.scenario, spec.overrides)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"scenario": base.name, "kind": base.dynamic.kind, "device": device_name, **provenance(),
+    meta = {"scenario": base.name, "kind": base.dynamic.kind, "paper_table": base.paper, "device": device_name,
+            **provenance(),
             "resolution": list(base.render.resolution), "frames": spec.frames, "warmup": spec.warmup,
             "paper": paper.CITATION, "render_timing": "graph replay" if spec.render_graph else "per-pass events",
             "settings": list(spec.overrides.sets)}
@@ -314,7 +315,7 @@ def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = Fals
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(todo) * (spec.frames + spec.warmup), unit="frame",
+        bar = tqdm(total=len(todo) * (spec.frames + spec.warmup), unit="frame", disable=None,
                    desc=f"table {table['meta']['scenario']}")
     try:
         for count, impls in todo:

@@ -4,9 +4,9 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE
-from simbench.render.bvh_query import TwoListBVH, intersect, occluded
-from simbench.render.types import RAY_OFFSET
+from simbench.render.bvh.lbvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE
+from simbench.render.bvh.query import TwoListBVH, intersect, occluded
+from simbench.render.frame.types import RAY_OFFSET
 
 
 def _bvh(vertices, faces, device, builder="karras"):
@@ -302,7 +302,7 @@ def test_clustered_trees_cost_less_than_karras_trees_on_the_scenes(device):
 
     for name in ("bunnies", "teapots"):
         scene = build_scene(load_scenario(name, Overrides(count=30)), device)
-        for triangles in (scene.static, scene.dynamic):
+        for triangles in (scene.render.static, scene.render.dynamic):
             karras = LBVH(triangles.points, triangles.indices, builder="karras").sah_cost()
             ploc = LBVH(triangles.points, triangles.indices, builder="ploc").sah_cost()
             hploc = LBVH(triangles.points, triangles.indices, builder="hploc").sah_cost()
@@ -312,7 +312,7 @@ def test_clustered_trees_cost_less_than_karras_trees_on_the_scenes(device):
 
 @pytest.mark.parametrize("builder", ["ploc", "hploc"])
 def test_a_clustered_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, monkeypatch, builder):
-    from simbench.render import bvh as bvh_module
+    from simbench.render.bvh import lbvh as bvh_module
 
     v, f = _soup(rng, 300)
     karras = _bvh(v, f, device, "karras")
@@ -333,18 +333,19 @@ def test_sah_cost_on_the_device_is_the_host_ones(device, builder):
 def test_the_refit_trees_cost_is_watched_every_frame(device):
     """stats().bvh_cost: 1 for the tree as built; more once the dynamic list has moved apart and the
     tree was refit, as much as the host's cost of that tree says."""
-    from simbench.render.renderer import HYBRID, HybridRenderer
+    from simbench.render.frame.types import HYBRID
+    from simbench.render.renderer import HybridRenderer
     from simbench.scenario import Overrides, load_scenario
     from simbench.scene import build_scene
 
     scene = build_scene(load_scenario("bunnies", Overrides(count=20, resolution=(16, 9))), device)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     built = renderer.accel.dynamic_bvh.sah_cost()
     renderer.render(HYBRID)
     assert renderer.stats().bvh_cost == pytest.approx(1.0, rel=1e-5)
-    moved = scene.dynamic.points.numpy() * np.float32(3.0)  # the bodies spread three times as far apart
+    moved = scene.render.dynamic.points.numpy() * np.float32(3.0)  # the bodies spread three times as far apart
     moved[: len(moved) // 2] *= -1
-    scene.dynamic.points.assign(moved)
+    scene.render.dynamic.points.assign(moved)
     renderer.render(HYBRID)
     ratio = renderer.stats().bvh_cost
     assert ratio > 1.2
@@ -363,7 +364,7 @@ def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, gr
     scenario = load_scenario("bunnies", Overrides(count=20, resolution=(16, 9),
                                                   sets=("render.bvh.rebuild_when_cost_grows=1.2",)))
     scene = build_scene(scenario, device)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
 
     def frame():
         if graph:
@@ -373,11 +374,11 @@ def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, gr
         return renderer.stats()
 
     assert frame().bvh_rebuilds == 0
-    moved = scene.dynamic.points.numpy() * np.float32(3.0)
+    moved = scene.render.dynamic.points.numpy() * np.float32(3.0)
     moved[: len(moved) // 2] *= -1
-    scene.dynamic.points.assign(moved)
+    scene.render.dynamic.points.assign(moved)
     stats = frame()
     assert stats.bvh_rebuilds == 1 and stats.bvh_cost == pytest.approx(1.0, rel=1e-5)
-    fresh = LBVH(scene.dynamic.points, scene.dynamic.indices, builder="hploc").sah_cost()
+    fresh = LBVH(scene.render.dynamic.points, scene.render.dynamic.indices, builder="hploc").sah_cost()
     assert renderer.accel.dynamic_bvh.sah_cost() == pytest.approx(fresh, rel=1e-5)
     assert frame().bvh_rebuilds == 1  # nothing moved since: no second rebuild

@@ -19,7 +19,8 @@ def _teapot_solver(device, static=None, spawn_z=(0.3, 0.3), count=1, solver="jac
             "physics.deformable.solver": solver, "physics.deformable.threads_per_object": threads_per_object,
             "static": static or [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}]}
     scene = build_scene(load_scenario("teapots", overrides(keys, count=count)), device)
-    return scene, DeformableSolver(scene)
+    solver = DeformableSolver(scene.physics)
+    return scene, solver, solver.make_state()
 
 
 def _shape_error(template, points):
@@ -31,11 +32,11 @@ def _shape_error(template, points):
 
 
 def test_lattice_embeds_the_surface_exactly(device):
-    scene, solver = _teapot_solver(device)
-    lat = solver.lattice
+    scene, solver, state = _teapot_solver(device)
+    lat = solver.model.lattice
     assert lat.surface_weights.min() >= -1e-12 and np.allclose(lat.surface_weights.sum(1), 1)
     rebuilt = np.einsum("vk,vkj->vj", lat.surface_weights, lat.nodes[lat.tets[lat.surface_tet]])
-    assert np.allclose(rebuilt, scene.dynamic.template.vertices, atol=1e-9)
+    assert np.allclose(rebuilt, scene.physics.template.vertices, atol=1e-9)
     rest = lat.nodes[lat.tets]
     volume = np.linalg.det(np.stack([rest[:, k] - rest[:, 0] for k in (1, 2, 3)], axis=2)) / 6
     assert np.allclose(np.abs(volume), (scene.scenario.physics.deformable.cell_size ** 3) / 6)
@@ -43,49 +44,49 @@ def test_lattice_embeds_the_surface_exactly(device):
     for colour in colour_tets(lat.tets):
         nodes = lat.tets[colour].reshape(-1)
         assert len(np.unique(nodes)) == len(nodes)
-    solver.write_vertices()
-    assert np.allclose(scene.dynamic.points.numpy(), posed_vertices(
-        scene.dynamic.template.vertices, scene.dynamic.spawn_positions, scene.dynamic.spawn_quaternions), atol=1e-5)
+    solver.write_vertices(state, scene.render.dynamic.points)
+    assert np.allclose(scene.render.dynamic.points.numpy(), posed_vertices(
+        scene.physics.template.vertices, scene.physics.spawn_positions, scene.physics.spawn_quaternions), atol=1e-5)
 
 
 @pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
 def test_dropped_teapot_deforms_on_impact_and_returns_to_its_rest_shape(device, fem_solver):
-    scene, solver = _teapot_solver(device, spawn_z=(0.3, 0.3), solver=fem_solver)
-    template = scene.dynamic.template.vertices
+    scene, solver, state = _teapot_solver(device, spawn_z=(0.3, 0.3), solver=fem_solver)
+    template = scene.physics.template.vertices
     height = template[:, 2].max()
     peak = 0.0
     for _ in range(70):
-        solver.step()
-        peak = max(peak, float(np.median(solver.strain())))
-    solver.write_vertices()
-    p = scene.dynamic.points.numpy()
+        solver.step(state, state)
+        peak = max(peak, float(np.median(solver.strain(state))))
+    solver.write_vertices(state, scene.render.dynamic.points)
+    p = scene.render.dynamic.points.numpy()
     assert peak > 0.02  # it deformed on impact
-    assert np.median(solver.strain()) < 0.3 * peak
+    assert np.median(solver.strain(state)) < 0.3 * peak
     assert _shape_error(template, p) < 0.01 * height  # elastic: back close to its rest shape
     assert p[:, 2].min() > -0.02 * height  # and on the floor, not in it
-    assert solver.check(1e3) is None
+    assert solver.check(state, 1e3) is None
 
 
 @pytest.mark.parametrize("fem_solver", ["jacobi", "gauss_seidel"])
 def test_teapot_resting_on_the_floor_stays_still(device, fem_solver):
-    scene, solver = _teapot_solver(device, spawn_z=(0.0, 0.0), solver=fem_solver)
-    solver.write_vertices()
-    start = scene.dynamic.points.numpy().copy()
+    scene, solver, state = _teapot_solver(device, spawn_z=(0.0, 0.0), solver=fem_solver)
+    solver.write_vertices(state, scene.render.dynamic.points)
+    start = scene.render.dynamic.points.numpy().copy()
     lowest = start[:, 2].min()
-    solver.x.assign(solver.x.numpy() - [0.0, 0.0, lowest])  # exactly touching the floor
-    solver.write_vertices()
-    start = scene.dynamic.points.numpy().copy()
-    height = scene.dynamic.template.vertices[:, 2].max()
+    state.x.assign(state.x.numpy() - [0.0, 0.0, lowest])  # exactly touching the floor
+    solver.write_vertices(state, scene.render.dynamic.points)
+    start = scene.render.dynamic.points.numpy().copy()
+    height = scene.physics.template.vertices[:, 2].max()
     for _ in range(40):  # it settles under its own weight...
-        solver.step()
-    solver.write_vertices()
-    settled = scene.dynamic.points.numpy().copy()
+        solver.step(state, state)
+    solver.write_vertices(state, scene.render.dynamic.points)
+    settled = scene.render.dynamic.points.numpy().copy()
     assert np.linalg.norm(settled - start, axis=1).max() < 0.05 * height
     for _ in range(30):  # ...then stays still: no drift, no jitter
-        solver.step()
-    solver.write_vertices()
-    assert np.linalg.norm(scene.dynamic.points.numpy() - settled, axis=1).max() < 0.004 * height
-    assert np.abs(solver.v.numpy()).max() < 0.02
+        solver.step(state, state)
+    solver.write_vertices(state, scene.render.dynamic.points)
+    assert np.linalg.norm(scene.render.dynamic.points.numpy() - settled, axis=1).max() < 0.004 * height
+    assert np.abs(state.v.numpy()).max() < 0.02
 
 
 @pytest.mark.parametrize("wall", [
@@ -95,15 +96,15 @@ def test_teapot_resting_on_the_floor_stays_still(device, fem_solver):
 ])
 def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
     static = [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}, wall]
-    scene, solver = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
-    solver.v.assign(np.tile([0.0, 6.0, 0.0], (solver.x.shape[0], 1)).astype(np.float32))  # towards the wall
+    scene, solver, state = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
+    state.v.assign(np.tile([0.0, 6.0, 0.0], (state.x.shape[0], 1)).astype(np.float32))  # towards the wall
     for _ in range(30):
-        solver.step()
-    solver.write_vertices()
-    assert scene.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
+        solver.step(state, state)
+    solver.write_vertices(state, scene.render.dynamic.points)
+    assert scene.render.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
 
 
-def _launches_of_one_frame(solver, monkeypatch) -> int:
+def _launches_of_one_frame(solver, state, monkeypatch) -> int:
     """Kernel launches and memsets of one frame, counted at wp.launch and wp.array.zero_ themselves."""
     import warp as wp
 
@@ -121,7 +122,7 @@ def _launches_of_one_frame(solver, monkeypatch) -> int:
     monkeypatch.setattr(wp, "launch", counted_launch)
     monkeypatch.setattr(wp.array, "zero_", counted_zero)
     solver.use_graph = False
-    solver.step()
+    solver.step(state, state)
     monkeypatch.undo()
     return len(calls)
 
@@ -129,24 +130,28 @@ def _launches_of_one_frame(solver, monkeypatch) -> int:
 def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, monkeypatch):
     """Jacobi: 2 launches per pass, 2 per substep (contacts; their end with the next prediction) and the
     frame's first prediction; Gauss-Seidel: one per colour per pass."""
-    _, jacobi = _teapot_solver(device)
-    _, gauss_seidel = _teapot_solver(device, solver="gauss_seidel")
-    assert _launches_of_one_frame(jacobi, monkeypatch) == 1 + jacobi.substeps * (2 + 2 * jacobi.iterations) == 113
-    assert _launches_of_one_frame(gauss_seidel, monkeypatch) > 4 * 113
-    _, per_object = _teapot_solver(device, threads_per_object=256)  # a launch a substep, then its contacts
-    assert _launches_of_one_frame(per_object, monkeypatch) == 2 * per_object.substeps + 1 == 17
+    _, jacobi, state = _teapot_solver(device)
+    expected = 1 + jacobi.substeps * (2 + 2 * jacobi.model.iterations)
+    assert _launches_of_one_frame(jacobi, state, monkeypatch) == expected == 113
+    _, gauss_seidel, state = _teapot_solver(device, solver="gauss_seidel")
+    assert _launches_of_one_frame(gauss_seidel, state, monkeypatch) > 4 * 113
+    _, per_object, state = _teapot_solver(device, threads_per_object=256)  # a launch a substep, then its contacts
+    assert _launches_of_one_frame(per_object, state, monkeypatch) == 2 * per_object.substeps + 1 == 17
 
 
 def test_a_block_per_object_moves_every_node_as_the_launches_per_pass_do(device):
     """The same arithmetic in the same order: on the CPU (one thread per object) the same state bit for
     bit, frame after frame, for teapots that fall, land and touch."""
-    solvers = [_teapot_solver(device, spawn_z=(0.05, 0.2), count=3, threads_per_object=t)[1] for t in (0, 128)]
+    runs = [_teapot_solver(device, spawn_z=(0.05, 0.2), count=3, threads_per_object=t)[1:] for t in (0, 128)]
     for _ in range(12):
-        for solver in solvers:
-            solver.step()
-        for name in ("x", "v", "x_prev", "_rotations", "_multipliers", "_bounds_lower", "_bounds_upper"):
-            assert np.array_equal(getattr(solvers[0], name).numpy(), getattr(solvers[1], name).numpy()), name
-    assert np.abs(solvers[1].v.numpy()).max() > 0.1  # they moved
+        for solver, state in runs:
+            solver.step(state, state)
+        (a, a_state), (b, b_state) = runs
+        for name in ("x", "v", "rotations"):
+            assert np.array_equal(getattr(a_state, name).numpy(), getattr(b_state, name).numpy()), name
+        for name in ("x_prev", "multipliers", "bounds_lower", "bounds_upper"):
+            assert np.array_equal(getattr(a.scratch, name).numpy(), getattr(b.scratch, name).numpy()), name
+    assert np.abs(runs[1][1].v.numpy()).max() > 0.1  # they moved
 
 
 def test_a_block_per_object_needs_the_jacobi_solver(device):
@@ -160,32 +165,33 @@ def test_a_block_per_object_needs_the_jacobi_solver(device):
 
 
 def test_teapots_collide_with_each_other(device):
-    _, solver = _teapot_solver(device, count=2, spawn_z=(0.2, 1.0))
+    _, solver, state = _teapot_solver(device, count=2, spawn_z=(0.2, 1.0))
     for _ in range(60):
-        solver.step()
-    x = solver.x.numpy().reshape(2, -1, 3)
+        solver.step(state, state)
+    x = state.x.numpy().reshape(2, -1, 3)
     gap = cKDTree(x[0]).query(x[1])[0].min()
-    assert gap > 0.5 * solver.contact_radius  # nodes of different teapots do not pass through each other
+    assert gap > 0.5 * solver.model.contacts.radius  # nodes of different teapots do not pass through each other
 
 
 def test_object_boxes_bound_each_objects_predicted_nodes(device):
     """The boxes that let a node far from every other object skip the contact query: per object, the
     min and max of its predicted nodes (against numpy), in the substep's set; a substep's end clears
     its set and, predicting the next substep, fills the other."""
-    _, solver = _teapot_solver(device, count=3, spawn_z=(0.2, 1.0))
-    solver.step()
-    solver._predict(0)
-    x = solver.x.numpy().reshape(3, -1, 3)
-    np.testing.assert_array_equal(solver._bounds_lower.numpy()[0], x.min(axis=1))
-    np.testing.assert_array_equal(solver._bounds_upper.numpy()[0], x.max(axis=1))
-    assert np.all(solver._bounds_lower.numpy()[1] == np.inf) and np.all(solver._bounds_upper.numpy()[1] == -np.inf)
-    solver._finish_substep(0, predict_next=True)
-    x = solver.x.numpy().reshape(3, -1, 3)
-    assert np.all(solver._bounds_lower.numpy()[0] == np.inf) and np.all(solver._bounds_upper.numpy()[0] == -np.inf)
-    np.testing.assert_array_equal(solver._bounds_lower.numpy()[1], x.min(axis=1))
-    np.testing.assert_array_equal(solver._bounds_upper.numpy()[1], x.max(axis=1))
-    solver._finish_substep(1, predict_next=False)
-    assert np.all(solver._bounds_lower.numpy() == np.inf) and np.all(solver._bounds_upper.numpy() == -np.inf)
+    _, solver, state = _teapot_solver(device, count=3, spawn_z=(0.2, 1.0))
+    solver.step(state, state)
+    solver._predict(0, state)
+    scratch = solver.scratch
+    x = state.x.numpy().reshape(3, -1, 3)
+    np.testing.assert_array_equal(scratch.bounds_lower.numpy()[0], x.min(axis=1))
+    np.testing.assert_array_equal(scratch.bounds_upper.numpy()[0], x.max(axis=1))
+    assert np.all(scratch.bounds_lower.numpy()[1] == np.inf) and np.all(scratch.bounds_upper.numpy()[1] == -np.inf)
+    solver._finish_substep(0, True, state)
+    x = state.x.numpy().reshape(3, -1, 3)
+    assert np.all(scratch.bounds_lower.numpy()[0] == np.inf) and np.all(scratch.bounds_upper.numpy()[0] == -np.inf)
+    np.testing.assert_array_equal(scratch.bounds_lower.numpy()[1], x.min(axis=1))
+    np.testing.assert_array_equal(scratch.bounds_upper.numpy()[1], x.max(axis=1))
+    solver._finish_substep(1, False, state)
+    assert np.all(scratch.bounds_lower.numpy() == np.inf) and np.all(scratch.bounds_upper.numpy() == -np.inf)
 
 
 def test_captured_substeps_replay_exactly_the_launched_ones(device):
@@ -195,10 +201,11 @@ def test_captured_substeps_replay_exactly_the_launched_ones(device):
     for use_graph in (False, True):
         keys = {"dynamic.spawn_min": [-0.4, -0.4, 0.2], "dynamic.spawn_max": [0.4, 0.4, 0.5]}
         scene = build_scene(load_scenario("teapots", overrides(keys, count=3)), device)
-        solver = DeformableSolver(scene, use_graph=use_graph)
+        solver = DeformableSolver(scene.physics, use_graph=use_graph)
+        state = solver.make_state()
         for _ in range(12):
-            solver.step()
-        states.append((solver.x.numpy().copy(), solver.v.numpy().copy()))
+            solver.step(state, state)
+        states.append((state.x.numpy().copy(), state.v.numpy().copy()))
     (x_plain, v_plain), (x_graph, v_graph) = states
     assert np.abs(x_plain - x_plain[0]).max() > 0.01  # they moved
     np.testing.assert_array_equal(x_graph, x_plain)
@@ -215,17 +222,17 @@ def test_teapot_dropped_on_a_static_bunny_rests_on_it(device):
     results = {}
     for with_bunny in (True, False):
         bunny = {"kind": "bunny", "material": "floor", "position": [0.0, 0.0, 0.0], "scale": 3.0}  # 0.75 m tall
-        scene, solver = _teapot_solver(device, static=[{"kind": "floor", "material": "floor", "size": [4.0, 4.0]},
-                                                       bunny], spawn_z=(0.95, 0.95))
+        scene, solver, state = _teapot_solver(device, static=[{"kind": "floor", "material": "floor",
+                                                              "size": [4.0, 4.0]}, bunny], spawn_z=(0.95, 0.95))
         if not with_bunny:
-            solver.obstacles.meshes = wp.zeros(0, dtype=wp.uint64, device=device)
-        points = scene.static.points.numpy().astype(np.float64)
-        faces = scene.static.indices.numpy().reshape(-1, 3)[scene.static.triangle_object.numpy() == 1]
+            solver.model.contacts.obstacles.meshes = wp.zeros(0, dtype=wp.uint64, device=device)
+        points = scene.render.static.points.numpy().astype(np.float64)
+        faces = scene.render.static.indices.numpy().reshape(-1, 3)[scene.render.static.triangle_object.numpy() == 1]
         below = 0.0
         for _ in range(35):
-            solver.step()
-            solver.write_vertices()
-            v = scene.dynamic.points.numpy().astype(np.float64)
+            solver.step(state, state)
+            solver.write_vertices(state, scene.render.dynamic.points)
+            v = scene.render.dynamic.points.numpy().astype(np.float64)
             above = v.copy()
             above[:, 2] = 5.0
             t, *_ = brute_force_closest(points, faces, above, np.tile([0.0, 0.0, -1.0], (len(v), 1)), np.inf)

@@ -3,10 +3,9 @@ import pytest
 import warp as wp
 from reference import brute_force_closest
 
-from simbench.render.raster import Rasterizer
-from simbench.render.renderer import shadow_caster_bounds, static_casters
-from simbench.render.shadows import light_camera
-from simbench.render.types import pinhole_view
+from simbench.render.frame.types import pinhole_view
+from simbench.render.passes.raster import Rasterizer
+from simbench.render.passes.shadows import caster_bounds, light_camera, static_casters
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import Camera, Light, build_scene
 
@@ -27,18 +26,19 @@ def _brute_force_pixels(scene, camera: Camera | None = None, width: int = W, hei
     """Each pixel's ray (origin, direction) from `camera` (the scene's), its nearest hit over every
     triangle of both lists (distance, triangle, -1: none), and whether it is clear of ties and edges
     (margin over 1e-4)."""
-    vertices = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
-    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
-                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
-    o, d = _pixel_rays(camera or scene.camera, width, height)
+    lists = (scene.render.static, scene.render.dynamic)
+    vertices = np.concatenate([t.points.numpy() for t in lists]).astype(np.float64)
+    faces = np.concatenate([scene.render.static.indices.numpy().reshape(-1, 3),
+                            scene.render.dynamic.indices.numpy().reshape(-1, 3) + scene.render.static.num_vertices])
+    o, d = _pixel_rays(camera or scene.render.camera, width, height)
     t, tri, _, _, margin = brute_force_closest(vertices, faces, o.astype(np.float32).astype(np.float64),
                                                d.astype(np.float32).astype(np.float64))
     return o, d, t, tri, margin > 1e-4
 
 
 def _render(scene, width=W, height=H):
-    r = Rasterizer(width, height, scene.static, scene.dynamic, scene.materials)
-    return r, r.rasterize(pinhole_view(scene.camera, width, height))
+    r = Rasterizer(width, height, scene.render.static, scene.render.dynamic, scene.render.materials)
+    return r, r.rasterize(pinhole_view(scene.render.camera, width, height))
 
 
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
@@ -61,8 +61,9 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
     p = g.position.numpy()[drawn]
     assert np.allclose(p, o[drawn] + g.depth.numpy()[drawn, None] * d[drawn], atol=1e-4)
     # ids agree with the triangle's lists
-    tri_obj = np.concatenate([scene.static.triangle_object.numpy(), scene.dynamic.triangle_object.numpy()])
-    tri_mat = np.concatenate([scene.static.triangle_material.numpy(), scene.dynamic.triangle_material.numpy()])
+    lists = (scene.render.static, scene.render.dynamic)
+    tri_obj = np.concatenate([t.triangle_object.numpy() for t in lists])
+    tri_mat = np.concatenate([t.triangle_material.numpy() for t in lists])
     assert np.array_equal(g.object.numpy()[drawn], tri_obj[got[drawn]])
     assert np.array_equal(g.material.numpy()[drawn], tri_mat[got[drawn]])
 
@@ -71,10 +72,10 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
 def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
     _, _, t, tri, clear = _brute_force_pixels(scene)
-    r = Rasterizer(W, H, scene.static, scene.dynamic, scene.materials, depth_only=True)
+    r = Rasterizer(W, H, scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
     depth_bits = wp.zeros(W * H, dtype=wp.uint32, device=device)
     for _ in range(2):  # the second draw must not keep the first one's depths: the map is cleared first
-        r.rasterize_depth(pinhole_view(scene.camera, W, H), depth_bits)
+        r.rasterize_depth(pinhole_view(scene.render.camera, W, H), depth_bits)
         depth = depth_bits.numpy().view(np.float32)
         hit = clear & (tri >= 0)
         assert hit.mean() > 0.2
@@ -89,11 +90,11 @@ def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(d
     scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H))), device)
     direction = np.array([-0.3, 0.5, -1.0]) / np.linalg.norm([-0.3, 0.5, -1.0])
     light = Light("directional", np.zeros(3), direction, np.ones(3))
-    camera = light_camera(light, *shadow_caster_bounds(scene, static_casters(scene)))
+    camera = light_camera(light, *caster_bounds(scene.render, static_casters(scene.render)))
     assert np.linalg.norm(camera.position) > 100  # the map's eye is hundreds of metres away
     size = 128
     _, _, t, tri, clear = _brute_force_pixels(scene, camera, size, size)
-    r = Rasterizer(size, size, scene.static, scene.dynamic, scene.materials, depth_only=True)
+    r = Rasterizer(size, size, scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
     depth_bits = wp.zeros(size * size, dtype=wp.uint32, device=device)
     r.rasterize_depth(pinhole_view(camera, size, size), depth_bits)
     depth = depth_bits.numpy().view(np.float32)
@@ -106,7 +107,7 @@ def test_checker_albedo_follows_world_position(device):
     scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=0)), device)
     _, g = _render(scene)
     mat = g.material.numpy()
-    floor = np.nonzero(mat == scene.materials.names.index("floor"))[0]
+    floor = np.nonzero(mat == scene.render.materials.names.index("floor"))[0]
     cfg = scene.scenario.materials["floor"]
     p = g.position.numpy()[floor]
     even = (np.floor(p[:, 0] / cfg.checker_size) + np.floor(p[:, 1] / cfg.checker_size)) % 2 == 0
@@ -136,7 +137,7 @@ def test_shared_edges_leave_no_holes_and_frames_repeat(device):
     empty = as_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 60.0)
-    r = Rasterizer(64, 64, static, empty, scene.materials)
+    r = Rasterizer(64, 64, static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, 64, 64))
     first = g.triangle.numpy().copy()
     assert np.all(first >= 0)  # the fan covers the whole view: no pixel falls between two triangles
@@ -158,7 +159,7 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     empty = triangle_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0), np.zeros(0), device)
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
-    r = Rasterizer(W, H, static, empty, scene.materials)
+    r = Rasterizer(W, H, static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, W, H))
     tiles = r._tile_count.numpy()
     assert tiles[0] == 0

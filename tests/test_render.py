@@ -5,8 +5,17 @@ import pytest
 from reference import brute_force_closest
 
 from simbench import metrics
-from simbench.render.renderer import FORCED_FALLBACK, HYBRID, SSR_ONLY, HybridRenderer
-from simbench.render.types import NOT_REFLECTIVE, OFFSCREEN, SSR_HIT, SSR_SKY, STATUS_NAMES
+from simbench.render.frame.types import (
+    FORCED_FALLBACK,
+    HYBRID,
+    NOT_REFLECTIVE,
+    OFFSCREEN,
+    SSR_HIT,
+    SSR_ONLY,
+    SSR_SKY,
+    STATUS_NAMES,
+)
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario, scenario_from_dict
 from simbench.scene import build_scene
 
@@ -56,11 +65,11 @@ def _reflected_hits(renderer, pixels):
     n = g.normal.numpy()[pixels]
     p = g.position.numpy()[pixels]
     r = d - 2 * np.einsum("ij,ij->i", d, n)[:, None] * n
-    scene = renderer.scene
-    v = scene.static.points.numpy().astype(np.float64)
-    f = scene.static.indices.numpy().reshape(-1, 3)
+    static = renderer.scene.static
+    v = static.points.numpy().astype(np.float64)
+    f = static.indices.numpy().reshape(-1, 3)
     _, tri, _, _, margin = brute_force_closest(v, f, p + 1e-3 * n, r)
-    obj = np.where(tri >= 0, scene.static.triangle_object.numpy()[np.maximum(tri, 0)], -1)
+    obj = np.where(tri >= 0, static.triangle_object.numpy()[np.maximum(tri, 0)], -1)
     return obj, margin
 
 
@@ -73,7 +82,7 @@ def test_floor_mirror_places_the_reflection_where_geometry_says(device):
         {"kind": "floor", "material": "mirror", "size": [8.0, 8.0]},
         {"kind": "sphere", "material": "red", "position": [0.0, 0.3, 0.6], "radius": 0.35},
     ])
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     renderer.render(HYBRID)
     floor = np.nonzero(renderer.gbuffer.object.numpy() == 0)[0]
     expected, margin = _reflected_hits(renderer, floor)
@@ -90,7 +99,7 @@ def test_object_behind_the_camera_shows_only_through_the_fallback(device):
         {"kind": "wall", "material": "mirror", "position": [0.0, 2.0, 0.0], "size": [6.0, 3.0]},
         {"kind": "sphere", "material": "red", "position": [0.0, -1.5, 1.0], "radius": 0.5},
     ], camera=camera)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     renderer.render(HYBRID)
     mirror = np.nonzero(renderer.gbuffer.object.numpy() == 1)[0]
     expected, margin = _reflected_hits(renderer, mirror)
@@ -112,7 +121,7 @@ def test_occluded_object_shows_only_through_the_fallback(device):
         {"kind": "floor", "material": "matte", "position": [0.0, 0.0, 1.2], "size": [1.6, 1.6]},
         {"kind": "sphere", "material": "red", "position": [0.0, 0.0, 0.8], "radius": 0.25},
     ], camera=camera)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     renderer.render(HYBRID)
     objects = renderer.gbuffer.object.numpy()
     assert not np.any(objects == 2)  # the camera does not see the sphere itself
@@ -128,7 +137,7 @@ def test_occluded_object_shows_only_through_the_fallback(device):
 @pytest.mark.parametrize("name", ["bunnies", "mirrors", "reflective_bunnies"])
 def test_all_pixels_through_the_fallback_equal_the_reference(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H), sets=("render.shadow=raytrace",))), device)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     forced = renderer.to_numpy(renderer.render(FORCED_FALLBACK))
     stats = renderer.stats()
     assert stats.ssr_pixels == 0 and stats.raytraced_pixels > 0
@@ -142,7 +151,7 @@ def test_all_pixels_through_the_fallback_equal_the_reference(device, name):
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
 def test_hybrid_is_close_to_the_reference_and_better_than_ssr_alone(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     hybrid = renderer.to_numpy(renderer.render(HYBRID))
     stats = renderer.stats()
     ssr_only = renderer.to_numpy(renderer.render(SSR_ONLY))
@@ -180,7 +189,7 @@ def test_shadow_maps_agree_with_ray_traced_shadows(device):
         raw = copy.deepcopy(BASE)
         raw["static"], raw["lights"] = static, lights
         raw["render"].update(shadow=mode, max_bounces=0)
-        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device))
+        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device).render)
         renderer.render(HYBRID)
         images[mode] = renderer.frame.direct.numpy()
     agree = np.abs(images["map"] - images["raytrace"]).max(axis=1) < 0.02
@@ -192,14 +201,14 @@ def test_shadow_maps_agree_with_ray_traced_shadows(device):
 
 def test_every_implementation_renders_the_same_images(device):
     """Ours, the rebuild and wp.Mesh with each builder the CPU has (lbvh and cuBQL are CUDA's)."""
-    from simbench.render.accel import CUDA_ONLY_BUILDERS, IMPLEMENTATIONS, WP_MESH_BUILDERS
+    from simbench.render.bvh.accel import CUDA_ONLY_BUILDERS, IMPLEMENTATIONS, WP_MESH_BUILDERS
 
     scene = build_scene(load_scenario("reflective_bunnies", Overrides(resolution=(96, 54), count=6)), device)
     images = {}
     available = [i for i in IMPLEMENTATIONS if WP_MESH_BUILDERS.get(i) not in CUDA_ONLY_BUILDERS]
     assert "wp.Mesh:sah" in available
     for implementation in available:
-        renderer = HybridRenderer(scene, implementation=implementation)
+        renderer = HybridRenderer(scene.render, implementation=implementation)
         images[implementation] = (renderer.to_numpy(renderer.render(HYBRID)),
                                   renderer.to_numpy(renderer.render_reference()))
     ours = images["simbench"]
@@ -211,7 +220,7 @@ def test_every_implementation_renders_the_same_images(device):
 
 @pytest.mark.parametrize("kind", ["point", "directional"])
 def test_light_frustum_holds_the_caster_box_and_no_wider_than_needed(kind):
-    from simbench.render.shadows import light_camera
+    from simbench.render.passes.shadows import light_camera
     from simbench.scene import Light
 
     lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([1.5, 2.0, 1.2])
@@ -232,7 +241,8 @@ def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     """stats() reduces on the device; numpy over the same per-pixel buffers is the reference."""
 
     sets = ("render.shadow=raytrace",)  # so that shadow rays are counted too
-    renderer = HybridRenderer(build_scene(load_scenario("mirrors", Overrides(resolution=(W, H), sets=sets)), device))
+    scene = build_scene(load_scenario("mirrors", Overrides(resolution=(W, H), sets=sets)), device)
+    renderer = HybridRenderer(scene.render)
     renderer.render(HYBRID)
     stats = renderer.stats()
     status = renderer.status.numpy()

@@ -10,11 +10,12 @@ import pytest
 from keys import overrides
 
 from simbench.errors import InputError
+from simbench.physics.registry import backend_for
 from simbench.physics.rigid import MujocoSolver
 from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes
 from simbench.scenario import SCENARIO_DIR, load_scenario
 from simbench.scene import build_scene
-from simbench.simulation import Simulation, backend_name, check_limits
+from simbench.simulation import Simulation, check_limits
 
 
 def _scenario(count=4, **rigid):
@@ -32,17 +33,18 @@ def dropped(device):
     """Both backends from the same spawn: poses in free fall (frames 1-15) and after 150 frames."""
     scenario = _scenario(sleep=False)  # the same physics on both sides: MuJoCo C would sleep by default
     c_scene, w_scene = build_scene(scenario, device), build_scene(scenario, device)
-    c, w = MujocoSolver(c_scene), MujocoWarpSolver(w_scene, far=1e3)
+    c, w = MujocoSolver(c_scene.physics), MujocoWarpSolver(w_scene.physics)
+    c_state, w_state = c.make_state(), w.make_state()
     falling = []
     for frame in range(1, 151):
-        c.step()
-        w.step()
+        c.step(c_state, c_state)
+        w.step(w_state, w_state)
         if frame <= 15:
-            falling.append((c.body_poses(), w.body_poses()))
-        assert w.check(1e3) is None
-    c.write_vertices()
-    w.write_vertices()
-    return c_scene, w_scene, c, w, falling
+            falling.append((c.body_poses(c_state), w.body_poses(w_state)))
+        assert w.check(w_state, 1e3) is None
+    c.write_vertices(c_state, c_scene.render.dynamic.points)
+    w.write_vertices(w_state, w_scene.render.dynamic.points)
+    return c_scene, w_scene, (c, c_state), (w, w_state), falling
 
 
 def test_free_fall_agrees_with_mujoco_c(dropped):
@@ -58,21 +60,21 @@ def test_after_contact_both_settle_alike(dropped):
     points, so the bunnies tumble differently and poses diverge (a few cm): compared are what both
     must share — the energy (potential and kinetic) within 1%, every bunny on the floor, penetrating
     under 2% of its height, and none far from where C puts it."""
-    c_scene, w_scene, c, w, _ = dropped
-    assert w.energy() == pytest.approx(c.energy(), rel=0.01)
-    height = np.ptp(c_scene.dynamic.template.vertices[:, 2])
+    c_scene, w_scene, (c, c_state), (w, w_state), _ = dropped
+    assert w.energy(w_state) == pytest.approx(c.energy(c_state), rel=0.01)
+    height = np.ptp(c_scene.physics.template.vertices[:, 2])
     for scene in (c_scene, w_scene):
-        assert scene.dynamic.points.numpy()[:, 2].min() > -0.02 * height
-    assert np.abs(c.body_poses()[:, :2] - w.body_poses()[:, :2]).max() < 0.3 * height
+        assert scene.render.dynamic.points.numpy()[:, 2].min() > -0.02 * height
+    assert np.abs(c.body_poses(c_state)[:, :2] - w.body_poses(w_state)[:, :2]).max() < 0.3 * height
 
 
 def test_device_vertices_follow_mjwarps_poses(dropped):
     from simbench.scene import posed_vertices
 
-    _, w_scene, _, w, _ = dropped
-    poses = w.body_poses()
-    expected = posed_vertices(w_scene.dynamic.template.vertices, poses[:, :3], poses[:, 3:])
-    assert np.allclose(w_scene.dynamic.points.numpy(), expected, atol=1e-5)
+    _, w_scene, _, (w, w_state), _ = dropped
+    poses = w.body_poses(w_state)
+    expected = posed_vertices(w_scene.physics.template.vertices, poses[:, :3], poses[:, 3:])
+    assert np.allclose(w_scene.render.dynamic.points.numpy(), expected, atol=1e-5)
 
 
 def test_buffers_are_sized_from_the_scene_or_the_keys():
@@ -87,17 +89,17 @@ def test_auto_backend_is_mujoco_c_on_the_cpu_and_for_few_bodies(device):
     class FakeCuda:
         is_cuda = True
 
-    assert backend_name(_scenario(count=5000), device) == "mujoco"  # no GPU: MuJoCo C
-    assert backend_name(_scenario(count=30), FakeCuda()) == "mujoco"
-    assert backend_name(_scenario(count=2000), FakeCuda()) == "mujoco_warp"
-    assert backend_name(_scenario(count=30, backend="mujoco_warp"), wp.get_device("cpu")) == "mujoco_warp"
+    assert backend_for(_scenario(count=5000), device).name == "mujoco"  # no GPU: MuJoCo C
+    assert backend_for(_scenario(count=30), FakeCuda()).name == "mujoco"
+    assert backend_for(_scenario(count=2000), FakeCuda()).name == "mujoco_warp"
+    assert backend_for(_scenario(count=30, backend="mujoco_warp"), wp.get_device("cpu")).name == "mujoco_warp"
 
 
 def test_mjwarps_sleep_with_another_solver_than_newton_is_refused_before_building_and_c_takes_it(device):
     with pytest.raises(InputError, match=r"physics\.rigid\.solver: .*MJWarp"):
         check_limits(_scenario(backend="mujoco_warp", sleep=True, solver="cg"), device)
     check_limits(_scenario(backend="mujoco", sleep=True, solver="cg"), device)
-    world = MujocoWarpSolver(build_scene(_scenario(count=2, backend="mujoco_warp", sleep=True), device), far=1e3).world
+    world = MujocoWarpSolver(build_scene(_scenario(count=2, backend="mujoco_warp", sleep=True), device).physics).world
     assert world.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON  # auto: Newton, which MJWarp's sleeping needs
     assert world.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
 
@@ -126,7 +128,7 @@ def test_simulation_runs_mjwarp_with_whole_frame_times_and_overlap_changes_no_im
         scenario = load_scenario("bunnies", overrides({"physics.rigid.backend": "mujoco_warp",
                                                        "physics.overlap": overlap}, count=3, resolution=(32, 18)))
         sim = Simulation(build_scene(scenario, device))
-        assert sim.backend == "mujoco_warp"
+        assert sim.backend.name == "mujoco_warp"
         frames = []
         for _ in range(3):
             ms = sim.step()

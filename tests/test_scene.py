@@ -17,45 +17,45 @@ TABLE_II = [(5, 3.0, 2.8), (10, 5.9, 5.7), (15, 8.8, 8.6), (20, 11.6, 11.4), (25
 def test_triangle_counts_match_the_paper(device, name, table, tolerance):
     for count, total, dynamic in table:
         scene = build_scene(load_scenario(name, Overrides(count=count)), device)
-        assert scene.dynamic.count == count
+        assert scene.physics.count == count
         assert scene.num_triangles == pytest.approx(total * 1000, rel=tolerance)
-        assert scene.dynamic.num_triangles == pytest.approx(dynamic * 1000, rel=tolerance)
+        assert scene.render.dynamic.num_triangles == pytest.approx(dynamic * 1000, rel=tolerance)
 
 
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "reflective_bunnies", "mirrors"])
 def test_scene_buffers_are_consistent(device, name):
     scene = build_scene(load_scenario(name), device)
-    for lst in (scene.static, scene.dynamic):
+    for lst in (scene.render.static, scene.render.dynamic):
         idx = lst.indices.numpy()
         assert idx.min() >= 0 and idx.max() < lst.num_vertices
         assert lst.triangle_material.shape[0] == lst.num_triangles == lst.triangle_object.shape[0]
-        assert lst.triangle_material.numpy().max() < len(scene.materials.names)
-    static_ids = np.unique(scene.static.triangle_object.numpy())
-    dynamic_ids = np.unique(scene.dynamic.triangle_object.numpy())
+        assert lst.triangle_material.numpy().max() < len(scene.render.materials.names)
+    static_ids = np.unique(scene.render.static.triangle_object.numpy())
+    dynamic_ids = np.unique(scene.render.dynamic.triangle_object.numpy())
     assert static_ids.tolist() == list(range(len(scene.scenario.static)))
-    assert dynamic_ids.tolist() == list(range(len(static_ids), len(static_ids) + scene.dynamic.count))
+    assert dynamic_ids.tolist() == list(range(len(static_ids), len(static_ids) + scene.physics.count))
     # Instance i owns triangles [i * T, (i + 1) * T) and vertices [i * V, (i + 1) * V).
-    t, v = scene.dynamic.template.num_triangles, len(scene.dynamic.template.vertices)
-    faces = scene.dynamic.indices.numpy().reshape(-1, 3)
-    assert np.all(faces // v == np.repeat(np.arange(scene.dynamic.count), t)[:, None])
+    t, v = scene.physics.template.num_triangles, len(scene.physics.template.vertices)
+    faces = scene.render.dynamic.indices.numpy().reshape(-1, 3)
+    assert np.all(faces // v == np.repeat(np.arange(scene.physics.count), t)[:, None])
 
 
 def test_dynamic_vertices_equal_poses_times_template(device):
     scene = build_scene(load_scenario("bunnies", Overrides(count=7)), device)
-    dyn = scene.dynamic
+    dyn = scene.physics
     rot = quat_to_matrix(dyn.spawn_quaternions)
     assert np.einsum("nij,nkj->nik", rot, rot) == pytest.approx(np.broadcast_to(np.eye(3), rot.shape), abs=1e-12)
     template = dyn.template.vertices
     expected = np.concatenate([template @ r.T + p for r, p in zip(rot, dyn.spawn_positions)])
-    assert dyn.points.numpy() == pytest.approx(expected, abs=1e-5)
+    assert scene.render.dynamic.points.numpy() == pytest.approx(expected, abs=1e-5)
     assert posed_vertices(template, dyn.spawn_positions, dyn.spawn_quaternions) == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 7])
 def test_spawn_is_seeded_non_overlapping_and_inside_the_region(device, seed):
     scenario = load_scenario("bunnies", Overrides(count=30, seed=seed))
-    a = build_scene(scenario, device).dynamic
-    b = build_scene(scenario, device).dynamic
+    a = build_scene(scenario, device).physics
+    b = build_scene(scenario, device).physics
     assert np.array_equal(a.spawn_positions, b.spawn_positions)
     template = a.template.vertices
     radius = np.linalg.norm(template - template.mean(axis=0), axis=1).max()
@@ -66,7 +66,7 @@ def test_spawn_is_seeded_non_overlapping_and_inside_the_region(device, seed):
     assert np.linalg.norm(centres - sphere.position, axis=1).min() >= sphere.radius + radius
     lo, hi = np.array(scenario.dynamic.spawn_min), np.array(scenario.dynamic.spawn_max)
     assert np.all(centres >= lo - 0.05 * radius) and np.all(centres <= hi + 0.05 * radius)
-    other = build_scene(load_scenario("bunnies", Overrides(count=30, seed=seed + 1)), device).dynamic
+    other = build_scene(load_scenario("bunnies", Overrides(count=30, seed=seed + 1)), device).physics
     assert not np.allclose(other.spawn_positions, a.spawn_positions)
 
 

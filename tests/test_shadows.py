@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from test_render import BASE
 
-from simbench.render.compose import trace_undecided_shadows
-from simbench.render.renderer import HYBRID, HybridRenderer
+from simbench.render.frame.types import HYBRID
+from simbench.render.passes.direct import trace_undecided_shadows
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import scenario_from_dict
 from simbench.scene import build_scene
 
@@ -30,7 +31,7 @@ def _renderers(device, shadow_map_resolution=256, lights=LIGHTS):
         raw = copy.deepcopy(BASE)
         raw["static"], raw["lights"] = STATIC, lights
         raw["render"].update(shadow=mode, max_bounces=0, shadow_map_resolution=shadow_map_resolution)
-        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device))
+        renderer = HybridRenderer(build_scene(scenario_from_dict(raw, "test.toml"), device).render)
         renderer.render(HYBRID)
         out[mode] = renderer
     return out

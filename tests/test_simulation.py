@@ -18,7 +18,7 @@ def _run(device, tmp_path, name, frames=4, count=5, overlap=True, **kw):
     sets = (f"physics.overlap={'true' if overlap else 'false'}",)
     scene = build_scene(load_scenario("bunnies", Overrides(count=count, resolution=(64, 36), seed=3, sets=sets)),
                         device)
-    return run(Simulation(scene), frames, tmp_path / name, progress=False, **kw)
+    return run(Simulation(scene), frames, tmp_path / name, **kw)
 
 
 def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
@@ -56,7 +56,7 @@ def test_injected_nan_stops_with_a_clear_error_and_keeps_the_metrics(device, tmp
     2's ran while frame 1 rendered); the error names that frame and keeps every frame before it."""
     def poison(sim):
         if sim.frame == 2:
-            sim.physics.world.data.qvel[3] = np.nan
+            sim.state.data.qvel[3] = np.nan
 
     with pytest.raises(SimulationError) as err:
         _run(device, tmp_path, "nan", frames=6, overlap=overlap, before_frame=poison)
@@ -110,10 +110,10 @@ def test_overlapped_fem_draws_the_same_frames(device):
 
 def test_simulation_moves_deformable_teapots_by_the_fem(device, tmp_path):
     scene = build_scene(load_scenario("teapots", Overrides(count=2, resolution=(48, 27))), device)
-    before = scene.dynamic.points.numpy().copy()
-    report = run(Simulation(scene), 3, tmp_path / "t", progress=False)
+    before = scene.render.dynamic.points.numpy().copy()
+    report = run(Simulation(scene), 3, tmp_path / "t")
     assert report["status"] == "complete" and report["physics"] == "fem"
-    fall = before[:, 2] - scene.dynamic.points.numpy()[:, 2]  # 3 frames of 16 ms from rest: g t^2 / 2
+    fall = before[:, 2] - scene.render.dynamic.points.numpy()[:, 2]  # 3 frames of 16 ms from rest: g t^2 / 2
     assert fall.mean() == pytest.approx(0.5 * 9.81 * (3 * 8 * 0.002) ** 2, rel=0.1)
 
 
@@ -133,3 +133,32 @@ def test_graph_rendered_frames_equal_launched_ones(device, name):
     assert not np.array_equal(images[0][0], images[0][-1])  # the scene moved
     for plain, replayed in zip(*images):
         np.testing.assert_array_equal(replayed, plain)
+
+
+@pytest.mark.parametrize(("name", "sets"), [("bunnies", ()), ("bunnies", ("physics.rigid.backend=mujoco_warp",)),
+                                            ("teapots", ())])
+def test_every_backend_steps_one_state_into_another_as_it_steps_in_place(device, name, sets):
+    """step(state_in, state_out) leaves state_in as it was, and state_out holds what the in-place step
+    gives (compared through the one thing every backend writes: the vertex buffer)."""
+    from simbench.physics.registry import backend_for
+
+    scene = build_scene(load_scenario(name, Overrides(count=3, seed=1, resolution=(16, 9), sets=sets)), device)
+    physics = backend_for(scene.scenario, device).build(scene.physics)
+    points = scene.render.dynamic.points
+
+    def vertices(state):
+        physics.write_vertices(state, points)
+        return points.numpy().copy()
+
+    state = physics.make_state()
+    for _ in range(4):
+        physics.step(state, state)
+    before = vertices(state)
+    other = physics.make_state()
+    physics.step(state, other)
+    np.testing.assert_array_equal(vertices(state), before)  # state_in is left as it was
+    stepped = vertices(other)
+    assert np.abs(stepped - before).max() > 1e-4  # the frame moved the objects
+    physics.step(state, state)
+    np.testing.assert_array_equal(vertices(state), stepped)
+    physics.close()

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from simbench.render.renderer import FORCED_FALLBACK, HYBRID, HybridRenderer
-from simbench.render.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid
-from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
+from simbench.render.frame.types import FORCED_FALLBACK, HYBRID, NOT_REFLECTIVE, SSR_HIT, SSR_SKY
+from simbench.render.passes.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -15,7 +15,7 @@ W, H = 160, 90
 
 
 def _renderer(device, name, count=None):
-    return HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=(W, H), count=count)), device))
+    return HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=(W, H), count=count)), device).render)
 
 
 def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
@@ -95,7 +95,7 @@ def _ssr_and_traced(device, *sets):
     """Where SSR resolved a pixel: its reflection, and the ray tracer's for the same pixel (every
     reflective pixel forced through it)."""
     scenario = load_scenario("teapots", Overrides(resolution=(W, H), count=30, sets=sets))
-    renderer = HybridRenderer(build_scene(scenario, device))
+    renderer = HybridRenderer(build_scene(scenario, device).render)
     renderer.render(HYBRID)
     resolved = renderer.ssr_mask().reshape(-1) == SSR_HIT
     ssr = renderer.frame.reflection.numpy()[resolved].copy()
@@ -146,7 +146,7 @@ def test_sky_pixels_are_those_whose_traced_reflection_misses_everything(device, 
     sky_colour = renderer.frame.reflection.numpy()[status == SSR_SKY]
     renderer.render(FORCED_FALLBACK)
     traced = renderer.frame.reflection.numpy()
-    background = np.array(renderer.scene.scenario.render.background, np.float32)
+    background = np.array(renderer.scene.config.background, np.float32)
     traced_misses = np.all(np.abs(traced - background) < 1e-6, axis=1)
     sky = status == SSR_SKY
     assert sky.sum() > 50

@@ -8,12 +8,9 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench.render import images
-from simbench.render.compose import compose, shade_direct
-from simbench.render.counters import FrameCounters
-from simbench.render.frame import FrameBuffers, FrameInputs
-from simbench.render.raster import GBuffer
-from simbench.render.renderer import HybridRenderer
-from simbench.render.types import (
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.frame.counters import FrameCounters
+from simbench.render.frame.types import (
     BEHIND,
     NOT_REFLECTIVE,
     NUM_STATUSES,
@@ -22,6 +19,10 @@ from simbench.render.types import (
     SSR_SKY,
     STATUS_NAMES,
 )
+from simbench.render.passes.compose import compose
+from simbench.render.passes.direct import shade_direct
+from simbench.render.passes.raster import GBuffer
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
@@ -37,7 +38,7 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     scenario = load_scenario("bunnies", Overrides(count=3, resolution=(40, 24), seed=2,
                                                   sets=("render.shadow=raytrace",)))
     scene = build_scene(scenario, device)
-    renderer = HybridRenderer(scene)
+    renderer = HybridRenderer(scene.render)
     renderer.render()
     g = renderer.gbuffer
     n = renderer.width * renderer.height
@@ -50,11 +51,11 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     p, normal = g.position.numpy().astype(np.float64), g.normal.numpy().astype(np.float64)
     shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
     albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
-    points = np.concatenate([scene.static.points.numpy(), scene.dynamic.points.numpy()]).astype(np.float64)
-    faces = np.concatenate([scene.static.indices.numpy().reshape(-1, 3),
-                            scene.dynamic.indices.numpy().reshape(-1, 3) + scene.static.num_vertices])
+    points = np.concatenate([t.points.numpy() for t in (scene.render.static, scene.render.dynamic)]).astype(np.float64)
+    faces = np.concatenate([scene.render.static.indices.numpy().reshape(-1, 3),
+                            scene.render.dynamic.indices.numpy().reshape(-1, 3) + scene.render.static.num_vertices])
     irradiance = np.full((n, 3), scenario.render.ambient)
-    for light in scene.lights:
+    for light in scene.render.lights:
         to_light = light.position - p
         dist = np.linalg.norm(to_light, axis=1)
         d = to_light / dist[:, None]
@@ -70,7 +71,7 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     assert not np.isnan(got).any()
     close = np.isclose(got, expected, rtol=1e-4, atol=1e-5).all(axis=1)
     assert close.mean() > 0.99  # the rest: shadow rays grazing a silhouette, decided by rounding
-    assert (rays.numpy()[drawn] >= 0).all() and (rays.numpy()[drawn] <= len(scene.lights)).all()
+    assert (rays.numpy()[drawn] >= 0).all() and (rays.numpy()[drawn] <= len(scene.render.lights)).all()
     assert rays.numpy()[~drawn].sum() == 0
 
 
@@ -120,7 +121,7 @@ def _compose_reference(objects, status, reflection, direct, reflectivity, radius
 
 @pytest.mark.parametrize("radius", [0, 2])
 def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
-    from simbench.render.compose import SEAM_COLOR_SIGMA
+    from simbench.render.passes.compose import SEAM_COLOR_SIGMA
 
     h, w = 9, 12
     objects = np.where(np.arange(w)[None, :] < 6, 0, 1).repeat(h, axis=0)

@@ -3,11 +3,14 @@ spheres, walls, static meshes), and lattice nodes against other objects' nodes t
 Each contact adds a correction and a count per node; the substep's end averages them."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import warp as wp
 
 from simbench.physics.fem_surface import Embedding, embedded, embedding_of
-from simbench.scene import Scene
+from simbench.physics.fem_types import FemScratch, FemState, TetModel
+from simbench.scene import PhysicsScene
 from simbench.shapes import MeshShape, Panels, Plane, Sphere
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -71,21 +74,13 @@ def _obstacle_correction(obstacles: Obstacles, p: wp.vec3, p_prev: wp.vec3) -> w
 
 
 @wp.func
-def _surface_contact(
-    vertex: int,
-    embedding: Embedding,
-    obstacles: Obstacles,
-    friction: float,
-    x_prev: wp.array(dtype=wp.vec3),
-    x: wp.array(dtype=wp.vec3),
-    delta: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-):
+def _surface_contact(vertex: int, embedding: Embedding, obstacles: Obstacles, friction: float, state: FemState,
+                     scratch: FemScratch):
     """A surface vertex against floors, spheres, walls and static meshes; its correction goes to its
     tet's nodes weighted so that the embedded point itself moves by it (w_k / sum w^2)."""
     tet, w = embedding_of(embedding, vertex)
-    p = embedded(tet, w, x)
-    q = embedded(tet, w, x_prev)
+    p = embedded(tet, w, state.x)
+    q = embedded(tet, w, scratch.x_prev)
     correction = wp.vec3(0.0)
     depth = obstacles.floor_height - p[2]
     if depth > 0.0:
@@ -98,8 +93,8 @@ def _surface_contact(
     if wp.length_sq(correction) > 0.0:
         scale = 1.0 / wp.dot(w, w)
         for k in range(4):
-            wp.atomic_add(delta, tet[k], correction * (w[k] * scale))
-            wp.atomic_add(count, tet[k], 1)
+            wp.atomic_add(scratch.delta, tet[k], correction * (w[k] * scale))
+            wp.atomic_add(scratch.count, tet[k], 1)
 
 
 @wp.func
@@ -122,23 +117,15 @@ BOUNDS_REACH = 2.0
 
 
 @wp.func
-def _object_contact(
-    i: int,
-    grid: wp.uint64,
-    node_object: wp.array(dtype=wp.int32),
-    contact_radius: float,
-    box_set: int,
-    x: wp.array(dtype=wp.vec3),
-    bounds_lower: wp.array2d(dtype=wp.vec3),
-    bounds_upper: wp.array2d(dtype=wp.vec3),
-    delta: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-):
+def _object_contact(i: int, grid: wp.uint64, node_object: wp.array(dtype=wp.int32), contact_radius: float,
+                    box_set: int, state: FemState, scratch: FemScratch):
     """Lattice node i against nodes of other objects closer than contact_radius: they push each other
     apart. A node outside every other object's box skips the grid query, which is what contacts cost."""
+    x = state.x
     p = x[i]
     mine = node_object[i]
-    if not _near_another_object(p, mine, BOUNDS_REACH * contact_radius, box_set, bounds_lower, bounds_upper):
+    if not _near_another_object(p, mine, BOUNDS_REACH * contact_radius, box_set, scratch.bounds_lower,
+                                scratch.bounds_upper):
         return
     correction = wp.vec3(0.0)
     query = wp.hash_grid_query(grid, p, contact_radius)
@@ -150,41 +137,37 @@ def _object_contact(
             if dist < contact_radius and dist > 1.0e-9:
                 correction += d * (0.5 * (contact_radius - dist) / dist)
     if wp.length_sq(correction) > 0.0:
-        wp.atomic_add(delta, i, correction)
-        wp.atomic_add(count, i, 1)
+        wp.atomic_add(scratch.delta, i, correction)
+        wp.atomic_add(scratch.count, i, 1)
 
 
 @wp.kernel
 def _contacts_kernel(
     # Model:
+    model: TetModel,
     embedding: Embedding,
     obstacles: Obstacles,
-    friction: float,
+    # In:
     grid: wp.uint64,
-    node_object: wp.array(dtype=wp.int32),
+    friction: float,
     contact_radius: float,
     box_set: int,
     # Data in:
-    x_prev: wp.array(dtype=wp.vec3),
-    x: wp.array(dtype=wp.vec3),
-    bounds_lower: wp.array2d(dtype=wp.vec3),
-    bounds_upper: wp.array2d(dtype=wp.vec3),
+    state: FemState,
     # Data out:
-    delta: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
+    scratch: FemScratch,  # delta and count
 ):
     """Every contact of a substep in one launch: threads [0, surface vertices) take the surface
     against the static list, the rest a lattice node each against other objects."""
     t = wp.tid()
     vertices = embedding.vertex_local.shape[0]
     if t < vertices:
-        _surface_contact(t, embedding, obstacles, friction, x_prev, x, delta, count)
+        _surface_contact(t, embedding, obstacles, friction, state, scratch)
     else:
-        _object_contact(t - vertices, grid, node_object, contact_radius, box_set, x, bounds_lower, bounds_upper,
-                        delta, count)
+        _object_contact(t - vertices, grid, model.node_object, contact_radius, box_set, state, scratch)
 
 
-def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
+def obstacles_of(scene: PhysicsScene) -> tuple[Obstacles, list[wp.Mesh]]:
     """Floors, spheres and wall panels of the scene's shapes, and a wp.Mesh per static mesh (for its
     closest-point queries; the caller keeps the meshes alive)."""
     dev = scene.device
@@ -213,11 +196,23 @@ def obstacles_of(scene: Scene) -> tuple[Obstacles, list[wp.Mesh]]:
     return out, meshes
 
 
-def contact_corrections(embedding: Embedding, obstacles: Obstacles, friction: float, grid: wp.HashGrid,
-                        node_object: wp.array, contact_radius: float, box_set: int, x_prev: wp.array, x: wp.array,
-                        bounds_lower: wp.array, bounds_upper: wp.array, delta: wp.array, count: wp.array) -> None:
-    """Every contact of a substep: each correction added to its nodes' `delta`, and counted in `count`."""
-    wp.launch(_contacts_kernel, embedding.vertex_local.shape[0] + x.shape[0],
-              inputs=[embedding, obstacles, friction, grid.id, node_object, contact_radius, box_set, x_prev, x,
-                      bounds_lower, bounds_upper],
-              outputs=[delta, count], device=x.device)
+@dataclass(frozen=True)
+class Contacts:
+    """What a substep's contacts need besides the state: the lattice, the surface in it, the static
+    list, the grid of nodes, and the contact rules (friction, radius)."""
+
+    model: TetModel
+    embedding: Embedding
+    obstacles: Obstacles
+    grid: wp.HashGrid
+    friction: float
+    radius: float
+
+
+def contact_corrections(contacts: Contacts, box_set: int, state: FemState, scratch: FemScratch) -> None:
+    """Every contact of a substep: each correction added to its nodes' `scratch.delta`, and counted in
+    `scratch.count`."""
+    c = contacts
+    wp.launch(_contacts_kernel, c.embedding.vertex_local.shape[0] + state.x.shape[0],
+              inputs=[c.model, c.embedding, c.obstacles, c.grid.id, c.friction, c.radius, box_set, state],
+              outputs=[scratch], device=state.x.device)

@@ -4,20 +4,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from simbench.physics.fem_types import FemScratch, FemState, JacobiTables, SubstepParams, TetModel
+
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
-
-
-@wp.struct
-class TetModel:
-    """Static data of all instances' lattices, concatenated (instance i: nodes [i*N, (i+1)*N))."""
-
-    tets: wp.array(dtype=wp.vec4i)
-    rest_inverse: wp.array(dtype=wp.mat33)  # Dm^-1
-    rest_volume: wp.array(dtype=wp.float32)
-    inverse_mass: wp.array(dtype=wp.float32)
-    node_object: wp.array(dtype=wp.int32)
-    mu: float
-    lam: float
 
 
 @wp.func
@@ -107,20 +96,22 @@ def _corotated_kernel(
     # Model:
     model: TetModel,
     colour_tets: wp.array(dtype=wp.int32),
+    # In:
+    params: SubstepParams,
     first: int,
-    dt: float,
     # Data out:
-    multipliers: wp.array(dtype=wp.vec2),
-    rotations: wp.array(dtype=wp.quat),
-    x: wp.array(dtype=wp.vec3),
+    state: FemState,
+    scratch: FemScratch,
 ):
     t = colour_tets[first + wp.tid()]
+    x = state.x
+    dt = params.dt
     tet, f = _deformation(model, x, t)
     volume = model.rest_volume[t]
-    lam = multipliers[t]
+    lam = scratch.multipliers[t]
     # deviatoric: C = |F - R|_F, dC/dF = (F - R) / C (R held fixed, as fixed co-rotated does)
-    q = track_rotation(f, rotations[t])
-    rotations[t] = q
+    q = track_rotation(f, state.rotations[t])
+    state.rotations[t] = q
     diff = f - wp.quat_to_matrix(q)
     norm = wp.sqrt(wp.ddot(diff, diff))
     d_h = float(0.0)
@@ -130,7 +121,7 @@ def _corotated_kernel(
     # volumetric: C = det F - 1, dC/dF = cofactor(F)
     c_d = wp.determinant(f) - 1.0
     d_d = _project(model, tet, t, c_d, _cofactor(f), 1.0 / (model.lam * volume * dt * dt), lam[1], x)
-    multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
+    scratch.multipliers[t] = wp.vec2(lam[0] + d_h, lam[1] + d_d)
 
 
 @wp.func
@@ -179,74 +170,62 @@ def _corotated_projection(model: TetModel, tet: wp.vec4i, t: int, dt: float, lam
 
 
 @wp.func
-def jacobi_tet(
-    t: int,
-    model: TetModel,
-    tet_split: wp.array(dtype=wp.float32),
-    corner_slot: wp.array(dtype=wp.int32),
-    dt: float,
-    first_pass: int,
-    x: wp.array(dtype=wp.vec3),
-    multipliers: wp.array(dtype=wp.vec2),
-    rotations: wp.array(dtype=wp.quat),
-    corrections: wp.array(dtype=wp.vec3),
-):
+def jacobi_tet(t: int, model: TetModel, jacobi: JacobiTables, dt: float, first_pass: int, state: FemState,
+               scratch: FemScratch):
     """Tetrahedron t against the current positions: its 4 node moves into their slots, and its
     multipliers (reset on a substep's first pass, so no separate clearing launch is needed)."""
     tet = model.tets[t]
+    x = state.x
     lam = wp.vec2(0.0)
     if first_pass == 0:
-        lam = multipliers[t]
-    d0, d1, d2, d3, d_lam, q = _corotated_projection(model, tet, t, dt, lam, rotations[t], tet_split[t],
-                                                     x[tet[0]], x[tet[1]], x[tet[2]], x[tet[3]])
-    multipliers[t] = lam + d_lam
-    rotations[t] = q
-    corrections[corner_slot[4 * t + 0]] = d0
-    corrections[corner_slot[4 * t + 1]] = d1
-    corrections[corner_slot[4 * t + 2]] = d2
-    corrections[corner_slot[4 * t + 3]] = d3
+        lam = scratch.multipliers[t]
+    d0, d1, d2, d3, d_lam, q = _corotated_projection(model, tet, t, dt, lam, state.rotations[t],
+                                                     jacobi.tet_split[t], x[tet[0]], x[tet[1]], x[tet[2]], x[tet[3]])
+    scratch.multipliers[t] = lam + d_lam
+    state.rotations[t] = q
+    corrections = scratch.corrections
+    corrections[jacobi.corner_slot[4 * t + 0]] = d0
+    corrections[jacobi.corner_slot[4 * t + 1]] = d1
+    corrections[jacobi.corner_slot[4 * t + 2]] = d2
+    corrections[jacobi.corner_slot[4 * t + 3]] = d3
 
 
 @wp.func
-def gather_node(i: int, node_first: wp.array(dtype=wp.int32), corrections: wp.array(dtype=wp.vec3),
-                x: wp.array(dtype=wp.vec3)):
+def gather_node(i: int, jacobi: JacobiTables, scratch: FemScratch, state: FemState):
     """Node i's moves, summed in corner order: contiguous and independent loads, so a node's thread
     has them all in flight at once rather than one index lookup after another."""
     total = wp.vec3(0.0)
-    for k in range(node_first[i], node_first[i + 1]):
-        total += corrections[k]
-    x[i] = x[i] + total
+    for k in range(jacobi.node_first[i], jacobi.node_first[i + 1]):
+        total += scratch.corrections[k]
+    state.x[i] = state.x[i] + total
 
 
 @wp.kernel
 def _corotated_jacobi_kernel(
     # Model:
     model: TetModel,
-    tet_split: wp.array(dtype=wp.float32),
-    corner_slot: wp.array(dtype=wp.int32),  # where corner 4 * t + k's move goes: its node's run of moves
-    dt: float,
+    jacobi: JacobiTables,
+    # In:
+    params: SubstepParams,
     first_pass: int,
-    # Data in:
-    x: wp.array(dtype=wp.vec3),
     # Data out:
-    multipliers: wp.array(dtype=wp.vec2),
-    rotations: wp.array(dtype=wp.quat),
-    corrections: wp.array(dtype=wp.vec3),  # 4 per tetrahedron, grouped by node (corner_slot)
+    state: FemState,
+    scratch: FemScratch,
 ):
     """Every tetrahedron against the same positions."""
-    jacobi_tet(wp.tid(), model, tet_split, corner_slot, dt, first_pass, x, multipliers, rotations, corrections)
+    jacobi_tet(wp.tid(), model, jacobi, params.dt, first_pass, state, scratch)
 
 
 @wp.kernel
 def _gather_corrections_kernel(
     # Model:
-    node_first: wp.array(dtype=wp.int32),  # node i's moves are corrections[node_first[i]:node_first[i+1]]
+    jacobi: JacobiTables,
     # Data in:
-    corrections: wp.array(dtype=wp.vec3),
+    scratch: FemScratch,
     # Data out:
-    x: wp.array(dtype=wp.vec3),
+    state: FemState,
 ):
-    gather_node(wp.tid(), node_first, corrections, x)
+    gather_node(wp.tid(), jacobi, scratch, state)
 
 
 @wp.kernel
@@ -265,23 +244,23 @@ def _strain_kernel(
     strain[t] = wp.sqrt(wp.ddot(e, e))
 
 
-def project_colour(model: TetModel, colour_tets: wp.array, first: int, size: int, dt: float, multipliers: wp.array,
-                   rotations: wp.array, x: wp.array) -> None:
-    """Gauss-Seidel: the `size` tetrahedra of one colour (colour_tets[first:first + size]) projected in
-    place; no two of them share a node."""
-    wp.launch(_corotated_kernel, size, inputs=[model, colour_tets, first, dt], outputs=[multipliers, rotations, x],
-              device=x.device)
+def project_colour(model: TetModel, colour_tets: wp.array, colour: tuple[int, int], params: SubstepParams,
+                   state: FemState, scratch: FemScratch) -> None:
+    """Gauss-Seidel: the tetrahedra of one colour (colour_tets[first:first + size], colour = (first,
+    size)) projected in place; no two of them share a node."""
+    first, size = colour
+    wp.launch(_corotated_kernel, size, inputs=[model, colour_tets, params, first], outputs=[state, scratch],
+              device=state.x.device)
 
 
-def jacobi_pass(model: TetModel, tet_split: wp.array, corner_slot: wp.array, node_first: wp.array, dt: float,
-                first_pass: bool, x: wp.array, multipliers: wp.array, rotations: wp.array, corrections: wp.array
-                ) -> None:
+def jacobi_pass(model: TetModel, jacobi: JacobiTables, params: SubstepParams, first_pass: bool, state: FemState,
+                scratch: FemScratch) -> None:
     """One Jacobi pass: every tetrahedron's moves against the same positions, then each node moved by
     the sum of its moves (first_pass: the substep's first, which resets the multipliers)."""
-    wp.launch(_corotated_jacobi_kernel, model.tets.shape[0],
-              inputs=[model, tet_split, corner_slot, dt, int(first_pass), x],
-              outputs=[multipliers, rotations, corrections], device=x.device)
-    wp.launch(_gather_corrections_kernel, x.shape[0], inputs=[node_first, corrections], outputs=[x], device=x.device)
+    device = state.x.device
+    wp.launch(_corotated_jacobi_kernel, model.tets.shape[0], inputs=[model, jacobi, params, int(first_pass)],
+              outputs=[state, scratch], device=device)
+    wp.launch(_gather_corrections_kernel, state.x.shape[0], inputs=[jacobi, scratch], outputs=[state], device=device)
 
 
 def tet_strain(model: TetModel, x: wp.array, strain: wp.array) -> None:

@@ -8,7 +8,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from simbench.files import write_atomic
-from simbench.render.types import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
+from simbench.render.frame.types import NOT_REFLECTIVE, SSR_HIT, SSR_SKY
 
 RAYTRACED_PINK = np.array([1.0, 0.35, 0.7])
 SSR_BLUE = np.array([0.25, 0.5, 1.0])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh import LBVH, BVHView, any_hit, any_hit_two_lists, closest_hit, closest_hit_two_lists
-from simbench.render.types import Hit, make_ray
+from simbench.render.bvh.lbvh import LBVH, BVHView, any_hit, any_hit_two_lists, closest_hit, closest_hit_two_lists
+from simbench.render.frame.types import Hit, make_ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -51,10 +51,13 @@ class TwoListBVH:
 
 @wp.kernel
 def _closest_kernel(
+    # Data in:
     bvh: BVHView,
+    # In:
     origins: wp.array(dtype=wp.vec3),
     directions: wp.array(dtype=wp.vec3),
     max_t: wp.array(dtype=wp.float32),
+    # Out:
     hits: wp.array(dtype=Hit),
 ):
     i = wp.tid()
@@ -63,12 +66,15 @@ def _closest_kernel(
 
 @wp.kernel
 def _closest_two_kernel(
+    # Data in:
     static_bvh: BVHView,
     dynamic_bvh: BVHView,
     num_static: int,
+    # In:
     origins: wp.array(dtype=wp.vec3),
     directions: wp.array(dtype=wp.vec3),
     max_t: wp.array(dtype=wp.float32),
+    # Out:
     hits: wp.array(dtype=Hit),
 ):
     i = wp.tid()
@@ -80,10 +86,13 @@ def _closest_two_kernel(
 
 @wp.kernel
 def _any_kernel(
+    # Data in:
     bvh: BVHView,
+    # In:
     origins: wp.array(dtype=wp.vec3),
     directions: wp.array(dtype=wp.vec3),
     max_t: wp.array(dtype=wp.float32),
+    # Out:
     occluded: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
@@ -92,11 +101,14 @@ def _any_kernel(
 
 @wp.kernel
 def _any_two_kernel(
+    # Data in:
     static_bvh: BVHView,
     dynamic_bvh: BVHView,
+    # In:
     origins: wp.array(dtype=wp.vec3),
     directions: wp.array(dtype=wp.vec3),
     max_t: wp.array(dtype=wp.float32),
+    # Out:
     occluded: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()

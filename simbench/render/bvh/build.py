@@ -1,27 +1,31 @@
-"""The Karras (2012) build of an LBVH's hierarchy over Morton-ordered triangle centroids (bvh.py has
+"""The Karras (2012) build of an LBVH's hierarchy over Morton-ordered triangle centroids (lbvh.py has
 the layout): centroid bounds, 63-bit Morton codes, a radix sort, then every internal node at once."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import warp as wp
 
-from simbench.render.triangles import indexed_triangle
+from simbench.render.bvh.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 _BOUNDS_CHUNK = 256  # triangles per thread in the bounds reduction: few atomics on one address
 
 
-@dataclass
+@wp.struct
 class Hierarchy:
-    """A tree's links in bvh.py's layout, what a builder writes: `child[2i], child[2i + 1]` of internal
+    """A tree's links in lbvh.py's layout, what a builder writes: `child[2i], child[2i + 1]` of internal
     node i (an internal index, or ~leaf), and the slot each internal node and each leaf sits in."""
 
-    child: wp.array
-    internal_slot: wp.array
-    leaf_slot: wp.array
+    child: wp.array(dtype=wp.int32)
+    internal_slot: wp.array(dtype=wp.int32)
+    leaf_slot: wp.array(dtype=wp.int32)
+
+
+def hierarchy(child: wp.array, internal_slot: wp.array, leaf_slot: wp.array) -> Hierarchy:
+    tree = Hierarchy()
+    tree.child, tree.internal_slot, tree.leaf_slot = child, internal_slot, leaf_slot
+    return tree
 
 
 @wp.func_native("""
@@ -50,20 +54,22 @@ def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 
 @wp.func
-def link_children(node: int, left: int, right: int, child: wp.array(dtype=wp.int32),
-                  internal_slot: wp.array(dtype=wp.int32), leaf_slot: wp.array(dtype=wp.int32)):
+def link_children(node: int, left: int, right: int, tree: Hierarchy):
     """Make `left` and `right` (internal indices, or ~leaf) node's children in the Hierarchy layout."""
     for side in range(2):
         c = wp.where(side == 0, left, right)
-        child[2 * node + side] = c
+        tree.child[2 * node + side] = c
         if c >= 0:
-            internal_slot[c] = 2 * node + side
+            tree.internal_slot[c] = 2 * node + side
         else:
-            leaf_slot[~c] = 2 * node + side
+            tree.leaf_slot[~c] = 2 * node + side
 
 
 @wp.kernel
-def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
+def _reset_bounds_kernel(
+    # Data out:
+    bounds: wp.array(dtype=wp.float32),
+):
     for a in range(3):
         bounds[a] = 1.0e30
         bounds[3 + a] = -1.0e30
@@ -71,9 +77,11 @@ def _reset_bounds_kernel(bounds: wp.array(dtype=wp.float32)):
 
 @wp.kernel
 def _centroid_bounds_kernel(
+    # Data in:
     points: wp.array(dtype=wp.vec3),
     indices: wp.array(dtype=wp.int32),
     num_triangles: int,
+    # Data out:
     bounds: wp.array(dtype=wp.float32),
 ):
     chunk = wp.tid()
@@ -112,9 +120,11 @@ def _quantize(c: float, lo: float, hi: float) -> wp.uint64:
 
 @wp.kernel
 def _morton_kernel(
+    # Data in:
     points: wp.array(dtype=wp.vec3),
     indices: wp.array(dtype=wp.int32),
     bounds: wp.array(dtype=wp.float32),
+    # Data out:
     keys: wp.array(dtype=wp.uint64),
     values: wp.array(dtype=wp.int32),
 ):
@@ -142,11 +152,11 @@ def prefix_length(keys: wp.array(dtype=wp.uint64), n: int, i: int, j: int) -> in
 
 @wp.kernel
 def _hierarchy_kernel(
+    # Data in:
     keys: wp.array(dtype=wp.uint64),
     n: int,
-    child: wp.array(dtype=wp.int32),
-    internal_slot: wp.array(dtype=wp.int32),
-    leaf_slot: wp.array(dtype=wp.int32),
+    # Data out:
+    tree: Hierarchy,
 ):
     """Karras 2012: internal node i finds its key range and split; it writes its children and, for
     each child, the slot (2 * i + side) where that child's box lives."""
@@ -176,19 +186,19 @@ def _hierarchy_kernel(
     first = wp.min(i, j)
     last = wp.max(i, j)
     if first == gamma:
-        child[2 * i] = ~gamma
-        leaf_slot[gamma] = 2 * i
+        tree.child[2 * i] = ~gamma
+        tree.leaf_slot[gamma] = 2 * i
     else:
-        child[2 * i] = gamma
-        internal_slot[gamma] = 2 * i
+        tree.child[2 * i] = gamma
+        tree.internal_slot[gamma] = 2 * i
     if last == gamma + 1:
-        child[2 * i + 1] = ~(gamma + 1)
-        leaf_slot[gamma + 1] = 2 * i + 1
+        tree.child[2 * i + 1] = ~(gamma + 1)
+        tree.leaf_slot[gamma + 1] = 2 * i + 1
     else:
-        child[2 * i + 1] = gamma + 1
-        internal_slot[gamma + 1] = 2 * i + 1
+        tree.child[2 * i + 1] = gamma + 1
+        tree.internal_slot[gamma + 1] = 2 * i + 1
     if i == 0:
-        internal_slot[0] = -1
+        tree.internal_slot[0] = -1
 
 
 def morton_order(points: wp.array, indices: wp.array, n: int, bounds: wp.array, keys: wp.array,
@@ -196,14 +206,13 @@ def morton_order(points: wp.array, indices: wp.array, n: int, bounds: wp.array, 
     """keys[:n], values[:n]: the triangles' Morton codes, sorted, and their triangle ids (the leaves'
     order); `bounds` (6 floats) gets the centroids' box. Room for 2n in keys and values (the sort's)."""
     dev = points.device
-    wp.launch(_reset_bounds_kernel, 1, inputs=[bounds], device=dev)
+    wp.launch(_reset_bounds_kernel, 1, outputs=[bounds], device=dev)
     chunks = (n + _BOUNDS_CHUNK - 1) // _BOUNDS_CHUNK
-    wp.launch(_centroid_bounds_kernel, chunks, inputs=[points, indices, n, bounds], device=dev)
-    wp.launch(_morton_kernel, n, inputs=[points, indices, bounds, keys, values], device=dev)
+    wp.launch(_centroid_bounds_kernel, chunks, inputs=[points, indices, n], outputs=[bounds], device=dev)
+    wp.launch(_morton_kernel, n, inputs=[points, indices, bounds], outputs=[keys, values], device=dev)
     wp.utils.radix_sort_pairs(keys, values, n, 0, 63)
 
 
 def karras_hierarchy(keys: wp.array, n: int, tree: Hierarchy) -> None:
     """The n - 1 internal nodes over n sorted keys, in one launch."""
-    wp.launch(_hierarchy_kernel, n - 1, inputs=[keys, n], outputs=[tree.child, tree.internal_slot, tree.leaf_slot],
-              device=keys.device)
+    wp.launch(_hierarchy_kernel, n - 1, inputs=[keys, n], outputs=[tree], device=keys.device)

@@ -22,8 +22,10 @@ class PixelList:
 
 @wp.kernel
 def _scatter_flagged_kernel(
+    # Data in:
     flags: wp.array(dtype=wp.int32),
     offsets: wp.array(dtype=wp.int32),
+    # Data out:
     pixels: wp.array(dtype=wp.int32),
     count: wp.array(dtype=wp.int32),
 ):

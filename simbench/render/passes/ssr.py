@@ -44,17 +44,16 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.accel import Geometry, scene_triangle
-from simbench.render.bvh import intersect_triangle
-from simbench.render.frame import FrameBuffers, FrameInputs
-from simbench.render.pixel_list import list_flagged
-from simbench.render.raster import NEAR, GBuffer
-from simbench.render.shading import SHADE_HIT, Lighting, per_shadow_mode
-from simbench.render.types import (
+from simbench.render.bvh.accel import Geometry, scene_triangle
+from simbench.render.bvh.lbvh import intersect_triangle
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, SSRBuffers
+from simbench.render.frame.pixel_list import list_flagged
+from simbench.render.frame.types import (
     BACKFACE,
     BEHIND,
     DISTANCE,
     FORCED,
+    FORCED_FALLBACK,
     INVALID,
     NOT_REFLECTIVE,
     OFFSCREEN,
@@ -71,6 +70,9 @@ from simbench.render.types import (
     screen_point,
     ssr_failed,
 )
+from simbench.render.passes.raster import NEAR, GBuffer
+from simbench.render.passes.shading import SHADE_HIT, Lighting
+from simbench.render.passes.shadows import per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -219,12 +221,15 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
 
 @wp.kernel
 def _pyramid_level_kernel(
+    # Data in:
     depth: wp.array(dtype=wp.float32),
+    # In:
     child_offset: int,
     child_cells_x: int,
     child_cells_y: int,
     offset: int,
     cells_x: int,
+    # Data out:
     depth_range: wp.array(dtype=wp.vec2),
 ):
     """One cell: the depth range over its 4 x 4 children, the depth buffer's pixels (child_offset < 0:
@@ -440,21 +445,24 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
 # benchmarks/kernel_tuning.py measured fastest).
 @wp.kernel(cuda_max_registers=48)
 def _ssr_kernel(
-    gbuffer: GBuffer,
+    # Model:
     view: PinholeView,
     params: SSRParams,
+    # Data in:
+    gbuffer: GBuffer,
     pyramid: DepthPyramid,
     geometry: Geometry,
     direct: wp.array(dtype=wp.vec3),
+    # In:
     background: wp.vec3,
     force_fallback: int,
-    status: wp.array(dtype=wp.int32),
-    reflection: wp.array(dtype=wp.vec3),
-    march_passes: wp.array(dtype=wp.int32),
-    hit_point: wp.array(dtype=wp.vec3),
-    hit_triangle: wp.array(dtype=wp.int32),
+    # Data out:
+    out: SSRBuffers,
 ):
     pixel = wp.tid()
+    status = out.status
+    reflection = out.reflection
+    march_passes = out.march_passes
     r = gbuffer.reflectivity[pixel]
     if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
         status[pixel] = NOT_REFLECTIVE
@@ -495,14 +503,19 @@ def _ssr_kernel(
     march_passes[pixel] = passes
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
-        hit_point[pixel] = hit
-        hit_triangle[pixel] = gbuffer.triangle[candidate]
+        out.hit_point[pixel] = hit
+        out.hit_triangle[pixel] = gbuffer.triangle[candidate]
     elif result == SSR_SKY:
         reflection[pixel] = background
 
 
 @wp.kernel
-def _failure_flag_kernel(status: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32)):
+def _failure_flag_kernel(
+    # Data in:
+    status: wp.array(dtype=wp.int32),
+    # Data out:
+    flags: wp.array(dtype=wp.int32),
+):
     s = status[wp.tid()]
     flags[wp.tid()] = wp.where(ssr_failed(s), 1, 0)
 
@@ -512,10 +525,9 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's loop passes."""
     levels = build_depth_pyramid(inputs.gbuffer.depth, pyramid)
     wp.launch(_ssr_kernel, frame.status.shape[0],
-              inputs=[inputs.gbuffer, inputs.view, params, levels, inputs.geometry, frame.direct,
+              inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
                       inputs.lighting.background, int(force_fallback)],
-              outputs=[frame.status, frame.reflection, frame.march_passes, frame.ssr_hit_point,
-                       frame.ssr_hit_triangle], device=frame.status.device)
+              outputs=[frame.ssr], device=frame.status.device)
 
 
 def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
@@ -566,3 +578,21 @@ def list_failures(frame: FrameBuffers) -> None:
     dev = status.device
     wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures.flags], device=dev)
     list_flagged(failures)
+
+
+class SSRPass:
+    """Screen-space reflections of every reflective pixel, each pixel's status, and the list of those it
+    failed on (the fallback's work)."""
+
+    name = "ssr"
+
+    def __init__(self, params: SSRParams, shade_hits: bool, inputs: FrameInputs, frame: FrameBuffers):
+        self.params, self.shade_hits = params, shade_hits
+        self.inputs, self.frame = inputs, frame
+        self.pyramid = DepthPyramidBuffers(frame.width, frame.height, frame.status.device)
+
+    def run(self, mode: str) -> None:
+        screen_space_reflections(self.inputs, self.params, self.pyramid, mode == FORCED_FALLBACK, self.frame)
+        if self.shade_hits:
+            shade_ssr_hits(self.inputs, self.frame)
+        list_failures(self.frame)

@@ -28,8 +28,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.material import MaterialTable, albedo_at, material_table
-from simbench.render.triangles import (
+from simbench.render.bvh.triangles import (
     SceneTriangles,
     scene_triangles,
     shading_normal,
@@ -37,7 +36,8 @@ from simbench.render.triangles import (
     triangle_object,
     triangle_vertices,
 )
-from simbench.render.types import PinholeView, pixel_direction, pixel_ray_direction, screen_point
+from simbench.render.frame.types import PinholeView, pixel_direction, pixel_ray_direction, screen_point
+from simbench.render.passes.material import MaterialTable, albedo_at, material_table
 from simbench.scene import Materials, TriangleList
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -93,10 +93,14 @@ def _grow_by_near_crossing(view: PinholeView, box: wp.vec4, a: wp.vec3, za: floa
 
 @wp.kernel
 def _setup_kernel(
+    # Model:
     view: PinholeView,
+    # Data in:
     tris: SceneTriangles,
+    # In:
     tiles_x: int,
     tiles_y: int,
+    # Data out:
     edges: wp.array2d(dtype=wp.vec3),
     tile_box: wp.array(dtype=wp.vec4i),
     tile_count: wp.array(dtype=wp.int32),
@@ -175,14 +179,18 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
 
 @wp.kernel
 def _fragment_kernel(
+    # Model:
     view: PinholeView,
+    # Data in:
     tris: SceneTriangles,
     num_triangles: int,
     edges: wp.array2d(dtype=wp.vec3),
     tile_box: wp.array(dtype=wp.vec4i),
     tile_count: wp.array(dtype=wp.int32),
     tile_offset: wp.array(dtype=wp.int32),
+    # In:
     depth_only: int,
+    # Data out:
     fragments: wp.array(dtype=wp.uint64),
     depth_bits: wp.array(dtype=wp.uint32),
 ):
@@ -220,7 +228,10 @@ def _fragment_kernel(
 
 
 @wp.kernel
-def _clear_depth_kernel(depth_bits: wp.array(dtype=wp.uint32)):
+def _clear_depth_kernel(
+    # Data out:
+    depth_bits: wp.array(dtype=wp.uint32),
+):
     depth_bits[wp.tid()] = _INF_BITS
 
 
@@ -241,10 +252,13 @@ class GBuffer:
 
 @wp.kernel
 def _resolve_kernel(
+    # Model:
     view: PinholeView,
+    # Data in:
     fragments: wp.array(dtype=wp.uint64),
     tris: SceneTriangles,
     materials: MaterialTable,
+    # Data out:
     gbuffer: GBuffer,
 ):
     pixel = wp.tid()
@@ -346,3 +360,15 @@ class Rasterizer:
         drawn; read with `float_from_bits`). The atomic minimum writes the map itself: no resolve pass."""
         wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[depth_bits], device=self.device)
         self._draw(view, depth_bits)
+
+
+class RasterPass:
+    """The G-buffer of both lists, seen from the camera."""
+
+    name = "raster"
+
+    def __init__(self, raster: Rasterizer, view: PinholeView):
+        self.raster, self.view = raster, view
+
+    def run(self, mode: str) -> None:
+        self.raster.rasterize(self.view)

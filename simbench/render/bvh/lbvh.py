@@ -1,5 +1,5 @@
 """Linear BVH over triangles, in Warp: the tree, its in-place refit and ray traversal (the Karras
-2012 build is in bvh_build.py, PLOC in ploc.py, H-PLOC in hploc.py, host ray queries in bvh_query.py).
+2012 build is in build.py, PLOC in ploc.py, H-PLOC in hploc.py, host ray queries in query.py).
 
 Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
 node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
@@ -33,11 +33,11 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy, half_area, karras_hierarchy, morton_order, threadfence
-from simbench.render.hploc import HPLOCBuffers, build_hploc_hierarchy
-from simbench.render.ploc import PLOCBuffers, build_ploc_hierarchy
-from simbench.render.triangles import indexed_triangle
-from simbench.render.types import Hit, Ray
+from simbench.render.bvh.build import half_area, hierarchy, karras_hierarchy, morton_order, threadfence
+from simbench.render.bvh.hploc import build_hploc_hierarchy, hploc_scratch
+from simbench.render.bvh.ploc import PLOCBuffers, build_ploc_hierarchy
+from simbench.render.bvh.triangles import indexed_triangle
+from simbench.render.frame.types import Hit, Ray
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -278,11 +278,14 @@ def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max
 
 @wp.kernel
 def _refit_kernel(
+    # Data in:
     points: wp.array(dtype=wp.vec3),
     indices: wp.array(dtype=wp.int32),
+    # Model:
     leaf_triangle: wp.array(dtype=wp.int32),
     leaf_slot: wp.array(dtype=wp.int32),
     internal_slot: wp.array(dtype=wp.int32),
+    # Data out:
     arrivals: wp.array(dtype=wp.int32),
     child_box: wp.array(dtype=ChildSlot),
     leaf_vertices: wp.array(dtype=LeafVertices),
@@ -327,8 +330,10 @@ def _refit_kernel(
 
 @wp.kernel
 def _depth_kernel(
+    # Model:
     leaf_slot: wp.array(dtype=wp.int32),
     internal_slot: wp.array(dtype=wp.int32),
+    # Data out:
     depth: wp.array(dtype=wp.int32),
 ):
     slot = leaf_slot[wp.tid()]
@@ -341,9 +346,12 @@ def _depth_kernel(
 
 @wp.kernel
 def _weighted_areas_kernel(
+    # Data in:
     child_box: wp.array(dtype=ChildSlot),
+    # In:
     traversal_cost: float,
     intersection_cost: float,
+    # Data out:
     weighted: wp.array(dtype=wp.float32),
 ):
     """Each child box's half-area times its cost: C_i for a leaf, C_t for an internal node."""
@@ -355,9 +363,12 @@ def _weighted_areas_kernel(
 
 @wp.kernel
 def _sah_cost_kernel(
+    # Data in:
     root_bounds: wp.array(dtype=wp.vec3),
     total: wp.array(dtype=wp.float32),
+    # In:
     traversal_cost: float,
+    # Data out:
     cost: wp.array(dtype=wp.float32),
 ):
     root = wp.max(half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
@@ -369,7 +380,14 @@ IN_FRAME_BUILDERS = ("karras", "hploc")  # launches only: a rebuild inside a cap
 
 
 @wp.kernel
-def _too_deep_kernel(depth: wp.array(dtype=wp.int32), stack_size: int, too_deep: wp.array(dtype=wp.int32)):
+def _too_deep_kernel(
+    # Data in:
+    depth: wp.array(dtype=wp.int32),
+    # In:
+    stack_size: int,
+    # Data out:
+    too_deep: wp.array(dtype=wp.int32),
+):
     too_deep[0] = wp.where(depth[0] > stack_size, 1, 0)
 
 
@@ -410,7 +428,7 @@ class LBVH:
         self._weighted_areas = wp.zeros(slots, dtype=wp.float32, device=dev)  # sah_cost_into's
         self._area_total = wp.zeros(1, dtype=wp.float32, device=dev)
         self.leaf_triangle = self._values[: max(n, 1)]
-        self.tree = Hierarchy(self.child, self.internal_slot, self.leaf_slot)
+        self.tree = hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
         self.view.child_box = self.child_box
         self.view.leaf_triangle = self.leaf_triangle
@@ -418,7 +436,7 @@ class LBVH:
         self.view.depth = self._depth
         self.view.num_leaves = n
         self._ploc = PLOCBuffers(n, dev) if builder == "ploc" else None
-        self._hploc = HPLOCBuffers(n, dev) if builder in ("ploc", "hploc") else None
+        self._hploc = hploc_scratch(n, dev) if builder in ("ploc", "hploc") else None
         self._too_deep = wp.zeros(1, dtype=wp.int32, device=dev)
         self.rebuild()
 

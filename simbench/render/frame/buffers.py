@@ -8,11 +8,22 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from simbench.render.accel import Geometry
-from simbench.render.pixel_list import PixelList
-from simbench.render.raster import GBuffer
-from simbench.render.shading import Lighting
-from simbench.render.types import PinholeView
+from simbench.render.bvh.accel import Geometry
+from simbench.render.frame.pixel_list import PixelList
+from simbench.render.frame.types import PinholeView
+from simbench.render.passes.raster import GBuffer
+from simbench.render.passes.shading import Lighting
+
+
+@wp.struct
+class SSRBuffers:
+    """What SSR writes per pixel (FrameBuffers' arrays, handed to its kernel as one)."""
+
+    status: wp.array(dtype=wp.int32)
+    reflection: wp.array(dtype=wp.vec3)
+    march_passes: wp.array(dtype=wp.int32)
+    hit_point: wp.array(dtype=wp.vec3)
+    hit_triangle: wp.array(dtype=wp.int32)
 
 
 @dataclass
@@ -31,7 +42,7 @@ class FrameBuffers:
         self.width, self.height = width, height
         self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)  # direct shading, shadows included
         self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=device)
-        self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (types.py)
+        self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (frame/types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
         self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's loop passes: its work
         self.ssr_hit_point = wp.zeros(pixels, dtype=wp.vec3, device=device)  # where an SSR_HIT's ray hits
@@ -40,3 +51,6 @@ class FrameBuffers:
         self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=device)  # per failure: (reflection, shadow) rays
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)
+        self.ssr = SSRBuffers()
+        self.ssr.status, self.ssr.reflection, self.ssr.march_passes = self.status, self.reflection, self.march_passes
+        self.ssr.hit_point, self.ssr.hit_triangle = self.ssr_hit_point, self.ssr_hit_triangle

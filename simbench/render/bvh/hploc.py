@@ -11,7 +11,7 @@ down to one), merges them as PLOC does: every cluster picks the one whose union 
 surface area, and mutual pairs merge. So clustering sees up to 2 KEEP neighbours in space at every
 level, where the paper uses a warp's 32 lanes; here one thread does a node's merging.
 
-The output is bvh.py's layout, as karras_hierarchy and ploc.py write it: children of internal node i
+The output is lbvh.py's layout, as karras_hierarchy and ploc.py write it: children of internal node i
 in `child[2i]`, `child[2i + 1]`, and the slot of each node in `internal_slot` / `leaf_slot`; the
 root's merge is node 0, other merges take indices from a counter (the topology does not depend on
 the order they are taken in). Boxes are not written here: the LBVH's refit computes them. Only
@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.bvh_build import Hierarchy, half_area, link_children, prefix_length, threadfence
-from simbench.render.triangles import indexed_triangle
+from simbench.render.bvh.build import Hierarchy, half_area, link_children, prefix_length, threadfence
+from simbench.render.bvh.triangles import indexed_triangle
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -54,26 +54,47 @@ return a.data[i];
 def _load_l2_vec3(a: wp.array(dtype=wp.vec3), i: int) -> wp.vec3: ...
 
 
+@wp.struct
+class HPLOCScratch:
+    """The build's scratch, per leaf position, allocated once per topology (hploc_scratch)."""
+
+    boundary: wp.array(dtype=wp.int32)  # per Karras node: its first child's far end, -1 until one arrives
+    cluster_count: wp.array(dtype=wp.int32)  # clusters kept by the subtree whose range starts here
+    cluster: wp.array(dtype=wp.int32)  # those clusters (internal index, or ~leaf)...
+    cluster_lower: wp.array(dtype=wp.vec3)  # ...and their boxes
+    cluster_upper: wp.array(dtype=wp.vec3)
+    next_node: wp.array(dtype=wp.int32)  # [0]: the next internal index to take (node 0 is the root's)
+
+
+def hploc_scratch(n: int, device: wp.Device) -> HPLOCScratch:
+    size = max(n, 1)
+    scratch = HPLOCScratch()
+    scratch.boundary = wp.full(size, -1, dtype=wp.int32, device=device)
+    scratch.cluster_count = wp.zeros(size, dtype=wp.int32, device=device)
+    scratch.cluster = wp.zeros(size, dtype=wp.int32, device=device)
+    scratch.cluster_lower = wp.zeros(size, dtype=wp.vec3, device=device)
+    scratch.cluster_upper = wp.zeros(size, dtype=wp.vec3, device=device)
+    scratch.next_node = wp.ones(1, dtype=wp.int32, device=device)
+    return scratch
+
+
 @wp.kernel
 def _hploc_kernel(
-    # Model:
+    # Data in:
     points: wp.array(dtype=wp.vec3),
     indices: wp.array(dtype=wp.int32),
     keys: wp.array(dtype=wp.uint64),  # sorted Morton codes
     leaf_triangle: wp.array(dtype=wp.int32),  # the triangle of each leaf, in key order
     n: int,
-    # Data (scratch, per leaf position):
-    boundary: wp.array(dtype=wp.int32),  # per Karras node: its first child's far end, -1 until one arrives
-    cluster_count: wp.array(dtype=wp.int32),  # clusters kept by the subtree whose range starts here
-    cluster: wp.array(dtype=wp.int32),  # those clusters (internal index, or ~leaf)...
-    cluster_lower: wp.array(dtype=wp.vec3),  # ...and their boxes
-    cluster_upper: wp.array(dtype=wp.vec3),
-    next_node: wp.array(dtype=wp.int32),  # [0]: the next internal index to take (node 0 is the root's)
     # Data out:
-    child: wp.array(dtype=wp.int32),
-    internal_slot: wp.array(dtype=wp.int32),
-    leaf_slot: wp.array(dtype=wp.int32),
+    scratch: HPLOCScratch,
+    tree: Hierarchy,
 ):
+    boundary = scratch.boundary
+    cluster_count = scratch.cluster_count
+    cluster = scratch.cluster
+    cluster_lower = scratch.cluster_lower
+    cluster_upper = scratch.cluster_upper
     leaf = wp.tid()
     v0, v1, v2 = indexed_triangle(points, indices, leaf_triangle[leaf])
     cluster[leaf] = ~leaf
@@ -133,8 +154,8 @@ def _hploc_kernel(
                 if b >= 0 and nearest[b] == a and a < b and left > target:
                     node = int(0)
                     if not (root and left == 2):
-                        node = wp.atomic_add(next_node, 0, 1)
-                    link_children(node, ids[a], ids[b], child, internal_slot, leaf_slot)
+                        node = wp.atomic_add(scratch.next_node, 0, 1)
+                    link_children(node, ids[a], ids[b], tree)
                     ids[kept] = node
                     lower[kept] = wp.min(lower[a], lower[b])
                     upper[kept] = wp.max(upper[a], upper[b])
@@ -148,7 +169,7 @@ def _hploc_kernel(
                 kept += 1
             m = kept
         if root:
-            internal_slot[0] = -1
+            tree.internal_slot[0] = -1
             return
         for k in range(m):
             cluster[first + k] = ids[k]
@@ -157,26 +178,11 @@ def _hploc_kernel(
         cluster_count[first] = m
 
 
-class HPLOCBuffers:
-    """Scratch for building over n leaves, allocated once per topology."""
-
-    def __init__(self, n: int, device: wp.Device):
-        size = max(n, 1)
-        self.boundary = wp.full(size, -1, dtype=wp.int32, device=device)
-        self.cluster_count = wp.zeros(size, dtype=wp.int32, device=device)
-        self.cluster = wp.zeros(size, dtype=wp.int32, device=device)
-        self.cluster_lower = wp.zeros(size, dtype=wp.vec3, device=device)
-        self.cluster_upper = wp.zeros(size, dtype=wp.vec3, device=device)
-        self.next_node = wp.ones(1, dtype=wp.int32, device=device)
-
-
 def build_hploc_hierarchy(points: wp.array, indices: wp.array, keys: wp.array, leaf_triangle: wp.array,
-                          buffers: HPLOCBuffers, tree: Hierarchy) -> None:
+                          scratch: HPLOCScratch, tree: Hierarchy) -> None:
     """The n - 1 internal nodes over the n Morton-ordered leaves (`keys[:n]` sorted, `leaf_triangle`
     their triangles), in one launch. n >= 2."""
     n = leaf_triangle.shape[0]
-    buffers.next_node.fill_(1)
-    wp.launch(_hploc_kernel, n,
-              inputs=[points, indices, keys, leaf_triangle, n, buffers.boundary, buffers.cluster_count, buffers.cluster,
-                      buffers.cluster_lower, buffers.cluster_upper, buffers.next_node],
-              outputs=[tree.child, tree.internal_slot, tree.leaf_slot], device=points.device)
+    scratch.next_node.fill_(1)
+    wp.launch(_hploc_kernel, n, inputs=[points, indices, keys, leaf_triangle, n], outputs=[scratch, tree],
+              device=points.device)

@@ -12,6 +12,12 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 
 RAY_OFFSET = 1e-4  # secondary rays start this far (times max(1, |p|)) off their surface
 
+# What a frame renders: the hybrid (SSR, then rays where it failed), SSR alone (its failures show the
+# background), or every reflective pixel by the ray tracer (SSR's march skipped).
+HYBRID = "hybrid"
+SSR_ONLY = "ssr_only"
+FORCED_FALLBACK = "forced_fallback"
+
 # --- the camera --------------------------------------------------------------------------------------
 
 

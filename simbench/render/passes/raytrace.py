@@ -10,11 +10,20 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.accel import Geometry, scene_closest_hit
-from simbench.render.frame import FrameBuffers, FrameInputs
-from simbench.render.raster import GBuffer
-from simbench.render.shading import SHADE_HIT, SHADOW_RAYTRACE, Lighting, per_shadow_mode
-from simbench.render.types import PinholeView, make_ray, mirror_direction, offset_ray_origin, pixel_direction
+from simbench.render.bvh.accel import Geometry, scene_closest_hit
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.frame.types import (
+    SSR_ONLY,
+    PinholeView,
+    make_ray,
+    mirror_direction,
+    offset_ray_origin,
+    pixel_direction,
+    ssr_failed,
+)
+from simbench.render.passes.raster import GBuffer
+from simbench.render.passes.shading import SHADE_HIT, Lighting
+from simbench.render.passes.shadows import SHADOW_RAYTRACE, per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -69,13 +78,17 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
 
     @wp.kernel
     def _fallback_kernel(
-        gbuffer: GBuffer,
+        # Model:
         view: PinholeView,
+        # Data in:
+        gbuffer: GBuffer,
         geometry: Geometry,
         lighting: Lighting,
-        bounces: int,
         pixels: wp.array(dtype=wp.int32),
         count: wp.array(dtype=wp.int32),
+        # In:
+        bounces: int,
+        # Data out:
         reflection: wp.array(dtype=wp.vec3),
         ray_counts: wp.array(dtype=wp.vec2i),
     ):
@@ -102,10 +115,14 @@ _trace_path_traced_shadows = _TRACE_PATH[SHADOW_RAYTRACE]  # the reference trace
 
 @wp.kernel
 def _reference_kernel(
+    # Model:
     view: PinholeView,
+    # Data in:
     geometry: Geometry,
     lighting: Lighting,
+    # In:
     bounces: int,
+    # Data out:
     image: wp.array(dtype=wp.vec3),
 ):
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
@@ -122,8 +139,8 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
     # (benchmarks/kernel_tuning.py chose it, against register caps)
     wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=128,
-              inputs=[inputs.gbuffer, inputs.view, inputs.geometry, inputs.lighting, bounces, failures.pixels,
-                      failures.count],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, failures.pixels, failures.count,
+                      bounces],
               outputs=[frame.reflection, frame.fallback_rays], device=failures.pixels.device)
 
 
@@ -132,3 +149,39 @@ def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, b
     whatever `lighting.shadow_mode` says."""
     wp.launch(_reference_kernel, image.shape[0], inputs=[view, geometry, lighting, bounces], outputs=[image],
               device=image.device)
+
+
+@wp.kernel
+def _fill_failures_kernel(
+    # Data in:
+    status: wp.array(dtype=wp.int32),
+    # In:
+    background: wp.vec3,
+    # Data out:
+    reflection: wp.array(dtype=wp.vec3),
+):
+    """SSR alone: a pixel SSR failed on reflects the background (what an SSR-only renderer shows)."""
+    pixel = wp.tid()
+    if ssr_failed(status[pixel]):
+        reflection[pixel] = background
+
+
+def fill_ssr_failures(inputs: FrameInputs, frame: FrameBuffers) -> None:
+    """SSR alone: the pixels it failed on reflect the background."""
+    wp.launch(_fill_failures_kernel, frame.status.shape[0], inputs=[frame.status, inputs.lighting.background],
+              outputs=[frame.reflection], device=frame.status.device)
+
+
+class FallbackPass:
+    """The reflections SSR failed on, ray traced (SSR alone: the background instead)."""
+
+    name = "raytrace"
+
+    def __init__(self, bounces: int, inputs: FrameInputs, frame: FrameBuffers):
+        self.bounces, self.inputs, self.frame = bounces, inputs, frame
+
+    def run(self, mode: str) -> None:
+        if mode == SSR_ONLY:
+            fill_ssr_failures(self.inputs, self.frame)
+        else:
+            trace_fallback(self.inputs, self.bounces, self.frame)

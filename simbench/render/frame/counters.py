@@ -10,13 +10,14 @@ own pinned host buffer, then one wait for the device, so a frame pays one synchr
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 import warp as wp
 
-from simbench.render.frame import FrameBuffers
-from simbench.render.types import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
+from simbench.render.frame.buffers import FrameBuffers
+from simbench.render.frame.types import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -32,12 +33,15 @@ _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int32)
 
 @wp.kernel
 def _frame_counts_kernel(
+    # Data in:
     status: wp.array(dtype=wp.int32),
     march_passes: wp.array(dtype=wp.int32),
     direct_shadow_rays: wp.array(dtype=wp.int32),
     fallback_rays: wp.array(dtype=wp.vec2i),
     fallback_count: wp.array(dtype=wp.int32),
+    # In:
     include_fallback: int,
+    # Data out:
     counts: wp.array(dtype=wp.int32),
 ):
     t = wp.tid()
@@ -93,3 +97,48 @@ class FrameCounters:
         failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
         return FrameCounts(int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
                            [int(x) for x in c[_RAYS: _RAYS + bounces]], int(c[_SHADOW]), int(c[_MARCH]), also)
+
+
+@dataclass
+class FrameStats:
+    """A rendered frame's figures, derived once from its counters (frame_stats): what `run`, `render`,
+    `table`, `bench` and `report` record."""
+
+    mode: str
+    ms: dict[str, float]
+    ssr_pixels: int  # resolved by SSR: hits, and rays that left the scene (see ssr_sky_pixels)
+    ssr_sky_pixels: int  # resolved by SSR as the background (types.SSR_SKY)
+    raytraced_pixels: int
+    rays_per_bounce: list[int]
+    shadow_rays: int
+    shadow_undecided_pixels: int = 0  # shadow = "hybrid": pixels the map left to shadow rays
+    failures: dict[str, int] = field(default_factory=dict)
+    ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell skips, descents): SSR's work
+    bvh_cost: float | None = None  # the refit dynamic tree's SAH cost over its cost when built (simbench only)
+    bvh_rebuilds: int = 0  # rebuilds of the dynamic tree so far (render.bvh.rebuild_when_cost_grows)
+
+    def figures(self) -> dict:
+        """The counted figures, as result files name them."""
+        return {"ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
+                "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
+                "shadow_rays": self.shadow_rays, "shadow_undecided_pixels": self.shadow_undecided_pixels,
+                "ssr_failures": self.failures, "bvh_cost": self.bvh_cost, "bvh_rebuilds": self.bvh_rebuilds,
+                "ssr_march_passes": self.ssr_march_passes}
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "ms": self.ms, **self.figures()}
+
+
+def frame_stats(mode: str, ms: dict[str, float], counts: FrameCounts, traced: bool, shadow_rays_listed: bool,
+                measures_cost: bool) -> FrameStats:
+    """The figures of a frame from its counts (`counts.also`: the listed shadow pixels, the dynamic tree's
+    cost [now, when built], its rebuilds) and pass times; `traced`: the fallback ran; `shadow_rays_listed`:
+    hybrid shadows; `measures_cost`: the tree's cost is its own."""
+    shadow_undecided, (cost_now, cost_built), rebuilds = counts.also
+    return FrameStats(
+        mode=mode, ms=ms, ssr_pixels=counts.ssr_pixels, ssr_sky_pixels=counts.sky_pixels,
+        raytraced_pixels=counts.failed if traced else 0, rays_per_bounce=counts.rays_per_bounce,
+        shadow_rays=counts.shadow_rays, failures=counts.failures, ssr_march_passes=counts.march_passes,
+        shadow_undecided_pixels=int(shadow_undecided[0]) if shadow_rays_listed else 0,
+        bvh_cost=float(cost_now / cost_built) if measures_cost else None, bvh_rebuilds=int(rebuilds[0]),
+    )
