@@ -25,7 +25,7 @@ from simbench.scene import build_scene
 
 
 def time_rasterize(scene, width: int, height: int, repeats: int) -> dict:
-    raster = Rasterizer(width, height, scene.render.static, scene.render.dynamic, scene.render.materials)
+    raster = Rasterizer((width, height), scene.render.static, scene.render.dynamic, scene.render.materials)
     view = pinhole_view(scene.render.camera, width, height)
 
     def draw():

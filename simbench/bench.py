@@ -1,8 +1,10 @@
 """`simbench bench`: regression benchmarks on fixed small scenarios and seeds.
 
 Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays per bounce, SSIM to 3
-decimals) must equal the baseline's. Times are ratios to a calibration kernel timed right after each
-measurement, so a slower machine is no regression. Each case is measured `repeats` times, each time
+decimals, the frame's work: fragments tested, SSR samples, tree nodes, shadow rays, bytes, device
+operations) must equal the baseline's: a change in work fails as a change in pixels does. Times are
+ratios to a calibration kernel timed right after each measurement, so a slower machine is no
+regression. Each case is measured `repeats` times, each time
 simulated afresh from the same spawn (the fastest of its frames); its median ratio is compared with
 the baseline's, against a band that the spread of the baseline's repeats sets (`band`), not a fixed
 margin. A case that lands outside the band is measured again (`CONFIRM` times at most): a change
@@ -100,9 +102,12 @@ def _figures(sim: Simulation) -> dict:
     stats = sim.stats
     image = sim.renderer.to_numpy(sim.renderer.image)
     reference = sim.renderer.to_numpy(sim.renderer.render_reference())
+    figures = stats.figures()
     return {"triangles": sim.scene.num_triangles, "ssr_pixels": stats.ssr_pixels,
             "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
-            "rays_per_bounce": stats.rays_per_bounce, "ssim": round(metrics.ssim(image, reference), 3)}
+            "rays_per_bounce": stats.rays_per_bounce, "ssim": round(metrics.ssim(image, reference), 3),
+            **{f"work_{k}": v for k, v in figures["work_total"].items()},
+            "device_operations": sim.renderer.device_operations()}
 
 
 def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:

@@ -8,6 +8,8 @@ what it computed) and, with video, frames.mp4.
 from __future__ import annotations
 
 import statistics
+import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -70,6 +72,11 @@ def run(
         "frames": [],
         "summary": {},
     }
+    start = time.perf_counter()
+    sim.warm_up()  # compiles or loads every kernel: frame 0's time is the frame's, not the compiler's
+    report["warm_up_s"] = time.perf_counter() - start
+    report["device_operations"] = renderer.device_operations()  # a frame's launches, scans, fills, copies
+    print(f"simbench: kernels compiled and loaded in {report['warm_up_s']:.1f} s", file=sys.stderr, flush=True)
     from tqdm import tqdm
 
     bar = tqdm(total=frames, unit="frame", desc=scene.scenario.name, disable=None)  # off unless a terminal

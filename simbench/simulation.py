@@ -17,9 +17,9 @@ import warp as wp
 from simbench.errors import SimulationError
 from simbench.physics.registry import Backend, backend_for
 from simbench.physics.types import PhysicsBackend, Problem
-from simbench.render.frame.counters import FrameStats
 from simbench.render.frame.timer import PassTimer
 from simbench.render.frame.types import HYBRID
+from simbench.render.frame.work import FrameStats
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Scenario
 from simbench.scene import Scene
@@ -72,6 +72,19 @@ class Simulation:
         self._pending: Problem = None  # overlap: what the physics stepped ahead found, raised in its frame
         self._frame_start = 0.0
         self._wall_ms: float | None = None
+
+    def warm_up(self) -> None:
+        """Every kernel of a frame compiled (or loaded) and its graphs captured before the first frame,
+        without touching the simulation: a spare state is stepped and the frame rendered from it, then
+        the vertex buffer goes back to this simulation's state."""
+        spare = self.physics.make_state()
+        self.physics.step(spare, spare)
+        self.physics.write_vertices(spare, self.points)
+        self.scene.render.dynamic.update_normals()
+        self.enqueue_render()
+        self.physics.write_vertices(self.state, self.points)
+        self.scene.render.dynamic.update_normals()
+        wp.synchronize_device(self.scene.device)
 
     def step(self) -> dict[str, float]:
         """Simulate and render one frame; returns the time of each stage in ms and the whole `frame`."""

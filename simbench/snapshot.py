@@ -86,6 +86,7 @@ def render_snapshot(scenario: Scenario, device: wp.Device, out: Path, shadow_mod
         "max_bounces": scenario.render.max_bounces,
         **provenance(),
         "hybrid": main_stats.as_dict(),
+        "device_operations": main_renderer.device_operations(),  # a frame's launches, scans, fills and copies
         "ssr_only": ssr_stats.as_dict(),
         "ssim": {"hybrid": metrics.ssim(main_image, reference), "ssr_only": metrics.ssim(ssr_only, reference)},
         "rmse": {"hybrid": metrics.rmse(main_image, reference), "ssr_only": metrics.rmse(ssr_only, reference)},

@@ -4,9 +4,9 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh.lbvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE
+from simbench.render.bvh.lbvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE, BVHView, any_hit, closest_hit
 from simbench.render.bvh.query import TwoListBVH, intersect, occluded
-from simbench.render.frame.types import RAY_OFFSET
+from simbench.render.frame.types import RAY_OFFSET, make_ray
 
 
 def _bvh(vertices, faces, device, builder="karras"):
@@ -382,3 +382,49 @@ def test_the_dynamic_tree_is_rebuilt_in_the_frame_when_its_cost_grows(device, gr
     fresh = LBVH(scene.render.dynamic.points, scene.render.dynamic.indices, builder="hploc").sah_cost()
     assert renderer.accel.dynamic_bvh.sah_cost() == pytest.approx(fresh, rel=1e-5)
     assert frame().bvh_rebuilds == 1  # nothing moved since: no second rebuild
+
+
+@wp.kernel
+def _traversal_work_kernel(bvh: BVHView, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
+                           out: wp.array(dtype=wp.vec4i)):
+    i = wp.tid()
+    ray = make_ray(origins[i], directions[i])
+    hit = closest_hit(bvh, ray, 1.0e30)
+    _found, nodes, tests = any_hit(bvh, ray, 1.0e30)
+    out[i] = wp.vec4i(hit.nodes, hit.triangles, nodes, tests)
+
+
+def test_traversal_counts_the_nodes_it_visits_and_the_triangles_it_tests(device, rng):
+    """A ray that misses the root's box visits the root alone and tests nothing; a ray that hits visits
+    at least the nodes on the path to the leaf it hits (from the tree's own links) and tests at least
+    that triangle; no walk visits more nodes or tests more triangles than the tree has, and an any-hit
+    walk that finds something has tested a triangle."""
+    v, f = _soup(rng, 400)
+    bvh = _bvh(v, f, device, "ploc")
+    n = len(f)
+    origins = rng.uniform(-1.5, 1.5, (600, 3))
+    directions = v[f[rng.integers(0, len(f), 600)]].mean(axis=1) - origins  # each towards a triangle
+    origins[:100] = [0.0, 0.0, 20.0]  # straight up from far above: the root's box is never entered
+    directions[:100] = [0.0, 0.0, 1.0]
+    out = wp.zeros(600, dtype=wp.vec4i, device=device)
+    wp.launch(_traversal_work_kernel, 600, inputs=[bvh.view, wp.array(origins.astype(np.float32), dtype=wp.vec3,
+                                                                       device=device),
+                                                   wp.array(directions.astype(np.float32), dtype=wp.vec3,
+                                                            device=device)],
+              outputs=[out], device=device)
+    work = out.numpy()
+    np.testing.assert_array_equal(work[:100], np.tile([1, 0, 1, 0], (100, 1)))
+    _, tri, _, _ = intersect(bvh, origins, directions)
+    leaf_of = {int(triangle): leaf for leaf, triangle in enumerate(bvh.leaf_triangle.numpy())}
+    leaf_slot, internal_slot = bvh.leaf_slot.numpy(), bvh.internal_slot.numpy()
+    hits = np.flatnonzero(tri >= 0)
+    assert len(hits) > 100
+    for i in hits:
+        depth, slot = 0, leaf_slot[leaf_of[int(tri[i])]]
+        while slot >= 0:  # the hit leaf's ancestors, up to the root
+            depth += 1
+            slot = internal_slot[slot // 2]
+        assert work[i, 0] >= depth and work[i, 1] >= 1
+    assert work[:, 0].max() <= n - 1 and work[:, 1].max() <= n and work[:, 2].max() <= n - 1
+    assert work[:, 3].max() <= n and np.all(work[hits, 3] >= 1)
+    assert work[100:, 0].mean() > 2  # the others do walk the tree

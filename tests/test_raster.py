@@ -37,7 +37,7 @@ def _brute_force_pixels(scene, camera: Camera | None = None, width: int = W, hei
 
 
 def _render(scene, width=W, height=H):
-    r = Rasterizer(width, height, scene.render.static, scene.render.dynamic, scene.render.materials)
+    r = Rasterizer((width, height), scene.render.static, scene.render.dynamic, scene.render.materials)
     return r, r.rasterize(pinhole_view(scene.render.camera, width, height))
 
 
@@ -72,7 +72,7 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
 def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device, name):
     scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
     _, _, t, tri, clear = _brute_force_pixels(scene)
-    r = Rasterizer(W, H, scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
+    r = Rasterizer((W, H), scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
     depth_bits = wp.zeros(W * H, dtype=wp.uint32, device=device)
     for _ in range(2):  # the second draw must not keep the first one's depths: the map is cleared first
         r.rasterize_depth(pinhole_view(scene.render.camera, W, H), depth_bits)
@@ -94,7 +94,7 @@ def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(d
     assert np.linalg.norm(camera.position) > 100  # the map's eye is hundreds of metres away
     size = 128
     _, _, t, tri, clear = _brute_force_pixels(scene, camera, size, size)
-    r = Rasterizer(size, size, scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
+    r = Rasterizer((size, size), scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
     depth_bits = wp.zeros(size * size, dtype=wp.uint32, device=device)
     r.rasterize_depth(pinhole_view(camera, size, size), depth_bits)
     depth = depth_bits.numpy().view(np.float32)
@@ -137,7 +137,7 @@ def test_shared_edges_leave_no_holes_and_frames_repeat(device):
     empty = as_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 60.0)
-    r = Rasterizer(64, 64, static, empty, scene.render.materials)
+    r = Rasterizer((64, 64), static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, 64, 64))
     first = g.triangle.numpy().copy()
     assert np.all(first >= 0)  # the fan covers the whole view: no pixel falls between two triangles
@@ -159,7 +159,7 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     empty = triangle_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0), np.zeros(0), device)
     scene = build_scene(load_scenario("bunnies", Overrides(count=0)), device)
     camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
-    r = Rasterizer(W, H, static, empty, scene.render.materials)
+    r = Rasterizer((W, H), static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, W, H))
     tiles = r._tile_count.numpy()
     assert tiles[0] == 0

@@ -247,11 +247,16 @@ def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     stats = renderer.stats()
     status = renderer.status.numpy()
     traced = renderer.frame.failures.count.numpy()[0]
-    rays = renderer.frame.fallback_rays.numpy()[:traced]
+    rays = renderer.frame.fallback_work.numpy()[:traced]
     assert stats.ssr_pixels == ((status == SSR_HIT) | (status == SSR_SKY)).sum()
     assert stats.ssr_sky_pixels == (status == SSR_SKY).sum()
     assert stats.failures == {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
     assert stats.raytraced_pixels == traced
     assert stats.rays_per_bounce == [int((rays[:, 0] > k).sum()) for k in range(renderer.bounces)]
     assert stats.rays_per_bounce[1] > 0  # mirrors see mirrors: second bounces happen
-    assert stats.shadow_rays == renderer.frame.direct_shadow_rays.numpy().sum() + rays[:, 1].sum() > 0
+    direct = renderer.frame.direct_work.numpy()
+    assert stats.shadow_rays == direct[:, 0].sum() + rays[:, 3].sum() > 0
+    work = stats.work
+    assert (work["raytrace"]["rays"], work["raytrace"]["nodes"], work["raytrace"]["triangles"]) == tuple(
+        rays[:, :3].sum(0))
+    assert work["direct"]["shadow_rays"] == stats.shadow_rays and work["raytrace"]["nodes"] > 0

@@ -111,7 +111,8 @@ def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
                              "--resolution", "32x18", "--device", "cpu", "--set", "physics.rigid.backend=mujoco_warp",
                              "--set", "physics.rigid.nconmax=2", "--out", str(out)], capture_output=True, text=True)
     assert result.returncode == 3, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
+    errors = ("simbench: error", "simbench: simulation")
+    lines = [line for line in result.stderr.splitlines() if line.startswith(errors)]
     assert len(lines) == 1 and "Traceback" not in result.stderr
     assert "contact buffer overflowed" in lines[0] and "physics.rigid.nconmax" in lines[0]
     assert str(path) in lines[0]

@@ -51,7 +51,7 @@ def test_hybrid_shadows_are_ray_traced_where_the_map_is_undecided_and_the_map_el
     np.testing.assert_array_equal(selection.pixels.numpy()[:count], np.flatnonzero(undecided))
     stats = r["hybrid"].stats()
     assert stats.shadow_undecided_pixels == count
-    assert stats.shadow_rays == r["hybrid"].frame.direct_shadow_rays.numpy()[undecided].sum() > 0
+    assert stats.shadow_rays == r["hybrid"].frame.direct_work.numpy()[undecided, 0].sum() > 0
 
 
 @pytest.mark.parametrize("lights", [LIGHTS, DIRECTIONAL], ids=["point", "directional"])

@@ -89,7 +89,8 @@ def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
                              "--resolution", "32x18", "--device", "cpu", "--set", "physics.gravity=[0.0, 0.0, -1.0e8]",
                              "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert result.returncode == 3
-    lines = [line for line in result.stderr.splitlines() if line.startswith("simbench:")]
+    errors = ("simbench: error", "simbench: simulation")
+    lines = [line for line in result.stderr.splitlines() if line.startswith(errors)]
     assert len(lines) == 1 and "frame 0: object" in lines[0] and "Traceback" not in result.stderr
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"].startswith("stopped")
 

@@ -48,7 +48,7 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count):
         renderer.render(HYBRID)
         status = renderer.ssr_mask().copy()
         reflection = renderer.frame.reflection.numpy()[status.reshape(-1) == SSR_HIT]
-        passes = renderer.frame.march_passes.numpy()
+        passes = renderer.frame.march_work.numpy()[:, 0]
         assert renderer.stats().ssr_march_passes == passes.sum()  # the device reduction counts them all
         assert np.all(passes[status.reshape(-1) == NOT_REFLECTIVE] == 0)
         results.append((status, reflection, passes.sum()))

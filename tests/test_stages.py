@@ -9,7 +9,7 @@ from reference import brute_force_closest
 
 from simbench.render import images
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
-from simbench.render.frame.counters import FrameCounters
+from simbench.render.frame.counters import FrameCounters, counted_buffers
 from simbench.render.frame.types import (
     BEHIND,
     NOT_REFLECTIVE,
@@ -18,6 +18,7 @@ from simbench.render.frame.types import (
     SSR_HIT,
     SSR_SKY,
     STATUS_NAMES,
+    PathWork,
 )
 from simbench.render.passes.compose import compose
 from simbench.render.passes.direct import shade_direct
@@ -44,9 +45,9 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     n = renderer.width * renderer.height
     frame = FrameBuffers(renderer.width, renderer.height, device)
     frame.direct = _nan((n,), device)
-    frame.direct_shadow_rays.fill_(-1)
+    frame.direct_work.fill_(wp.vec3i(-1))
     shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), frame)
-    got, rays = frame.direct.numpy(), frame.direct_shadow_rays
+    got, rays = frame.direct.numpy(), frame.direct_work.numpy()[:, 0]
     drawn = g.triangle.numpy() >= 0
     p, normal = g.position.numpy().astype(np.float64), g.normal.numpy().astype(np.float64)
     shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
@@ -71,8 +72,8 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     assert not np.isnan(got).any()
     close = np.isclose(got, expected, rtol=1e-4, atol=1e-5).all(axis=1)
     assert close.mean() > 0.99  # the rest: shadow rays grazing a silhouette, decided by rounding
-    assert (rays.numpy()[drawn] >= 0).all() and (rays.numpy()[drawn] <= len(scene.render.lights)).all()
-    assert rays.numpy()[~drawn].sum() == 0
+    assert (rays[drawn] >= 0).all() and (rays[drawn] <= len(scene.render.lights)).all()
+    assert rays[~drawn].sum() == 0
 
 
 def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
@@ -145,30 +146,45 @@ def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
 
 
 def test_frame_counters_equal_numpy_counts(device, rng):
-    n, listed = 5000, 1200
-    status = rng.integers(0, NUM_STATUSES, n)
-    march = rng.integers(0, 40, n)
-    shadow = rng.integers(0, 3, n)
-    fallback = np.stack([rng.integers(1, 5, n), rng.integers(0, 4, n)], axis=1)
-    also = wp.array([7, -3], dtype=wp.int32, device=device)
-    counters = FrameCounters(device, also_read=[also])
+    """The device reduction of every count the passes leave (per pixel, per fallback entry, per
+    rasterizer thread and draw slot) against numpy's sums of the same buffers."""
+    n, listed, threads, lights = 5000, 1200, 700, 2
 
     def arr(x, dtype=wp.int32):
-        return wp.array(x.astype(np.int32), dtype=dtype, device=device)
+        return wp.array(np.ascontiguousarray(x).astype(np.int32), dtype=dtype, device=device)
 
+    status = rng.integers(0, NUM_STATUSES, n)
+    triangle = rng.integers(-1, 3, n)
+    march = rng.integers(0, 40, (n, 3))
+    direct = rng.integers(0, 9, (n, 3))
+    seams = rng.integers(0, 2, n)
+    path = rng.integers(0, 9, (n, 6))
+    path[:, 0] = rng.integers(1, 5, n)
+    raster = rng.integers(0, 50, (2, threads, 3))
+    maps = rng.integers(0, 50, (2 * lights, threads, 3))
     frame = FrameBuffers(n, 1, device)
-    frame.status, frame.march_passes, frame.direct_shadow_rays = arr(status), arr(march), arr(shadow)
-    frame.fallback_rays, frame.failures.count = arr(fallback, wp.vec2i), arr(np.array([listed]))
-    for include in (True, False):
-        ssr, sky, failed, failures, per_bounce, shadow_rays, passes, (also_read,) = counters.read(frame, include, 3)
-        assert also_read.tolist() == [7, -3]  # read back with the counts
+    frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec3i), arr(direct, wp.vec3i)
+    frame.seams, frame.fallback_work = arr(seams), arr(path, PathWork)
+    frame.failures.count = arr(np.array([listed]))
+    buffers = counted_buffers(frame, arr(triangle), arr(raster, wp.vec3i), arr(maps, wp.vec3i))
+    also = wp.array([7, -3], dtype=wp.int32, device=device)
+    counters = FrameCounters(device, buffers, lights, also_read=[also])
+    reflective = status != NOT_REFLECTIVE
+    for include, refreshed in ((True, False), (False, True)):
+        c = counters.read(include, refreshed, bounces=3)
+        assert c.also[0].tolist() == [7, -3]  # read back with the counts
         counts = np.bincount(status, minlength=NUM_STATUSES)
-        assert (ssr, sky) == (counts[SSR_HIT] + counts[SSR_SKY], counts[SSR_SKY])
-        assert failures == {name: counts[code] for code, name in STATUS_NAMES.items()}
-        assert failed == sum(failures.values())
-        traced = fallback[:listed] if include else fallback[:0]
-        assert per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
-        assert shadow_rays == shadow.sum() + traced[:, 1].sum() and passes == march.sum()
+        assert (c.ssr_pixels, c.sky_pixels) == (counts[SSR_HIT] + counts[SSR_SKY], counts[SSR_SKY])
+        assert c.failures == {name: counts[code] for code, name in STATUS_NAMES.items()}
+        assert c.failed == sum(c.failures.values()) and c.reflective_pixels == reflective.sum()
+        traced = path[:listed] if include else path[:0]
+        assert c.rays_per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
+        assert c.closest == tuple(traced[:, :3].sum(0))
+        assert c.any == tuple(direct.sum(0) + traced[:, 3:].sum(0))
+        assert c.march == tuple(march[reflective].sum(0)) and c.seam_pixels == seams[reflective].sum()
+        assert c.shaded_pixels == (triangle >= 0).sum()
+        assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
+        assert c.refresh == (tuple(raster[1].sum(0) + maps[lights:].sum((0, 1))) if refreshed else (0, 0, 0))
 
 
 def test_ray_distribution_tints_who_made_each_reflection(rng):

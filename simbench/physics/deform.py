@@ -321,7 +321,8 @@ class DeformableSolver:
     def __init__(self, scene: PhysicsScene, use_graph: bool = True):
         self.device = dev = scene.device
         self.use_graph = use_graph
-        self._graphs: dict[int, wp.Graph] = {}  # per state stepped into: the graph holds its buffers
+        # per state stepped into, its graph (which holds the state's buffers) and the state (so its id stays its own)
+        self._graphs: dict[int, tuple[object, wp.Graph]] = {}
         self.model = m = build_fem_model(scene)
         self.layout = scene.layout
         self.count = scene.count
@@ -361,11 +362,12 @@ class DeformableSolver:
         if not self.use_graph:
             self._substeps(state_out)
             return None
-        graph = self._graphs.get(id(state_out))
+        _, graph = self._graphs.get(id(state_out), (None, None))
         if graph is None:
             with wp.ScopedCapture(self.device) as capture:
                 self._substeps(state_out)
-            graph = self._graphs[id(state_out)] = capture.graph
+            graph = capture.graph
+            self._graphs[id(state_out)] = (state_out, graph)
         wp.capture_launch(graph)
         return None
 

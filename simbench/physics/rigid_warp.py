@@ -141,7 +141,8 @@ class MujocoWarpSolver:
             self.model = mjw.put_model(self.world.model)
             self.model.opt.warn_overflow = 0  # overflows are read from d.overflow and reported as errors
         self.body_ids = wp.array(self.world.body_ids.astype(np.int32), dtype=wp.int32, device=scene.device)
-        self._graphs: dict[int, wp.Graph] = {}  # per state stepped into: the graph holds its buffers
+        # per state stepped into, its graph (which holds the state's buffers) and the state (so its id stays its own)
+        self._graphs: dict[int, tuple[object, wp.Graph]] = {}
 
     def make_state(self) -> MujocoWarpState:
         """MJWarp's data at the spawn poses, and a clean report."""
@@ -175,11 +176,12 @@ class MujocoWarpSolver:
             if not self.use_graph:
                 self._substeps(state_out)
                 return None
-            graph = self._graphs.get(id(state_out))
+            _, graph = self._graphs.get(id(state_out), (None, None))
             if graph is None:
                 with wp.ScopedCapture() as capture:
                     self._substeps(state_out)
-                graph = self._graphs[id(state_out)] = capture.graph
+                graph = capture.graph
+                self._graphs[id(state_out)] = (state_out, graph)
             wp.capture_launch(graph)
         return None
 

@@ -17,9 +17,11 @@ import warp as wp
 
 from simbench.render.bvh.accel import RefitPass, make_accel
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
-from simbench.render.frame.counters import FrameCounters, FrameStats, frame_stats
+from simbench.render.frame.counters import FrameCounters, counted_buffers
+from simbench.render.frame.launches import device_operations
 from simbench.render.frame.timer import PassTimer
 from simbench.render.frame.types import HYBRID, SSR_ONLY, pinhole_view
+from simbench.render.frame.work import FrameFacts, FrameShape, FrameStats, frame_stats
 from simbench.render.passes.compose import ComposePass
 from simbench.render.passes.direct import DirectPass
 from simbench.render.passes.lights import make_lights
@@ -63,7 +65,7 @@ class HybridRenderer:
         dev = self.device = scene.device
         self.accel = make_accel(scene, implementation)
         self.view = pinhole_view(scene.camera, self.width, self.height)
-        self.raster = Rasterizer(self.width, self.height, scene.static, scene.dynamic, scene.materials)
+        self.raster = Rasterizer((self.width, self.height), scene.static, scene.dynamic, scene.materials, slots=2)
         self.shadows = Shadows(scene, shadow or cfg.shadow)
         materials, lights = material_table(scene.materials), make_lights(scene.lights, cfg.ambient, dev)
         background = wp.vec3(*cfg.background)
@@ -83,8 +85,18 @@ class HybridRenderer:
             ComposePass(cfg.blur.radius, cfg.blur.sigma, self.inputs, self.frame),
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
-        self.counters = FrameCounters(dev, also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
-                                                      self.accel.rebuilds])
+        counted = counted_buffers(self.frame, self.gbuffer.triangle, self.raster.work, self.shadows.work)
+        self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
+                                      also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
+                                                 self.accel.rebuilds])
+        hybrid = self.shadows.mode == SHADOW_HYBRID
+        self.shape = FrameShape(
+            pixels=self.width * self.height, static_triangles=scene.static.num_triangles,
+            dynamic_triangles=scene.dynamic.num_triangles, dynamic_vertices=scene.dynamic.num_vertices,
+            lights=len(scene.lights), map_texels=cfg.shadow_map_resolution**2 if self.shadows.has_maps else 0,
+            caster_triangles=self.shadows.caster_triangles, blur_radius=cfg.blur.radius,
+            taps_per_light=(20 if hybrid else 4) if self.shadows.has_maps else 0,
+            refits=self.accel.implementation == "simbench")
         self.reference_image = wp.zeros(self.width * self.height, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
         self._graph = None  # render_graph's capture
@@ -147,9 +159,14 @@ class HybridRenderer:
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (one read-back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
-        counts = self.counters.read(self.frame, traced, self.bounces)
-        return frame_stats(self._last_mode, self.timer.milliseconds(), counts, traced,
-                           self.shadows.mode == SHADOW_HYBRID, self.accel.measures_cost)
+        counts = self.counters.read(traced, refreshed=False, bounces=self.bounces)
+        facts = FrameFacts(self._last_mode, traced, self.shadows.mode == SHADOW_HYBRID, self.accel.measures_cost,
+                           refreshed=False, static_layers=False)
+        return frame_stats(self.timer.milliseconds(), counts, self.shape, facts)
+
+    def device_operations(self, mode: str = HYBRID) -> int:
+        """The launches, scans, fills and copies of one frame (a frame rendered pass by pass to count them)."""
+        return device_operations(lambda: self.render(mode, timed=False))
 
     def render_reference(self) -> wp.array:
         """The full ray-traced image: primary, shadow and reflection rays all traced."""

@@ -24,7 +24,7 @@ import warp as wp
 from simbench.errors import InputError
 from simbench.render.bvh.lbvh import LBVH, BVHView, any_hit_two_lists, closest_hit_two_lists
 from simbench.render.bvh.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
-from simbench.render.frame.types import Hit, Ray
+from simbench.render.frame.types import Hit, Ray, RayWork
 from simbench.scene import RenderScene
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -88,16 +88,20 @@ def scene_closest_hit(geometry: Geometry, ray: Ray, t_max: float) -> Hit:
 
 
 @wp.func
-def scene_any_hit(geometry: Geometry, ray: Ray, t_max: float) -> bool:
+def scene_any_hit(geometry: Geometry, ray: Ray, t_max: float):
+    """Whether the ray hits anything with t in (0, t_max), and its work (types.RayWork: one ray, the
+    nodes and triangles our trees visited; wp.Mesh does not say)."""
     if geometry.backend == _WP_MESH:
         if geometry.dynamic_mesh != wp.uint64(0) and wp.mesh_query_ray_anyhit(
             geometry.dynamic_mesh, ray.origin, ray.direction, t_max
         ):
-            return True
+            return True, RayWork(1, 0, 0)
         if geometry.static_mesh != wp.uint64(0):
-            return wp.mesh_query_ray_anyhit(geometry.static_mesh, ray.origin, ray.direction, t_max)
-        return False
-    return any_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, ray, t_max)
+            found = wp.mesh_query_ray_anyhit(geometry.static_mesh, ray.origin, ray.direction, t_max)
+            return found, RayWork(1, 0, 0)
+        return False, RayWork(1, 0, 0)
+    found, nodes, tests = any_hit_two_lists(geometry.static_bvh, geometry.dynamic_bvh, ray, t_max)
+    return found, RayWork(1, nodes, tests)
 
 
 @wp.func

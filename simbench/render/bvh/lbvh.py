@@ -125,6 +125,7 @@ def _hits_leaf(bvh: BVHView, ray: Ray, leaf: int, t_max: float) -> bool:
 @wp.func
 def _test_leaf(bvh: BVHView, ray: Ray, leaf: int, hit: Hit) -> Hit:
     tri = bvh.leaf_vertices[leaf]
+    hit.triangles += 1
     found, t, u, v = intersect_triangle(ray, tri.v0, tri.v1, tri.v2, hit.t)
     if found:
         hit.t = t
@@ -150,6 +151,7 @@ def _closest_hit_with_stack(stack_size: int):
         depth = int(0)
         node = int(0)
         while node >= 0:
+            hit.nodes += 1
             box_left = bvh.child_box[2 * node]
             box_right = bvh.child_box[2 * node + 1]
             left = box_left.child
@@ -202,15 +204,19 @@ def _any_hit_with_stack(stack_size: int):
     stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
 
     @wp.func
-    def traverse(bvh: BVHView, ray: Ray, t_max: float) -> bool:
+    def traverse(bvh: BVHView, ray: Ray, t_max: float):
+        """(whether anything is hit, tree nodes visited, triangles tested)."""
         if bvh.num_leaves == 0:
-            return False
+            return False, 0, 0
         if bvh.num_leaves == 1:
-            return _hits_leaf(bvh, ray, 0, t_max)
+            return _hits_leaf(bvh, ray, 0, t_max), 0, 1
         stack = stack_type()
         depth = int(0)
         node = int(0)
+        nodes = int(0)
+        tests = int(0)
         while node >= 0:
+            nodes += 1
             box_left = bvh.child_box[2 * node]
             box_right = bvh.child_box[2 * node + 1]
             left = box_left.child
@@ -218,12 +224,14 @@ def _any_hit_with_stack(stack_size: int):
             go_left = _box_entry(ray, box_left.lower, box_left.upper, t_max) < t_max
             go_right = _box_entry(ray, box_right.lower, box_right.upper, t_max) < t_max
             if left < 0 and go_left:
+                tests += 1
                 if _hits_leaf(bvh, ray, ~left, t_max):
-                    return True
+                    return True, nodes, tests
                 go_left = False
             if right < 0 and go_right:
+                tests += 1
                 if _hits_leaf(bvh, ray, ~right, t_max):
-                    return True
+                    return True, nodes, tests
                 go_right = False
             if go_left and go_right:
                 stack[depth] = right
@@ -238,7 +246,7 @@ def _any_hit_with_stack(stack_size: int):
                 node = stack[depth]
             else:
                 node = -1
-        return False
+        return False, nodes, tests
 
     return traverse
 
@@ -248,8 +256,9 @@ _any_hit_full = _any_hit_with_stack(STACK_SIZE)
 
 
 @wp.func
-def any_hit(bvh: BVHView, ray: Ray, t_max: float) -> bool:
-    """Whether anything is hit with t in (0, t_max) (shadow rays): stops at the first hit."""
+def any_hit(bvh: BVHView, ray: Ray, t_max: float):
+    """Whether anything is hit with t in (0, t_max) (shadow rays): stops at the first hit. Returns
+    (hit, tree nodes visited, triangles tested)."""
     if bvh.depth[0] <= SHORT_STACK_SIZE:
         return _any_hit_short(bvh, ray, t_max)
     return _any_hit_full(bvh, ray, t_max)
@@ -261,16 +270,23 @@ def closest_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t
     list 0 (static) or 1 (dynamic); hit.triangle indexes that list."""
     hit = closest_hit(static_bvh, ray, t_max)
     dyn = closest_hit(dynamic_bvh, ray, hit.t)
+    dyn.nodes += hit.nodes
+    dyn.triangles += hit.triangles
     if dyn.triangle >= 0:
         return dyn, 1
+    hit.nodes = dyn.nodes
+    hit.triangles = dyn.triangles
     return hit, 0
 
 
 @wp.func
-def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max: float) -> bool:
-    if any_hit(dynamic_bvh, ray, t_max):
-        return True
-    return any_hit(static_bvh, ray, t_max)
+def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max: float):
+    """(hit, nodes, triangles) over both lists, the dynamic one first."""
+    found, nodes, tests = any_hit(dynamic_bvh, ray, t_max)
+    if found:
+        return True, nodes, tests
+    found, more_nodes, more_tests = any_hit(static_bvh, ray, t_max)
+    return found, nodes + more_nodes, tests + more_tests
 
 
 # --- build and refit kernels ----------------------------------------------------------------------

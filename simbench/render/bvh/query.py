@@ -96,7 +96,8 @@ def _any_kernel(
     occluded: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    occluded[i] = wp.where(any_hit(bvh, make_ray(origins[i], directions[i]), max_t[i]), 1, 0)
+    found, _nodes, _tests = any_hit(bvh, make_ray(origins[i], directions[i]), max_t[i])
+    occluded[i] = wp.where(found, 1, 0)
 
 
 @wp.kernel
@@ -113,7 +114,8 @@ def _any_two_kernel(
 ):
     i = wp.tid()
     ray = make_ray(origins[i], directions[i])
-    occluded[i] = wp.where(any_hit_two_lists(static_bvh, dynamic_bvh, ray, max_t[i]), 1, 0)
+    found, _nodes, _tests = any_hit_two_lists(static_bvh, dynamic_bvh, ray, max_t[i])
+    occluded[i] = wp.where(found, 1, 0)
 
 
 def _ray_arrays(device, origins, directions, max_t):

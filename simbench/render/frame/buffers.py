@@ -10,7 +10,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.frame.pixel_list import PixelList
-from simbench.render.frame.types import PinholeView
+from simbench.render.frame.types import PathWork, PinholeView, RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import Lighting
 
@@ -21,7 +21,7 @@ class SSRBuffers:
 
     status: wp.array(dtype=wp.int32)
     reflection: wp.array(dtype=wp.vec3)
-    march_passes: wp.array(dtype=wp.int32)
+    march_work: wp.array(dtype=wp.vec3i)
     hit_point: wp.array(dtype=wp.vec3)
     hit_triangle: wp.array(dtype=wp.int32)
 
@@ -41,16 +41,18 @@ class FrameBuffers:
         pixels = width * height
         self.width, self.height = width, height
         self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)  # direct shading, shadows included
-        self.direct_shadow_rays = wp.zeros(pixels, dtype=wp.int32, device=device)
+        self.direct_work = wp.zeros(pixels, dtype=RayWork, device=device)  # its shadow rays' work
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (frame/types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
-        self.march_passes = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's loop passes: its work
+        # SSR's march, its work: loop passes (samples, cell tests, descents), depth samples, cell tests
+        self.march_work = wp.zeros(pixels, dtype=wp.vec3i, device=device)
         self.ssr_hit_point = wp.zeros(pixels, dtype=wp.vec3, device=device)  # where an SSR_HIT's ray hits
         self.ssr_hit_triangle = wp.zeros(pixels, dtype=wp.int32, device=device)
         self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work
         self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
-        self.fallback_rays = wp.zeros(pixels, dtype=wp.vec2i, device=device)  # per failure: (reflection, shadow) rays
+        self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per failure: its rays' work
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)
+        self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: 1 if blurred
         self.ssr = SSRBuffers()
-        self.ssr.status, self.ssr.reflection, self.ssr.march_passes = self.status, self.reflection, self.march_passes
+        self.ssr.status, self.ssr.reflection, self.ssr.march_work = self.status, self.reflection, self.march_work
         self.ssr.hit_point, self.ssr.hit_triangle = self.ssr_hit_point, self.ssr_hit_triangle

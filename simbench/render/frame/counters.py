@@ -1,63 +1,113 @@
 """A frame's counters, reduced on the device so that `stats()` reads back a few integers, not the
-per-pixel buffers: pixels per SSR status, SSR march passes, fallback rays reaching each bounce, shadow rays.
+per-pixel buffers: pixels per SSR status, SSR's march (loop passes, depth samples, pyramid cells), the
+rays traced (closest and any hit: rays, tree nodes visited, triangles tested, fallback rays reaching
+each bounce), the pixels shaded and blurred, and the rasterizers' tile rows, pixels tested and
+fragments written.
 
-The passes write counts per pixel (or per fallback list entry) without atomics; here a fixed grid of
-threads sums strided ranges locally and adds its totals once, so few atomics meet on one address.
-The totals and any other small arrays the frame reports come back together: each is copied into its
-own pinned host buffer, then one wait for the device, so a frame pays one synchronisation.
+The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
+here a fixed grid of threads sums strided ranges locally and adds its totals once, so few atomics
+meet on one address. The totals and any other small arrays the frame reports come back together: each
+is copied into its own pinned host buffer, then one wait for the device, so a frame pays one
+synchronisation.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 import warp as wp
 
 from simbench.render.frame.buffers import FrameBuffers
-from simbench.render.frame.types import NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES
+from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
-# counts layout: [pixels of each status][rays at bounce 0 .. MAX_BOUNCES - 1][shadow rays][SSR march passes]
-_RAYS = NUM_STATUSES
-_SHADOW = _RAYS + MAX_BOUNCES
-_MARCH = _SHADOW + 1
-_NUM_COUNTS = _MARCH + 1
+# The counts' layout: each name's first index (a name of several counts takes that many).
+_FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 3),
+           ("shaded", 1), ("seams", 1), ("raster", 3), ("maps", 3), ("refresh", 3))
+_AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
+_NUM_COUNTS = sum(size for _, size in _FIELDS)
+_STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
+_SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _THREADS = 4096
-_Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int32)
+_Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int64)
+
+
+@wp.struct
+class CountedBuffers:
+    """Where the passes leave their counts (the frame's buffers and the rasterizers' work rows)."""
+
+    status: wp.array(dtype=wp.int32)
+    triangle: wp.array(dtype=wp.int32)  # the G-buffer's: a shaded pixel has one
+    march_work: wp.array(dtype=wp.vec3i)
+    direct_work: wp.array(dtype=RayWork)
+    seams: wp.array(dtype=wp.int32)
+    fallback_work: wp.array(dtype=PathWork)
+    fallback_count: wp.array(dtype=wp.int32)
+    raster_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: slot 0 the frame's draw, 1 the static layer's
+    map_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: a slot per light, then per light's static layer
+
+
+@wp.func
+def _add_rays(local: _Counts, at: int, rays: int, nodes: int, triangles: int) -> _Counts:
+    local[at] += wp.int64(rays)
+    local[at + 1] += wp.int64(nodes)
+    local[at + 2] += wp.int64(triangles)
+    return local
+
+
+@wp.func
+def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first: int, last: int, t: int) -> _Counts:
+    """Rows [first, last) of a rasterizer's work, thread columns t, t + T, ... (T = _THREADS)."""
+    for slot in range(first, last):
+        for column in range(t, work.shape[1], _THREADS):
+            w = work[slot, column]
+            local = _add_rays(local, at, w[0], w[1], w[2])
+    return local
 
 
 @wp.kernel
 def _frame_counts_kernel(
     # Data in:
-    status: wp.array(dtype=wp.int32),
-    march_passes: wp.array(dtype=wp.int32),
-    direct_shadow_rays: wp.array(dtype=wp.int32),
-    fallback_rays: wp.array(dtype=wp.vec2i),
-    fallback_count: wp.array(dtype=wp.int32),
+    buffers: CountedBuffers,
     # In:
     include_fallback: int,
+    refreshed: int,  # the static layers were drawn in this frame
+    lights: int,
     # Data out:
-    counts: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int64),
 ):
     t = wp.tid()
+    b = buffers
     local = _Counts()
-    for pixel in range(t, status.shape[0], _THREADS):
-        local[status[pixel]] += 1
-        local[_MARCH] += march_passes[pixel]
-        local[_SHADOW] += direct_shadow_rays[pixel]
-    traced = wp.where(include_fallback != 0, fallback_count[0], 0)
+    for pixel in range(t, b.status.shape[0], _THREADS):
+        s = b.status[pixel]
+        local[_STATUS + s] += wp.int64(1)
+        if b.triangle[pixel] >= 0:
+            local[_SHADED] += wp.int64(1)
+        if s != NOT_REFLECTIVE:
+            m = b.march_work[pixel]
+            local = _add_rays(local, _MARCH, m[0], m[1], m[2])
+            local[_SEAMS] += wp.int64(b.seams[pixel])
+        d = b.direct_work[pixel]  # the direct pass's shadow rays, and an SSR hit's shading's
+        local = _add_rays(local, _ANY, d[0], d[1], d[2])
+    traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
     for i in range(t, traced, _THREADS):
-        rays = fallback_rays[i]
-        for k in range(wp.min(rays[0], MAX_BOUNCES)):
-            local[_RAYS + k] += 1
-        local[_SHADOW] += rays[1]
+        path = b.fallback_work[i]
+        for k in range(wp.min(path[0], MAX_BOUNCES)):
+            local[_BOUNCE + k] += wp.int64(1)
+        local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
+        local = _add_rays(local, _ANY, path[3], path[4], path[5])
+    local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t)
+    local = _add_draws(local, _MAPS, b.map_work, 0, lights, t)
+    if refreshed != 0:
+        local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t)
+        local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t)
     for j in range(_NUM_COUNTS):
-        if local[j] != 0:
+        if local[j] != wp.int64(0):
             wp.atomic_add(counts, j, local[j])
 
 
@@ -66,79 +116,61 @@ class FrameCounts(NamedTuple):
     sky_pixels: int  # resolved by SSR as the background
     failed: int  # SSR failures (the fallback's pixels)
     failures: dict[str, int]  # failures by reason
+    reflective_pixels: int  # every pixel SSR looked at (status other than NOT_REFLECTIVE)
     rays_per_bounce: list[int]  # fallback rays reaching each bounce
-    shadow_rays: int
-    march_passes: int  # SSR march passes, all pixels
+    closest: tuple[int, int, int]  # the fallback's reflection rays: rays, tree nodes visited, triangles tested
+    any: tuple[int, int, int]  # shadow rays, their nodes and triangles
+    march: tuple[int, int, int]  # SSR's loop passes, depth samples and pyramid cell tests
+    shaded_pixels: int  # pixels the direct pass shaded (not the background)
+    seam_pixels: int  # pixels compose blurred
+    raster: tuple[int, int, int]  # the camera's draw: tile rows, pixels tested, fragments written
+    maps: tuple[int, int, int]  # the shadow maps' draws, all lights
+    refresh: tuple[int, int, int]  # the static layers' draws, when they were redrawn in this frame
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
 class FrameCounters:
     """The reduction's output buffer and the host buffers of the read-back, allocated once."""
 
-    def __init__(self, device: wp.Device, also_read: Sequence[wp.array] = ()):
-        self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int32, device=device)
+    def __init__(self, device: wp.Device, buffers: CountedBuffers, lights: int, also_read: Sequence[wp.array] = ()):
+        self._counts = wp.zeros(_NUM_COUNTS, dtype=wp.int64, device=device)
         self._device = device
+        self.buffers = buffers
+        self.lights = lights
         self._read = [(a, wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=device.is_cuda))
                       for a in (self._counts, *also_read)]
 
-    def read(self, frame: FrameBuffers, include_fallback: bool, bounces: int) -> FrameCounts:
+    def read(self, include_fallback: bool, refreshed: bool, bounces: int) -> FrameCounts:
         """The last frame's counts, and the arrays of `also_read`: one read-back, which waits for every
         stream of the device."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
-                  inputs=[frame.status, frame.march_passes, frame.direct_shadow_rays, frame.fallback_rays,
-                          frame.failures.count, int(include_fallback)],
+                  inputs=[self.buffers, int(include_fallback), int(refreshed), self.lights],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
             wp.copy(host, src)
         wp.synchronize_device(self._device)
         c, *also = (host.numpy() for _, host in self._read)
-        c = c.astype(np.int64)
-        failures = {name: int(c[code]) for code, name in STATUS_NAMES.items()}
-        return FrameCounts(int(c[SSR_HIT] + c[SSR_SKY]), int(c[SSR_SKY]), sum(failures.values()), failures,
-                           [int(x) for x in c[_RAYS: _RAYS + bounces]], int(c[_SHADOW]), int(c[_MARCH]), also)
+        c = [int(x) for x in c]
+        failures = {name: c[_STATUS + code] for code, name in STATUS_NAMES.items()}
+
+        def three(at: int) -> tuple[int, int, int]:
+            return c[at], c[at + 1], c[at + 2]
+
+        reflective = sum(c[_STATUS: _STATUS + NUM_STATUSES]) - c[_STATUS + NOT_REFLECTIVE]
+        return FrameCounts(
+            ssr_pixels=c[_STATUS + SSR_HIT] + c[_STATUS + SSR_SKY], sky_pixels=c[_STATUS + SSR_SKY],
+            failed=sum(failures.values()), failures=failures, reflective_pixels=reflective,
+            rays_per_bounce=c[_BOUNCE: _BOUNCE + bounces], closest=three(_CLOSEST), any=three(_ANY),
+            march=three(_MARCH), shaded_pixels=c[_SHADED], seam_pixels=c[_SEAMS], raster=three(_RASTER),
+            maps=three(_MAPS), refresh=three(_REFRESH), also=also)
 
 
-@dataclass
-class FrameStats:
-    """A rendered frame's figures, derived once from its counters (frame_stats): what `run`, `render`,
-    `table`, `bench` and `report` record."""
-
-    mode: str
-    ms: dict[str, float]
-    ssr_pixels: int  # resolved by SSR: hits, and rays that left the scene (see ssr_sky_pixels)
-    ssr_sky_pixels: int  # resolved by SSR as the background (types.SSR_SKY)
-    raytraced_pixels: int
-    rays_per_bounce: list[int]
-    shadow_rays: int
-    shadow_undecided_pixels: int = 0  # shadow = "hybrid": pixels the map left to shadow rays
-    failures: dict[str, int] = field(default_factory=dict)
-    ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell skips, descents): SSR's work
-    bvh_cost: float | None = None  # the refit dynamic tree's SAH cost over its cost when built (simbench only)
-    bvh_rebuilds: int = 0  # rebuilds of the dynamic tree so far (render.bvh.rebuild_when_cost_grows)
-
-    def figures(self) -> dict:
-        """The counted figures, as result files name them."""
-        return {"ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
-                "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
-                "shadow_rays": self.shadow_rays, "shadow_undecided_pixels": self.shadow_undecided_pixels,
-                "ssr_failures": self.failures, "bvh_cost": self.bvh_cost, "bvh_rebuilds": self.bvh_rebuilds,
-                "ssr_march_passes": self.ssr_march_passes}
-
-    def as_dict(self) -> dict:
-        return {"mode": self.mode, "ms": self.ms, **self.figures()}
-
-
-def frame_stats(mode: str, ms: dict[str, float], counts: FrameCounts, traced: bool, shadow_rays_listed: bool,
-                measures_cost: bool) -> FrameStats:
-    """The figures of a frame from its counts (`counts.also`: the listed shadow pixels, the dynamic tree's
-    cost [now, when built], its rebuilds) and pass times; `traced`: the fallback ran; `shadow_rays_listed`:
-    hybrid shadows; `measures_cost`: the tree's cost is its own."""
-    shadow_undecided, (cost_now, cost_built), rebuilds = counts.also
-    return FrameStats(
-        mode=mode, ms=ms, ssr_pixels=counts.ssr_pixels, ssr_sky_pixels=counts.sky_pixels,
-        raytraced_pixels=counts.failed if traced else 0, rays_per_bounce=counts.rays_per_bounce,
-        shadow_rays=counts.shadow_rays, failures=counts.failures, ssr_march_passes=counts.march_passes,
-        shadow_undecided_pixels=int(shadow_undecided[0]) if shadow_rays_listed else 0,
-        bvh_cost=float(cost_now / cost_built) if measures_cost else None, bvh_rebuilds=int(rebuilds[0]),
-    )
+def counted_buffers(frame: FrameBuffers, triangle: wp.array, raster_work: wp.array, map_work: wp.array,
+                    ) -> CountedBuffers:
+    out = CountedBuffers()
+    out.status, out.triangle, out.march_work, out.direct_work = frame.status, triangle, frame.march_work, \
+        frame.direct_work
+    out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
+    out.raster_work, out.map_work = raster_work, map_work
+    return out

@@ -82,6 +82,14 @@ class Hit:
     triangle: int  # -1: no hit
     u: float  # hit point = (1 - u - v) v0 + u v1 + v v2
     v: float
+    nodes: int  # the work of finding it: tree nodes visited (our trees; 0 for wp.Mesh's)...
+    triangles: int  # ...and ray-triangle tests
+
+
+# A traced ray's work, summed over rays: (rays, tree nodes visited, ray-triangle tests)
+RayWork = wp.types.vector(length=3, dtype=wp.int32)
+# A reflection path's: its closest-hit rays' RayWork, then its shadow rays'
+PathWork = wp.types.vector(length=6, dtype=wp.int32)
 
 
 @wp.struct

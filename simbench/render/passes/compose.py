@@ -42,6 +42,7 @@ def _compose_kernel(
     sigma: float,
     # Data out:
     image: wp.array(dtype=wp.vec3),
+    seams: wp.array(dtype=wp.int32),  # per reflective pixel: 1 where it was blurred (its work, counted)
 ):
     pixel = wp.tid()
     r = gbuffer.reflectivity[pixel]
@@ -62,6 +63,7 @@ def _compose_kernel(
                 q = qy * width + qx
                 if gbuffer.object[q] == obj and status[q] != NOT_REFLECTIVE and _from_ssr(status, q) != mine:
                     seam = 1
+    seams[pixel] = seam
     if seam != 0 and radius > 0:
         total = wp.vec3(0.0)
         weights = float(0.0)
@@ -87,7 +89,7 @@ def compose(inputs: FrameInputs, blur_radius: int, blur_sigma: float, frame: Fra
     wp.launch(_compose_kernel, frame.image.shape[0],
               inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.width, frame.height,
                       blur_radius, blur_sigma],
-              outputs=[frame.image], device=frame.image.device)
+              outputs=[frame.image, frame.seams], device=frame.image.device)
 
 
 class ComposePass:

@@ -10,6 +10,7 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
 from simbench.render.frame.pixel_list import list_flagged
+from simbench.render.frame.types import RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import DIRECT_SHADING, Lighting
 from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_MAP, SHADOW_RAYTRACE, per_shadow_mode, shadow_undecided
@@ -30,13 +31,13 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         geometry: Geometry,
         # Data out:
         direct: wp.array(dtype=wp.vec3),
-        shadow_rays: wp.array(dtype=wp.int32),
+        shadow_work: wp.array(dtype=RayWork),
         undecided: wp.array(dtype=wp.int32),
     ):
         pixel = wp.tid()
         if gbuffer.triangle[pixel] < 0:
             direct[pixel] = lighting.background
-            shadow_rays[pixel] = 0
+            shadow_work[pixel] = RayWork()
             if wp.static(shadow_mode == SHADOW_HYBRID):
                 undecided[pixel] = 0
             return
@@ -44,10 +45,10 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         n = gbuffer.normal[pixel]
         ns = gbuffer.shading_normal[pixel]
         obj = gbuffer.object[pixel]
-        color, rays = direct_shading(p, n, ns, obj, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
+        color, work = direct_shading(p, n, ns, obj, gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
                                      geometry)
         direct[pixel] = color
-        shadow_rays[pixel] = rays
+        shadow_work[pixel] = work
         if wp.static(shadow_mode == SHADOW_HYBRID):
             undecided[pixel] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
 
@@ -67,32 +68,32 @@ def _shadow_ray_kernel(
     count: wp.array(dtype=wp.int32),
     # Data out:
     direct: wp.array(dtype=wp.vec3),
-    shadow_rays: wp.array(dtype=wp.int32),
+    shadow_work: wp.array(dtype=RayWork),
 ):
     """A listed pixel shaded again with shadow rays to every light (as shadow = "raytrace" shades it)."""
     i = wp.tid()
     if i >= count[0]:
         return
     pixel = pixels[i]
-    color, rays = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.shading_normal[pixel],
+    color, work = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.shading_normal[pixel],
                                   gbuffer.object[pixel], gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
                                   geometry)
     direct[pixel] = color
-    shadow_rays[pixel] = rays
+    shadow_work[pixel] = work
 
 
 _DIRECT_KERNELS = per_shadow_mode(_direct_kernel_for)
 
 
 def shade_direct(inputs: FrameInputs, frame: FrameBuffers) -> None:
-    """Direct shading of every G-buffer pixel (background where nothing was drawn), and the shadow
-    rays each pixel traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where
+    """Direct shading of every G-buffer pixel (background where nothing was drawn), and the work of
+    the shadow rays each pixel traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where
     it was undecided (trace_undecided_shadows)."""
     # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
     mode = inputs.lighting.shadow_mode
     wp.launch(_DIRECT_KERNELS[mode], frame.direct.shape[0], block_dim=128,
               inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry],
-              outputs=[frame.direct, frame.direct_shadow_rays, frame.shadow_undecided.flags],
+              outputs=[frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)
     if mode == SHADOW_HYBRID:
         trace_undecided_shadows(inputs, frame)
@@ -104,7 +105,7 @@ def trace_undecided_shadows(inputs: FrameInputs, frame: FrameBuffers) -> None:
     list_flagged(selection)
     wp.launch(_shadow_ray_kernel, selection.pixels.shape[0], block_dim=128,
               inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry, selection.pixels, selection.count],
-              outputs=[frame.direct, frame.direct_shadow_rays], device=frame.direct.device)
+              outputs=[frame.direct, frame.direct_work], device=frame.direct.device)
 
 
 class DirectPass:

@@ -91,6 +91,17 @@ def _grow_by_near_crossing(view: PinholeView, box: wp.vec4, a: wp.vec3, za: floa
     return _grow_to_point(view, box, a + (b - a) * ((NEAR - za) / (zb - za)), NEAR)
 
 
+@wp.struct
+class TriangleSetup:
+    """Per triangle of a draw (its index in the draw's range): its edge functions and the tiles of its
+    screen box, their count and, after a scan, where its (triangle, tile) pairs start."""
+
+    edges: wp.array2d(dtype=wp.vec3)
+    tile_box: wp.array(dtype=wp.vec4i)
+    tile_count: wp.array(dtype=wp.int32)
+    tile_offset: wp.array(dtype=wp.int32)
+
+
 @wp.kernel
 def _setup_kernel(
     # Model:
@@ -98,16 +109,17 @@ def _setup_kernel(
     # Data in:
     tris: SceneTriangles,
     # In:
+    first: int,  # the draw's first global triangle
     tiles_x: int,
     tiles_y: int,
     # Data out:
-    edges: wp.array2d(dtype=wp.vec3),
-    tile_box: wp.array(dtype=wp.vec4i),
-    tile_count: wp.array(dtype=wp.int32),
+    setup: TriangleSetup,
 ):
     """Per triangle: oriented edge functions and the tiles its screen box overlaps."""
     tri = wp.tid()
-    v0, v1, v2 = triangle_vertices(tris, tri)
+    edges = setup.edges
+    tile_count = setup.tile_count
+    v0, v1, v2 = triangle_vertices(tris, first + tri)
     a0 = v0 - view.eye
     a1 = v1 - view.eye
     a2 = v2 - view.eye
@@ -140,7 +152,7 @@ def _setup_kernel(
     ty0 = int(y0) // TILE
     tx1 = wp.min((int(x1) + TILE) // TILE, tiles_x)  # exclusive
     ty1 = wp.min((int(y1) + TILE) // TILE, tiles_y)
-    tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
+    setup.tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
     tile_count[tri] = (tx1 - tx0) * (ty1 - ty0)
 
 
@@ -183,32 +195,38 @@ def _fragment_kernel(
     view: PinholeView,
     # Data in:
     tris: SceneTriangles,
-    num_triangles: int,
-    edges: wp.array2d(dtype=wp.vec3),
-    tile_box: wp.array(dtype=wp.vec4i),
-    tile_count: wp.array(dtype=wp.int32),
-    tile_offset: wp.array(dtype=wp.int32),
+    setup: TriangleSetup,
     # In:
+    first: int,  # the draw's first global triangle...
+    count: int,  # ...and its number of triangles
     depth_only: int,
+    slot: int,  # the draw's row of `work`
     # Data out:
     fragments: wp.array(dtype=wp.uint64),
     depth_bits: wp.array(dtype=wp.uint32),
+    work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tile rows, pixels tested, fragments written
 ):
     """Each thread strides over (triangle, tile, tile row) items and tests the row's pixels; a fragment
-    goes into `fragments` as a (depth, triangle) key or, `depth_only`, into `depth_bits` as its depth."""
-    total = (tile_offset[num_triangles - 1] + tile_count[num_triangles - 1]) * TILE
+    goes into `fragments` as a (depth, global triangle) key or, `depth_only`, into `depth_bits` as its
+    depth."""
+    tile_offset = setup.tile_offset
+    total = (tile_offset[count - 1] + setup.tile_count[count - 1]) * TILE
+    rows = int(0)
+    tested = int(0)
+    written = int(0)
     for item in range(wp.tid(), total, _ITEM_THREADS):
+        rows += 1
         pair = item // TILE
-        tri = _owner_of_pair(tile_offset, num_triangles, pair)
-        box = tile_box[tri]
+        tri = _owner_of_pair(tile_offset, count, pair)
+        box = setup.tile_box[tri]
         k = pair - tile_offset[tri]
         w = box[2] - box[0]
         tx = box[0] + k % w
         ty = box[1] + k // w
-        e0 = edges[tri, 0]
-        e1 = edges[tri, 1]
-        e2 = edges[tri, 2]
-        v0, v1, v2 = triangle_vertices(tris, tri)
+        e0 = setup.edges[tri, 0]
+        e1 = setup.edges[tri, 1]
+        e2 = setup.edges[tri, 2]
+        v0, v1, v2 = triangle_vertices(tris, first + tri)
         n = wp.cross(v1 - v0, v2 - v0)
         plane = wp.dot(n, v0 - view.eye)
         py = ty * TILE + item % TILE
@@ -217,14 +235,18 @@ def _fragment_kernel(
             for i in range(TILE):
                 px = tx * TILE + i
                 x = float(px) + 0.5
+                if px < view.width:
+                    tested += 1
                 if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
                     depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
                     if depth > NEAR:
+                        written += 1
                         if depth_only != 0:
                             wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
                         else:
-                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(tri)
+                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
                             wp.atomic_min(fragments, py * view.width + px, key)
+    work[slot, wp.tid()] = wp.vec3i(rows, tested, written)
 
 
 @wp.kernel
@@ -293,14 +315,31 @@ def _resolve_kernel(
     gbuffer.triangle[pixel] = tri
 
 
+class _Draw:
+    """A range of the global triangle list, drawn with its own setup (views of the shared scratch)."""
+
+    def __init__(self, first: int, count: int, scratch: TriangleSetup, slot: int):
+        self.first, self.count, self.slot = first, count, slot
+        self.setup = TriangleSetup()
+        self.setup.edges = scratch.edges[:max(count, 1)]
+        self.setup.tile_box = scratch.tile_box[:max(count, 1)]
+        self.setup.tile_count = scratch.tile_count[:max(count, 1)]
+        self.setup.tile_offset = scratch.tile_offset[:max(count, 1)]
+
+
 class Rasterizer:
     """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into a
-    G-buffer of one resolution, or into a depth map (`depth_only`: shadow maps); owns the per-triangle
-    scratch and, unless depth_only, the G-buffer."""
+    G-buffer of one resolution, or into depth maps (`depth_only`: shadow maps); owns the per-triangle
+    scratch and, unless depth_only, the G-buffer.
 
-    def __init__(self, width: int, height: int, static: TriangleList, dynamic: TriangleList, materials: Materials,
-                 depth_only: bool = False):
-        self.width, self.height = width, height
+    A draw takes the whole scene (`rasterize`, `rasterize_depth`) or only the dynamic list over a
+    layer of the static list's fragments drawn before (`draw_static_layer`, `rasterize_over`, and
+    their depth-only twins): the nearest fragment is the same either way, so the result is too.
+    `work` holds each draw slot's counts per thread (tile rows, pixels tested, fragments written)."""
+
+    def __init__(self, size: tuple[int, int], static: TriangleList, dynamic: TriangleList, materials: Materials,
+                 depth_only: bool = False, slots: int = 1):
+        self.width, self.height = size
         self.device = dev = static.points.device
         self.num_static, self.num_dynamic = static.num_triangles, dynamic.num_triangles
         self._triangles = scene_triangles(static, dynamic)  # built once: the frame loop passes them as they are
@@ -309,12 +348,18 @@ class Rasterizer:
         pixels = self.width * self.height
         self.tiles_x = (self.width + TILE - 1) // TILE
         self.tiles_y = (self.height + TILE - 1) // TILE
-        self._edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
-        self._tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
-        self._tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        self._tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
+        scratch = TriangleSetup()
+        scratch.edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
+        scratch.tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
+        scratch.tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        scratch.tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
+        self._scratch = scratch
+        self._draws: dict[tuple[int, int, int], _Draw] = {}
+        self.slots = slots
+        self.work = wp.zeros((slots, _ITEM_THREADS), dtype=wp.vec3i, device=dev)
         # (depth, triangle) keys, reset by the G-buffer resolve; a depth-only rasterizer writes its target
         self._fragments = wp.full(0 if depth_only else pixels, _EMPTY, dtype=wp.uint64, device=dev)
+        self._static_fragments = None  # draw_static_layer's keys, made on first use
         self._no_depth = wp.zeros(0, dtype=wp.uint32, device=dev)
         self.gbuffer = None
         if not depth_only:
@@ -329,37 +374,73 @@ class Rasterizer:
             self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
-    def _draw(self, view: PinholeView, depth_bits: wp.array | None = None) -> None:
-        """The nearest fragment of every pixel, as keys (or as depth bits into `depth_bits`): three
-        launches and a scan."""
-        n = self.num_static + self.num_dynamic
-        if n == 0:
+    def draw(self, first: int, count: int, slot: int = 0) -> _Draw:
+        """A draw of global triangles [first, first + count), counted in work row `slot` (made once)."""
+        key = (first, count, slot)
+        if key not in self._draws:
+            self._draws[key] = _Draw(first, count, self._scratch, slot)
+        return self._draws[key]
+
+    def _draw(self, view: PinholeView, draw: _Draw, depth_bits: wp.array | None = None) -> None:
+        """The nearest fragment of every pixel over the draw's triangles, as keys into the fragments
+        (or as depth bits into `depth_bits`): two launches and a scan."""
+        if draw.count == 0:
+            self.work[draw.slot].zero_()
             return
         tris = self._triangles
-        wp.launch(_setup_kernel, n, inputs=[view, tris, self.tiles_x, self.tiles_y],
-                  outputs=[self._edges, self._tile_box, self._tile_count], device=self.device)
-        wp.utils.array_scan(self._tile_count, self._tile_offset, inclusive=False)
+        wp.launch(_setup_kernel, draw.count, inputs=[view, tris, draw.first, self.tiles_x, self.tiles_y],
+                  outputs=[draw.setup], device=self.device)
+        wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
         depth_only = depth_bits is not None
         wp.launch(_fragment_kernel, _ITEM_THREADS,
-                  inputs=[view, tris, n, self._edges, self._tile_box, self._tile_count, self._tile_offset,
-                          int(depth_only)],
-                  outputs=[self._fragments, depth_bits if depth_only else self._no_depth], device=self.device)
+                  inputs=[view, tris, draw.setup, draw.first, draw.count, int(depth_only), draw.slot],
+                  outputs=[self._fragments, depth_bits if depth_only else self._no_depth, self.work],
+                  device=self.device)
 
-    def rasterize(self, view: PinholeView) -> GBuffer:
-        """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
+    def _resolve(self, view: PinholeView) -> GBuffer:
         if self.gbuffer is None:
             raise ValueError("this rasterizer was made depth_only: use rasterize_depth")
-        self._draw(view)
         wp.launch(_resolve_kernel, self.width * self.height,
                   inputs=[view, self._fragments, self._triangles, self._materials], outputs=[self.gbuffer],
                   device=self.device)
         return self.gbuffer
 
-    def rasterize_depth(self, view: PinholeView, depth_bits: wp.array) -> None:
+    def rasterize(self, view: PinholeView, slot: int = 0) -> GBuffer:
+        """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
+        self._draw(view, self.draw(0, self.num_static + self.num_dynamic, slot))
+        return self._resolve(view)
+
+    def draw_static_layer(self, view: PinholeView, slot: int = 0) -> None:
+        """The static list's fragments from `view`, kept for `rasterize_over`."""
+        if self._static_fragments is None:
+            self._static_fragments = wp.full_like(self._fragments, _EMPTY)
+        self._draw(view, self.draw(0, self.num_static, slot))
+        wp.copy(self._static_fragments, self._fragments)
+        self._fragments.fill_(_EMPTY)
+
+    def rasterize_over(self, view: PinholeView, slot: int = 0) -> GBuffer:
+        """The G-buffer of the kept static layer (`draw_static_layer`, from the same view) with the
+        dynamic list drawn over it: only the dynamic list's fragments are made."""
+        wp.copy(self._fragments, self._static_fragments)
+        self._draw(view, self.draw(self.num_static, self.num_dynamic, slot))
+        return self._resolve(view)
+
+    def rasterize_depth(self, view: PinholeView, depth_bits: wp.array, slot: int = 0) -> None:
         """Draw both lists' view depth into `depth_bits` (H*W uint32: float32 bits, +inf where nothing was
         drawn; read with `float_from_bits`). The atomic minimum writes the map itself: no resolve pass."""
         wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[depth_bits], device=self.device)
-        self._draw(view, depth_bits)
+        self._draw(view, self.draw(0, self.num_static + self.num_dynamic, slot), depth_bits)
+
+    def draw_static_depth(self, view: PinholeView, static_bits: wp.array, slot: int = 0) -> None:
+        """The static list's view depth into `static_bits`, kept for `rasterize_depth_over`."""
+        wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[static_bits], device=self.device)
+        self._draw(view, self.draw(0, self.num_static, slot), static_bits)
+
+    def rasterize_depth_over(self, view: PinholeView, static_bits: wp.array, depth_bits: wp.array,
+                             slot: int = 0) -> None:
+        """The kept static depth (`draw_static_depth`, same view) with the dynamic list drawn over it."""
+        wp.copy(depth_bits, static_bits)
+        self._draw(view, self.draw(self.num_static, self.num_dynamic, slot), depth_bits)
 
 
 class RasterPass:

@@ -14,7 +14,9 @@ from simbench.render.bvh.accel import Geometry, scene_closest_hit
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
 from simbench.render.frame.types import (
     SSR_ONLY,
+    PathWork,
     PinholeView,
+    RayWork,
     make_ray,
     mirror_direction,
     offset_ray_origin,
@@ -43,29 +45,30 @@ def _path_tracer_for(shadow_mode: int):
     ):
         """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
         hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
-        Also returns the rays traced and the shadow rays they needed (counted here, not by atomics)."""
+        Also returns the work (types.RayWork) of the rays traced and of the shadow rays they needed
+        (counted here, not by atomics)."""
         color = wp.vec3(0.0)
-        rays = int(0)
-        shadow_rays = int(0)
+        work = RayWork()
+        shadow_work = RayWork()
         weight = float(1.0)
         o = origin
         d = direction
         for _ in range(max_rays):
-            rays += 1
             hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
+            work += RayWork(1, hit.nodes, hit.triangles)
             if hit.triangle < 0:
                 color += weight * lighting.background
                 break
             hp = o + hit.t * d
             shade, shadows, ng, ns, r = shade_hit(geometry, lighting, hit.triangle, hp, d)
             color += weight * shade
-            shadow_rays += shadows
+            shadow_work += shadows
             if r <= 0.0:
                 break
             weight *= r
             d = mirror_direction(d, ns, ng)
             o = offset_ray_origin(hp, ng, d)
-        return color, rays, shadow_rays
+        return color, work, shadow_work
 
     return trace_path
 
@@ -90,10 +93,10 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         bounces: int,
         # Data out:
         reflection: wp.array(dtype=wp.vec3),
-        ray_counts: wp.array(dtype=wp.vec2i),
+        path_work: wp.array(dtype=PathWork),
     ):
-        """Reflection rays for the listed pixels SSR failed on; ray_counts[i]: (reflection rays, shadow
-        rays) of list entry i."""
+        """Reflection rays for the listed pixels SSR failed on; path_work[i]: the work of list entry i's
+        reflection rays and of their shadow rays."""
         i = wp.tid()
         if i >= count[0]:
             return
@@ -101,10 +104,10 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         d = wp.normalize(pixel_direction(view, pixel))
         n = gbuffer.normal[pixel]
         r = mirror_direction(d, gbuffer.shading_normal[pixel], n)
-        color, rays, shadow_rays = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
+        color, work, shadow_work = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
                                               bounces)
         reflection[pixel] = color
-        ray_counts[i] = wp.vec2i(rays, shadow_rays)
+        path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
 
     return _fallback_kernel
 
@@ -128,20 +131,20 @@ def _reference_kernel(
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    color, _rays, _shadow_rays = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1)
+    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1)
     image[pixel] = color
 
 
 def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> None:
     """Ray-traced reflections of the pixels listed in `frame.failures`, into `frame.reflection`; each
-    list entry's ray counts into `frame.fallback_rays`."""
+    list entry's rays' work into `frame.fallback_work`."""
     failures = frame.failures
     # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
     # (benchmarks/kernel_tuning.py chose it, against register caps)
     wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=128,
               inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, failures.pixels, failures.count,
                       bounces],
-              outputs=[frame.reflection, frame.fallback_rays], device=failures.pixels.device)
+              outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)
 
 
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:

@@ -13,6 +13,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_triangle
 from simbench.render.bvh.triangles import shading_normal, triangle_object
+from simbench.render.frame.types import RayWork
 from simbench.render.passes.lights import Lights, light_direction
 from simbench.render.passes.material import MaterialTable, albedo_at
 from simbench.render.passes.shadows import VISIBILITY, ShadowMaps, per_shadow_mode
@@ -56,22 +57,22 @@ def _direct_shading_for(shadow_mode: int):
     ):
         """(1 - reflectivity) x Lambert shading at p (geometric normal n facing the viewer: shadow
         bias and ray offsets; `shading` normal: the cosine; p on object `obj`), shadows included;
-        and the number of shadow rays traced for it. Hybrid: a shadow ray only where the map is
-        undecided (as every ray-traced hit shades; the G-buffer's pixels go through a list instead,
-        see direct.shade_direct)."""
+        and the work of the shadow rays traced for it (types.RayWork). Hybrid: a shadow ray only
+        where the map is undecided (as every ray-traced hit shades; the G-buffer's pixels go through a
+        list instead, see direct.shade_direct)."""
         lights = lighting.lights
         irradiance = wp.vec3(lights.ambient)
-        shadow_rays = int(0)
+        shadow_work = RayWork()
         for i in range(lights.count):
             to_light, dist, scale = light_direction(lights, i, p)
             cos = wp.dot(shading, to_light)
             # a light behind the geometric surface is blocked by the surface itself, whatever the
             # smooth normal says (so no shadow map or ray is asked where its answer is a coin toss)
             if cos > 0.0 and wp.dot(n, to_light) > 0.0:
-                seen, rays = visibility(lighting.maps, geometry, i, p, n, obj, to_light, dist)
-                shadow_rays += rays
+                seen, work = visibility(lighting.maps, geometry, i, p, n, obj, to_light, dist)
+                shadow_work += work
                 irradiance += lights.radiance[i] * (cos * scale * seen)
-        return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_rays
+        return (1.0 - reflectivity) * wp.cw_mul(albedo, irradiance), shadow_work
 
     return direct_shading
 
@@ -86,16 +87,17 @@ def _hit_shading_for(shadow_mode: int):
     def shade_hit(geometry: Geometry, lighting: Lighting, tri: int, p: wp.vec3, d: wp.vec3):
         """Direct shading at point p of global triangle `tri`, reached along direction d, as every ray
         hit is shaded (the fallback's, the reference's, an SSR hit's): (colour, shadow rays, the
-        geometric normal facing where d came from, the shading normal, the reflectivity)."""
+        geometric normal facing where d came from, the shading normal, the reflectivity); the shadow
+        rays' work is a types.RayWork."""
         v0, v1, v2, material = scene_triangle(geometry, tri)
         ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
         if wp.dot(ng, d) > 0.0:
             ng = -ng
         ns = shading_normal(geometry.triangles, tri, v0, v1, v2, p, ng)
         r = lighting.materials.reflectivity[material]
-        shade, shadow_rays = direct_shading(p, ng, ns, triangle_object(geometry.triangles, tri),
+        shade, shadow_work = direct_shading(p, ng, ns, triangle_object(geometry.triangles, tri),
                                             albedo_at(lighting.materials, material, p), r, lighting, geometry)
-        return shade, shadow_rays, ng, ns, r
+        return shade, shadow_work, ng, ns, r
 
     return shade_hit
 

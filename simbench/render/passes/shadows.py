@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_any_hit
-from simbench.render.frame.types import PinholeView, make_ray, offset_ray_origin, pinhole_view, screen_point
+from simbench.render.frame.types import PinholeView, RayWork, make_ray, offset_ray_origin, pinhole_view, screen_point
 from simbench.render.passes.lights import Lights, light_direction
 from simbench.render.passes.raster import Rasterizer, float_from_bits
 from simbench.scene import Camera, Light, RenderScene, TriangleList, triangle_list
@@ -160,10 +160,10 @@ def _visibility_for(shadow_mode: int):
     def visibility(maps: ShadowMaps, geometry: Geometry, light: int, p: wp.vec3, n: wp.vec3, obj: int,
                    to_light: wp.vec3, dist: float):
         """How much of light `light` (direction to_light, at distance dist) reaches p (geometric normal
-        n facing the viewer, on object obj), and the shadow rays traced to know it: the map's answer, a
-        shadow ray's, or (hybrid) a ray only where the map is undecided."""
+        n facing the viewer, on object obj), and the shadow ray's work (types.RayWork; none where the map
+        answers): the map's answer, a shadow ray's, or (hybrid) a ray only where the map is undecided."""
         visibility = float(1.0)
-        shadow_rays = int(0)
+        work = RayWork()
         if wp.static(shadow_mode == SHADOW_MAP):
             visibility = shadow_map_visibility(maps, light, p, n)
         else:
@@ -172,12 +172,12 @@ def _visibility_for(shadow_mode: int):
                 trace = shadow_map_undecided(maps, light, p, n, obj)
             if trace:
                 origin = offset_ray_origin(p, n, to_light)
-                shadow_rays += 1
-                if scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p)):
+                blocked, work = scene_any_hit(geometry, make_ray(origin, to_light), dist - wp.length(origin - p))
+                if blocked:
                     visibility = 0.0
             else:
                 visibility = shadow_map_visibility(maps, light, p, n)
-        return visibility, shadow_rays
+        return visibility, work
 
     return visibility
 
@@ -269,13 +269,19 @@ class Shadows:
         device = scene.device
         self.maps = _no_maps(device)
         self.raster = None
+        self.caster_triangles = 0
+        self.work = wp.zeros((0, 0), dtype=wp.vec3i, device=device)  # the maps' draws' counts (Rasterizer.work)
         if not self.has_maps:
             return
         casters = static_casters(scene)
         resolution = scene.config.shadow_map_resolution
         self.cameras = [light_camera(li, *caster_bounds(scene, casters)) for li in scene.lights]
         self.views = [pinhole_view(c, resolution, resolution) for c in self.cameras]
-        self.raster = Rasterizer(resolution, resolution, casters, scene.dynamic, scene.materials, depth_only=True)
+        self.caster_triangles = casters.num_triangles
+        lights = len(scene.lights)
+        self.raster = Rasterizer((resolution, resolution), casters, scene.dynamic, scene.materials, depth_only=True,
+                                 slots=2 * lights)  # per light, the frame's draw, then its static layer's
+        self.work = self.raster.work
         self.maps.depth_bits = wp.zeros((len(scene.lights), resolution * resolution), dtype=wp.uint32, device=device)
         self.maps.views = wp.array(self.views, dtype=PinholeView, device=device)
         self.maps.texel = wp.array([2 * math.tan(math.radians(c.fov_deg) / 2) / resolution for c in self.cameras],
@@ -286,7 +292,7 @@ class Shadows:
     def render_maps(self) -> None:
         """Re-render every light's map from the lists' current vertices."""
         for i, view in enumerate(self.views):
-            self.raster.rasterize_depth(view, self.maps.depth_bits[i])
+            self.raster.rasterize_depth(view, self.maps.depth_bits[i], slot=i)
 
 
 class ShadowMapPass:

@@ -18,7 +18,7 @@ march leaves it, and the cells holding the origin's pixel never (they hold the o
 a second try of a failed cell almost never passes. A cell that fails still lets the march skip the
 samples before the ray's depth reaches the cell's nearest, and the march stops at the first sample
 that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
-(`march_passes`, `benchmarks/render.py`).
+(`march_work`: loop passes, depth samples and cell tests; `benchmarks/render.py`).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
@@ -62,6 +62,7 @@ from simbench.render.frame.types import (
     SSR_SKY,
     STEPS,
     PinholeView,
+    RayWork,
     make_ray,
     mirror_direction,
     offset_ray_origin,
@@ -324,14 +325,14 @@ def _behind_surface_plane(gbuffer: GBuffer, view: PinholeView, q: int, sp: wp.ve
 def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: DepthPyramid, s0: wp.vec2,
            delta: wp.vec2, z0: float, z1: float, ends_outside_scene: int):
     """Walk the screen segment s0 -> s0 + delta (view depths z0 -> z1) over the depth buffer.
-    Returns (status, candidate pixel, loop passes); the pixel is -1 unless a sample reached the depth
-    buffer; the passes (each a sample, a cell skip or a descent) are the march's work.
+    Returns (status, candidate pixel, work); the pixel is -1 unless a sample reached the depth
+    buffer; the work is (loop passes: each a sample, a cell test or a descent; depth samples; cell tests).
     A walk that reaches the segment's end in front of every sample is DISTANCE, or SSR_SKY if that end
     lies on the scene's box (`ends_outside_scene`): then the end itself is sampled too, and must also
     lie in front of the plane of the surface seen there (the pixel's centre depth alone misses a ray
     that slips under a surface seen at a grazing angle within its last pixel)."""
     if wp.max(wp.abs(delta[0]), wp.abs(delta[1])) < 1.0:
-        return DISTANCE, -1, 0
+        return DISTANCE, -1, wp.vec3i(0)
     seg = _segment(s0, delta, z0, z1, params.stride)
     end_under_surface = int(0)
     z_prev = z0
@@ -346,6 +347,8 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     failed_2 = pyramid_cell(pyramid, 2, ox, oy)
     failed_3 = pyramid_cell(pyramid, 3, ox, oy)
     passes = int(0)
+    samples = int(0)
+    cells = int(0)
     for _ in range((top + 1) * (params.max_steps + 1) + top):  # each pass steps or descends
         passes += 1
         if i >= params.max_steps:
@@ -375,11 +378,12 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             last = _last_sample_in_cell(seg, level, px, py, params.max_steps, view.width, view.height)
             if last >= i:
                 z_last = _depth_along(seg, float(last + 1) * seg.step)
+                cells += 1
                 cell = pyramid.depth_range[cell_index]
                 in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
                 behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
                 if behind:  # every sample passes behind: whatever follows, the answer is BEHIND
-                    return BEHIND, -1, passes
+                    return BEHIND, -1, wp.vec3i(passes, samples, cells)
                 if in_front:
                     i = last + 1
                     z_prev = z_last
@@ -402,16 +406,17 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         z_hi = wp.max(z_prev, z)
         z_prev = z
         q = py * view.width + px
+        samples += 1
         scene_z = gbuffer.depth[q]
         if z_hi >= scene_z and z_lo <= scene_z + params.thickness:
-            return SSR_HIT, q, passes
+            return SSR_HIT, q, wp.vec3i(passes, samples, cells)
         if z_lo > scene_z + params.thickness:  # what the ray passes behind may hide what it hits first
-            return BEHIND, -1, passes
+            return BEHIND, -1, wp.vec3i(passes, samples, cells)
         if ends_outside_scene != 0 and t == 1.0 and _behind_surface_plane(gbuffer, view, q, sp, z):
             end_under_surface = 1
         i += 1
         level = wp.min(1, top)
-    return result, -1, passes
+    return result, -1, wp.vec3i(passes, samples, cells)
 
 
 @wp.func
@@ -462,15 +467,15 @@ def _ssr_kernel(
     pixel = wp.tid()
     status = out.status
     reflection = out.reflection
-    march_passes = out.march_passes
+    march_work = out.march_work
     r = gbuffer.reflectivity[pixel]
     if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
         status[pixel] = NOT_REFLECTIVE
-        march_passes[pixel] = 0
+        march_work[pixel] = wp.vec3i(0)
         return
     if force_fallback != 0:
         status[pixel] = FORCED
-        march_passes[pixel] = 0
+        march_work[pixel] = wp.vec3i(0)
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
@@ -492,7 +497,7 @@ def _ssr_kernel(
     a1 = a0 + rd * length
     z1 = wp.dot(a1, view.forward)
     s0 = screen_point(view, a0, z0)
-    result, candidate, passes = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0,
+    result, candidate, work = _march(gbuffer, view, params, pyramid, s0, screen_point(view, a1, z1) - s0, z0,
                                        z1, ends_outside_scene)
     hit = p
     if candidate >= 0:
@@ -500,7 +505,7 @@ def _ssr_kernel(
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
         result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
     status[pixel] = result
-    march_passes[pixel] = passes
+    march_work[pixel] = work
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
         out.hit_point[pixel] = hit
@@ -522,7 +527,7 @@ def _failure_flag_kernel(
 
 def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: DepthPyramidBuffers,
                              force_fallback: bool, frame: FrameBuffers) -> None:
-    """SSR colour of every reflective pixel it resolves, every pixel's status and its march's loop passes."""
+    """SSR colour of every reflective pixel it resolves, every pixel's status and its march's work."""
     levels = build_depth_pyramid(inputs.gbuffer.depth, pyramid)
     wp.launch(_ssr_kernel, frame.status.shape[0],
               inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
@@ -544,7 +549,7 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
         hit_triangle: wp.array(dtype=wp.int32),
         # Data out:
         reflection: wp.array(dtype=wp.vec3),
-        shadow_rays: wp.array(dtype=wp.int32),
+        shadow_work: wp.array(dtype=RayWork),
     ):
         """An SSR_HIT pixel's reflection: the direct shading where its ray hits (as the fallback shades a
         hit), not the colour of the pixel the hit lands in."""
@@ -552,9 +557,9 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
         if status[pixel] != SSR_HIT:
             return
         hp = hit_point[pixel]
-        shade, rays, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - gbuffer.position[pixel])
+        shade, work, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - gbuffer.position[pixel])
         reflection[pixel] = shade
-        shadow_rays[pixel] = shadow_rays[pixel] + rays
+        shadow_work[pixel] = shadow_work[pixel] + work
 
     return _hit_shading_kernel
 
@@ -563,12 +568,12 @@ _HIT_SHADING_KERNELS = per_shadow_mode(_hit_shading_kernel_for)
 
 
 def shade_ssr_hits(inputs: FrameInputs, frame: FrameBuffers) -> None:
-    """render.ssr.shade_hits: every SSR_HIT pixel's reflection shaded where its ray hits; the shadow
-    rays that needs are the pixel's."""
+    """render.ssr.shade_hits: every SSR_HIT pixel's reflection shaded where its ray hits; the work of the
+    shadow rays that needs is the pixel's."""
     wp.launch(_HIT_SHADING_KERNELS[inputs.lighting.shadow_mode], frame.status.shape[0],
               inputs=[inputs.gbuffer, inputs.geometry, inputs.lighting, frame.status, frame.ssr_hit_point,
                       frame.ssr_hit_triangle],
-              outputs=[frame.reflection, frame.direct_shadow_rays], device=frame.status.device)
+              outputs=[frame.reflection, frame.direct_work], device=frame.status.device)
 
 
 def list_failures(frame: FrameBuffers) -> None:

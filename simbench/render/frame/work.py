@@ -1,0 +1,162 @@
+"""A frame's work, pass by pass, from its counts (counters.py) and its shape: what each pass touched
+(pixels, triangles, fragments, samples, tree nodes, rays) and an estimate of the bytes it read and
+wrote. On Warp's CPU device a kernel's threads run one after another, so these figures are what its
+time is made of; they are the same on a GPU, so a change in work shows in CI as a change in pixels
+does (`simbench bench` keeps them as figures).
+
+The bytes are a model, not a measurement: every array element a pass reads or writes, at its size,
+as if none of it came from a cache (the record sizes below), the counters' own writes left out. It
+says where the traffic goes and moves when the work does; the GPU's real traffic is lower where
+caches serve repeated reads (the trees' upper nodes, neighbouring pixels' G-buffer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from simbench.render.frame.counters import FrameCounts
+
+# Bytes of what the passes read and write (float32 vec3: 12; a BVH node's two child slots: 64).
+GBUFFER_READ = 56  # position, geometric and shading normals, albedo, object, reflectivity
+GBUFFER_WRITE = 68  # depth, position, both normals, albedo, reflectivity, material, object, triangle
+TRIANGLE = 48  # three indices and three vertices
+TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit
+SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count and the scan out
+ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its triangle
+NODE = 64  # a traversal step: two child records
+LEAF_TEST = 40  # a leaf's vertices and triangle id
+MAP_TAP = 4  # a shadow-map texel
+
+
+@dataclass(frozen=True)
+class FrameShape:
+    """What a frame's work is proportional to besides its counts."""
+
+    pixels: int
+    static_triangles: int
+    dynamic_triangles: int
+    dynamic_vertices: int
+    lights: int
+    map_texels: int  # per light; 0 without maps
+    caster_triangles: int  # the static triangles the maps draw
+    blur_radius: int
+    taps_per_light: int  # shadow-map texels a shaded pixel reads per light: 4 (PCF), 20 with hybrid's test
+    refits: bool  # the dynamic tree is refit each frame (our two trees)
+
+
+def _raster(rows_tested_written: tuple[int, int, int], triangles: int, fragment_bytes: int) -> dict:
+    rows, tested, written = rows_tested_written
+    return {"triangles": triangles, "tile_rows": rows, "fragments_tested": tested, "fragments_written": written,
+            "bytes": triangles * SETUP + rows * ROW + written * fragment_bytes}
+
+
+def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_layers: bool) -> dict[str, dict]:
+    """Each pass's work in the frame just counted; `static_layers`: the static list's fragments were
+    kept from an earlier frame (render.reuse_static), so the frame drew only the dynamic list over them."""
+    c, s = counts, shape
+    n = s.dynamic_triangles if s.refits else 0
+    drawn = s.dynamic_triangles if static_layers else s.static_triangles + s.dynamic_triangles
+    drawn_casters = (s.dynamic_triangles if static_layers else s.caster_triangles + s.dynamic_triangles) \
+        if s.map_texels else 0
+    # a kept layer is copied in (keys of 8 bytes, depths of 4) where it would be cleared
+    layer_bytes = 16 if static_layers else 8
+    work = {
+        "refit": {"leaves": n, "nodes": max(2 * n - 1, 0),
+                  "bytes": n * 124 + max(n - 1, 0) * (108 + 2 * 40) + s.dynamic_vertices * 12},
+        "raster": {"pixels": s.pixels, **_raster(c.raster, drawn, 16)},
+        "shadow_map": {"texels": s.map_texels * s.lights, **_raster(c.maps, drawn_casters * s.lights, 8)},
+        "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "shadow_rays": c.any[0]},
+        "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
+                "samples": c.march[1], "cell_tests": c.march[2]},
+        "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
+        "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_pixels": c.seam_pixels},
+    }
+    work["raster"]["bytes"] += s.pixels * (layer_bytes + 20) + c.shaded_pixels * (TRIANGLE_SHADING + GBUFFER_WRITE - 20)
+    work["shadow_map"]["bytes"] += s.map_texels * s.lights * (layer_bytes // 2)
+    # the shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback): here
+    work["direct"]["bytes"] = (s.pixels * 16 + c.shaded_pixels * (GBUFFER_READ + s.lights * s.taps_per_light * MAP_TAP)
+                               + c.any[1] * NODE + c.any[2] * LEAF_TEST)
+    levels = sum(s.pixels // 16**k for k in range(1, 4))
+    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + c.reflective_pixels * (36 + 24 + 28)
+                            + c.march[1] * 4 + c.march[2] * 8 + c.ssr_pixels * (TRIANGLE_SHADING + 40))
+    work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + c.closest[1] * NODE + c.closest[2] * LEAF_TEST
+                                 + c.closest[0] * TRIANGLE_SHADING)
+    blur = (2 * s.blur_radius + 1) ** 2
+    work["compose"]["bytes"] = s.pixels * 32 + c.reflective_pixels * (9 * 8 + 28) + c.seam_pixels * blur * 20
+    if refreshed:
+        rows, tested, written = c.refresh
+        work["static_layers"] = {"tile_rows": rows, "fragments_tested": tested, "fragments_written": written,
+                                 "bytes": (s.static_triangles + s.caster_triangles * s.lights) * SETUP + rows * ROW
+                                 + written * 16}
+    return work
+
+
+def work_totals(work: dict[str, dict]) -> dict[str, int]:
+    """The frame's work in the figures its goals are stated in: fragments tested, SSR samples (depth
+    samples and cell tests), tree nodes visited (traced rays, refit), shadow rays and bytes."""
+    return {
+        "fragments": sum(w.get("fragments_tested", 0) for w in work.values()),
+        "ssr_samples": work["ssr"]["samples"] + work["ssr"]["cell_tests"],
+        "nodes": work["raytrace"]["nodes"] + work["refit"]["nodes"],
+        "shadow_rays": work["direct"]["shadow_rays"],
+        "bytes": sum(w["bytes"] for w in work.values()),
+    }
+
+
+@dataclass
+class FrameStats:
+    """A rendered frame's figures, derived once from its counters (frame_stats): what `run`, `render`,
+    `table`, `bench` and `report` record."""
+
+    mode: str
+    ms: dict[str, float]
+    ssr_pixels: int  # resolved by SSR: hits, and rays that left the scene (see ssr_sky_pixels)
+    ssr_sky_pixels: int  # resolved by SSR as the background (types.SSR_SKY)
+    raytraced_pixels: int
+    rays_per_bounce: list[int]
+    shadow_rays: int
+    shadow_undecided_pixels: int = 0  # shadow = "hybrid": pixels the map left to shadow rays
+    failures: dict[str, int] = field(default_factory=dict)
+    ssr_march_passes: int = 0  # loop passes of every SSR march (samples, cell tests, descents): SSR's work
+    bvh_cost: float | None = None  # the refit dynamic tree's SAH cost over its cost when built (simbench only)
+    bvh_rebuilds: int = 0  # rebuilds of the dynamic tree so far (render.bvh.rebuild_when_cost_grows)
+    work: dict[str, dict] = field(default_factory=dict)  # per pass (pass_work)
+    static_refreshed: bool = False  # the static layers were drawn in this frame (render.reuse_static)
+
+    def figures(self) -> dict:
+        """The counted figures, as result files name them."""
+        return {"ssr_pixels": self.ssr_pixels, "ssr_sky_pixels": self.ssr_sky_pixels,
+                "raytraced_pixels": self.raytraced_pixels, "rays_per_bounce": self.rays_per_bounce,
+                "shadow_rays": self.shadow_rays, "shadow_undecided_pixels": self.shadow_undecided_pixels,
+                "ssr_failures": self.failures, "bvh_cost": self.bvh_cost, "bvh_rebuilds": self.bvh_rebuilds,
+                "ssr_march_passes": self.ssr_march_passes, "work": self.work, "work_total": work_totals(self.work),
+                "static_refreshed": self.static_refreshed}
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "ms": self.ms, **self.figures()}
+
+
+@dataclass(frozen=True)
+class FrameFacts:
+    """How the frame that was counted ran."""
+
+    mode: str
+    traced: bool  # the fallback ran (not SSR alone)
+    hybrid_shadows: bool  # shadow rays went to the pixels the maps left undecided
+    measures_cost: bool  # the dynamic tree's cost is its own
+    refreshed: bool  # the static layers were drawn in it
+    static_layers: bool  # it drew only the dynamic list over kept static layers
+
+
+def frame_stats(ms: dict[str, float], counts: FrameCounts, shape: FrameShape, facts: FrameFacts) -> FrameStats:
+    """The figures of a frame from its counts (`counts.also`: the listed shadow pixels, the dynamic
+    tree's cost [now, when built], its rebuilds) and pass times."""
+    shadow_undecided, (cost_now, cost_built), rebuilds = counts.also
+    return FrameStats(
+        mode=facts.mode, ms=ms, ssr_pixels=counts.ssr_pixels, ssr_sky_pixels=counts.sky_pixels,
+        raytraced_pixels=counts.failed if facts.traced else 0, rays_per_bounce=counts.rays_per_bounce,
+        shadow_rays=counts.any[0], failures=counts.failures, ssr_march_passes=counts.march[0],
+        shadow_undecided_pixels=int(shadow_undecided[0]) if facts.hybrid_shadows else 0,
+        bvh_cost=float(cost_now / cost_built) if facts.measures_cost else None, bvh_rebuilds=int(rebuilds[0]),
+        work=pass_work(counts, shape, facts.refreshed, facts.static_layers), static_refreshed=facts.refreshed,
+    )
