@@ -78,7 +78,7 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
                                + c.any[1] * NODE + c.any[2] * LEAF_TEST)
     levels = sum(s.pixels // 16**k for k in range(1, 4))
     work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + c.reflective_pixels * (36 + 24 + 28)
-                            + c.march[1] * 4 + c.march[2] * 8 + c.ssr_pixels * (TRIANGLE_SHADING + 40))
+                            + c.march[1] * 4 + c.march[2] * 8 + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 40))
     work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + c.closest[1] * NODE + c.closest[2] * LEAF_TEST
                                  + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
