@@ -161,7 +161,8 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
     r = Rasterizer((W, H), static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, W, H))
-    tiles = r._tile_count.numpy()
+    boxes, items = r._scratch.tile_box.numpy(), r._scratch.tile_count.numpy()
+    tiles = np.where(items > 0, (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 0)
     assert tiles[0] == 0
     assert 0 < tiles[1] < 0.75 * r.tiles_x * r.tiles_y
     o, d = _pixel_rays(camera, W, H)

@@ -10,11 +10,13 @@ triangle crossing the plane beside the view gets no tiles at all. Depth is exact
 perspective-correct: the ray-plane distance along d, whose component along the view axis is 1, so
 `depth` is view-space z.
 
-Work is spread over (triangle, 8x8 tile) pairs: a per-triangle count of the tiles its screen box
-overlaps, an exclusive scan, then a fixed grid of threads strides over all (pair, tile row) items
-(the total is read on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus many
-threads' work, never one thread's. Fragments resolve by an atomic minimum on (depth bits, triangle
-id): deterministic whatever the order, nearer wins, ties go to the lower triangle id.
+Work is spread over (triangle, 8-pixel tile column, pixel row) items, each the pixels of one tile's
+row inside the triangle's pixel box (its corners' projection, a pixel wider each side): a per-triangle
+count of its items, an exclusive scan, then a fixed grid of threads strides over all items (the total
+is read on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus
+many threads' work, never one thread's, and a triangle of a few pixels tests a few pixels: a row tests
+only the span its edge functions allow (_row_span). Fragments resolve by an atomic minimum on (depth
+bits, triangle id): deterministic whatever the order, nearer wins, ties go to the lower triangle id.
 
 Fill rule: top-left on edge functions oriented so that inside is positive; a pixel centre exactly on
 an edge shared by two triangles belongs to exactly one of them.
@@ -70,6 +72,21 @@ def _inside(e: wp.vec3, x: float, y: float) -> bool:
 
 
 @wp.func
+def _row_span(e: wp.vec3, y: float, lo: int, hi: int) -> wp.vec2i:
+    """The pixels [lo, hi) of row y (centres at px + 0.5) narrowed to where edge e's function can be
+    positive, from where it crosses zero, a pixel wider on each side. Narrowed only where the function
+    changes along the row by far more than its rounding, so that no pixel the exact test (_inside)
+    passes is left out; the pixels kept are tested exactly."""
+    c = e[1] * y + e[2]
+    if wp.abs(e[0]) <= 1.0e-4 * (wp.abs(e[1] * y) + wp.abs(e[2])):
+        return wp.vec2i(lo, hi)
+    x = wp.clamp(-c / e[0], float(lo) - 4.0, float(hi) + 4.0)  # where the function is 0
+    if e[0] > 0.0:  # inside to the right of x
+        return wp.vec2i(wp.max(lo, int(wp.floor(x - 0.5)) - 1), hi)
+    return wp.vec2i(lo, wp.min(hi, int(wp.floor(x - 0.5)) + 2))
+
+
+@wp.func
 def _grow_to_point(view: PinholeView, box: wp.vec4, a: wp.vec3, z: float) -> wp.vec4:
     """`box` (x0, y0, x1, y1, pixels) grown to hold the projection of eye-relative a at view depth z > 0."""
     s = screen_point(view, a, z)
@@ -94,9 +111,12 @@ def _grow_by_near_crossing(view: PinholeView, box: wp.vec4, a: wp.vec3, za: floa
 @wp.struct
 class TriangleSetup:
     """Per triangle of a draw (its index in the draw's range): its edge functions and the tiles of its
-    screen box, their count and, after a scan, where its (triangle, tile) pairs start."""
+    screen box, their count and, after a scan, where its (triangle, tile) pairs start. A tile row
+    tests only the pixels of the triangle's own box, a pixel wider on each side than where its corners
+    project (rounding), so a small triangle tests a few pixels, not its tiles' 64."""
 
     edges: wp.array2d(dtype=wp.vec3)
+    pixel_box: wp.array(dtype=wp.vec4i)  # the pixels (first x, first y, last x, last y) its centres can cover
     tile_box: wp.array(dtype=wp.vec4i)
     tile_count: wp.array(dtype=wp.int32)
     tile_offset: wp.array(dtype=wp.int32)
@@ -152,8 +172,11 @@ def _setup_kernel(
     ty0 = int(y0) // TILE
     tx1 = wp.min((int(x1) + TILE) // TILE, tiles_x)  # exclusive
     ty1 = wp.min((int(y1) + TILE) // TILE, tiles_y)
+    pixels = wp.vec4i(wp.max(int(x0) - 1, 0), wp.max(int(y0) - 1, 0), wp.min(int(x1) + 1, view.width - 1),
+                      wp.min(int(y1) + 1, view.height - 1))
+    setup.pixel_box[tri] = pixels
     setup.tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
-    tile_count[tri] = (tx1 - tx0) * (ty1 - ty0)
+    tile_count[tri] = (tx1 - tx0) * (pixels[3] - pixels[1] + 1)  # a work item per tile column and pixel row
 
 
 @wp.func_native("""
@@ -206,46 +229,47 @@ def _fragment_kernel(
     depth_bits: wp.array(dtype=wp.uint32),
     work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tile rows, pixels tested, fragments written
 ):
-    """Each thread strides over (triangle, tile, tile row) items and tests the row's pixels; a fragment
+    """Each thread strides over (triangle, tile column, pixel row) items and tests the row's pixels of the
+    tile that lie in the triangle's pixel box; a fragment
     goes into `fragments` as a (depth, global triangle) key or, `depth_only`, into `depth_bits` as its
     depth."""
     tile_offset = setup.tile_offset
-    total = (tile_offset[count - 1] + setup.tile_count[count - 1]) * TILE
+    total = tile_offset[count - 1] + setup.tile_count[count - 1]
     rows = int(0)
     tested = int(0)
     written = int(0)
     for item in range(wp.tid(), total, _ITEM_THREADS):
         rows += 1
-        pair = item // TILE
-        tri = _owner_of_pair(tile_offset, count, pair)
+        tri = _owner_of_pair(tile_offset, count, item)
         box = setup.tile_box[tri]
-        k = pair - tile_offset[tri]
+        pixels = setup.pixel_box[tri]
+        k = item - tile_offset[tri]
         w = box[2] - box[0]
         tx = box[0] + k % w
-        ty = box[1] + k // w
+        py = pixels[1] + k // w
         e0 = setup.edges[tri, 0]
         e1 = setup.edges[tri, 1]
         e2 = setup.edges[tri, 2]
         v0, v1, v2 = triangle_vertices(tris, first + tri)
         n = wp.cross(v1 - v0, v2 - v0)
         plane = wp.dot(n, v0 - view.eye)
-        py = ty * TILE + item % TILE
-        if py < view.height:
-            y = float(py) + 0.5
-            for i in range(TILE):
-                px = tx * TILE + i
-                x = float(px) + 0.5
-                if px < view.width:
-                    tested += 1
-                if px < view.width and _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
-                    depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                    if depth > NEAR:
-                        written += 1
-                        if depth_only != 0:
-                            wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
-                        else:
-                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
-                            wp.atomic_min(fragments, py * view.width + px, key)
+        y = float(py) + 0.5
+        span = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
+        span = _row_span(e0, y, span[0], span[1])
+        span = _row_span(e1, y, span[0], span[1])
+        span = _row_span(e2, y, span[0], span[1])
+        for px in range(span[0], span[1]):
+            x = float(px) + 0.5
+            tested += 1
+            if _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
+                depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
+                if depth > NEAR:
+                    written += 1
+                    if depth_only != 0:
+                        wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
+                    else:
+                        key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
+                        wp.atomic_min(fragments, py * view.width + px, key)
     work[slot, wp.tid()] = wp.vec3i(rows, tested, written)
 
 
@@ -322,6 +346,7 @@ class _Draw:
         self.first, self.count, self.slot = first, count, slot
         self.setup = TriangleSetup()
         self.setup.edges = scratch.edges[:max(count, 1)]
+        self.setup.pixel_box = scratch.pixel_box[:max(count, 1)]
         self.setup.tile_box = scratch.tile_box[:max(count, 1)]
         self.setup.tile_count = scratch.tile_count[:max(count, 1)]
         self.setup.tile_offset = scratch.tile_offset[:max(count, 1)]
@@ -350,6 +375,7 @@ class Rasterizer:
         self.tiles_y = (self.height + TILE - 1) // TILE
         scratch = TriangleSetup()
         scratch.edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
+        scratch.pixel_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
         scratch.tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
         scratch.tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
         scratch.tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)

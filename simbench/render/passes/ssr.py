@@ -8,7 +8,7 @@ depth buffer's z at that pixel, without passing more than `thickness` behind it,
 then validated.
 
 Speed without changing the answer: a depth-range pyramid (nearest and farthest depth over cells of
-4, 16, 64 pixels) lets the march jump over every sample of a cell at once when the ray's depth over
+4, 16, 64, 256, 1024 pixels a side) lets the march jump over every sample of a cell at once when the ray's depth over
 that stretch (monotonic along the segment, so known from its two ends) is nearer than everything in
 the cell (no sample can hit), or farther than everything by more than the thickness (no sample can
 hit; every one passes behind). The samples taken, the step count and so every status and colour are those
@@ -77,7 +77,7 @@ from simbench.render.passes.shadows import per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
-PYRAMID_LEVELS = 3  # cells of 4, 16 and 64 pixels
+PYRAMID_LEVELS = 5  # cells of 4, 16, 64, 256 and 1024 pixels: a ray across a 1080p screen tests a handful
 
 
 @wp.struct
@@ -102,6 +102,8 @@ class DepthPyramid:
     width: int  # of the depth buffer
     offset_2: int  # where level 2 starts (level 1 at 0)
     offset_3: int
+    offset_4: int
+    offset_5: int
 
 
 
@@ -110,7 +112,8 @@ def pyramid_cell(pyramid: DepthPyramid, level: int, px: int, py: int) -> int:
     """Index in `depth_range` of the level-`level` cell (1..3) holding pixel (px, py)."""
     shift = 2 * level
     cells_x = (pyramid.width + (1 << shift) - 1) >> shift
-    offset = wp.where(level == 1, 0, wp.where(level == 2, pyramid.offset_2, pyramid.offset_3))
+    offset = wp.where(level == 1, 0, wp.where(level == 2, pyramid.offset_2, wp.where(
+        level == 3, pyramid.offset_3, wp.where(level == 4, pyramid.offset_4, pyramid.offset_5))))
     return offset + (py >> shift) * cells_x + (px >> shift)
 
 
@@ -260,7 +263,7 @@ class DepthPyramidBuffers:
 
     def __init__(self, width: int, height: int, device: wp.Device):
         self.width, self.height = width, height
-        self.offset, self.cells_x, self.cells_y = [0] * 4, [0] * 4, [0] * 4
+        self.offset, self.cells_x, self.cells_y = ([0] * (PYRAMID_LEVELS + 1) for _ in range(3))
         total = 0
         for level in range(1, PYRAMID_LEVELS + 1):
             size = 4**level
@@ -273,6 +276,8 @@ class DepthPyramidBuffers:
         self.pyramid.width = width
         self.pyramid.offset_2 = self.offset[2]
         self.pyramid.offset_3 = self.offset[3]
+        self.pyramid.offset_4 = self.offset[4]
+        self.pyramid.offset_5 = self.offset[5]
 
 
 def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthPyramid:
@@ -346,6 +351,8 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     failed_1 = pyramid_cell(pyramid, 1, ox, oy)
     failed_2 = pyramid_cell(pyramid, 2, ox, oy)
     failed_3 = pyramid_cell(pyramid, 3, ox, oy)
+    failed_4 = pyramid_cell(pyramid, 4, ox, oy)
+    failed_5 = pyramid_cell(pyramid, 5, ox, oy)
     passes = int(0)
     samples = int(0)
     cells = int(0)
@@ -371,7 +378,9 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         cell_index = int(-1)
         while level > 0:
             cell_index = pyramid_cell(pyramid, level, px, py)
-            if cell_index != wp.where(level == 1, failed_1, wp.where(level == 2, failed_2, failed_3)):
+            failed = wp.where(level == 1, failed_1, wp.where(level == 2, failed_2, wp.where(
+                level == 3, failed_3, wp.where(level == 4, failed_4, failed_5))))
+            if cell_index != failed:
                 break
             level -= 1
         if level > 0:
@@ -397,8 +406,12 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
                 failed_1 = cell_index
             elif level == 2:
                 failed_2 = cell_index
-            else:
+            elif level == 3:
                 failed_3 = cell_index
+            elif level == 4:
+                failed_4 = cell_index
+            else:
+                failed_5 = cell_index
             level -= 1
             continue
         z = _depth_along(seg, t)
