@@ -424,6 +424,35 @@ BLOCKS: dict[str, Callable[[], str]] = {
                                                  host="2 cores"),
     "rigid_sleep_cpu": lambda: rigid_backends("physics_rigid_sleep_cpu2_mujoco4.1.0_2026-12-17.json", host="2 cores"),
 }
+def render_work(before: str, full: str, kept: str) -> str:
+    """A steady-state frame's work per case: before, the full per-frame render now, and over the kept
+    static layers and answers, each total as a ratio to before."""
+    runs = [_load(name) for name in (before, full, kept)]
+    keys = ("fragments", "ssr_samples", "nodes", "shadow_rays", "bytes")
+
+    def cell(now: dict, then: dict, key: str) -> str:
+        ratio = f" ({now[key] / then[key]:.2f})" if then[key] else ""
+        return f"{now[key] / 1e6:.2f}{ratio}"
+
+    lines = _header("case", "frame", "fragments tested (M)", "SSR samples + cells (M)", "nodes visited (M)",
+                    "shadow rays (M)", "bytes (M, model)", "operations (ratio)", "device operations")
+    for case in runs[0]["cases"]:
+        key = (case["scenario"], case["count"])
+        rows = [next(c for c in run["cases"] if (c["scenario"], c["count"]) == key) for run in runs]
+        then = rows[0]["work_total"]
+        ops_then = sum(then[k] for k in keys[:4])
+        for label, row in zip(("before", "full per frame", "kept static"), rows):
+            now = row["work_total"]
+            ops = sum(now[k] for k in keys[:4])
+            lines.append(f"| {key[0]} x{key[1]} | {label} | " + " | ".join(cell(now, then, k) for k in keys)
+                         + f" | {ops / ops_then:.2f} | {row['device_operations']} |")
+    meta = runs[1]
+    return "\n".join(lines + _footer(
+        meta, f"{meta['resolution'][0]}x{meta['resolution'][1]}, the last of {meta['frames']} frames, "
+        "ratios to before; operations: fragments + SSR samples and cells + nodes + shadow rays",
+        before, full, kept))
+
+
 def policy_table() -> str:
     """The `auto` rules and their numbers, from simbench.policy (code, not a result file)."""
     from simbench.policy import RULES
@@ -434,6 +463,9 @@ def policy_table() -> str:
 
 
 BLOCKS["policy"] = policy_table
+BLOCKS["render_work"] = lambda: render_work("render_work_cpu2_warp1.20.1_1920x1080_2026-12-17_before.json",
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-17.json",
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-17_reuse_static.json")
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 
 

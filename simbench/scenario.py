@@ -41,6 +41,7 @@ class CameraConfig:
     target: Vec3  # the point looked at
     fov: float = _bounded(1.0, 179.0, default=45.0)  # vertical field of view, degrees
     up: Vec3 = (0.0, 0.0, 1.0)  # the view's up direction
+    orbit: float = 0.0  # degrees per frame the eye turns about the vertical axis through the target
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,9 @@ class RenderConfig:
     shadow: Literal["map", "raytrace", "hybrid"] = "map"
     shadow_map_resolution: int = _bounded(16, 16384, default=2048)  # texels per side
     smooth_normals: bool = True  # shade curved meshes with interpolated normals (normals.py); false: flat
+    # keep the static list's layers (G-buffer, shadow maps) and its reflected rays' first hits while the camera
+    # and lights stay put: a frame draws and traces only the dynamic list (reflections of static surfaces ray traced)
+    reuse_static: bool = False
     background: Vec3 = _bounded(0.0, 1.0, default=(0.55, 0.65, 0.8))  # the sky's colour
     ambient: float = _bounded(0.0, 1.0, default=0.1)  # light reaching shadowed surfaces
     ssr: SSRConfig = field(default_factory=SSRConfig)

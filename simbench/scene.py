@@ -38,6 +38,14 @@ class Camera:
         right = right / np.linalg.norm(right)
         return right, np.cross(right, forward), forward
 
+    def orbited(self, degrees: float) -> Camera:
+        """The camera with its eye turned by `degrees` about the vertical axis through its target."""
+        if degrees == 0.0:
+            return self
+        a = math.radians(degrees)
+        turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        return Camera(self.target + turn @ (self.position - self.target), self.target, self.up, self.fov_deg)
+
 
 @dataclass(frozen=True)
 class Light:
@@ -147,6 +155,11 @@ class RenderScene:
     dynamic: TriangleList  # its vertex buffer is the one the physics writes each frame
     casts_shadow: np.ndarray  # per object id (static objects, then dynamic ones): 1 if it casts shadows
     dynamic_reach: tuple[np.ndarray, np.ndarray] | None  # (lo, hi) round every place a dynamic object can be
+    orbit: float = 0.0  # degrees per frame the camera turns about its target (camera.orbit)
+
+    def camera_at(self, frame: int) -> Camera:
+        """The camera of frame `frame` (frame 0's is `camera`)."""
+        return self.camera.orbited(self.orbit * frame)
 
     @property
     def num_triangles(self) -> int:
@@ -327,7 +340,7 @@ def build_scene(scenario: Scenario, device: str | wp.Device | None = None) -> Sc
                             np.asarray(lc.color, float) * lc.intensity))
     casts_shadow = np.array([shape.casts_shadow for shape in shapes] + [True] * n, np.int32)
     render = RenderScene(scenario.render, device, camera, lights, _materials(scenario.materials, device), static,
-                         dynamic, casts_shadow, _dynamic_reach(scenario, template, static.points.numpy()))
+                         dynamic, casts_shadow, _dynamic_reach(scenario, template, static.points.numpy()), cam.orbit)
     names = [f"{obj.kind}:{obj.material}" for obj in scenario.static]
     return Scene(scenario, device, physics, render, names)
 

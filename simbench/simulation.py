@@ -127,6 +127,8 @@ class Simulation:
         """Queue the render of the current state with `renderer` (this simulation's own by default:
         several renderers may draw the same frame); read it with `finish_render`."""
         renderer = renderer or self.renderer
+        if self.scene.render.orbit:  # camera.orbit: this frame's camera
+            renderer.set_camera(self.scene.render.camera_at(self.frame))
         if self.render_graph:
             renderer.render_graph()
         else:

@@ -30,10 +30,12 @@ from simbench.scenario import Overrides, Scenario, load_scenario
 from simbench.scene import Scene, build_scene
 from simbench.simulation import Simulation, check_limits, sequential_frame_ms
 
+CACHED = "simbench"  # the implementation whose rows also time the frame over kept static layers
 CSV_COLUMNS = ["objects", "triangles_k", "dynamic_k", "implementation", "physics", "overlap", "mean_ms", "std_ms",
                "min_ms", "max_ms", "physics_ms", "vertices_ms", "frame_ms", "frame_std_ms", "ssim_mean", "ssim_min",
                "rmse_mean", "rmse_max", "paper_cuda_ms", "paper_optix_ms", "speedup_vs_cuda", "speedup_vs_optix",
-               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max", "bvh_rebuilds_per_100_frames"]
+               "frame_speedup_vs_cuda", "frame_speedup_vs_optix", "bvh_cost_max", "bvh_rebuilds_per_100_frames",
+               "cached_mean_ms", "cached_std_ms", "cached_ssim_mean", "cached_speedup_vs_cuda"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,14 +62,20 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     scene = build_scene(scenario, device)
     sim = Simulation(scene, implementations[0], render_graph=spec.render_graph)
     renderers = [sim.renderer] + [HybridRenderer(scene.render, implementation=i) for i in implementations[1:]]
+    cached = CACHED in implementations and not scenario.render.reuse_static
+    if cached:  # beside our full frame, the frame over the kept static layers and answers (render.reuse_static)
+        kept = dataclasses.replace(scene.render, config=dataclasses.replace(scenario.render, reuse_static=True))
+        renderers.append(HybridRenderer(kept, implementation=CACHED))
     samples = [{"render": [], "frame": [], "ssim": [], "rmse": [], "bvh_cost": [], "bvh_rebuilds": 0}
-               for _ in implementations]
-    rebuilds_before = [0] * len(implementations)
+               for _ in renderers]
+    rebuilds_before = [0] * len(renderers)
     physics, vertices = [], []
     for f in range(spec.warmup + spec.frames):
         sim.begin_frame()
         measured = f >= spec.warmup
-        order = [(j + f) % len(renderers) for j in range(len(renderers))]
+        # the implementations take turns to draw first; the cached frame comes after them
+        order = [(j + f) % len(implementations) for j in range(len(implementations))] + ([len(renderers) - 1] if cached
+                                                                                        else [])
         # the frame's first renderer draws while the physics (with overlap) steps the next frame;
         # its frame is timed whole, the others are timed as renders only
         sim.enqueue_render(renderers[order[0]])
@@ -96,8 +104,16 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
         if progress:
             progress.update(1)
     sim.close()
-    return [_row(scene, impl, sim.backend.name, sim.overlap, {**samples[k], "physics": physics, "vertices": vertices})
+    rows = [_row(scene, impl, sim.backend.name, sim.overlap, {**samples[k], "physics": physics, "vertices": vertices})
             for k, impl in enumerate(implementations)]
+    if cached:
+        row = rows[implementations.index(CACHED)]
+        render, ssim = samples[-1]["render"], samples[-1]["ssim"]
+        row.update(cached_mean_ms=statistics.fmean(render), cached_std_ms=statistics.pstdev(render),
+                   cached_ssim_mean=statistics.fmean(ssim) if ssim else None,
+                   cached_speedup_vs_cuda=row["paper_cuda_ms"] / statistics.fmean(render) if row["paper_cuda_ms"]
+                   else None)
+    return rows
 
 
 def _row(scene: Scene, implementation: str, backend: str, overlap: bool, samples: dict[str, list[float]]) -> dict:
@@ -151,6 +167,12 @@ def _speedup(x: float | None) -> str:
     return "–" if x is None else f"{x:.1f}x"
 
 
+def _cached(row: dict) -> str:
+    if row.get("cached_mean_ms") is None:
+        return "–"
+    return f"{row['cached_mean_ms']:.3f} +- {row['cached_std_ms']:.3f} ({_speedup(row['cached_speedup_vs_cuda'])})"
+
+
 def markdown(table: dict) -> str:
     meta = table["meta"]
     published = meta.get("paper_table", "none")
@@ -169,13 +191,15 @@ def markdown(table: dict) -> str:
         "MJWarp and the FEM on a second stream) while the device renders this one, and *frame* is the wall time "
         "from the frame's start to its counters read back, "
         "over the frames this implementation drew first. "
-        "The speed-ups divide the paper's time by our render, then by our whole frame. Paper: "
-        + paper.CITATION + ".",
+        "The speed-ups divide the paper's time by our render, then by our whole frame. *Cached render* (our "
+        "rows) is the same frame drawn over the static list's kept layers and answers (render.reuse_static: "
+        "the dynamic list alone rasterized and traced, every static reflection ray traced), beside the "
+        "full per-frame render that the headline columns time. Paper: " + paper.CITATION + ".",
         "",
         "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | render mean +- std (ms) | render min, max (ms) "
         "| implementation | physics | physics (ms) | vertices (ms) | frame (ms) | SSIM mean / min "
-        "| render speed-up vs paper CUDA / OptiX | frame speed-up vs paper CUDA / OptiX |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| render speed-up vs paper CUDA / OptiX | frame speed-up vs paper CUDA / OptiX | cached render (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table["rows"]:
         lines.append(
@@ -185,11 +209,12 @@ def markdown(table: dict) -> str:
             f"{r['physics_ms']:.3f} | {r['vertices_ms']:.3f} | {_fmt(r['frame_ms'], '.3f')} | "
             f"{_fmt(r['ssim_mean'], '.4f')} / {_fmt(r['ssim_min'], '.4f')} | "
             f"{_speedup(r['speedup_vs_cuda'])} / {_speedup(r['speedup_vs_optix'])} | "
-            f"{_speedup(r['frame_speedup_vs_cuda'])} / {_speedup(r['frame_speedup_vs_optix'])} |")
+            f"{_speedup(r['frame_speedup_vs_cuda'])} / {_speedup(r['frame_speedup_vs_optix'])} | "
+            f"{_cached(r)} |")
     for impl, rows in paper.paper_table(published).items():
         for p in rows:
             lines.append(f"| {p['objects']} | {p['triangles_k']} | {p['dynamic_k']} | {p['mean_ms']} +- {p['std_ms']} "
-                         f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – | – | – | – | – |")
+                         f"| {p['min_ms']}, {p['max_ms']} | paper {impl} | – | – | – | – | – | – | – | – |")
     return "\n".join(lines) + "\n" + _verdict(table["rows"])
 
 

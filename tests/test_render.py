@@ -18,6 +18,7 @@ from simbench.render.frame.types import (
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario, scenario_from_dict
 from simbench.scene import build_scene
+from simbench.simulation import Simulation
 
 W, H = 160, 90
 
@@ -260,3 +261,39 @@ def test_frame_counters_are_the_sums_of_the_per_pixel_buffers(device):
     assert (work["raytrace"]["rays"], work["raytrace"]["nodes"], work["raytrace"]["triangles"]) == tuple(
         rays[:, :3].sum(0))
     assert work["direct"]["shadow_rays"] == stats.shadow_rays and work["raytrace"]["nodes"] > 0
+
+
+@pytest.mark.parametrize(("name", "sets"), [("bunnies", ()), ("teapots", ()), ("mirrors", ()),
+                                            ("bunnies", ("camera.orbit=4.0",)),
+                                            ("teapots", ("render.shadow=hybrid",))])
+def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_reflection(device, name, sets):
+    """render.reuse_static keeps the static list's G-buffer and shadow-map layers and each reflective static
+    pixel's first static hit, and each frame draws and traces the dynamic list alone: its frames equal,
+    bit for bit, the full renderer's with every reflection ray traced (FORCED_FALLBACK; the dynamic
+    objects here reflect nothing), frame after frame as the objects move, and with the camera orbiting
+    (the layers drawn again each frame). A frame over kept layers makes only the dynamic list's fragments
+    and marches no SSR sample."""
+    sims = {reuse: Simulation(build_scene(load_scenario(name, Overrides(
+        count=3, resolution=(W, H), seed=1, sets=(f"render.reuse_static={str(reuse).lower()}", *sets))), device))
+        for reuse in (False, True)}
+    orbiting = bool(sets) and sets[0].startswith("camera")
+    for frame in range(4):
+        for sim in sims.values():
+            sim.step()
+        kept = sims[True].stats
+        traced = sims[False].renderer.render(FORCED_FALLBACK)
+        np.testing.assert_array_equal(sims[True].renderer.image.numpy(), traced.numpy())
+        assert kept.static_refreshed == (frame == 0 or orbiting)
+        assert kept.work["ssr"]["samples"] == 0 and kept.failures["static_kept"] > 0
+        assert kept.work["raster"]["triangles"] == sims[True].scene.render.dynamic.num_triangles
+    full = sims[False].stats
+    assert full.work["raster"]["triangles"] == sims[False].scene.num_triangles and full.failures["static_kept"] == 0
+
+
+def test_kept_static_answers_need_our_two_trees(device):
+    from simbench.errors import InputError
+
+    scene = build_scene(load_scenario("bunnies", Overrides(count=2, resolution=(W, H),
+                                                          sets=("render.reuse_static=true",))), device)
+    with pytest.raises(InputError, match="reuse_static"):
+        HybridRenderer(scene.render, implementation="rebuild")

@@ -166,11 +166,15 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec3i), arr(direct, wp.vec3i)
     frame.seams, frame.fallback_work = arr(seams), arr(path, PathWork)
     frame.failures.count = arr(np.array([listed]))
-    buffers = counted_buffers(frame, arr(triangle), arr(raster, wp.vec3i), arr(maps, wp.vec3i))
+    tiles = 97
+    raster_dirty, map_dirty = rng.integers(0, 2, (1, 2, tiles)), rng.integers(0, 2, (lights, 2, tiles))
+    buffers = counted_buffers(frame, arr(triangle), (arr(raster, wp.vec3i), arr(raster_dirty)),
+                              (arr(maps, wp.vec3i), arr(map_dirty)))
     also = wp.array([7, -3], dtype=wp.int32, device=device)
     counters = FrameCounters(device, buffers, lights, also_read=[also])
     reflective = status != NOT_REFLECTIVE
-    for include, refreshed in ((True, False), (False, True)):
+    for include, refreshed in ((True, (False, False)), (False, (True, True)), (True, (True, False)),
+                               (False, (False, True))):
         c = counters.read(include, refreshed, bounces=3)
         assert c.also[0].tolist() == [7, -3]  # read back with the counts
         counts = np.bincount(status, minlength=NUM_STATUSES)
@@ -184,7 +188,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.march == tuple(march[reflective].sum(0)) and c.seam_pixels == seams[reflective].sum()
         assert c.shaded_pixels == (triangle >= 0).sum()
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
-        assert c.refresh == (tuple(raster[1].sum(0) + maps[lights:].sum((0, 1))) if refreshed else (0, 0, 0))
+        assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
+        assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
 
 
 def test_ray_distribution_tints_who_made_each_reflection(rng):

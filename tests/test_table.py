@@ -30,6 +30,9 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         # MuJoCo C overlapped: each implementation draws first (and is timed whole) in one of the 3 frames
         assert r["physics"] == "mujoco" and r["overlap"] and r["frame_std_ms"] == 0
         assert r["frame_speedup_vs_cuda"] == pytest.approx(r["paper_cuda_ms"] / r["frame_ms"])
+        # beside our full frame, the frame over the kept static layers and answers (render.reuse_static)
+        cached = r["implementation"] == "simbench"
+        assert (r.get("cached_mean_ms", 0) > 0 and r["cached_ssim_mean"] > 0.9) if cached else "cached_mean_ms" not in r
     # one simulation drawn by all three: the same images whatever the structure (but where two structures
     # break a hit tie between triangles differently: one pixel of these 576 moves SSIM in the 4th decimal)
     for count in (5, 10):
@@ -41,7 +44,7 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
     md = (tmp_path / "table.md").read_text()
     assert "| # objects | triangles (x10^3) | dynamic triangles (x10^3) | render mean +- std (ms)" in md
     assert "| physics (ms) | vertices (ms) | frame (ms) |" in md and "*frame* = physics + vertices + render" in md
-    assert "| mujoco, overlapped |" in md
+    assert "| mujoco, overlapped |" in md and "| cached render (ms) |" in md
     assert "paper CUDA" in md and "paper OptiX" in md
     meta = json.loads((tmp_path / "table.json").read_text())["meta"]
     assert {"device", "warp", "mujoco", "mujoco_warp", "resolution", "date", "commit"} <= set(meta)

@@ -15,8 +15,9 @@ import sys
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh.accel import RefitPass, make_accel
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.errors import InputError
+from simbench.render.bvh.accel import RefitPass, TwoTreesRefit, make_accel
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, kept_reflections
 from simbench.render.frame.counters import FrameCounters, counted_buffers
 from simbench.render.frame.launches import device_operations
 from simbench.render.frame.timer import PassTimer
@@ -27,11 +28,11 @@ from simbench.render.passes.direct import DirectPass
 from simbench.render.passes.lights import make_lights
 from simbench.render.passes.material import material_table
 from simbench.render.passes.raster import Rasterizer, RasterPass
-from simbench.render.passes.raytrace import FallbackPass, trace_reference
+from simbench.render.passes.raytrace import FallbackPass, keep_static_reflections, trace_reference
 from simbench.render.passes.shading import make_lighting
 from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_RAYTRACE, ShadowMapPass, Shadows
 from simbench.render.passes.ssr import PYRAMID_LEVELS, SSRParams, SSRPass
-from simbench.scene import RenderScene
+from simbench.scene import Camera, RenderScene
 
 
 def _no_lap(name: str) -> None:
@@ -63,21 +64,27 @@ class HybridRenderer:
         cfg = scene.config
         self.width, self.height = resolution or cfg.resolution
         dev = self.device = scene.device
+        self.reuse = cfg.reuse_static
+        if self.reuse and implementation != TwoTreesRefit.implementation:
+            raise InputError("render.reuse_static", implementation, "expected implementation 'simbench' (it keeps "
+                             "the static tree's first hits and traces the dynamic tree alone), or reuse_static false")
         self.accel = make_accel(scene, implementation)
-        self.view = pinhole_view(scene.camera, self.width, self.height)
-        self.raster = Rasterizer((self.width, self.height), scene.static, scene.dynamic, scene.materials, slots=2)
-        self.shadows = Shadows(scene, shadow or cfg.shadow)
+        self.camera = scene.camera
+        self.view = pinhole_view(self.camera, self.width, self.height)
+        self.raster = Rasterizer((self.width, self.height), scene.static, scene.dynamic, scene.materials)
+        self.shadows = Shadows(scene, shadow or cfg.shadow, over_static=self.reuse)
         materials, lights = material_table(scene.materials), make_lights(scene.lights, cfg.ambient, dev)
         background = wp.vec3(*cfg.background)
         lighting = make_lighting(materials, lights, self.shadows.mode, self.shadows.maps, background)
-        self.inputs = FrameInputs(self.raster.gbuffer, self.view, self.accel.geometry, lighting)
+        self.inputs = FrameInputs(self.raster.gbuffer, self.view, self.accel.geometry, lighting,
+                                  kept_reflections(self.width * self.height if self.reuse else 1, dev))
         self.reference_lighting = make_lighting(materials, lights, SHADOW_RAYTRACE, self.shadows.maps, background)
         self.frame = FrameBuffers(self.width, self.height, dev)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
         self.passes = [
             RefitPass(self.accel),
-            RasterPass(self.raster, self.view),
+            RasterPass(self.raster, self.view, over_static=self.reuse),
             *([ShadowMapPass(self.shadows)] if self.shadows.has_maps else []),
             DirectPass(self.inputs, self.frame),
             SSRPass(self.ssr, cfg.ssr.shade_hits, self.inputs, self.frame),
@@ -85,7 +92,8 @@ class HybridRenderer:
             ComposePass(cfg.blur.radius, cfg.blur.sigma, self.inputs, self.frame),
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
-        counted = counted_buffers(self.frame, self.gbuffer.triangle, self.raster.work, self.shadows.work)
+        counted = counted_buffers(self.frame, self.gbuffer.triangle, (self.raster.work, self.raster.dirty),
+                                  (self.shadows.work, self.shadows.dirty))
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
                                                  self.accel.rebuilds])
@@ -101,6 +109,8 @@ class HybridRenderer:
         self.timer = PassTimer(dev)
         self._graph = None  # render_graph's capture
         self._last_mode = HYBRID
+        self._layers_camera = None  # reuse_static: the camera the static layers were drawn from
+        self._refreshed = (False, False)  # the last frame drew the camera's, the maps' static layers
 
     def pass_named(self, name: str):
         """The pass whose lap is `name` (benchmarks reach into one pass's buffers)."""
@@ -126,14 +136,39 @@ class HybridRenderer:
     def status(self) -> wp.array:
         return self.frame.status
 
+    def set_camera(self, camera: Camera) -> None:
+        """Look from `camera` from the next frame on (the static layers are drawn again from it)."""
+        if camera is self.camera:
+            return
+        self.camera = camera
+        moved = pinhole_view(camera, self.width, self.height)
+        for name in ("eye", "forward", "right", "up", "d0", "dx", "dy"):  # in place: the passes hold this struct
+            setattr(self.view, name, getattr(moved, name))
+        self._graph = None  # it holds the old view's values
+
+    def _draw_static_layers(self) -> tuple[bool, bool]:
+        """reuse_static, when the camera is not the one the layers were drawn from: the static list's
+        G-buffer layer and each reflective pixel's first static hit, and (once) the shadow maps' static
+        layers; which of the two were drawn."""
+        if not self.reuse or self._layers_camera is self.camera:
+            return False, False
+        self.raster.draw_static_layer(self.view)
+        keep_static_reflections(self.inputs, self.bounces)
+        self._layers_camera = self.camera
+        return True, self.shadows.draw_static_layers()
+
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:
         """One frame from the scene's current vertex buffers (`mode`: types.HYBRID, SSR_ONLY or
-        FORCED_FALLBACK); returns the image (H*W vec3).
+        FORCED_FALLBACK); returns the image (H*W vec3). With reuse_static, the static layers are drawn
+        first where the camera moved (timed as "static_layers").
 
         With timed=False no timing events are recorded, so the frame can be captured in a CUDA graph."""
         lap = self.timer.lap if timed else _no_lap
         if timed:
             self.timer.start()
+        self._refreshed = self._draw_static_layers()
+        if any(self._refreshed):
+            lap("static_layers")
         for render_pass in self.passes:
             render_pass.run(mode)
             lap(render_pass.name)
@@ -144,6 +179,7 @@ class HybridRenderer:
         """A hybrid frame replayed from a graph captured on first use (a CUDA graph, or Warp's CPU
         capture): the same passes on the same buffers, without the host's per-launch cost. Timed as
         a whole: `stats().ms` holds "graph" and "frame" only."""
+        refreshed = self._draw_static_layers()  # launched: a graph replays the frames after them
         if self._graph is None:
             with wp.ScopedCapture(self.device) as capture:
                 self.render(HYBRID, timed=False)
@@ -154,14 +190,15 @@ class HybridRenderer:
         if timed:
             self.timer.lap("graph")
         self._last_mode = HYBRID
+        self._refreshed = refreshed
         return self.image
 
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (one read-back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
-        counts = self.counters.read(traced, refreshed=False, bounces=self.bounces)
+        counts = self.counters.read(traced, refreshed=self._refreshed, bounces=self.bounces)
         facts = FrameFacts(self._last_mode, traced, self.shadows.mode == SHADOW_HYBRID, self.accel.measures_cost,
-                           refreshed=False, static_layers=False)
+                           refreshed=any(self._refreshed), static_layers=self.reuse)
         return frame_stats(self.timer.milliseconds(), counts, self.shape, facts)
 
     def device_operations(self, mode: str = HYBRID) -> int:

@@ -10,7 +10,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.frame.pixel_list import PixelList
-from simbench.render.frame.types import PathWork, PinholeView, RayWork
+from simbench.render.frame.types import Hit, PathWork, PinholeView, RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import Lighting
 
@@ -26,12 +26,42 @@ class SSRBuffers:
     hit_triangle: wp.array(dtype=wp.int32)
 
 
+@wp.struct
+class KeptReflections:
+    """render.reuse_static: per pixel, the static triangle it showed when the static layers were drawn
+    (-1: none, or not reflective) and that surface's reflected ray's first hit among the static triangles
+    (t = 1e30 where it hits none), kept while the camera stays put."""
+
+    surface: wp.array(dtype=wp.int32)
+    hit: wp.array(dtype=Hit)
+
+
+def kept_reflections(pixels: int, device: wp.Device) -> KeptReflections:
+    """Buffers for `pixels` pixels (1: none is kept, and kernels look only where the buffers reach);
+    none of them kept until they are filled."""
+    kept = KeptReflections()
+    kept.surface = wp.full(pixels, -1, dtype=wp.int32, device=device)
+    kept.hit = wp.zeros(pixels, dtype=Hit, device=device)
+    return kept
+
+
+@wp.func
+def is_kept(kept: KeptReflections, gbuffer: GBuffer, pixel: int) -> bool:
+    """Whether the pixel's reflection is kept (reuse_static): it still shows the static surface it
+    showed when its reflected ray's first static hit was kept."""
+    if pixel >= kept.surface.shape[0]:
+        return False
+    surface = kept.surface[pixel]
+    return surface >= 0 and surface == gbuffer.triangle[pixel]
+
+
 @dataclass
 class FrameInputs:
     gbuffer: GBuffer
     view: PinholeView
     geometry: Geometry  # both lists' triangles and BVHs
     lighting: Lighting  # materials, lights, shadows, the background
+    kept: KeptReflections | None = None  # render.reuse_static (else one pixel's, never kept: no pixel uses it)
 
 
 class FrameBuffers:

@@ -27,11 +27,12 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 3),
-           ("shaded", 1), ("seams", 1), ("raster", 3), ("maps", 3), ("refresh", 3))
+           ("shaded", 1), ("seams", 1), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
+_DIRTY = _AT["dirty"]
 _THREADS = 4096
 _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int64)
 
@@ -49,6 +50,8 @@ class CountedBuffers:
     fallback_count: wp.array(dtype=wp.int32)
     raster_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: slot 0 the frame's draw, 1 the static layer's
     map_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: a slot per light, then per light's static layer
+    raster_dirty: wp.array3d(dtype=wp.int32)  # [target, frame, tile]: tiles the dynamic list reached over a kept
+    map_dirty: wp.array3d(dtype=wp.int32)  # layer, in this frame and the last (Rasterizer.dirty)
 
 
 @wp.func
@@ -69,13 +72,24 @@ def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first:
     return local
 
 
+@wp.func
+def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int) -> wp.int64:
+    """Tiles, columns t, t + T, ... of every target, that either frame's dynamic list reached."""
+    count = wp.int64(0)
+    for target in range(dirty.shape[0]):
+        for tile in range(t, dirty.shape[2], _THREADS):
+            if dirty[target, 0, tile] != 0 or dirty[target, 1, tile] != 0:
+                count += wp.int64(1)
+    return count
+
+
 @wp.kernel
 def _frame_counts_kernel(
     # Data in:
     buffers: CountedBuffers,
     # In:
     include_fallback: int,
-    refreshed: int,  # the static layers were drawn in this frame
+    refreshed: int,  # the static layers drawn in this frame: 1 the camera's, 2 the maps', 3 both
     lights: int,
     # Data out:
     counts: wp.array(dtype=wp.int64),
@@ -103,8 +117,11 @@ def _frame_counts_kernel(
         local = _add_rays(local, _ANY, path[3], path[4], path[5])
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t)
     local = _add_draws(local, _MAPS, b.map_work, 0, lights, t)
-    if refreshed != 0:
+    local[_DIRTY] += _touched_tiles(b.raster_dirty, t)
+    local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t)
+    if refreshed % 2 == 1:
         local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t)
+    if refreshed >= 2:
         local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t)
     for j in range(_NUM_COUNTS):
         if local[j] != wp.int64(0):
@@ -126,6 +143,7 @@ class FrameCounts(NamedTuple):
     raster: tuple[int, int, int]  # the camera's draw: tile rows, pixels tested, fragments written
     maps: tuple[int, int, int]  # the shadow maps' draws, all lights
     refresh: tuple[int, int, int]  # the static layers' draws, when they were redrawn in this frame
+    dirty_tiles: tuple[int, int]  # over kept static layers: the camera's, the maps' 8x8 tiles touched
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -140,12 +158,12 @@ class FrameCounters:
         self._read = [(a, wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=device.is_cuda))
                       for a in (self._counts, *also_read)]
 
-    def read(self, include_fallback: bool, refreshed: bool, bounces: int) -> FrameCounts:
+    def read(self, include_fallback: bool, refreshed: tuple[bool, bool], bounces: int) -> FrameCounts:
         """The last frame's counts, and the arrays of `also_read`: one read-back, which waits for every
-        stream of the device."""
+        stream of the device. `refreshed`: the frame drew the camera's and the maps' static layers."""
         self._counts.zero_()
         wp.launch(_frame_counts_kernel, _THREADS,
-                  inputs=[self.buffers, int(include_fallback), int(refreshed), self.lights],
+                  inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
             wp.copy(host, src)
@@ -163,14 +181,15 @@ class FrameCounters:
             failed=sum(failures.values()), failures=failures, reflective_pixels=reflective,
             rays_per_bounce=c[_BOUNCE: _BOUNCE + bounces], closest=three(_CLOSEST), any=three(_ANY),
             march=three(_MARCH), shaded_pixels=c[_SHADED], seam_pixels=c[_SEAMS], raster=three(_RASTER),
-            maps=three(_MAPS), refresh=three(_REFRESH), also=also)
+            maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]), also=also)
 
 
-def counted_buffers(frame: FrameBuffers, triangle: wp.array, raster_work: wp.array, map_work: wp.array,
-                    ) -> CountedBuffers:
+def counted_buffers(frame: FrameBuffers, triangle: wp.array, raster_counts: tuple[wp.array, wp.array],
+                    map_counts: tuple[wp.array, wp.array]) -> CountedBuffers:
+    """`raster_counts`, `map_counts`: the rasterizers' (work, dirty) arrays."""
     out = CountedBuffers()
     out.status, out.triangle, out.march_work, out.direct_work = frame.status, triangle, frame.march_work, \
         frame.direct_work
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
-    out.raster_work, out.map_work = raster_work, map_work
+    (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
     return out

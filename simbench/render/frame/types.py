@@ -179,9 +179,11 @@ INVALID = 7
 REFLECTIVE = 8
 FORCED = 9
 SSR_SKY = 10  # resolved: the ray left the scene's box in front of the depth buffer, so it sees the background
-NUM_STATUSES = 11
+STATIC_KEPT = 11  # not marched: a static surface whose reflected ray's first static hit is kept (reuse_static)
+NUM_STATUSES = 12
 STATUS_NAMES = {OFFSCREEN: "offscreen", BEHIND: "behind", BACKFACE: "backface", STEPS: "steps",
-                DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced"}
+                DISTANCE: "distance", INVALID: "invalid", REFLECTIVE: "reflective", FORCED: "forced",
+                STATIC_KEPT: "static_kept"}
 
 
 @wp.func

@@ -26,6 +26,7 @@ ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its t
 NODE = 64  # a traversal step: two child records
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
+TILE_PIXELS = 64  # an 8x8 tile's
 
 
 @dataclass(frozen=True)
@@ -58,8 +59,6 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     drawn = s.dynamic_triangles if static_layers else s.static_triangles + s.dynamic_triangles
     drawn_casters = (s.dynamic_triangles if static_layers else s.caster_triangles + s.dynamic_triangles) \
         if s.map_texels else 0
-    # a kept layer is copied in (keys of 8 bytes, depths of 4) where it would be cleared
-    layer_bytes = 16 if static_layers else 8
     work = {
         "refit": {"leaves": n, "nodes": max(2 * n - 1, 0),
                   "bytes": n * 124 + max(n - 1, 0) * (108 + 2 * 40) + s.dynamic_vertices * 12},
@@ -71,16 +70,25 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
         "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_pixels": c.seam_pixels},
     }
-    work["raster"]["bytes"] += s.pixels * (layer_bytes + 20) + c.shaded_pixels * (TRIANGLE_SHADING + GBUFFER_WRITE - 20)
-    work["shadow_map"]["bytes"] += s.map_texels * s.lights * (layer_bytes // 2)
+    if static_layers:  # over kept layers: every pixel's tile flags; the tiles the dynamic list reached, resolved
+        touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
+        work["raster"].update(dirty_tiles=c.dirty_tiles[0])
+        work["shadow_map"].update(dirty_tiles=c.dirty_tiles[1])
+        work["raster"]["bytes"] += s.pixels * 12 + touched * (16 + 8 + TRIANGLE_SHADING + GBUFFER_WRITE)
+        work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4 + texels * 8
+    else:  # the fragments read and reset, every pixel's G-buffer written (the background's in part)
+        work["raster"]["bytes"] += s.pixels * 28 + c.shaded_pixels * (TRIANGLE_SHADING + GBUFFER_WRITE - 20)
+        work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4
     # the shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback): here
     work["direct"]["bytes"] = (s.pixels * 16 + c.shaded_pixels * (GBUFFER_READ + s.lights * s.taps_per_light * MAP_TAP)
                                + c.any[1] * NODE + c.any[2] * LEAF_TEST)
-    levels = sum(s.pixels // 16**k for k in range(1, 4))
-    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + c.reflective_pixels * (36 + 24 + 28)
-                            + c.march[1] * 4 + c.march[2] * 8 + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 40))
-    work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + c.closest[1] * NODE + c.closest[2] * LEAF_TEST
-                                 + c.closest[0] * TRIANGLE_SHADING)
+    levels = sum(s.pixels // 16**k for k in range(1, 6))
+    kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
+    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + (c.reflective_pixels - kept) * (36 + 24 + 28)
+                            + kept * 4 + c.march[1] * 4 + c.march[2] * 8
+                            + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 40))
+    work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + kept * 28 + c.closest[1] * NODE
+                                 + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
     work["compose"]["bytes"] = s.pixels * 32 + c.reflective_pixels * (9 * 8 + 28) + c.seam_pixels * blur * 20
     if refreshed:

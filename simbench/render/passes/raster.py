@@ -28,6 +28,8 @@ corner normals (normals.py) and put on the same side.
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 from simbench.render.bvh.triangles import (
@@ -134,6 +136,7 @@ def _setup_kernel(
     tiles_y: int,
     # Data out:
     setup: TriangleSetup,
+    dirty: wp.array(dtype=wp.int32),  # per tile, set to 1 where a triangle's box reaches (empty: not kept)
 ):
     """Per triangle: oriented edge functions and the tiles its screen box overlaps."""
     tri = wp.tid()
@@ -176,6 +179,10 @@ def _setup_kernel(
                       wp.min(int(y1) + 1, view.height - 1))
     setup.pixel_box[tri] = pixels
     setup.tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
+    if dirty.shape[0] > 0:
+        for ty in range(ty0, ty1):
+            for tx in range(tx0, tx1):
+                dirty[ty * tiles_x + tx] = 1
     tile_count[tri] = (tx1 - tx0) * (pixels[3] - pixels[1] + 1)  # a work item per tile column and pixel row
 
 
@@ -296,20 +303,10 @@ class GBuffer:
     triangle: wp.array(dtype=wp.int32)  # -1: background
 
 
-@wp.kernel
-def _resolve_kernel(
-    # Model:
-    view: PinholeView,
-    # Data in:
-    fragments: wp.array(dtype=wp.uint64),
-    tris: SceneTriangles,
-    materials: MaterialTable,
-    # Data out:
-    gbuffer: GBuffer,
-):
-    pixel = wp.tid()
-    key = fragments[pixel]
-    fragments[pixel] = _EMPTY  # ready for the next frame
+@wp.func
+def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTriangles, materials: MaterialTable,
+                   gbuffer: GBuffer):
+    """The G-buffer of a pixel from its nearest fragment's key (_EMPTY: the background)."""
     if key == _EMPTY:
         gbuffer.depth[pixel] = wp.inf
         gbuffer.material[pixel] = -1
@@ -339,6 +336,72 @@ def _resolve_kernel(
     gbuffer.triangle[pixel] = tri
 
 
+@wp.kernel
+def _resolve_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    tris: SceneTriangles,
+    materials: MaterialTable,
+    # Data out:
+    fragments: wp.array(dtype=wp.uint64),  # read, then reset: ready for the next frame
+    gbuffer: GBuffer,
+):
+    pixel = wp.tid()
+    key = fragments[pixel]
+    fragments[pixel] = _EMPTY
+    _resolve_pixel(view, pixel, key, tris, materials, gbuffer)
+
+
+@wp.func
+def _tile_of(pixel: int, width: int, tiles_x: int) -> int:
+    return (pixel // width) // TILE * tiles_x + (pixel % width) // TILE
+
+
+@wp.kernel
+def _resolve_dirty_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    tris: SceneTriangles,
+    materials: MaterialTable,
+    fragments: wp.array(dtype=wp.uint64),
+    was_dirty: wp.array(dtype=wp.int32),  # per tile: the dynamic list reached it last frame...
+    is_dirty: wp.array(dtype=wp.int32),  # ...or in this one
+    # In:
+    tiles_x: int,
+    # Data out:
+    gbuffer: GBuffer,
+):
+    """The G-buffer of the pixels whose tile the dynamic list reached in this frame or the last; the
+    others still hold the kept static layer's."""
+    pixel = wp.tid()
+    tile = _tile_of(pixel, view.width, tiles_x)
+    if was_dirty[tile] != 0 or is_dirty[tile] != 0:
+        _resolve_pixel(view, pixel, fragments[pixel], tris, materials, gbuffer)
+
+
+@wp.kernel
+def _restore_tiles_kernel(
+    # Data in:
+    layer: wp.array(dtype=Any),  # the kept static layer (fragment keys, or depth bits)
+    was_dirty: wp.array(dtype=wp.int32),
+    # In:
+    width: int,
+    tiles_x: int,
+    # Data out:
+    target: wp.array(dtype=Any),
+):
+    """The kept static layer back into the tiles the dynamic list reached last frame."""
+    pixel = wp.tid()
+    if was_dirty[_tile_of(pixel, width, tiles_x)] != 0:
+        target[pixel] = layer[pixel]
+
+
+for _dtype in (wp.uint64, wp.uint32):  # the layers are fragment keys or depth bits: compiled ahead, as the rest
+    wp.overload(_restore_tiles_kernel, {"layer": wp.array(dtype=_dtype), "target": wp.array(dtype=_dtype)})
+
+
 class _Draw:
     """A range of the global triangle list, drawn with its own setup (views of the shared scratch)."""
 
@@ -354,16 +417,21 @@ class _Draw:
 
 class Rasterizer:
     """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into a
-    G-buffer of one resolution, or into depth maps (`depth_only`: shadow maps); owns the per-triangle
-    scratch and, unless depth_only, the G-buffer.
+    G-buffer of one resolution, or into `targets` depth maps (`depth_only`: shadow maps); owns the
+    per-triangle scratch and, unless depth_only, the G-buffer.
 
     A draw takes the whole scene (`rasterize`, `rasterize_depth`) or only the dynamic list over a
     layer of the static list's fragments drawn before (`draw_static_layer`, `rasterize_over`, and
-    their depth-only twins): the nearest fragment is the same either way, so the result is too.
-    `work` holds each draw slot's counts per thread (tile rows, pixels tested, fragments written)."""
+    their depth-only twins): the nearest fragment is the same either way, so the result is too. Over a
+    kept layer, only the 8x8 tiles the dynamic list reached in this frame or the last are touched: the
+    last frame's get the static layer back, the dynamic list is drawn, and the G-buffer of those tiles
+    alone is resolved; every other tile still holds the static layer's. `dirty[target, parity, tile]`
+    says which: parity `_parity[target]` the last frame's tiles, the other this frame's.
+    `work[slot, thread]` holds each draw's counts (tile rows, pixels tested, fragments written): slot
+    `target` for a frame's draw, `targets + target` for its static layer's."""
 
     def __init__(self, size: tuple[int, int], static: TriangleList, dynamic: TriangleList, materials: Materials,
-                 depth_only: bool = False, slots: int = 1):
+                 depth_only: bool = False, targets: int = 1):
         self.width, self.height = size
         self.device = dev = static.points.device
         self.num_static, self.num_dynamic = static.num_triangles, dynamic.num_triangles
@@ -381,12 +449,15 @@ class Rasterizer:
         scratch.tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
         self._scratch = scratch
         self._draws: dict[tuple[int, int, int], _Draw] = {}
-        self.slots = slots
-        self.work = wp.zeros((slots, _ITEM_THREADS), dtype=wp.vec3i, device=dev)
+        self.targets = targets
+        self.work = wp.zeros((2 * targets, _ITEM_THREADS), dtype=wp.vec3i, device=dev)
+        self.dirty = wp.zeros((targets, 2, self.tiles_x * self.tiles_y), dtype=wp.int32, device=dev)
+        self._parity = [0] * targets
+        self._kept: list[wp.array | None] = [None] * targets  # each target's static layer, once drawn
         # (depth, triangle) keys, reset by the G-buffer resolve; a depth-only rasterizer writes its target
         self._fragments = wp.full(0 if depth_only else pixels, _EMPTY, dtype=wp.uint64, device=dev)
-        self._static_fragments = None  # draw_static_layer's keys, made on first use
         self._no_depth = wp.zeros(0, dtype=wp.uint32, device=dev)
+        self._no_tiles = wp.zeros(0, dtype=wp.int32, device=dev)
         self.gbuffer = None
         if not depth_only:
             self.gbuffer = GBuffer()
@@ -400,22 +471,33 @@ class Rasterizer:
             self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
-    def draw(self, first: int, count: int, slot: int = 0) -> _Draw:
-        """A draw of global triangles [first, first + count), counted in work row `slot` (made once)."""
+    def _draw_of(self, first: int, count: int, slot: int) -> _Draw:
+        """The draw of global triangles [first, first + count), counted in work row `slot` (made once)."""
         key = (first, count, slot)
         if key not in self._draws:
             self._draws[key] = _Draw(first, count, self._scratch, slot)
         return self._draws[key]
 
-    def _draw(self, view: PinholeView, draw: _Draw, depth_bits: wp.array | None = None) -> None:
+    def _whole(self, target: int) -> _Draw:
+        return self._draw_of(0, self.num_static + self.num_dynamic, target)
+
+    def _static(self, target: int) -> _Draw:
+        return self._draw_of(0, self.num_static, self.targets + target)
+
+    def _dynamic(self, target: int) -> _Draw:
+        return self._draw_of(self.num_static, self.num_dynamic, target)
+
+    def _draw(self, view: PinholeView, draw: _Draw, depth_bits: wp.array | None = None,
+              dirty: wp.array | None = None) -> None:
         """The nearest fragment of every pixel over the draw's triangles, as keys into the fragments
-        (or as depth bits into `depth_bits`): two launches and a scan."""
+        (or as depth bits into `depth_bits`): two launches and a scan; `dirty` gets a 1 for every tile
+        a triangle's box reaches."""
         if draw.count == 0:
             self.work[draw.slot].zero_()
             return
         tris = self._triangles
         wp.launch(_setup_kernel, draw.count, inputs=[view, tris, draw.first, self.tiles_x, self.tiles_y],
-                  outputs=[draw.setup], device=self.device)
+                  outputs=[draw.setup, self._no_tiles if dirty is None else dirty], device=self.device)
         wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
         depth_only = depth_bits is not None
         wp.launch(_fragment_kernel, _ITEM_THREADS,
@@ -426,56 +508,87 @@ class Rasterizer:
     def _resolve(self, view: PinholeView) -> GBuffer:
         if self.gbuffer is None:
             raise ValueError("this rasterizer was made depth_only: use rasterize_depth")
-        wp.launch(_resolve_kernel, self.width * self.height,
-                  inputs=[view, self._fragments, self._triangles, self._materials], outputs=[self.gbuffer],
-                  device=self.device)
+        wp.launch(_resolve_kernel, self.width * self.height, inputs=[view, self._triangles, self._materials],
+                  outputs=[self._fragments, self.gbuffer], device=self.device)
         return self.gbuffer
 
-    def rasterize(self, view: PinholeView, slot: int = 0) -> GBuffer:
+    def _flip(self, target: int) -> tuple[wp.array, wp.array]:
+        """(the tiles the dynamic list reached last frame, this frame's: cleared, to be marked)."""
+        was, now = self.dirty[target, self._parity[target]], self.dirty[target, 1 - self._parity[target]]
+        now.zero_()
+        self._parity[target] = 1 - self._parity[target]
+        return was, now
+
+    def _restore(self, target: int, was: wp.array, image: wp.array) -> None:
+        """The static layer back into the tiles of `image` the dynamic list reached last frame."""
+        wp.launch(_restore_tiles_kernel, image.shape[0], inputs=[self._kept[target], was, self.width, self.tiles_x],
+                  outputs=[image], device=self.device)
+
+    def rasterize(self, view: PinholeView) -> GBuffer:
         """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
-        self._draw(view, self.draw(0, self.num_static + self.num_dynamic, slot))
+        self._draw(view, self._whole(0))
         return self._resolve(view)
 
-    def draw_static_layer(self, view: PinholeView, slot: int = 0) -> None:
-        """The static list's fragments from `view`, kept for `rasterize_over`."""
-        if self._static_fragments is None:
-            self._static_fragments = wp.full_like(self._fragments, _EMPTY)
-        self._draw(view, self.draw(0, self.num_static, slot))
-        wp.copy(self._static_fragments, self._fragments)
-        self._fragments.fill_(_EMPTY)
+    def draw_static_layer(self, view: PinholeView) -> GBuffer:
+        """The static list's fragments from `view`, kept for `rasterize_over`; returns the G-buffer of the
+        static list alone, which the tiles no dynamic triangle reaches keep."""
+        if self._kept[0] is None:
+            self._kept[0] = wp.empty_like(self._fragments)
+        self._fragments.fill_(_EMPTY)  # over a kept layer the frames leave their keys in
+        self._draw(view, self._static(0))
+        wp.copy(self._kept[0], self._fragments)
+        self._resolve(view)
+        wp.copy(self._fragments, self._kept[0])  # the resolve emptied them
+        self.dirty[0].zero_()
+        return self.gbuffer
 
-    def rasterize_over(self, view: PinholeView, slot: int = 0) -> GBuffer:
+    def rasterize_over(self, view: PinholeView) -> GBuffer:
         """The G-buffer of the kept static layer (`draw_static_layer`, from the same view) with the
-        dynamic list drawn over it: only the dynamic list's fragments are made."""
-        wp.copy(self._fragments, self._static_fragments)
-        self._draw(view, self.draw(self.num_static, self.num_dynamic, slot))
-        return self._resolve(view)
+        dynamic list drawn over it: only the dynamic list's fragments are made, and only the tiles it
+        reached in this frame or the last are resolved."""
+        was, now = self._flip(0)
+        self._restore(0, was, self._fragments)
+        self._draw(view, self._dynamic(0), dirty=now)
+        wp.launch(_resolve_dirty_kernel, self.width * self.height,
+                  inputs=[view, self._triangles, self._materials, self._fragments, was, now, self.tiles_x],
+                  outputs=[self.gbuffer], device=self.device)
+        return self.gbuffer
 
-    def rasterize_depth(self, view: PinholeView, depth_bits: wp.array, slot: int = 0) -> None:
+    def rasterize_depth(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
         """Draw both lists' view depth into `depth_bits` (H*W uint32: float32 bits, +inf where nothing was
         drawn; read with `float_from_bits`). The atomic minimum writes the map itself: no resolve pass."""
         wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[depth_bits], device=self.device)
-        self._draw(view, self.draw(0, self.num_static + self.num_dynamic, slot), depth_bits)
+        self._draw(view, self._whole(target), depth_bits)
 
-    def draw_static_depth(self, view: PinholeView, static_bits: wp.array, slot: int = 0) -> None:
-        """The static list's view depth into `static_bits`, kept for `rasterize_depth_over`."""
-        wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[static_bits], device=self.device)
-        self._draw(view, self.draw(0, self.num_static, slot), static_bits)
+    def draw_static_depth(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
+        """The static list's view depth, kept for `rasterize_depth_over` into `depth_bits` (which gets it)."""
+        if self._kept[target] is None:
+            self._kept[target] = wp.empty_like(depth_bits)
+        kept = self._kept[target]
+        wp.launch(_clear_depth_kernel, self.width * self.height, outputs=[kept], device=self.device)
+        self._draw(view, self._static(target), kept)
+        wp.copy(depth_bits, kept)
+        self.dirty[target].zero_()
 
-    def rasterize_depth_over(self, view: PinholeView, static_bits: wp.array, depth_bits: wp.array,
-                             slot: int = 0) -> None:
-        """The kept static depth (`draw_static_depth`, same view) with the dynamic list drawn over it."""
-        wp.copy(depth_bits, static_bits)
-        self._draw(view, self.draw(self.num_static, self.num_dynamic, slot), depth_bits)
+    def rasterize_depth_over(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
+        """The kept static depth (`draw_static_depth`, same view) with the dynamic list drawn over it,
+        in the tiles it reached in this frame or the last."""
+        was, now = self._flip(target)
+        self._restore(target, was, depth_bits)
+        self._draw(view, self._dynamic(target), depth_bits, dirty=now)
 
 
 class RasterPass:
-    """The G-buffer of both lists, seen from the camera."""
+    """The G-buffer of both lists, seen from the camera (`over_static`: the dynamic list drawn over the
+    kept static layer)."""
 
     name = "raster"
 
-    def __init__(self, raster: Rasterizer, view: PinholeView):
-        self.raster, self.view = raster, view
+    def __init__(self, raster: Rasterizer, view: PinholeView, over_static: bool = False):
+        self.raster, self.view, self.over_static = raster, view, over_static
 
     def run(self, mode: str) -> None:
-        self.raster.rasterize(self.view)
+        if self.over_static:
+            self.raster.rasterize_over(self.view)
+        else:
+            self.raster.rasterize(self.view)

@@ -11,11 +11,14 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_closest_hit
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.bvh.lbvh import closest_hit
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptReflections, is_kept
 from simbench.render.frame.types import (
     SSR_ONLY,
+    Hit,
     PathWork,
     PinholeView,
+    Ray,
     RayWork,
     make_ray,
     mirror_direction,
@@ -30,6 +33,61 @@ from simbench.render.passes.shadows import SHADOW_RAYTRACE, per_shadow_mode
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 
+@wp.func
+def reflected_ray(view: PinholeView, gbuffer: GBuffer, pixel: int):
+    """The mirror ray of a G-buffer pixel, (origin, direction), as every pass that traces it starts it."""
+    d = wp.normalize(pixel_direction(view, pixel))
+    n = gbuffer.normal[pixel]
+    r = mirror_direction(d, gbuffer.shading_normal[pixel], n)
+    return offset_ray_origin(gbuffer.position[pixel], n, r), r
+
+
+@wp.func
+def kept_first_hit(geometry: Geometry, kept: Hit, ray: Ray) -> Hit:
+    """A ray's first hit over both lists from its first hit among the static triangles (`kept`), found
+    before: the dynamic list traced up to it, as closest_hit_two_lists does after its static walk. The
+    work is the dynamic walk's."""
+    dyn = closest_hit(geometry.dynamic_bvh, ray, kept.t)
+    if dyn.triangle >= 0:
+        dyn.triangle = dyn.triangle + geometry.triangles.num_static
+        return dyn
+    hit = kept
+    hit.nodes = dyn.nodes
+    hit.triangles = dyn.triangles
+    return hit
+
+
+@wp.kernel
+def _keep_reflections_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    gbuffer: GBuffer,  # of the static list alone
+    geometry: Geometry,
+    # In:
+    bounces: int,
+    # Data out:
+    kept: KeptReflections,
+):
+    """Per reflective static pixel: its surface and its reflected ray's first hit among the static
+    triangles (the walk closest_hit_two_lists starts with)."""
+    pixel = wp.tid()
+    tri = gbuffer.triangle[pixel]
+    kept.surface[pixel] = -1
+    if tri < 0 or gbuffer.reflectivity[pixel] <= 0.0 or bounces < 1:
+        return
+    origin, r = reflected_ray(view, gbuffer, pixel)
+    kept.hit[pixel] = closest_hit(geometry.static_bvh, make_ray(origin, r), 1.0e30)
+    kept.surface[pixel] = tri
+
+
+def keep_static_reflections(inputs: FrameInputs, bounces: int) -> None:
+    """inputs.kept from the G-buffer of the static list alone: each reflective pixel's first static hit."""
+    wp.launch(_keep_reflections_kernel, inputs.kept.surface.shape[0],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, bounces], outputs=[inputs.kept],
+              device=inputs.kept.surface.device)
+
+
 def _path_tracer_for(shadow_mode: int):
     """`trace_path` for one shadow mode, fixed when compiled (see shading.DIRECT_SHADING: with shadow
     maps, no shadow-ray traversal holds registers)."""
@@ -42,19 +100,24 @@ def _path_tracer_for(shadow_mode: int):
         origin: wp.vec3,
         direction: wp.vec3,
         max_rays: int,
+        first: Hit,
+        first_known: int,
     ):
         """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
-        hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
-        Also returns the work (types.RayWork) of the rays traced and of the shadow rays they needed
-        (counted here, not by atomics)."""
+        hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees
+        (`first_known`: the first ray's hit is `first`, found already). Also returns the work
+        (types.RayWork) of the rays traced and of the shadow rays they needed (counted here, not by
+        atomics)."""
         color = wp.vec3(0.0)
         work = RayWork()
         shadow_work = RayWork()
         weight = float(1.0)
         o = origin
         d = direction
-        for _ in range(max_rays):
-            hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
+        for k in range(max_rays):
+            hit = first
+            if k > 0 or first_known == 0:
+                hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
             work += RayWork(1, hit.nodes, hit.triangles)
             if hit.triangle < 0:
                 color += weight * lighting.background
@@ -87,6 +150,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         gbuffer: GBuffer,
         geometry: Geometry,
         lighting: Lighting,
+        kept: KeptReflections,
         pixels: wp.array(dtype=wp.int32),
         count: wp.array(dtype=wp.int32),
         # In:
@@ -95,17 +159,20 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         reflection: wp.array(dtype=wp.vec3),
         path_work: wp.array(dtype=PathWork),
     ):
-        """Reflection rays for the listed pixels SSR failed on; path_work[i]: the work of list entry i's
-        reflection rays and of their shadow rays."""
+        """Reflection rays for the listed pixels SSR failed on (and those whose reflection is kept:
+        their first ray is traced through the dynamic list alone); path_work[i]: the work of list
+        entry i's reflection rays and of their shadow rays."""
         i = wp.tid()
         if i >= count[0]:
             return
         pixel = pixels[i]
-        d = wp.normalize(pixel_direction(view, pixel))
-        n = gbuffer.normal[pixel]
-        r = mirror_direction(d, gbuffer.shading_normal[pixel], n)
-        color, work, shadow_work = trace_path(geometry, lighting, offset_ray_origin(gbuffer.position[pixel], n, r), r,
-                                              bounces)
+        origin, r = reflected_ray(view, gbuffer, pixel)
+        first = Hit()
+        first_known = int(0)
+        if is_kept(kept, gbuffer, pixel):
+            first = kept_first_hit(geometry, kept.hit[pixel], make_ray(origin, r))
+            first_known = 1
+        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, first, first_known)
         reflection[pixel] = color
         path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
 
@@ -131,7 +198,7 @@ def _reference_kernel(
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1)
+    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1, Hit(), 0)
     image[pixel] = color
 
 
@@ -142,8 +209,8 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
     # (benchmarks/kernel_tuning.py chose it, against register caps)
     wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=128,
-              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, failures.pixels, failures.count,
-                      bounces],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, failures.pixels,
+                      failures.count, bounces],
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)
 
 

@@ -263,14 +263,17 @@ class Shadows:
     """A scene's shadows in one technique (`mode`, render.shadow's): with maps, one depth map per light,
     allocated once and redrawn by `render_maps` from the lists' current vertices."""
 
-    def __init__(self, scene: RenderScene, mode: str):
+    def __init__(self, scene: RenderScene, mode: str, over_static: bool = False):
         self.mode = SHADOW_MODE_OF[mode]
+        self.over_static = over_static  # each map: the dynamic list drawn over its kept static layer
+        self._static_drawn = False
         self.has_maps = self.mode != SHADOW_RAYTRACE
         device = scene.device
         self.maps = _no_maps(device)
         self.raster = None
         self.caster_triangles = 0
         self.work = wp.zeros((0, 0), dtype=wp.vec3i, device=device)  # the maps' draws' counts (Rasterizer.work)
+        self.dirty = wp.zeros((0, 2, 0), dtype=wp.int32, device=device)  # and their tiles (Rasterizer.dirty)
         if not self.has_maps:
             return
         casters = static_casters(scene)
@@ -280,8 +283,8 @@ class Shadows:
         self.caster_triangles = casters.num_triangles
         lights = len(scene.lights)
         self.raster = Rasterizer((resolution, resolution), casters, scene.dynamic, scene.materials, depth_only=True,
-                                 slots=2 * lights)  # per light, the frame's draw, then its static layer's
-        self.work = self.raster.work
+                                 targets=lights)
+        self.work, self.dirty = self.raster.work, self.raster.dirty
         self.maps.depth_bits = wp.zeros((len(scene.lights), resolution * resolution), dtype=wp.uint32, device=device)
         self.maps.views = wp.array(self.views, dtype=PinholeView, device=device)
         self.maps.texel = wp.array([2 * math.tan(math.radians(c.fov_deg) / 2) / resolution for c in self.cameras],
@@ -289,10 +292,23 @@ class Shadows:
         self.maps.resolution = resolution
         self.maps.in_map = wp.array(scene.casts_shadow, dtype=wp.int32, device=device)
 
-    def render_maps(self) -> None:
-        """Re-render every light's map from the lists' current vertices."""
+    def draw_static_layers(self) -> bool:
+        """The static casters' depth in every light's map, kept for `render_maps` (the lights do not
+        move: drawn once); whether it was drawn now."""
+        if not self.has_maps or not self.over_static or self._static_drawn:
+            return False
         for i, view in enumerate(self.views):
-            self.raster.rasterize_depth(view, self.maps.depth_bits[i], slot=i)
+            self.raster.draw_static_depth(view, self.maps.depth_bits[i], target=i)
+        self._static_drawn = True
+        return True
+
+    def render_maps(self) -> None:
+        """Re-render every light's map from the lists' current vertices (over its static layer, kept)."""
+        for i, view in enumerate(self.views):
+            if self.over_static:
+                self.raster.rasterize_depth_over(view, self.maps.depth_bits[i], target=i)
+            else:
+                self.raster.rasterize_depth(view, self.maps.depth_bits[i], target=i)
 
 
 class ShadowMapPass:

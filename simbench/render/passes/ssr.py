@@ -46,7 +46,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_triangle
 from simbench.render.bvh.lbvh import intersect_triangle
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, SSRBuffers
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptReflections, SSRBuffers, is_kept
 from simbench.render.frame.pixel_list import list_flagged
 from simbench.render.frame.types import (
     BACKFACE,
@@ -60,6 +60,7 @@ from simbench.render.frame.types import (
     REFLECTIVE,
     SSR_HIT,
     SSR_SKY,
+    STATIC_KEPT,
     STEPS,
     PinholeView,
     RayWork,
@@ -365,6 +366,7 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         if t > 1.0:
             if ends_outside_scene != 0 and t - seg.step < 1.0:
                 t = 1.0  # one more sample, at the end itself: what lies before the box's face must be seen
+                level = 0  # no cell's samples (t = (k + 1) step <= 1) hold it: go straight to the sample
             else:
                 result = wp.where(ends_outside_scene != 0 and end_under_surface == 0, SSR_SKY, DISTANCE)
                 break
@@ -474,6 +476,7 @@ def _ssr_kernel(
     # In:
     background: wp.vec3,
     force_fallback: int,
+    kept: KeptReflections,  # reuse_static: a pixel whose reflection is kept is not marched
     # Data out:
     out: SSRBuffers,
 ):
@@ -488,6 +491,10 @@ def _ssr_kernel(
         return
     if force_fallback != 0:
         status[pixel] = FORCED
+        march_work[pixel] = wp.vec3i(0)
+        return
+    if is_kept(kept, gbuffer, pixel):
+        status[pixel] = STATIC_KEPT  # the fallback traces the dynamic list only (raytrace.kept_first_hit)
         march_work[pixel] = wp.vec3i(0)
         return
     d = wp.normalize(pixel_direction(view, pixel))
@@ -544,7 +551,7 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
     levels = build_depth_pyramid(inputs.gbuffer.depth, pyramid)
     wp.launch(_ssr_kernel, frame.status.shape[0],
               inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
-                      inputs.lighting.background, int(force_fallback)],
+                      inputs.lighting.background, int(force_fallback), inputs.kept],
               outputs=[frame.ssr], device=frame.status.device)
 
 
