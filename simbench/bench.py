@@ -231,9 +231,18 @@ def load_baseline(path: Path) -> dict:
         raise InputError(str(path), "", "no baseline (record one with --update-baseline)")
     try:
         data = json.loads(path.read_text())
-        data["cases"]
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(str(path), "", f"expected a baseline written by `simbench bench` ({exc})") from None
+    number = (int, float)
+    for key, kind in (("device", str), ("calibration_ms", number), ("cases", dict)):
+        if not isinstance(data, dict) or not isinstance(data.get(key), kind):
+            raise InputError(str(path), key, "expected a baseline written by `simbench bench`")
+    for name, case in data["cases"].items():  # checked before the suite runs, not after
+        for key, kind in (("figures", dict), ("time_ratio", number), ("noise", number)):
+            if not isinstance(case, dict) or not isinstance(case.get(key), kind) or isinstance(case.get(key), bool):
+                raise InputError(str(path), f"cases.{name}.{key}",
+                                 f"expected {'a table' if kind is dict else 'a number'} (re-record with "
+                                 "--update-baseline)")
     return data
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
@@ -341,9 +342,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP (a batch scheduler, `timeout`, a closed terminal), handled as Ctrl-C is: what was
+    computed is kept and the files say `interrupted`."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum: int, frame) -> None:
+    raise Stopped(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     run: Callable[[argparse.Namespace], int] = args.run
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _stop)
     try:
         return run(args)
     except InputError as exc:
@@ -353,6 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"simbench: simulation stopped: {exc} (frames and metrics.json up to there are kept)",
               file=sys.stderr)
         return 3
-    except KeyboardInterrupt:
-        print("simbench: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"simbench: interrupted ({signal.Signals(signum).name}; what was computed is kept)", file=sys.stderr)
+        return 128 + signum

@@ -48,6 +48,9 @@ def init_device(name: str | None = None) -> wp.Device:
         print("simbench: no CUDA device found: running on the CPU",
               file=sys.stderr)
         return wp.get_device("cpu")
+    if name.startswith("cuda") and not wp.is_cuda_available():  # asked first: Warp prints its own errors
+        known = ", ".join(d.alias for d in wp.get_devices())
+        raise InputError("--device", "", f"expected one of: {known} (no CUDA device is available here), got {name!r}")
     try:
         return wp.get_device(name)
     except (RuntimeError, ValueError) as exc:

@@ -24,6 +24,7 @@ from simbench.errors import InputError
 from simbench.files import write_atomic
 
 MAX_FRAMES = 120  # frames in a run's animation: enough to see it move, small enough to stay one file
+MAX_RAYDIST = 12  # ray-distribution images in a run's report, evenly spaced where it has more
 STAGES = ["physics", "vertices", "refit", "raster", "shadow_map", "direct", "ssr", "raytrace", "compose"]
 
 
@@ -90,8 +91,11 @@ def _run_sections(folder: Path, metrics: dict) -> list[str]:
         parts.append("<h2>Frames</h2>" + _animation(frames))
     raydist = sorted((folder / "raydist").glob("frame_*.png"))
     if raydist:
-        parts.append("<h2>Who made each reflection</h2><p>pink: ray tracing; blue: SSR</p><div class=row>"
-                     + "".join(_image(p, p.stem) for p in raydist[:6]) + "</div>")
+        shown = [raydist[i] for i in np.linspace(0, len(raydist) - 1, min(len(raydist), MAX_RAYDIST)).astype(int)]
+        which = "every frame that had a reference" if len(shown) == len(raydist) else (
+            f"{len(shown)} of the {len(raydist)} frames that had a reference, evenly spaced")
+        parts.append(f"<h2>Who made each reflection</h2><p>pink: ray tracing; blue: SSR; {which}</p><div class=row>"
+                     + "".join(_image(p, p.stem) for p in shown) + "</div>")
     if records:
         stages = [s for s in STAGES if s in records[0]["ms"]]
 
@@ -107,19 +111,25 @@ def _run_sections(folder: Path, metrics: dict) -> list[str]:
         parts.append("<h2>Time per frame, stage by stage</h2>" + _plot(stacked, "time of each stage (ms)"))
         quality = [r for r in records if "ssim" in r]
         if quality:
-            def curves(ax):
-                ax.plot([r["frame"] for r in quality], [r["ssim"] for r in quality], marker="o", label="SSIM")
-                ax.plot([r["frame"] for r in quality], [r["rmse"] for r in quality], marker="s", label="RMSE")
+            def curves(ax):  # each metric on its own axis: SSIM near 1, RMSE near 0
+                x = [r["frame"] for r in quality]
+                ax.plot(x, [r["ssim"] for r in quality], marker="o", color="tab:blue")
+                ax.set_ylabel("SSIM", color="tab:blue")
                 ax.set_xlabel("frame")
-                ax.legend(fontsize=8)
+                other = ax.twinx()
+                other.plot(x, [r["rmse"] for r in quality], marker="s", color="tab:red")
+                other.set_ylabel("RMSE", color="tab:red")
 
-            parts.append("<h2>Quality against the reference</h2>" + _plot(curves, "SSIM and RMSE"))
+            parts.append("<h2>Quality against the reference</h2>" + _plot(curves, "SSIM (left) and RMSE (right)"))
     summary = metrics.get("summary", {})
     rows = [("scenario", str(metrics.get("scenario"))), ("objects", str(metrics.get("count"))),
             ("physics", str(metrics.get("physics"))), ("device", str(metrics.get("device"))),
             ("resolution", "x".join(str(v) for v in metrics.get("resolution", []))),
             ("frames", str(len(records))), ("status", str(metrics.get("status")))]
     rows += [(f"{k} (ms)", f"{v['mean']:.3f} ± {v['std']:.3f}") for k, v in summary.items() if k.endswith("_ms")]
+    if "ssim" in summary:
+        rows += [("SSIM mean / min", f"{summary['ssim']['mean']:.4f} / {summary['ssim']['min']:.4f}"),
+                 ("RMSE mean / max", f"{summary['rmse']['mean']:.4f} / {summary['rmse']['max']:.4f}")]
     return [*parts, "<h2>Summary</h2>" + _summary_table(rows)]
 
 
@@ -151,16 +161,39 @@ STYLE = ("body{font-family:sans-serif;margin:2em;max-width:1400px}figure{display
          "td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px;text-align:left}")
 
 
+# What a report reads of each file: key -> the type it must have (a list's items are checked as dicts
+# with "frame" and "ms"); a file without them was not written by simbench, or was cut short.
+_RUN_SHAPE = {"frames": list, "summary": dict}
+_RENDER_SHAPE = {"hybrid": dict, "ssim": dict, "rmse": dict}
+
+
+def _read(path: Path, shape: dict[str, type]) -> dict:
+    """A result file, checked for what the report reads (InputError naming the file and key)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(str(path), "", f"expected a JSON file written by simbench ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(str(path), "", "expected a JSON object written by simbench")
+    for key, kind in shape.items():
+        if not isinstance(data.get(key), kind):
+            raise InputError(str(path), key, f"expected {kind.__name__}, got {type(data.get(key)).__name__}")
+    for i, record in enumerate(data.get("frames", [])):
+        if not isinstance(record, dict) or not isinstance(record.get("ms"), dict) or "frame" not in record:
+            raise InputError(str(path), f"frames[{i}]", "expected a frame's record (frame, ms)")
+    return data
+
+
 def write_report(folder: Path, out: Path) -> str:
     """The report of a `run`, `render` or `table` folder, written (atomically) to `out`; returns its kind."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(str(folder), "", "no such folder (expected the --out folder of a run, render or table)")
     if (folder / "metrics.json").exists():
-        kind, data = "run", json.loads((folder / "metrics.json").read_text())
+        kind, data = "run", _read(folder / "metrics.json", _RUN_SHAPE)
         sections = _run_sections(folder, data)
     elif (folder / "render.json").exists():
-        kind, data = "render", json.loads((folder / "render.json").read_text())
+        kind, data = "render", _read(folder / "render.json", _RENDER_SHAPE)
         sections = _render_sections(folder, data)
     elif (folder / "table.json").exists():
         kind = "table"

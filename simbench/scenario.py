@@ -198,6 +198,12 @@ class Scenario:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     source: str = field(default="", metadata={"internal": True})  # the file it came from; not a key
+    # key path -> the command-line option that set it (--set KEY=VALUE, --count, ...); not a key
+    origins: dict[str, str] = field(default_factory=dict, metadata={"internal": True})
+
+    def where(self, key: str) -> str:
+        """What to blame for `key`'s value in an error: the option that set it, else the file."""
+        return _origin(self.origins, key) or self.source
 
 
 @dataclass(frozen=True)
@@ -267,11 +273,38 @@ def load_scenario(name_or_path: str, overrides: Overrides | None = None) -> Scen
 
 
 def scenario_from_dict(raw: dict[str, Any], source: str, overrides: Overrides | None = None) -> Scenario:
-    """Validate a parsed TOML document (plus overrides) into a Scenario."""
-    raw = _apply_overrides(raw, overrides or Overrides())
-    scenario = dataclasses.replace(_convert(Scenario, raw, "", source), source=source)
-    _check_references(scenario, source)
+    """Validate a parsed TOML document (plus overrides) into a Scenario. An error in a value an
+    override set names the option, not the file."""
+    overrides = overrides or Overrides()
+    origins = _override_origins(overrides)
+    raw = _apply_overrides(raw, overrides)
+    try:
+        scenario = dataclasses.replace(_convert(Scenario, raw, "", source), source=source, origins=origins)
+        _check_references(scenario, source)
+    except InputError as exc:
+        origin = _origin(origins, exc.key)
+        if origin:
+            raise InputError(origin, exc.key, exc.expected) from None
+        raise
     return scenario
+
+
+def _override_origins(ov: Overrides) -> dict[str, str]:
+    """Key path -> the option that sets it."""
+    origins = {".".join(parse_set(text)[0]): f"--set {text}" for text in ov.sets}
+    for key, option, value in (("frames", "--frames", ov.frames), ("render.resolution", "--resolution", ov.resolution),
+                               ("dynamic.count", "--count", ov.count), ("dynamic.seed", "--seed", ov.seed)):
+        if value is not None:
+            origins[key] = option
+    return origins
+
+
+def _origin(origins: dict[str, str], key: str) -> str | None:
+    """The option that set `key` or a table holding it (`--set render.ssr={...}` holds render.ssr.stride)."""
+    for path, option in origins.items():
+        if key == path or key.startswith((path + ".", path + "[")):
+            return option
+    return None
 
 
 def _apply_overrides(raw: dict[str, Any], ov: Overrides) -> dict[str, Any]:

@@ -10,17 +10,18 @@ The physics steps the next frame while the device renders this one (`physics.ove
 
 from __future__ import annotations
 
+import os
 import time
 
 import warp as wp
 
-from simbench.errors import SimulationError
+from simbench.errors import InputError, SimulationError
 from simbench.physics.registry import Backend, backend_for
 from simbench.physics.types import PhysicsBackend, Problem
 from simbench.render.frame.timer import PassTimer
 from simbench.render.frame.types import HYBRID
 from simbench.render.frame.work import FrameStats
-from simbench.render.renderer import HybridRenderer
+from simbench.render.renderer import HybridRenderer, frame_memory
 from simbench.scenario import Scenario
 from simbench.scene import Scene
 
@@ -33,9 +34,25 @@ def sequential_frame_ms(physics: float, vertices: float, render: float) -> float
 
 
 def check_limits(scenario: Scenario, device: wp.Device) -> None:
-    """The limits of the backend the scenario runs on `device`, from the scenario alone, before
-    anything is built (InputError: exit 2)."""
+    """The limits of the backend the scenario runs on `device`, and whether its frame fits the device's
+    memory, from the scenario alone, before anything is built (InputError: exit 2)."""
     backend_for(scenario, device).check_limits(scenario, device)
+    need = frame_memory(scenario.render, len(scenario.lights))
+    have = device_memory(device)
+    if need > have:
+        w, h = scenario.render.resolution
+        scale = (have / need) ** 0.5
+        raise InputError(scenario.where("render.resolution"), "render.resolution",
+                         f"expected a frame whose buffers fit {device.alias}'s {have / 2**30:.0f} GiB, got {w}x{h} "
+                         f"(about {need / 2**30:.0f} GiB with {scenario.render.shadow_map_resolution}-texel shadow "
+                         f"maps): at this aspect, up to about {int(w * scale)}x{int(h * scale)} fits")
+
+
+def device_memory(device: wp.Device) -> int:
+    """Bytes a run may take: 90% of a GPU's, or of the machine's memory on the CPU."""
+    if device.is_cuda:
+        return int(0.9 * device.total_memory)
+    return int(0.9 * os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
 class Simulation:

@@ -22,7 +22,7 @@ except ModuleNotFoundError:  # Python < 3.11
 import warp as wp
 
 from simbench.errors import InputError
-from simbench.render.bvh.accel import check_implementation
+from simbench.render.bvh.accel import IMPLEMENTATIONS, check_implementation
 from simbench.scenario import Overrides, load_scenario, parse_resolution, parse_set, resolve_scenario_path
 from simbench.table import TableSpec, add_rows, run_table, start_table, write_outputs
 
@@ -103,16 +103,22 @@ def run_distributed(jobs: list[Job], cluster: str, device: str | None, resume: b
         pending = {measure.remote(job.spec, count, impls, task_device): (job, table, count, impls)
                    for job, table, count, impls in rows}
         failures, total = [], len(pending)
-        while pending:
-            (ref,), _ = ray.wait(list(pending), num_returns=1)
-            job, table, count, impls = pending.pop(ref)
-            try:
-                add_rows(table, ray.get(ref), job.out)
-            except ray.exceptions.RayError as exc:
-                failures.append(f"{job.out}: {count} objects ({', '.join(impls)}): failed twice: {_reason(exc)}")
-            print(f"simbench: {total - len(pending)}/{total} rows done ({job.out}: {count} objects)", file=sys.stderr)
-        for job, table in zip(jobs, tables):
-            write_outputs(table, job.out)
+        status = "interrupted"  # unless every row comes back: the rows that did are kept either way
+        try:
+            while pending:
+                (ref,), _ = ray.wait(list(pending), num_returns=1)
+                job, table, count, impls = pending.pop(ref)
+                try:
+                    add_rows(table, ray.get(ref), job.out)
+                except ray.exceptions.RayError as exc:
+                    failures.append(f"{job.out}: {count} objects ({', '.join(impls)}): failed twice: {_reason(exc)}")
+                print(f"simbench: {total - len(pending)}/{total} rows done ({job.out}: {count} objects)",
+                      file=sys.stderr)
+            status = "complete"
+        finally:
+            for job, table in zip(jobs, tables):
+                table["meta"]["status"] = status
+                write_outputs(table, job.out)
         return failures
     finally:
         ray.shutdown()
@@ -181,6 +187,10 @@ def load_sweep(path: Path, out: Path) -> list[Job]:
         except ValueError as exc:
             raise InputError(src, "resolutions", str(exc)) from None
     implementations = strings("implementations", ["simbench", "rebuild", "wp.Mesh"])
+    for impl in implementations:
+        if impl not in IMPLEMENTATIONS:
+            raise InputError(src, "implementations",
+                             f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
     sets = raw.get("set", [])
     if not isinstance(sets, list) or not all(isinstance(v, str) for v in sets):
         raise InputError(src, "set", f"expected a list of \"KEY.PATH=VALUE\" strings, got {sets!r}")

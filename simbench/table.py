@@ -293,7 +293,10 @@ def start_table(spec: TableSpec, device_name: str, out: Path, resume: bool = Fal
             raise InputError("--implementations", "",
                              f"unknown {impl!r} (expected some of: {', '.join(IMPLEMENTATIONS)})")
     base = load_scenario(spec.scenario, spec.overrides)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(str(out), "--out", f"expected a folder that can be written ({exc.strerror})") from None
     meta = {"scenario": base.name, "kind": base.dynamic.kind, "paper_table": base.paper, "device": device_name,
             **provenance(),
             "resolution": list(base.render.resolution), "frames": spec.frames, "warmup": spec.warmup,
@@ -342,11 +345,16 @@ def run_table(spec: TableSpec, device: wp.Device, out: Path, resume: bool = Fals
 
         bar = tqdm(total=len(todo) * (spec.frames + spec.warmup), unit="frame", disable=None,
                    desc=f"table {table['meta']['scenario']}")
+    table["meta"]["status"] = "running"
     try:
         for count, impls in todo:
             add_rows(table, measure_row(spec, count, impls, device, bar), out)
+        table["meta"]["status"] = "complete"
+    except KeyboardInterrupt:
+        table["meta"]["status"] = "interrupted"  # the rows of every finished count are kept
+        raise
     finally:
         if bar:
             bar.close()
-    write_outputs(table, out)
+        write_outputs(table, out)
     return table

@@ -138,5 +138,5 @@ def test_cli_run_past_mujocos_body_limit_is_one_line_and_exit_2_before_building(
                             timeout=120)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert lines[-1].startswith("simbench: error: ") and "bunnies.toml: dynamic.count" in lines[-1]
+    assert lines[-1].startswith("simbench: error: ") and "--count: dynamic.count" in lines[-1]  # the option set it
     assert "at most 65532" in lines[-1] and not (tmp_path / "out").exists()

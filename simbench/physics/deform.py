@@ -202,7 +202,8 @@ def check_limits(scenario: Scenario, device: wp.Device) -> None:
     """The FEM's sizes, from the scenario alone, before anything is built (InputError: exit 2)."""
     dyn, cfg = scenario.dynamic, scenario.physics.deformable
     if cfg.threads_per_object and cfg.solver != "jacobi":
-        raise InputError(scenario.source, "physics.deformable.threads_per_object",
+        key = "physics.deformable.threads_per_object"
+        raise InputError(scenario.where(key), key,
                          f"expected 0 with the {cfg.solver} solver (a block per object runs Jacobi passes), got "
                          f"{cfg.threads_per_object}")
     template = template_mesh(dyn.kind, dyn.scale, dyn.segments)
@@ -210,12 +211,12 @@ def check_limits(scenario: Scenario, device: wp.Device) -> None:
     cells = float(np.prod(np.ceil(extent / cfg.cell_size) + 4))  # the lattice's box: an upper bound
     tets = 6 * cells * dyn.count
     if 4 * tets > MAX_INDEX:
-        raise InputError(scenario.source, "physics.deformable.cell_size",
+        raise InputError(scenario.where("physics.deformable.cell_size"), "physics.deformable.cell_size",
                          f"expected a lattice of under {MAX_INDEX // 4} tetrahedra in all, got up to {tets:.3g} "
                          f"({dyn.count} objects at cell size {cfg.cell_size:g} m): raise the cell size or lower "
                          "dynamic.count")
     if device.is_cuda and tets * BYTES_PER_TET > device.total_memory:
-        raise InputError(scenario.source, "physics.deformable.cell_size",
+        raise InputError(scenario.where("physics.deformable.cell_size"), "physics.deformable.cell_size",
                          f"expected a lattice that fits {device.name}'s {device.total_memory / 2**30:.0f} GiB, got "
                          f"up to {tets * BYTES_PER_TET / 2**30:.0f} GiB of tetrahedra: raise the cell size or "
                          "lower dynamic.count")

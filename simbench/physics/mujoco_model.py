@@ -21,6 +21,11 @@ from simbench.scenario import Scenario
 from simbench.scene import PhysicsScene
 from simbench.shapes import Panels, Plane, Shape, Sphere
 
+# MuJoCo's warnings (a NaN in the state, say) reach simbench through each MjData's warning counters,
+# which the backends report as one line; left to itself MuJoCo would also print them and append them
+# to MUJOCO_LOG.TXT in whatever folder the user is in.
+mujoco.set_mju_user_warning(lambda message: None)
+
 MAX_BODIES = 65532  # MuJoCo: bodies (the world's included) plus flexes must stay under 65534
 PANEL_HALF_THICKNESS = 0.01  # metres: a wall's box reaches this far behind and in front of its face
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
@@ -53,10 +58,11 @@ def check_model_limits(scenario: Scenario, backend: str) -> None:
     (InputError: one line, exit 2)."""
     count, rigid = scenario.dynamic.count, scenario.physics.rigid
     if _mjwarp_sleeps(rigid.sleep, backend, count) and rigid.solver not in ("auto", "newton"):
-        raise InputError(scenario.source, "physics.rigid.solver", "expected 'auto' or 'newton' with MJWarp's sleeping "
-                         f"islands on (physics.rigid.sleep), which need Newton, got {rigid.solver!r}")
+        raise InputError(scenario.where("physics.rigid.solver"), "physics.rigid.solver",
+                         "expected 'auto' or 'newton' with MJWarp's sleeping islands on (physics.rigid.sleep), "
+                         f"which need Newton, got {rigid.solver!r}")
     if count > MAX_BODIES:
-        raise InputError(scenario.source, "dynamic.count",
+        raise InputError(scenario.where("dynamic.count"), "dynamic.count",
                          f"expected at most {MAX_BODIES} rigid bodies (MuJoCo's limit), got {count}")
 
 

@@ -32,11 +32,27 @@ from simbench.render.passes.raytrace import FallbackPass, keep_static_reflection
 from simbench.render.passes.shading import make_lighting
 from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_RAYTRACE, ShadowMapPass, Shadows
 from simbench.render.passes.ssr import PYRAMID_LEVELS, SSRParams, SSRPass
+from simbench.scenario import RenderConfig
 from simbench.scene import Camera, RenderScene
 
 
 def _no_lap(name: str) -> None:
     pass
+
+
+# Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
+# keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
+BYTES_PER_PIXEL = 221
+KEPT_BYTES_PER_PIXEL = 36
+HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
+
+
+def frame_memory(config: RenderConfig, lights: int) -> int:
+    """The bytes one renderer of `config` allocates, and what reading its images back takes on the host."""
+    w, h = config.resolution
+    per_pixel = BYTES_PER_PIXEL + (KEPT_BYTES_PER_PIXEL if config.reuse_static else 0) + HOST_BYTES_PER_PIXEL
+    maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
+    return w * h * per_pixel + maps
 
 
 def ssr_params(scene: RenderScene) -> SSRParams:
