@@ -33,7 +33,9 @@ _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _DIRTY = _AT["dirty"]
-_THREADS = 4096
+# The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
+# since each pays for its own totals.
+_THREADS = {True: 4096, False: 16}
 _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int64)
 
 
@@ -63,21 +65,22 @@ def _add_rays(local: _Counts, at: int, rays: int, nodes: int, triangles: int) ->
 
 
 @wp.func
-def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first: int, last: int, t: int) -> _Counts:
-    """Rows [first, last) of a rasterizer's work, thread columns t, t + T, ... (T = _THREADS)."""
+def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first: int, last: int, t: int,
+               threads: int) -> _Counts:
+    """Rows [first, last) of a rasterizer's work, thread columns t, t + threads, ..."""
     for slot in range(first, last):
-        for column in range(t, work.shape[1], _THREADS):
+        for column in range(t, work.shape[1], threads):
             w = work[slot, column]
             local = _add_rays(local, at, w[0], w[1], w[2])
     return local
 
 
 @wp.func
-def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int) -> wp.int64:
-    """Tiles, columns t, t + T, ... of every target, that either frame's dynamic list reached."""
+def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int, threads: int) -> wp.int64:
+    """Tiles, columns t, t + threads, ... of every target, that either frame's dynamic list reached."""
     count = wp.int64(0)
     for target in range(dirty.shape[0]):
-        for tile in range(t, dirty.shape[2], _THREADS):
+        for tile in range(t, dirty.shape[2], threads):
             if dirty[target, 0, tile] != 0 or dirty[target, 1, tile] != 0:
                 count += wp.int64(1)
     return count
@@ -91,13 +94,14 @@ def _frame_counts_kernel(
     include_fallback: int,
     refreshed: int,  # the static layers drawn in this frame: 1 the camera's, 2 the maps', 3 both
     lights: int,
+    threads: int,  # the launch's
     # Data out:
     counts: wp.array(dtype=wp.int64),
 ):
     t = wp.tid()
     b = buffers
     local = _Counts()
-    for pixel in range(t, b.status.shape[0], _THREADS):
+    for pixel in range(t, b.status.shape[0], threads):
         s = b.status[pixel]
         local[_STATUS + s] += wp.int64(1)
         if b.triangle[pixel] >= 0:
@@ -109,20 +113,20 @@ def _frame_counts_kernel(
         d = b.direct_work[pixel]  # the direct pass's shadow rays, and an SSR hit's shading's
         local = _add_rays(local, _ANY, d[0], d[1], d[2])
     traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
-    for i in range(t, traced, _THREADS):
+    for i in range(t, traced, threads):
         path = b.fallback_work[i]
         for k in range(wp.min(path[0], MAX_BOUNCES)):
             local[_BOUNCE + k] += wp.int64(1)
         local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
         local = _add_rays(local, _ANY, path[3], path[4], path[5])
-    local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t)
-    local = _add_draws(local, _MAPS, b.map_work, 0, lights, t)
-    local[_DIRTY] += _touched_tiles(b.raster_dirty, t)
-    local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t)
+    local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads)
+    local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads)
+    local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads)
+    local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t, threads)
     if refreshed % 2 == 1:
-        local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t)
+        local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t, threads)
     if refreshed >= 2:
-        local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t)
+        local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t, threads)
     for j in range(_NUM_COUNTS):
         if local[j] != wp.int64(0):
             wp.atomic_add(counts, j, local[j])
@@ -162,8 +166,10 @@ class FrameCounters:
         """The last frame's counts, and the arrays of `also_read`: one read-back, which waits for every
         stream of the device. `refreshed`: the frame drew the camera's and the maps' static layers."""
         self._counts.zero_()
-        wp.launch(_frame_counts_kernel, _THREADS,
-                  inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights],
+        threads = _THREADS[self._device.is_cuda]
+        wp.launch(_frame_counts_kernel, threads,
+                  inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights,
+                          threads],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
             wp.copy(host, src)

@@ -48,7 +48,9 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 
 TILE = 8
 NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped
-_ITEM_THREADS = 1 << 18  # about one full wave of an H100: each thread strides over work items
+# The threads that stride over work items: about one full wave of an H100; on the CPU, where threads run
+# one after another, few, since each thread's start and its row of `work` cost as much as a few items.
+_ITEM_THREADS = {True: 1 << 18, False: 1 << 6}
 _EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
 _INF_BITS = wp.uint32(0x7F800000)  # +inf as float32 bits: an empty depth-map texel
 
@@ -245,7 +247,7 @@ def _fragment_kernel(
     rows = int(0)
     tested = int(0)
     written = int(0)
-    for item in range(wp.tid(), total, _ITEM_THREADS):
+    for item in range(wp.tid(), total, work.shape[1]):  # a thread per column of `work`
         rows += 1
         tri = _owner_of_pair(tile_offset, count, item)
         box = setup.tile_box[tri]
@@ -450,7 +452,7 @@ class Rasterizer:
         self._scratch = scratch
         self._draws: dict[tuple[int, int, int], _Draw] = {}
         self.targets = targets
-        self.work = wp.zeros((2 * targets, _ITEM_THREADS), dtype=wp.vec3i, device=dev)
+        self.work = wp.zeros((2 * targets, _ITEM_THREADS[dev.is_cuda]), dtype=wp.vec3i, device=dev)
         self.dirty = wp.zeros((targets, 2, self.tiles_x * self.tiles_y), dtype=wp.int32, device=dev)
         self._parity = [0] * targets
         self._kept: list[wp.array | None] = [None] * targets  # each target's static layer, once drawn
@@ -500,7 +502,7 @@ class Rasterizer:
                   outputs=[draw.setup, self._no_tiles if dirty is None else dirty], device=self.device)
         wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
         depth_only = depth_bits is not None
-        wp.launch(_fragment_kernel, _ITEM_THREADS,
+        wp.launch(_fragment_kernel, self.work.shape[1],
                   inputs=[view, tris, draw.setup, draw.first, draw.count, int(depth_only), draw.slot],
                   outputs=[self._fragments, depth_bits if depth_only else self._no_depth, self.work],
                   device=self.device)
