@@ -373,6 +373,26 @@ def bench_catch(history: str, baseline: str) -> str:
     return "\n".join(lines)
 
 
+def bench_noise(name: str) -> str:
+    """benchmarks/bench_noise.py: the bench's verdicts on unchanged code and on a planted slowdown."""
+    runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
+    unchanged = [r for r in runs if not r["planted_slowdown"]]
+    planted = [r for r in runs if r["planted_slowdown"]]
+    slowdown = planted[0]["planted_slowdown"] if planted else 0.0
+    lines = _header("case", "unchanged code: runs", "passed", "called faster (passes)", "measured again",
+                    f"{slowdown:.0%} slower: runs", "called slower")
+    def count(rows: list[dict], case: str, *states: str) -> int:
+        return sum(r["cases"][case]["status"] in states for r in rows)
+
+    for case in runs[0]["cases"]:
+        again = sum(len(r["cases"][case]["attempts"]) > 1 for r in unchanged)
+        lines.append(f"| {case} | {len(unchanged)} | {count(unchanged, case, 'unchanged', 'faster')} | "
+                     f"{count(unchanged, case, 'faster')} | {again} | {len(planted)} | "
+                     f"{count(planted, case, 'slower')} |")
+    lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case, against the committed baseline", name)
+    return "\n".join(lines)
+
+
 def index() -> str:
     """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
     lines = _header("result", "benchmark", "device", "Warp", "date", "commit")

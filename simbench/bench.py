@@ -4,14 +4,17 @@ Deterministic figures (triangle counts, SSR and ray-traced pixel counts, rays pe
 decimals, the frame's work: fragments tested, SSR samples, tree nodes, shadow rays, bytes, device
 operations) must equal the baseline's: a change in work fails as a change in pixels does. Times are
 ratios to a calibration kernel timed right after each measurement, so a slower machine is no
-regression. Each case is measured `repeats` times, each time
-simulated afresh from the same spawn (the fastest of its frames); its median ratio is compared with
-the baseline's, against a band that the spread of the baseline's repeats sets (`band`), not a fixed
-margin. A case that lands outside the band is measured again (`CONFIRM` times at most): a change
-stands only if every measurement shows it, since a busy machine slows a run for seconds at a time,
-not a whole run. Every case ends as one of: unchanged, slower, faster (beyond the band: the baseline
-is stale, re-record it), changed (a figure), missing (in the baseline, not run) or new (run, not in
-the baseline); all but unchanged and new fail.
+regression. Each case is measured `repeats` times, each time simulated afresh from the same spawn
+(the fastest of its frames); its fastest repeat's ratio is compared with the baseline's, against a
+band that the spread of the baseline's repeats sets (`band`), not a fixed margin. The fastest, not the
+median: a busy machine only ever slows a repeat, so the fastest moves least when nothing changed and
+as much as any when the code did. A case that lands outside the band is measured again (`CONFIRM`
+times at most): a change stands only if every measurement shows it, since a busy machine slows a run
+for seconds at a time, not a whole run. Every case ends as one of: unchanged, slower, faster (beyond
+the band: the baseline is stale, re-record it), changed (a figure), missing (in the baseline, not run)
+or new (run, not in the baseline); slower, changed and missing fail. Faster does not: on a shared
+machine a baseline recorded in a slow hour reads as faster for hours after, and a faster run stops
+no one.
 """
 
 from __future__ import annotations
@@ -88,8 +91,7 @@ def calibration_ms(device: wp.Device, repeats: int = 5) -> float:
 
 
 REPEATS = 5  # measurements of each case; the baseline's spread sets the band
-# The band: this many times the baseline's spread (a repeat's largest distance from the median is about
-# two standard deviations; the median of 5 repeats about half of one)...
+# The band: this many times the baseline's spread (how far its median repeat lies above its fastest)...
 NOISE_FACTOR = 1.5
 # ...and never narrower than this: most separate runs of unchanged code agree to a few percent on the
 # 2-core CI machine, a few are far off (benchmarks/results/bench_ci_unchanged_runs*).
@@ -119,22 +121,21 @@ def run_case(case: Case, device: wp.Device, repeats: int = REPEATS) -> dict:
     for k in range(repeats + 1):  # the first, untimed, loads every kernel and warms the caches
         sim = Simulation(build_scene(scenario, device))
         sim.step()  # captures the graphs
-        frame_ms = min(sim.step()["frame"] for _ in range(case.frames))
+        frame = min((sim.step() for _ in range(case.frames)), key=lambda ms: ms["frame"])
         if k == 0:  # deterministic: the same frame in every run
             figures = _figures(sim)
         else:
-            fastest.append(frame_ms)
+            fastest.append({stage: frame[stage] for stage in ("physics", "vertices", "render", "frame")})
             # calibrated right after each measurement: a machine whose speed drifts drifts in both
-            ratios.append(frame_ms / calibration_ms(device))
+            ratios.append(frame["frame"] / calibration_ms(device))
         sim.close()
-    return {"figures": figures, "frame_ms": statistics.median(fastest), "ratios": ratios,
-            "time_ratio": statistics.median(ratios), "noise": spread(ratios)}
+    return {"figures": figures, "frame_ms": min(f["frame"] for f in fastest), "fastest_frames": fastest,
+            "ratios": ratios, "time_ratio": min(ratios), "noise": spread(ratios)}
 
 
 def spread(ratios: list[float]) -> float:
-    """The largest relative distance of a repeat from the repeats' median."""
-    median = statistics.median(ratios)
-    return max(abs(r / median - 1.0) for r in ratios)
+    """How far the repeats' median lies above their fastest, relatively."""
+    return statistics.median(ratios) / min(ratios) - 1.0
 
 
 def run_suite(suite: str, device: wp.Device, repeats: int = REPEATS, baseline: dict | None = None) -> dict:
@@ -150,7 +151,7 @@ def run_suite(suite: str, device: wp.Device, repeats: int = REPEATS, baseline: d
 
 def confirm(result: dict, baseline: dict, device: wp.Device) -> None:
     """Measure each case whose time left the band again, up to CONFIRM times or until one measurement
-    lands inside; every measurement's median ratio is kept in the case's `attempts`."""
+    lands inside; every measurement's time ratio is kept in the case's `attempts`."""
     for case in SUITES[result["suite"]]:
         now, then = result["cases"][case.name], baseline["cases"].get(case.name)
         now["attempts"] = attempts(now)
@@ -158,16 +159,16 @@ def confirm(result: dict, baseline: dict, device: wp.Device) -> None:
             now["attempts"].append(run_case(case, device, result["repeats"])["time_ratio"])
 
 
-FAILING = ("slower", "faster", "changed", "missing")
+FAILING = ("slower", "changed", "missing")
 
 
 def band(then: dict) -> float:
-    """How far a median ratio may move before it is a change: NOISE_FACTOR x the baseline's spread."""
+    """How far a time ratio may move before it is a change: NOISE_FACTOR x the baseline's spread."""
     return max(MIN_BAND, NOISE_FACTOR * then.get("noise", 0.0))
 
 
 def attempts(case: dict) -> list[float]:
-    """Every median time ratio measured for a case: the first, then any measured again."""
+    """Every time ratio measured for a case: the first, then any measured again."""
     return case["attempts"] if "attempts" in case else [case["time_ratio"]]
 
 
@@ -204,13 +205,12 @@ def compare(current: dict, baseline: dict) -> tuple[list[str], dict[str, str]]:
 
 def verdict(status: dict[str, str]) -> str:
     """One line: every failing case by name, or that nothing changed."""
-    failing = {s: [n for n, v in status.items() if v == s] for s in FAILING}
-    parts = [f"{s}: {', '.join(names)}" for s, names in failing.items() if names]
+    named = {s: [n for n, v in status.items() if v == s] for s in (*FAILING, "faster")}
+    parts = [f"{s}: {', '.join(names)}" for s, names in named.items() if names]
     if not parts:
         return "no change"
-    hint = " (faster: re-record with --update-baseline)" if failing["faster"] else ""
-    return ("REGRESSION: " if any(failing[s] for s in ("slower", "changed", "missing")) else "STALE BASELINE: ") \
-        + "; ".join(parts) + hint
+    hint = " (faster: re-record with --update-baseline)" if named["faster"] else ""
+    return ("REGRESSION: " if any(named[s] for s in FAILING) else "STALE BASELINE: ") + "; ".join(parts) + hint
 
 
 def history_line(result: dict, status: dict[str, str]) -> dict:

@@ -160,6 +160,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _integer_in(low: int, high: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {text!r}")
+        return value
+
+    return parse
+
+
 def _counts(text: str) -> list[int]:
     try:
         counts = [int(c) for c in text.split(",") if c.strip()]
@@ -336,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("assets", help="show the mesh assets; --rebuild regenerates the bunny")
     p.add_argument("--rebuild", action="store_true", help="re-decimate the bunny from pymeshlab's sample")
-    p.add_argument("--segments", type=int, default=3, choices=range(1, 65), metavar="S",
+    p.add_argument("--segments", type=_integer_in(1, 64), default=3, metavar="S",
                    help="teapot segments per patch side (default 3)")
     p.set_defaults(run=_cmd_assets)
     return parser

@@ -6,7 +6,7 @@ import numpy as np
 
 
 def brute_force_closest(vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray,
-                        max_t: float = np.inf, chunk: int = 512):
+                        max_t: float = np.inf, chunk: int = 128):
     """Nearest hit of every ray against every triangle, both faces, t in (0, max_t).
 
     Returns (t, triangle, u, v, edge_margin): edge_margin is the hit's smallest barycentric
@@ -22,18 +22,21 @@ def brute_force_closest(vertices: np.ndarray, faces: np.ndarray, origins: np.nda
     best_u = np.zeros(n)
     best_v = np.zeros(n)
     margin = np.full(n, np.inf)
+    # Component arrays (rays x triangles) rather than (rays, triangles, 3) cross products: the same
+    # float64 Moller-Trumbore, several times faster in numpy.
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (x.T[:, None, :] for x in (v0, e1, e2))
     for start in range(0, n, chunk):
-        o = origins[start:start + chunk, None, :].astype(np.float64)
-        d = directions[start:start + chunk, None, :].astype(np.float64)
-        p = np.cross(d, e2[None])
-        det = np.einsum("rtk,tk->rt", p, e1)
+        ox, oy, oz = origins[start:start + chunk].astype(np.float64).T[:, :, None]
+        dx, dy, dz = directions[start:start + chunk].astype(np.float64).T[:, :, None]
+        px, py, pz = dy * cz - dz * cy, dz * cx - dx * cz, dx * cy - dy * cx  # d x e2
+        det = px * bx + py * by + pz * bz
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / det
-            s = o - v0[None]
-            u = np.einsum("rtk,rtk->rt", s, p) * inv
-            q = np.cross(s, e1[None])
-            v = np.einsum("rtk,rtk->rt", d, q) * inv
-            t_plane = np.einsum("tk,rtk->rt", e2, q) * inv
+            sx, sy, sz = ox - ax, oy - ay, oz - az
+            u = (sx * px + sy * py + sz * pz) * inv
+            qx, qy, qz = sy * bz - sz * by, sz * bx - sx * bz, sx * by - sy * bx  # s x e1
+            v = (dx * qx + dy * qy + dz * qz) * inv
+            t_plane = (cx * qx + cy * qy + cz * qz) * inv
             w = 1 - u - v
         ok = (det != 0) & (u >= 0) & (v >= 0) & (w >= 0) & (t_plane > 0) & (t_plane < max_t)
         t = np.where(ok, t_plane, np.inf)

@@ -48,6 +48,21 @@ def test_an_edited_baseline_names_every_case_that_differs(current):
     assert bench.verdict(status) == "REGRESSION: changed: mirrors; missing: teapots-2"
 
 
+def test_each_fastest_frame_lies_between_its_slowest_stage_and_its_stages_one_after_another(current):
+    for case in current["cases"].values():
+        assert len(case["fastest_frames"]) == 3
+        for ms in case["fastest_frames"]:
+            stages = [ms["physics"], ms["vertices"], ms["render"]]
+            assert max(stages) <= ms["frame"] <= 1.5 * sum(stages) + 5.0  # + the read-back, a few host steps
+        assert case["frame_ms"] == min(f["frame"] for f in case["fastest_frames"])
+
+
+def test_a_faster_case_is_reported_and_does_not_fail():
+    status = {"bunnies-5": "faster", "teapots-2": "unchanged"}
+    assert bench.verdict(status) == "STALE BASELINE: faster: bunnies-5 (faster: re-record with --update-baseline)"
+    assert not any(s in bench.FAILING for s in status.values())
+
+
 def test_a_slowdown_of_15_percent_is_caught_when_the_repeats_agree(current):
     slower = copy.deepcopy(current)
     for case in slower["cases"].values():

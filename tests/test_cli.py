@@ -48,13 +48,8 @@ def test_a_bad_set_is_one_line_and_exit_2():
     result = _simbench("scene", "bunnies", "--device", "cpu", "--set", "physics.rigid.iterations=-3")
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines() == [
-        f"simbench: error: {_scenario_path()}: physics.rigid.iterations: expected an integer in [1, 10000], got -3"]
-
-
-def _scenario_path() -> str:
-    from simbench.scenario import SCENARIO_DIR
-
-    return str(SCENARIO_DIR / "bunnies.toml")
+        "simbench: error: --set physics.rigid.iterations=-3: physics.rigid.iterations: expected an integer in "
+        "[1, 10000], got -3"]
 
 
 VOID_TAGS = frozenset({"img", "meta", "br", "hr", "link", "input"})

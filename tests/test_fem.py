@@ -98,10 +98,13 @@ def test_teapot_thrown_at_a_wall_stays_in_front_of_it(device, wall):
     static = [{"kind": "floor", "material": "floor", "size": [4.0, 4.0]}, wall]
     scene, solver, state = _teapot_solver(device, static=static, spawn_z=(0.05, 0.05))
     state.v.assign(np.tile([0.0, 6.0, 0.0], (state.x.shape[0], 1)).astype(np.float32))  # towards the wall
+    deepest = -np.inf  # into the wall, whose front face is at y = 0.5, over every frame of the impact
     for _ in range(30):
         solver.step(state, state)
-    solver.write_vertices(state, scene.render.dynamic.points)
-    assert scene.render.dynamic.points.numpy()[:, 1].max() < 0.5 + 0.01  # the wall's front face is at y = 0.5
+        solver.write_vertices(state, scene.render.dynamic.points)
+        deepest = max(deepest, scene.render.dynamic.points.numpy()[:, 1].max() - 0.5)
+    assert deepest > -0.01  # it reached the wall...
+    assert deepest < 0.01  # ...and stayed within a centimetre of its face (a quarter-strength one lets it in several)
 
 
 def _launches_of_one_frame(solver, state, monkeypatch) -> int:

@@ -36,6 +36,18 @@ def _brute_force_pixels(scene, camera: Camera | None = None, width: int = W, hei
     return o, d, t, tri, margin > 1e-4
 
 
+_TRUTH: dict = {}
+
+
+def _scene_and_truth(name: str, device):
+    """The scenario's scene at W x H and its camera's brute-force pixels, cast once for every test."""
+    key = (name, device.alias)
+    if key not in _TRUTH:
+        scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
+        _TRUTH[key] = scene, _brute_force_pixels(scene)
+    return _TRUTH[key]
+
+
 def _render(scene, width=W, height=H):
     r = Rasterizer((width, height), scene.render.static, scene.render.dynamic, scene.render.materials)
     return r, r.rasterize(pinhole_view(scene.render.camera, width, height))
@@ -43,9 +55,8 @@ def _render(scene, width=W, height=H):
 
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
 def test_visibility_equals_brute_force_ray_casting(device, name):
-    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
+    scene, (o, d, t, tri, clear) = _scene_and_truth(name, device)
     _, g = _render(scene)
-    o, d, t, tri, clear = _brute_force_pixels(scene)
     assert clear.mean() > 0.97
     got = g.triangle.numpy()
     same = (got == tri) | np.isclose(g.depth.numpy(), t, rtol=1e-5)  # equal-depth ties may go either way
@@ -70,8 +81,7 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
 
 @pytest.mark.parametrize("name", ["bunnies", "mirrors"])
 def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device, name):
-    scene = build_scene(load_scenario(name, Overrides(resolution=(W, H))), device)
-    _, _, t, tri, clear = _brute_force_pixels(scene)
+    scene, (_, _, t, tri, clear) = _scene_and_truth(name, device)
     r = Rasterizer((W, H), scene.render.static, scene.render.dynamic, scene.render.materials, depth_only=True)
     depth_bits = wp.zeros(W * H, dtype=wp.uint32, device=device)
     for _ in range(2):  # the second draw must not keep the first one's depths: the map is cleared first
@@ -87,7 +97,7 @@ def test_depth_only_map_equals_brute_force_ray_casting_frame_after_frame(device,
 def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(device):
     """A directional light's map looks from far back (shadows.DIRECTIONAL_EYE_RADII scene radii)
     through a narrow frustum: the edge functions must keep the triangles' shape at that distance."""
-    scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H))), device)
+    scene, _ = _scene_and_truth("bunnies", device)
     direction = np.array([-0.3, 0.5, -1.0]) / np.linalg.norm([-0.3, 0.5, -1.0])
     light = Light("directional", np.zeros(3), direction, np.ones(3))
     camera = light_camera(light, *caster_bounds(scene.render, static_casters(scene.render)))

@@ -35,7 +35,7 @@ def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
     assert {"physics", "vertices", "refit", "raster", "ssr", "raytrace", "compose", "render", "frame"} <= set(rec["ms"])
     for r in saved["frames"]:  # overlapped, the frame's wall time; on the CPU nothing runs at once
         stages = [r["ms"][k] for k in ("physics", "vertices", "render")]
-        assert r["ms"]["frame"] >= sum(stages)
+        assert sum(stages) <= r["ms"]["frame"] <= 1.5 * sum(stages) + 5.0  # + the read-back, a few host steps
     assert saved["physics"] == "mujoco" and {"physics_ms", "vertices_ms", "render_ms"} <= set(saved["summary"])
     assert "ssim" in rec and "ssim" not in saved["frames"][1]
     assert set(saved["summary"]["frame_ms"]) == {"mean", "std", "min", "max"}

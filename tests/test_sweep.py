@@ -29,6 +29,7 @@ def _same(rows: list[dict]) -> list[tuple]:
     return [tuple(r[k] for k in SAME) for r in rows]
 
 
+@pytest.mark.slow  # a local Ray cluster starts for each table
 def test_distributed_table_has_the_serial_runs_rows(tmp_path):
     assert main(["table", "bunnies", "--counts", "2,3", *TINY, "--out", str(tmp_path / "serial")]) == 0
     assert main(["table", "bunnies", "--counts", "2,3", *TINY, "--cluster", "local",
@@ -40,6 +41,7 @@ def test_distributed_table_has_the_serial_runs_rows(tmp_path):
         assert (tmp_path / "ray" / name).stat().st_size > 0
 
 
+@pytest.mark.slow  # a local Ray cluster starts for each table
 def test_resume_finishes_only_the_missing_rows_across_modes(tmp_path):
     """A run that stopped after its first row, resumed in the other mode: the saved row is kept as it
     was (its timings too), the missing one measured."""
@@ -66,6 +68,7 @@ def _measuring_workers() -> list[int]:
     return pids
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds Ray's workers through /proc")
 def test_a_row_whose_worker_is_killed_is_measured_again(tmp_path):
     out = tmp_path / "t"

@@ -30,6 +30,9 @@ def test_table_writes_every_file_with_the_papers_columns_and_counts(device, tmp_
         # MuJoCo C overlapped: each implementation draws first (and is timed whole) in one of the 3 frames
         assert r["physics"] == "mujoco" and r["overlap"] and r["frame_std_ms"] == 0
         assert r["frame_speedup_vs_cuda"] == pytest.approx(r["paper_cuda_ms"] / r["frame_ms"])
+        # the frame timed whole holds one of this implementation's renders (and on the CPU its stages in turn)
+        stages = r["physics_ms"] + r["vertices_ms"] + r["max_ms"]
+        assert r["min_ms"] <= r["frame_ms"] <= 1.5 * stages + 5.0  # + the read-back, a few host steps
         # beside our full frame, the frame over the kept static layers and answers (render.reuse_static)
         cached = r["implementation"] == "simbench"
         assert (r.get("cached_mean_ms", 0) > 0 and r["cached_ssim_mean"] > 0.9) if cached else "cached_mean_ms" not in r
