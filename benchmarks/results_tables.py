@@ -333,46 +333,6 @@ def bvh_table(name: str) -> str:
     return "\n".join(lines)
 
 
-def bench_runs(name: str) -> str:
-    """Repeated `simbench bench` runs on unchanged code (`--history`): each case's verdicts and spread."""
-    runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
-    lines = _header("case", "runs", "unchanged", "median time ratio: min - max", "largest spread of a run's repeats")
-    for case in runs[0]["cases"]:
-        ratios = [r["cases"][case]["time_ratio"] for r in runs]
-        unchanged = sum(r["cases"][case]["status"] == "unchanged" for r in runs)
-        lines.append(
-            f"| {case} | {len(runs)} | {unchanged} | {min(ratios):.3f} - {max(ratios):.3f} | "
-            f"{max(r['cases'][case]['noise'] for r in runs):.0%} |"
-        )
-    lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case", name)
-    return "\n".join(lines)
-
-
-def bench_catch(history: str, baseline: str) -> str:
-    """Which slowdowns the bench would catch: each unchanged run of `history` against `baseline`, its
-    time ratios scaled as if the code were that much slower, judged by the bench's own rule (`timing`).
-    A case outside the band is measured again: here the next runs' first measurements stand in for
-    those, as the runs are separate processes a few seconds apart."""
-    from simbench.bench import CONFIRM, timing
-
-    runs = [json.loads(line) for line in (RESULTS / history).read_text().splitlines() if line.strip()]
-    then = _load(baseline)["cases"]
-    slowdowns = (1.1, 1.15, 1.2)
-    lines = _header("case", "runs", "measured again", "false alarms",
-                    *(f"{s - 1:.0%} slower: caught" for s in slowdowns))
-    for case in then:
-        first = [r["cases"][case]["attempts"][0] for r in runs]
-        again = sum(len(r["cases"][case]["attempts"]) > 1 for r in runs)
-        alarms = sum(r["cases"][case]["status"] != "unchanged" for r in runs)
-        caught = [sum(timing({"attempts": [s * first[(i + k) % len(runs)] for k in range(1 + CONFIRM)]},
-                             then[case]) == "slower" for i in range(len(runs)))
-                  for s in slowdowns]
-        lines.append(f"| {case} | {len(runs)} | {again} | {alarms} | "
-                     + " | ".join(f"{c} of {len(runs)}" for c in caught) + " |")
-    lines += _footer(runs[0], f"{runs[0]['repeats']} repeats a case, against one baseline", history, baseline)
-    return "\n".join(lines)
-
-
 def bench_noise(name: str) -> str:
     """benchmarks/bench_noise.py: the bench's verdicts on unchanged code and on a planted slowdown."""
     runs = [json.loads(line) for line in (RESULTS / name).read_text().splitlines() if line.strip()]
@@ -421,11 +381,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
     "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
-    "bench_runs": lambda: bench_runs("bench_ci_unchanged_runs_cpu2_warp1.20.1_2026-12-16.jsonl"),
-    "bench_runs_band5": lambda: bench_runs("bench_ci_unchanged_runs_band5_cpu2_warp1.20.1_2026-12-16.jsonl"),
-    "bench_runs20": lambda: bench_runs("bench_ci_unchanged_runs20_cpu2_warp1.20.1_2026-12-16.jsonl"),
-    "bench_catch": lambda: bench_catch("bench_ci_unchanged_runs20_confirm_cpu2_warp1.20.1_2026-12-16.jsonl",
-                                       "bench_ci_baseline_cpu2_warp1.20.1_2026-12-16_rerecorded.json"),
+    "bench_noise": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-17.jsonl"),
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,

@@ -142,6 +142,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = _load(args)
     device = init_device(args.device)
     check_limits(scenario, device)
+    w, h = scenario.render.resolution
+    print(f"simbench: {scenario.name}, {scenario.dynamic.count} objects, {scenario.frames} frames at {w}x{h} on "
+          f"{device.alias}: building the scene and loading its kernels (a machine's first run compiles them, "
+          "later runs load them from Warp's cache)", file=sys.stderr, flush=True)
     scene = build_scene(scenario, device)
     sim = Simulation(scene)
     try:
