@@ -353,6 +353,19 @@ def bench_noise(name: str) -> str:
     return "\n".join(lines)
 
 
+def first_run(name: str) -> str:
+    """benchmarks/first_run.py: the README's commands on a fresh machine, cold and warm."""
+    data = _load(name)
+    runs = data["runs"]
+    text = (f"On {data['cores']} cores without a GPU the main job took {runs['cold']['seconds']:.0f} s the first "
+            f"time (every kernel compiled; its first line came after {runs['cold']['first_line_s']:.1f} s) and "
+            f"{runs['warm']['seconds']:.0f} s once the kernels were in Warp's cache.")
+    if "tests" in runs:
+        summary = runs["tests"]["last_lines"][-1].strip("= ")
+        text += f" The tests took {runs['tests']['seconds'] / 60:.1f} min ({summary})."
+    return "\n".join([text, *_footer(data, "wall clock", name)])
+
+
 def index() -> str:
     """Every result file or folder: what it measured, on what, when, at which commit (from its contents)."""
     lines = _header("result", "benchmark", "device", "Warp", "date", "commit")
@@ -382,6 +395,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_noise": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-17.jsonl"),
+    "first_run": lambda: first_run("first_run_cpu2_warp1.20.1_2026-12-17.json"),
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,

@@ -133,19 +133,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from simbench.device import init_device
-    from simbench.runner import run
-    from simbench.scene import build_scene
-    from simbench.simulation import Simulation, check_limits
+    from simbench.simulation import check_limits
 
     if args.reference_every < 0:
         raise InputError("--reference-every", "", f"expected an integer >= 0, got {args.reference_every}")
     scenario = _load(args)
     device = init_device(args.device)
-    check_limits(scenario, device)
+    check_limits(scenario, device)  # bad input is one line: said before anything else
     w, h = scenario.render.resolution
     print(f"simbench: {scenario.name}, {scenario.dynamic.count} objects, {scenario.frames} frames at {w}x{h} on "
           f"{device.alias}: building the scene and loading its kernels (a machine's first run compiles them, "
           "later runs load them from Warp's cache)", file=sys.stderr, flush=True)
+    from simbench.runner import run  # imported after that line: the renderer and physics take a while
+    from simbench.scene import build_scene
+    from simbench.simulation import Simulation
     scene = build_scene(scenario, device)
     sim = Simulation(scene)
     try:

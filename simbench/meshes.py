@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from simbench.errors import InputError
 from simbench.files import write_atomic
@@ -75,6 +74,8 @@ def decimate_bunny(target_triangles: int = BUNNY_TRIANGLES) -> Mesh:
     m = ms.current_mesh()
     y_up = m.vertex_matrix()
     z_up = np.stack([y_up[:, 0], -y_up[:, 2], y_up[:, 1]], axis=1)
+    import trimesh  # imported where a mesh is read or written: it takes a second to import
+
     mesh = trimesh.Trimesh(_normalized(z_up), m.face_matrix(), process=False)
     if not mesh.is_watertight:
         raise RuntimeError("decimated bunny is not watertight")
@@ -85,6 +86,8 @@ def decimate_bunny(target_triangles: int = BUNNY_TRIANGLES) -> Mesh:
 
 def write_bunny(path: Path = BUNNY_FILE) -> Mesh:
     """Regenerate and write the committed bunny (atomically)."""
+    import trimesh
+
     mesh = decimate_bunny()
     write_atomic(path, lambda tmp: trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(tmp, digits=7))
     return mesh
@@ -94,6 +97,8 @@ def load_bunny() -> Mesh:
     """The committed 500-triangle bunny template."""
     if not BUNNY_FILE.is_file():
         raise InputError(str(BUNNY_FILE), "", "bunny asset missing (regenerate with `simbench assets --rebuild`)")
+    import trimesh
+
     mesh = trimesh.load_mesh(BUNNY_FILE, process=False)
     return Mesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32))
 

@@ -15,8 +15,6 @@ import math
 
 import numpy as np
 import warp as wp
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -64,6 +62,9 @@ def corner_faces(points: np.ndarray, indices: np.ndarray, crease_deg: float = CR
     rows = np.concatenate([at_low[i], at_high[i]])
     cols = np.concatenate([at_low[j], at_high[j]])
     n = 3 * len(tris)
+    from scipy.sparse import coo_matrix  # scipy is imported where it is used: it takes a while to import
+    from scipy.sparse.csgraph import connected_components
+
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     _, group = connected_components(graph, directed=False)
     by_group = np.argsort(group, kind="stable")

@@ -99,6 +99,8 @@ class Simulation:
         self.physics.write_vertices(spare, self.points)
         self.scene.render.dynamic.update_normals()
         self.enqueue_render()
+        self.renderer.stats()  # the counters' reduction and read-back: a kernel of its own
+        self.physics.check(spare, RUNAWAY_DISTANCE)
         self.physics.write_vertices(self.state, self.points)
         self.scene.render.dynamic.update_normals()
         wp.synchronize_device(self.scene.device)
