@@ -361,7 +361,7 @@ def first_run(name: str) -> str:
             f"time (every kernel compiled; its first line came after {runs['cold']['first_line_s']:.1f} s) and "
             f"{runs['warm']['seconds']:.0f} s once the kernels were in Warp's cache.")
     if "tests" in runs:
-        summary = runs["tests"]["last_lines"][-1].strip("= ")
+        summary = runs["tests"]["last_lines"][-1].strip("= ").split(" in ")[0]  # e.g. "246 passed"
         text += f" The tests took {runs['tests']['seconds'] / 60:.1f} min ({summary})."
     return "\n".join([text, *_footer(data, "wall clock", name)])
 
