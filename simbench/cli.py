@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from simbench.errors import InputError, SimulationError
+from simbench.files import STOPPING_SIGNALS, stop_on_signal
 
 
 class _Parser(argparse.ArgumentParser):
@@ -360,24 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class Stopped(KeyboardInterrupt):
-    """SIGTERM or SIGHUP (a batch scheduler, `timeout`, a closed terminal), handled as Ctrl-C is: what was
-    computed is kept and the files say `interrupted`."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _stop(signum: int, frame) -> None:
-    raise Stopped(signum)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     run: Callable[[argparse.Namespace], int] = args.run
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, _stop)
+    for sig in STOPPING_SIGNALS:  # each handled as Ctrl-C is (exit 128 + the signal's number)
+        signal.signal(sig, stop_on_signal)
     try:
         return run(args)
     except InputError as exc:

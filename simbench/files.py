@@ -1,10 +1,13 @@
-"""Atomic file writes: a reader (or a run that stops half-way) never sees half a file."""
+"""Atomic file writes: a reader (or a run that stops half-way) never sees half a file; and the signals
+that stop a run, held while a set of files is written."""
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+import signal
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -25,3 +28,41 @@ def write_atomic(path: Path, data: str | bytes | Callable[[Path], object]) -> No
 
 def write_json(path: Path, data: dict) -> None:
     write_atomic(path, json.dumps(data, indent=2))
+
+
+class Stopped(KeyboardInterrupt):
+    """Ctrl-C, SIGTERM or SIGHUP (a batch scheduler, `timeout`, a closed terminal): what was computed is
+    kept and the files say `interrupted`."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+STOPPING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_holding = 0  # uninterrupted() blocks open
+_held: list[int] = []  # signals that came while one was open
+
+
+def stop_on_signal(signum: int, frame: object) -> None:
+    """The handler of STOPPING_SIGNALS: raise Stopped, or inside uninterrupted() when it ends."""
+    if _holding:
+        _held.append(signum)
+        return
+    raise Stopped(signum)
+
+
+@contextmanager
+def uninterrupted() -> Iterator[None]:
+    """A stopping signal that lands in this block stops the run when the block ends, not inside it: one
+    landing while a set of files is written (or a module they need is half imported, such as matplotlib
+    for a plot) would leave the set mixed and the next write broken. Any thread may receive a signal,
+    so it is held here rather than masked."""
+    global _holding
+    _holding += 1
+    try:
+        yield
+    finally:
+        _holding -= 1
+        if not _holding and _held:
+            raise Stopped(_held.pop())

@@ -22,7 +22,7 @@ import warp as wp
 
 from simbench import metrics, paper
 from simbench.errors import InputError
-from simbench.files import write_atomic
+from simbench.files import uninterrupted, write_atomic
 from simbench.provenance import provenance
 from simbench.render.bvh.accel import IMPLEMENTATIONS, check_implementation
 from simbench.render.renderer import HybridRenderer
@@ -278,11 +278,13 @@ def plot_png(table: dict) -> bytes:
 
 
 def write_outputs(table: dict, out: Path) -> None:
-    write_atomic(out / "table.json", json.dumps(table, indent=2))
-    write_atomic(out / "table.csv", csv_text(table))
-    write_atomic(out / "table.md", markdown(table))
-    if table["rows"]:
-        write_atomic(out / "plot.png", plot_png(table))
+    """table.json, .csv, .md and the plot, all four from the same rows (a stopping signal waits)."""
+    with uninterrupted():
+        write_atomic(out / "table.json", json.dumps(table, indent=2))
+        write_atomic(out / "table.csv", csv_text(table))
+        write_atomic(out / "table.md", markdown(table))
+        if table["rows"]:
+            write_atomic(out / "plot.png", plot_png(table))
 
 
 def start_table(spec: TableSpec, device_name: str, out: Path, resume: bool = False) -> tuple[dict, list]:

@@ -21,8 +21,8 @@ from simbench import cli
 
 @pytest.fixture(autouse=True)
 def _keep_signal_handlers():
-    """`cli.main` installs its SIGTERM and SIGHUP handlers: put pytest's back afterwards."""
-    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    """`cli.main` installs its handlers of Ctrl-C, SIGTERM and SIGHUP: put pytest's back afterwards."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     yield
     for sig, handler in saved.items():
         signal.signal(sig, handler)
@@ -109,6 +109,24 @@ def test_a_run_stopped_by_a_signal_keeps_its_frames_and_says_interrupted(tmp_pat
     assert err.strip().splitlines()[-1].startswith(f"simbench: interrupted ({sig.name}")
     assert report["status"] == "interrupted" and len(report["frames"]) >= 1
     assert len(list((out / "frames").glob("frame_*.png"))) >= len(report["frames"])
+
+
+def test_a_table_stopped_by_sigterm_keeps_its_rows_and_says_interrupted(tmp_path):
+    out = tmp_path / "table"
+    table = subprocess.Popen([sys.executable, "-m", "simbench", "table", "bunnies", "--counts", "1,2,3,4,5,6,7,8",
+                              "--frames", "100", "--warmup", "0", "--reference-every", "0", "--implementations",
+                              "simbench", *TINY, "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    saved = out / "table.json"
+    deadline = time.monotonic() + 300
+    while not (saved.exists() and json.loads(saved.read_text())["rows"]):
+        assert table.poll() is None and time.monotonic() < deadline, "the table ended before its first row"
+        time.sleep(0.2)
+    os.kill(table.pid, signal.SIGTERM)
+    _, err = table.communicate(timeout=120)
+    kept = json.loads(saved.read_text())
+    assert table.returncode == 143 and "Traceback" not in err
+    assert kept["meta"]["status"] == "interrupted" and 1 <= len(kept["rows"]) < 8
+    assert (out / "table.md").read_text().count("| simbench |") == len(kept["rows"])
 
 
 # The fuzz test's words: every subcommand with values good and bad, at sizes a CPU runs in a moment.
