@@ -267,8 +267,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     print("\n".join(lines))
     print(bench.verdict(status))
     if args.history:
-        with open(args.history, "a", encoding="utf-8") as history:  # appended: earlier lines are kept
-            history.write(json.dumps(bench.history_line(result, status)) + "\n")
+        try:
+            with open(args.history, "a", encoding="utf-8") as history:  # appended: earlier lines are kept
+                history.write(json.dumps(bench.history_line(result, status)) + "\n")
+        except OSError as exc:
+            raise InputError(args.history, "--history", f"could not be appended to ({exc.strerror})") from None
     return 1 if any(s in bench.FAILING for s in status.values()) else 0
 
 

@@ -10,20 +10,28 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from simbench.errors import InputError
+
 
 def write_atomic(path: Path, data: str | bytes | Callable[[Path], object]) -> None:
     """Write `data` (text, bytes, or a function that writes the file it is given) to a temporary
-    file beside `path` with the same suffix, then rename it over `path`."""
+    file beside `path` with the same suffix, then rename it over `path`. A write that fails (a full
+    disk, a folder gone) leaves `path` as it was and is an InputError naming it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.stem}.tmp{path.suffix}")
-    if isinstance(data, bytes):
-        tmp.write_bytes(data)
-    elif isinstance(data, str):
-        tmp.write_text(data)
-    else:
-        data(tmp)
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(data, bytes):
+            tmp.write_bytes(data)
+        elif isinstance(data, str):
+            tmp.write_text(data)
+        else:
+            data(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(str(path), "", f"could not be written ({exc.strerror or exc}); the files written "
+                         "before it are kept") from None
 
 
 def write_json(path: Path, data: dict) -> None:

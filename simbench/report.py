@@ -204,8 +204,5 @@ def write_report(folder: Path, out: Path) -> str:
     page = (f"<!doctype html><html lang=en><head><meta charset=utf-8><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>" + "".join(sections)
             + "</body></html>\n")
-    try:
-        write_atomic(Path(out), page)
-    except OSError as exc:
-        raise InputError(str(out), "--out", f"expected a writable file ({exc.strerror})") from None
+    write_atomic(Path(out), page)
     return kind

@@ -2,6 +2,7 @@
 a stopped run keeps what it computed and says so. The commands run in this process (`cli.main`),
 except where a signal must reach a process of its own."""
 
+import errno
 import json
 import os
 import re
@@ -17,6 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from simbench import cli
+from simbench.errors import InputError
+from simbench.files import write_atomic, write_json
 
 
 @pytest.fixture(autouse=True)
@@ -80,6 +83,21 @@ def test_bad_input_is_one_line_naming_its_source_and_exit_2(tmp_path, capsys, ar
     code, err = _main(capsys, *(a.format(**names) for a in argv))
     assert code == 2
     assert len(err) == 1 and err[0].startswith("simbench: error: " + says.format(**names)), err
+
+
+def test_a_write_that_fails_keeps_the_file_before_it_and_names_it(tmp_path):
+    """A full disk mid-write: the file as it was, no temporary file left, one error naming it."""
+    path = tmp_path / "metrics.json"
+    write_json(path, {"frames": [1]})
+
+    def fills_the_disk(tmp: Path) -> None:
+        tmp.write_text('{"frames": [1, 2')
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with pytest.raises(InputError, match=r"metrics\.json: could not be written \(No space left on device\)"):
+        write_atomic(path, fills_the_disk)
+    assert json.loads(path.read_text()) == {"frames": [1]}
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
 
 
 def test_cuda_without_a_gpu_is_one_line(capsys):

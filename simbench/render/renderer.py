@@ -30,7 +30,13 @@ from simbench.render.passes.material import material_table
 from simbench.render.passes.raster import Rasterizer, RasterPass
 from simbench.render.passes.raytrace import FallbackPass, keep_static_reflections, trace_reference
 from simbench.render.passes.shading import make_lighting
-from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_RAYTRACE, ShadowMapPass, Shadows
+from simbench.render.passes.shadows import (
+    MAP_TEXELS_READ,
+    SHADOW_HYBRID,
+    SHADOW_RAYTRACE,
+    ShadowMapPass,
+    Shadows,
+)
 from simbench.render.passes.ssr import PYRAMID_LEVELS, SSRParams, SSRPass
 from simbench.scenario import RenderConfig
 from simbench.scene import Camera, RenderScene
@@ -113,14 +119,13 @@ class HybridRenderer:
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
                                                  self.accel.rebuilds])
-        hybrid = self.shadows.mode == SHADOW_HYBRID
         self.shape = FrameShape(
             pixels=self.width * self.height, static_triangles=scene.static.num_triangles,
             dynamic_triangles=scene.dynamic.num_triangles, dynamic_vertices=scene.dynamic.num_vertices,
             lights=len(scene.lights), map_texels=cfg.shadow_map_resolution**2 if self.shadows.has_maps else 0,
             caster_triangles=self.shadows.caster_triangles, blur_radius=cfg.blur.radius,
-            taps_per_light=(20 if hybrid else 4) if self.shadows.has_maps else 0,
-            refits=self.accel.implementation == "simbench")
+            taps_per_light=MAP_TEXELS_READ[self.shadows.mode], pyramid_levels=PYRAMID_LEVELS,
+            refits=isinstance(self.accel, TwoTreesRefit))
         self.reference_image = wp.zeros(self.width * self.height, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
         self._graph = None  # render_graph's capture

@@ -136,19 +136,6 @@ def _rebuilt_cost_kernel(
 
 
 @wp.kernel
-def _copy_into_kernel(
-    # Data in:
-    src: wp.array(dtype=wp.vec3),
-    # In:
-    offset: int,
-    # Data out:
-    dst: wp.array(dtype=wp.vec3),
-):
-    i = wp.tid()
-    dst[offset + i] = src[i]
-
-
-@wp.kernel
 def _union_indices_kernel(
     # Data in:
     src: wp.array(dtype=wp.int32),
@@ -323,7 +310,7 @@ class OneTreeRebuilt:
         self.rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)
         self.union_points = wp.zeros(s.num_vertices + d.num_vertices, dtype=wp.vec3, device=dev)
         union_indices = wp.zeros(s.indices.shape[0] + d.indices.shape[0], dtype=wp.int32, device=dev)
-        wp.launch(_copy_into_kernel, s.num_vertices, inputs=[s.points, 0], outputs=[self.union_points], device=dev)
+        wp.copy(self.union_points, s.points, count=s.num_vertices)
         wp.launch(_union_indices_kernel, s.indices.shape[0], inputs=[s.indices, 0, 0], outputs=[union_indices],
                   device=dev)
         wp.launch(_union_indices_kernel, d.indices.shape[0], inputs=[d.indices, s.num_vertices, s.indices.shape[0]],
@@ -336,8 +323,7 @@ class OneTreeRebuilt:
     def _copy_dynamic(self) -> None:
         d = self.scene.dynamic
         if d.num_vertices:
-            wp.launch(_copy_into_kernel, d.num_vertices, inputs=[d.points, self.scene.static.num_vertices],
-                      outputs=[self.union_points], device=self.device)
+            wp.copy(self.union_points, d.points, dest_offset=self.scene.static.num_vertices, count=d.num_vertices)
 
     def update(self) -> None:
         self._bounds.update()

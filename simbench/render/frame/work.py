@@ -41,8 +41,9 @@ class FrameShape:
     map_texels: int  # per light; 0 without maps
     caster_triangles: int  # the static triangles the maps draw
     blur_radius: int
-    taps_per_light: int  # shadow-map texels a shaded pixel reads per light: 4 (PCF), 20 with hybrid's test
-    refits: bool  # the dynamic tree is refit each frame (our two trees)
+    taps_per_light: int  # shadow-map texels a shaded pixel reads per light (shadows.MAP_TEXELS_READ)
+    pyramid_levels: int  # SSR's depth pyramid: levels of cells 4^l pixels a side
+    refits: bool  # the dynamic tree is our LBVH, refit each frame
 
 
 def _raster(rows_tested_written: tuple[int, int, int], triangles: int, fragment_bytes: int) -> dict:
@@ -82,7 +83,7 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # the shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback): here
     work["direct"]["bytes"] = (s.pixels * 16 + c.shaded_pixels * (GBUFFER_READ + s.lights * s.taps_per_light * MAP_TAP)
                                + c.any[1] * NODE + c.any[2] * LEAF_TEST)
-    levels = sum(s.pixels // 16**k for k in range(1, 6))
+    levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
     work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + (c.reflective_pixels - kept) * (36 + 24 + 28)
                             + kept * 4 + c.march[1] * 4 + c.march[2] * 8

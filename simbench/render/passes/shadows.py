@@ -103,6 +103,8 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
 # where it does not (a floor), it is an occluder touching p that the bias lets light through.
 UNDECIDED_TAPS = 4
 BAND_BIASES = 3.0
+# Map texels a shaded pixel reads per light: the bilinear PCF's 2 x 2, and hybrid's test (the work model's)
+MAP_TEXELS_READ = {SHADOW_MAP: 4, SHADOW_HYBRID: 4 + UNDECIDED_TAPS**2, SHADOW_RAYTRACE: 0}
 
 
 @wp.func
