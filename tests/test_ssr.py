@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from simbench.render.frame.types import FORCED_FALLBACK, HYBRID, NOT_REFLECTIVE, SSR_HIT, SSR_SKY
-from simbench.render.passes.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid
+from simbench.render.frame.types import FORCED_FALLBACK, HYBRID, NOT_REFLECTIVE, SSR_HIT, SSR_SKY, pinhole_view
+from simbench.render.passes.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid, reference_plane
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
-from simbench.scene import build_scene
+from simbench.scene import Camera, build_scene
 
 W, H = 160, 90
 
@@ -19,23 +19,43 @@ def _renderer(device, name, count=None):
 
 
 def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
+    """Each cell's nearest and farthest depth, and how far its pixels' 1/z rise above the reference
+    plane's (through each pixel's centre), against numpy's pooling."""
     rng = np.random.default_rng(3)
     width, height = 150, 70  # not multiples of the cell sizes: edge cells are clipped
     depth = rng.uniform(0.5, 9.0, (height, width)).astype(np.float32)
     depth[rng.random(depth.shape) < 0.2] = np.inf  # background
     depth[:20, :70] = np.inf  # a cell of every level that sees only background
+    camera = Camera(np.array([0.0, 2.0, 6.0]), np.array([0.0, 0.5, 0.0]), np.array([0.0, 1.0, 0.0]), 50.0)
+    view = pinhole_view(camera, width, height)
+    floor = np.array([0.0, 1.0, 0.0, 0.0])  # y = 0
     buffers = DepthPyramidBuffers(width, height, device)
-    p = build_depth_pyramid(wp.array(depth.reshape(-1), dtype=wp.float32, device=device), buffers)
-    flat = p.depth_range.numpy()
+    p = build_depth_pyramid(wp.array(depth.reshape(-1), dtype=wp.float32, device=device), view, wp.vec4(*floor),
+                            buffers)
+    flat = p.cells.numpy()
+    x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    w = np.array(view.d0) + x[..., None] * np.array(view.dx) + y[..., None] * np.array(view.dy)
+    plane_k = (w @ floor[:3]) / (floor[3] - floor[:3] @ camera.position)
+    over = (1.0 / depth - plane_k).astype(np.float32)
     for level in range(1, PYRAMID_LEVELS + 1):
         size = 4**level
         cx, cy = buffers.cells_x[level], buffers.cells_y[level]
-        padded = np.full((cy * size, cx * size), np.nan, np.float32)  # outside the screen: ignored
-        padded[:height, :width] = depth
-        cells = padded.reshape(cy, size, cx, size)
-        got = flat[buffers.offset[level]: buffers.offset[level] + cx * cy].reshape(cy, cx, 2)
-        np.testing.assert_array_equal(got[..., 0], np.nanmin(cells, axis=(1, 3)))
-        np.testing.assert_array_equal(got[..., 1], np.nanmax(cells, axis=(1, 3)))
+        got = flat[buffers.offset[level]: buffers.offset[level] + cx * cy].reshape(cy, cx, 3)
+        for k, (values, pool) in enumerate([(depth, np.nanmin), (depth, np.nanmax), (over, np.nanmax)]):
+            padded = np.full((cy * size, cx * size), np.nan, np.float32)  # outside the screen: ignored
+            padded[:height, :width] = values
+            expected = pool(padded.reshape(cy, size, cx, size), axis=(1, 3))
+            if k < 2:
+                np.testing.assert_array_equal(got[..., k], expected)
+            else:  # the plane's 1/z through a pixel, in float32 on the device: to rounding
+                np.testing.assert_allclose(got[..., k], expected, rtol=0, atol=1e-5)
+
+
+def test_reference_plane_is_the_floor(device):
+    scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=3)), device).render
+    n_d = np.array(reference_plane(scene.static.points.numpy(), scene.static.indices.numpy()))
+    floor = scene.static.points.numpy()[:, 2].min()  # z is up
+    np.testing.assert_allclose(n_d, [0.0, 0.0, 1.0, floor], atol=1e-6)
 
 
 @pytest.mark.parametrize(("name", "count"), [("bunnies", 30), ("teapots", 10), ("mirrors", None)])

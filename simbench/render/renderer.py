@@ -37,7 +37,7 @@ from simbench.render.passes.shadows import (
     ShadowMapPass,
     Shadows,
 )
-from simbench.render.passes.ssr import PYRAMID_LEVELS, SSRParams, SSRPass
+from simbench.render.passes.ssr import PYRAMID_LEVELS, SSRParams, SSRPass, reference_plane
 from simbench.scenario import RenderConfig
 from simbench.scene import Camera, RenderScene
 
@@ -71,6 +71,7 @@ def ssr_params(scene: RenderScene) -> SSRParams:
     params.bounces = cfg.max_bounces
     params.pyramid_levels = PYRAMID_LEVELS
     params.resolve_sky = int(cfg.ssr.resolve_sky)
+    params.reference_plane = reference_plane(scene.static.points.numpy(), scene.static.indices.numpy())
     return params
 
 

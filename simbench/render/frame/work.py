@@ -26,6 +26,7 @@ ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its t
 NODE = 64  # a traversal step: two child records
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
+PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
 TILE_PIXELS = 64  # an 8x8 tile's
 
 
@@ -85,8 +86,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
                                + c.any[1] * NODE + c.any[2] * LEAF_TEST)
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
-    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * 8 + (c.reflective_pixels - kept) * (36 + 24 + 28)
-                            + kept * 4 + c.march[1] * 4 + c.march[2] * 8
+    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * PYRAMID_CELL
+                            + (c.reflective_pixels - kept) * (36 + 24 + 28) + kept * 4 + c.march[1] * 4
+                            + c.march[2] * PYRAMID_CELL
                             + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 40))
     work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)

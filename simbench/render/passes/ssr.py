@@ -7,17 +7,22 @@ pixels a step, at most `max_steps` steps; the ray's view depth at each step come
 depth buffer's z at that pixel, without passing more than `thickness` behind it, is a candidate hit,
 then validated.
 
-Speed without changing the answer: a depth-range pyramid (nearest and farthest depth over cells of
-4, 16, 64, 256, 1024 pixels a side) lets the march jump over every sample of a cell at once when the ray's depth over
-that stretch (monotonic along the segment, so known from its two ends) is nearer than everything in
-the cell (no sample can hit), or farther than everything by more than the thickness (no sample can
-hit; every one passes behind). The samples taken, the step count and so every status and colour are those
-of the plain DDA (`pyramid_levels = 0`); most rays, which leave the screen or run into the sky, just
-cost a few cell jumps instead of hundreds of steps. A cell is tried at most once per level until the
-march leaves it, and the cells holding the origin's pixel never (they hold the origin's own depth):
-a second try of a failed cell almost never passes. A cell that fails still lets the march skip the
-samples before the ray's depth reaches the cell's nearest, and the march stops at the first sample
-that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
+Speed without changing the answer: a pyramid of cells of 4, 16, 64, 256, 1024 pixels a side lets the
+march jump over every sample of a cell at once when the ray's depth over that stretch (monotonic along
+the segment, so known from its two ends) is nearer than everything in the cell (no sample can hit),
+or farther than everything by more than the thickness (no sample can hit; every one passes behind).
+A cell keeps its nearest and farthest depth, and the most its pixels' 1/z exceeds that of a reference
+plane, the static list's largest (the floor): over a plane seen at a slant, a large cell's nearest
+depth is far nearer than where the ray crosses it, so the depth range alone would descend to small
+cells all along the floor, while the ray's 1/z less the plane's is affine along the segment and
+bounds the cell exactly from the stretch's two ends (`_in_front_over_plane`). The samples taken, the
+step count and so every status and colour are those of the plain DDA (`pyramid_levels = 0`); most
+rays, which leave the screen or run into the sky, just cost a few cell jumps instead of hundreds of
+steps. A cell is tried at most once per level until the march leaves it, and the cells holding the
+origin's pixel never unless the ray starts on the reference plane (they hold the origin's own
+depth): a second try of a failed cell almost never passes. A cell that fails still lets the march
+skip the samples before the ray's depth reaches the cell's nearest, and the march stops at the first
+sample that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
 (`march_work`: loop passes, depth samples and cell tests; `benchmarks/render.py`).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
@@ -42,6 +47,7 @@ Every status but SSR_HIT and SSR_SKY sends the pixel to the ray-traced fallback.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_triangle
@@ -90,22 +96,37 @@ class SSRParams:
     bounces: int  # max_bounces of the scene
     pyramid_levels: int  # depth-pyramid levels the march may skip with (0: the plain DDA; at most PYRAMID_LEVELS)
     resolve_sky: int  # 1: a ray that leaves the scene's box unobstructed on screen is SSR_SKY (0: the paper's SSR)
+    reference_plane: wp.vec4  # (n, d), n.x = d: the static list's largest plane (reference_plane); 0: none
 
 
 @wp.struct
 class DepthPyramid:
-    """Nearest and farthest view depth over square cells of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0:
-    the depth buffer), clipped to the screen: one array, level after level, each row-major. A cell's
-    index is arithmetic on the level: a small vector indexed by a run-time level would live in local
-    memory (the GPU's slow, per-thread memory), and the march looks cells up on every pass."""
+    """Per square cell of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0: the depth buffer), clipped to the
+    screen: the nearest and farthest view depth, and the most any pixel's 1/z exceeds the reference
+    plane's there (plane_inverse_depth at the pixel's centre). One array, level after level, each
+    row-major. A cell's index is arithmetic on the level: a small vector indexed by a run-time level
+    would live in local memory (the GPU's slow, per-thread memory), and the march looks cells up on
+    every pass."""
 
-    depth_range: wp.array(dtype=wp.vec2)
+    cells: wp.array(dtype=wp.vec3)  # (nearest, farthest, inverse depth over the plane's at most)
     width: int  # of the depth buffer
     offset_2: int  # where level 2 starts (level 1 at 0)
     offset_3: int
     offset_4: int
     offset_5: int
 
+
+
+@wp.func
+def plane_inverse_depth(view: PinholeView, plane: wp.vec4, x: float, y: float) -> float:
+    """1/z of the plane n.x = d seen through screen point (x, y): affine in x and y (a point is eye + z w
+    with w = pixel_ray_direction, so n.(eye + z w) = d gives 1/z = n.w / (d - n.eye)); 0 for a plane
+    through the eye or none (n = 0)."""
+    n = wp.vec3(plane[0], plane[1], plane[2])
+    height = plane[3] - wp.dot(n, view.eye)
+    if wp.abs(height) < 1.0e-6:
+        return 0.0
+    return wp.dot(n, pixel_ray_direction(view, x, y)) / height
 
 
 @wp.func
@@ -133,6 +154,13 @@ class _Segment:
     step: float  # parameter increment per sample
     inv_step: float
     inv_k_per_sample: float  # 1 / ((k0 - k1) step), 0 unless the depth grows along the segment
+    # the ray's 1/z over the reference plane's at the same screen point: affine in t too, over_0 + over_1 t;
+    # a sample is in front of a pixel if this (less what 1/z falls by one step: the step's other end)
+    # exceeds that pixel's own excess plus the plane's change within a pixel (`over_slack`)
+    over_0: float
+    over_1: float
+    over_lag: float
+    over_slack: float
 
 
 @wp.func
@@ -141,7 +169,8 @@ def _reciprocal_or_zero(x: float) -> float:
 
 
 @wp.func
-def _segment(s0: wp.vec2, delta: wp.vec2, z0: float, z1: float, stride: float) -> _Segment:
+def _segment(view: PinholeView, plane: wp.vec4, s0: wp.vec2, delta: wp.vec2, z0: float, z1: float,
+             stride: float) -> _Segment:
     seg = _Segment()
     seg.s0 = s0
     seg.delta = delta
@@ -151,7 +180,26 @@ def _segment(s0: wp.vec2, delta: wp.vec2, z0: float, z1: float, stride: float) -
     seg.step = stride / wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
     seg.inv_step = 1.0 / seg.step
     seg.inv_k_per_sample = wp.where(seg.k1 < seg.k0, _reciprocal_or_zero((seg.k0 - seg.k1) * seg.step), 0.0)
+    c = plane_inverse_depth(view, plane, 0.0, 0.0)
+    a = plane_inverse_depth(view, plane, 1.0, 0.0) - c
+    b = plane_inverse_depth(view, plane, 0.0, 1.0) - c
+    seg.over_0 = seg.k0 - (c + a * s0[0] + b * s0[1])
+    seg.over_1 = (seg.k1 - seg.k0) - (a * delta[0] + b * delta[1])
+    seg.over_lag = wp.max(0.0, (seg.k1 - seg.k0) * seg.step)
+    # a sample and its pixel's centre are at most half a pixel apart on each axis; and float rounding,
+    # far below this margin relative to the terms summed, must not let the march skip a sample
+    scale = wp.abs(seg.k0) + wp.abs(seg.k1) + wp.abs(c) + (wp.abs(a) + wp.abs(b)) * float(view.width + view.height)
+    seg.over_slack = 0.501 * (wp.abs(a) + wp.abs(b)) + 2.0e-5 * scale
     return seg
+
+
+@wp.func
+def _in_front_over_plane(seg: _Segment, t_first: float, t_last: float, most_over: float) -> bool:
+    """Is every sample from t_first to t_last (and the step before each) nearer than every pixel of a
+    cell whose 1/z exceeds the reference plane's by at most `most_over`? Both ends suffice: the margin
+    is affine along the segment."""
+    over = wp.min(seg.over_0 + seg.over_1 * t_first, seg.over_0 + seg.over_1 * t_last) - seg.over_lag
+    return over > most_over + seg.over_slack
 
 
 @wp.func
@@ -226,6 +274,9 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
 
 @wp.kernel
 def _pyramid_level_kernel(
+    # Model:
+    view: PinholeView,
+    plane: wp.vec4,
     # Data in:
     depth: wp.array(dtype=wp.float32),
     # In:
@@ -235,27 +286,49 @@ def _pyramid_level_kernel(
     offset: int,
     cells_x: int,
     # Data out:
-    depth_range: wp.array(dtype=wp.vec2),
+    cells: wp.array(dtype=wp.vec3),
 ):
-    """One cell: the depth range over its 4 x 4 children, the depth buffer's pixels (child_offset < 0:
-    level 1) or the cells of the level below, at `child_offset` in `depth_range`."""
+    """One cell's bounds over its 4 x 4 children: the depth buffer's pixels (child_offset < 0: level 1)
+    or the cells of the level below, at `child_offset` in `cells`."""
     cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
     nearest = float(wp.inf)
     farthest = float(0.0)
+    most_over = float(-wp.inf)
     for j in range(4):
         for i in range(4):
             x = 4 * cx + i
             y = 4 * cy + j
             if x < child_cells_x and y < child_cells_y:
-                child = wp.vec2()
+                child = wp.vec3()
                 if child_offset < 0:
-                    z = depth[y * child_cells_x + x]
-                    child = wp.vec2(z, z)
+                    z = depth[y * child_cells_x + x]  # inf where nothing was drawn: 1/z = 0
+                    over = 1.0 / z - plane_inverse_depth(view, plane, float(x) + 0.5, float(y) + 0.5)
+                    child = wp.vec3(z, z, over)
                 else:
-                    child = depth_range[child_offset + y * child_cells_x + x]
+                    child = cells[child_offset + y * child_cells_x + x]
                 nearest = wp.min(nearest, child[0])
                 farthest = wp.max(farthest, child[1])
-    depth_range[offset + cy * cells_x + cx] = wp.vec2(nearest, farthest)
+                most_over = wp.max(most_over, child[2])
+    cells[offset + cy * cells_x + cx] = wp.vec3(nearest, farthest, most_over)
+
+
+def reference_plane(points: np.ndarray, indices: np.ndarray) -> wp.vec4:
+    """The plane (n, d), n.x = d, holding the most area of a triangle list (the floor, in the
+    scenarios): the plane the march's cell test measures depth against (_in_front_over_plane)."""
+    v = points[indices.reshape(-1, 3)].astype(np.float64)
+    cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    area = np.linalg.norm(cross, axis=1)
+    keep = area > 0.0
+    if not keep.any():
+        return wp.vec4(0.0)
+    n = cross[keep] / area[keep, None]
+    n *= np.where(n[:, np.argmax(np.abs(n).sum(axis=0))] < 0.0, -1.0, 1.0)[:, None]  # one sign per plane
+    d = np.einsum("ij,ij->i", n, v[keep, 0])
+    key = np.round(np.column_stack([n, d]), 4)  # coplanar triangles share a key
+    _planes, which = np.unique(key, axis=0, return_inverse=True)
+    best = np.argmax(np.bincount(which.reshape(-1), weights=area[keep]))
+    first = np.flatnonzero(which.reshape(-1) == best)[0]
+    return wp.vec4(*n[first], d[first])
 
 
 class DepthPyramidBuffers:
@@ -273,7 +346,7 @@ class DepthPyramidBuffers:
             self.offset[level] = total
             total += self.cells_x[level] * self.cells_y[level]
         self.pyramid = DepthPyramid()
-        self.pyramid.depth_range = wp.zeros(total, dtype=wp.vec2, device=device)
+        self.pyramid.cells = wp.zeros(total, dtype=wp.vec3, device=device)
         self.pyramid.width = width
         self.pyramid.offset_2 = self.offset[2]
         self.pyramid.offset_3 = self.offset[3]
@@ -281,15 +354,17 @@ class DepthPyramidBuffers:
         self.pyramid.offset_5 = self.offset[5]
 
 
-def build_depth_pyramid(depth: wp.array, buffers: DepthPyramidBuffers) -> DepthPyramid:
-    """Depth range per cell at every level, from this frame's depth buffer."""
+def build_depth_pyramid(depth: wp.array, view: PinholeView, plane: wp.vec4,
+                        buffers: DepthPyramidBuffers) -> DepthPyramid:
+    """Every level's cell bounds, from this frame's depth buffer seen through `view`, against the
+    reference plane `plane` ((n, d): n.x = d)."""
     b = buffers
     for level in range(1, PYRAMID_LEVELS + 1):
         below = level - 1
         children = (-1, b.width, b.height) if level == 1 else (b.offset[below], b.cells_x[below], b.cells_y[below])
         wp.launch(_pyramid_level_kernel, (b.cells_y[level], b.cells_x[level]),
-                  inputs=[depth, *children, b.offset[level], b.cells_x[level]], outputs=[b.pyramid.depth_range],
-                  device=depth.device)
+                  inputs=[view, plane, depth, *children, b.offset[level], b.cells_x[level]],
+                  outputs=[b.pyramid.cells], device=depth.device)
     return b.pyramid
 
 
@@ -339,21 +414,23 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     that slips under a surface seen at a grazing angle within its last pixel)."""
     if wp.max(wp.abs(delta[0]), wp.abs(delta[1])) < 1.0:
         return DISTANCE, -1, wp.vec3i(0)
-    seg = _segment(s0, delta, z0, z1, params.stride)
+    seg = _segment(view, params.reference_plane, s0, delta, z0, z1, params.stride)
     end_under_surface = int(0)
     z_prev = z0
     result = int(STEPS)
     i = int(0)  # the next sample: t = (i + 1) step
     top = wp.min(params.pyramid_levels, PYRAMID_LEVELS)
-    level = top
+    level = wp.min(3, top)
     ox = int(wp.floor(s0[0]))
     oy = int(wp.floor(s0[1]))
-    # per level, the last cell whose test failed (as its index in the pyramid): at first the origin's
-    failed_1 = pyramid_cell(pyramid, 1, ox, oy)
-    failed_2 = pyramid_cell(pyramid, 2, ox, oy)
-    failed_3 = pyramid_cell(pyramid, 3, ox, oy)
-    failed_4 = pyramid_cell(pyramid, 4, ox, oy)
-    failed_5 = pyramid_cell(pyramid, 5, ox, oy)
+    # per level, the last cell whose test failed (as its index in the pyramid): at first the origin's,
+    # unless the ray starts on the reference plane, over which the origin's cells can pass
+    on_plane = wp.abs(seg.over_0) <= seg.over_slack
+    failed_1 = wp.where(on_plane, -1, pyramid_cell(pyramid, 1, ox, oy))
+    failed_2 = wp.where(on_plane, -1, pyramid_cell(pyramid, 2, ox, oy))
+    failed_3 = wp.where(on_plane, -1, pyramid_cell(pyramid, 3, ox, oy))
+    failed_4 = wp.where(on_plane, -1, pyramid_cell(pyramid, 4, ox, oy))
+    failed_5 = wp.where(on_plane, -1, pyramid_cell(pyramid, 5, ox, oy))
     passes = int(0)
     samples = int(0)
     cells = int(0)
@@ -390,8 +467,11 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             if last >= i:
                 z_last = _depth_along(seg, float(last + 1) * seg.step)
                 cells += 1
-                cell = pyramid.depth_range[cell_index]
-                in_front = wp.max(z_prev, z_last) < cell[0]  # of everything in the cell: no sample can hit
+                cell = pyramid.cells[cell_index]
+                # of everything in the cell: no sample can hit (over a plane seen at a slant, as the
+                # floor is, the nearest depth of a large cell is far nearer than where the ray crosses it)
+                in_front = wp.max(z_prev, z_last) < cell[0] or _in_front_over_plane(
+                    seg, float(i + 1) * seg.step, float(last + 1) * seg.step, cell[2])
                 behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
                 if behind:  # every sample passes behind: whatever follows, the answer is BEHIND
                     return BEHIND, -1, wp.vec3i(passes, samples, cells)
@@ -548,7 +628,7 @@ def _failure_flag_kernel(
 def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: DepthPyramidBuffers,
                              force_fallback: bool, frame: FrameBuffers) -> None:
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's work."""
-    levels = build_depth_pyramid(inputs.gbuffer.depth, pyramid)
+    levels = build_depth_pyramid(inputs.gbuffer.depth, inputs.view, params.reference_plane, pyramid)
     wp.launch(_ssr_kernel, frame.status.shape[0],
               inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
                       inputs.lighting.background, int(force_fallback), inputs.kept],
