@@ -8,7 +8,7 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench.render import images
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
 from simbench.render.frame.counters import FrameCounters, counted_buffers
 from simbench.render.frame.types import (
     BEHIND,
@@ -124,10 +124,12 @@ def _compose_reference(objects, status, reflection, direct, reflectivity, radius
 def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
     from simbench.render.passes.compose import SEAM_COLOR_SIGMA
 
-    h, w = 9, 12
+    h, w = 19, 28  # tiles of 8: whole and clipped
     objects = np.where(np.arange(w)[None, :] < 6, 0, 1).repeat(h, axis=0)
     objects[0, :] = -1
     status = rng.choice([NOT_REFLECTIVE, SSR_HIT, SSR_SKY, OFFSCREEN, BEHIND], size=(h, w))
+    status[:, 12:] = SSR_HIT  # tiles of one kind, the seams along their edges included
+    status[rng.random((h, w)) < 0.01] = OFFSCREEN
     status[0, :] = NOT_REFLECTIVE
     reflectivity = np.where(status != NOT_REFLECTIVE, rng.uniform(0.2, 0.9, (h, w)), 0.0)
     reflection, direct = rng.uniform(0, 1, (h, w, 3)), rng.uniform(0, 1, (h, w, 3))
@@ -140,6 +142,8 @@ def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
     image = frame.image
     expected = _compose_reference(objects, status, reflection, direct, reflectivity, radius, 1.0, SEAM_COLOR_SIGMA)
     np.testing.assert_allclose(image.numpy().reshape(h, w, 3), expected, rtol=1e-5, atol=1e-6)
+    looked = frame.seams.numpy().reshape(h, w)[status != NOT_REFLECTIVE] % SEAM_WORK
+    assert (looked == 0).sum() > 100 and (looked == 3).sum() > 10  # tiles of one kind skipped; seams found
     if radius:  # the blur did act somewhere (else this case would test nothing)
         plain = direct + reflectivity[..., None] * reflection
         assert not np.allclose(expected, plain)
@@ -157,7 +161,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     triangle = rng.integers(-1, 3, n)
     march = rng.integers(0, 40, (n, 3))
     direct = rng.integers(0, 9, (n, 3))
-    seams = rng.integers(0, 2, n)
+    seams = rng.integers(0, 5, n) * SEAM_WORK + rng.choice([0, 1, 3], n)
     path = rng.integers(0, 9, (n, 6))
     path[:, 0] = rng.integers(1, 5, n)
     raster = rng.integers(0, 50, (2, threads, 3))
@@ -185,7 +189,10 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.rays_per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
         assert c.closest == tuple(traced[:, :3].sum(0))
         assert c.any == tuple(direct.sum(0) + traced[:, 3:].sum(0))
-        assert c.march == tuple(march[reflective].sum(0)) and c.seam_pixels == seams[reflective].sum()
+        assert c.march == tuple(march[reflective].sum(0))
+        assert c.seam_pixels == (seams[reflective] % SEAM_WORK == 3).sum()
+        assert c.seam_tested == (seams[reflective] % 2).sum()
+        assert c.seam_tile_reads == (seams[reflective] // SEAM_WORK).sum()
         assert c.shaded_pixels == (triangle >= 0).sum()
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])

@@ -126,6 +126,7 @@ class HybridRenderer:
             lights=len(scene.lights), map_texels=cfg.shadow_map_resolution**2 if self.shadows.has_maps else 0,
             caster_triangles=self.shadows.caster_triangles, blur_radius=cfg.blur.radius,
             taps_per_light=MAP_TEXELS_READ[self.shadows.mode], pyramid_levels=PYRAMID_LEVELS,
+            seam_tiles=self.frame.seam_tiles.shape[0],
             refits=isinstance(self.accel, TwoTreesRefit))
         self.reference_image = wp.zeros(self.width * self.height, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)

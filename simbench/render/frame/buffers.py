@@ -64,6 +64,10 @@ class FrameInputs:
     kept: KeptReflections | None = None  # render.reuse_static (else one pixel's, never kept: no pixel uses it)
 
 
+SEAM_TILE = 8  # pixels a side of the tiles compose classifies before it looks for seams
+SEAM_WORK = 4  # compose's work per pixel, in `seams`: tile flags read x SEAM_WORK + 2 (a seam) + 1 (neighbours read)
+
+
 class FrameBuffers:
     """Per pixel (row-major, height x width) unless said otherwise."""
 
@@ -82,7 +86,9 @@ class FrameBuffers:
         self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per failure: its rays' work
         self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)
-        self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: 1 if blurred
+        self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: compose's work
+        tiles = -(-width // SEAM_TILE) * -(-height // SEAM_TILE)
+        self.seam_tiles = wp.zeros(tiles, dtype=wp.int32, device=device)  # per tile: its reflections' kinds
         self.ssr = SSRBuffers()
         self.ssr.status, self.ssr.reflection, self.ssr.march_work = self.status, self.reflection, self.march_work
         self.ssr.hit_point, self.ssr.hit_triangle = self.ssr_hit_point, self.ssr_hit_triangle

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 import warp as wp
 
-from simbench.render.frame.buffers import FrameBuffers
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -27,7 +27,7 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 3),
-           ("shaded", 1), ("seams", 1), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
+           ("shaded", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
@@ -109,7 +109,10 @@ def _frame_counts_kernel(
         if s != NOT_REFLECTIVE:
             m = b.march_work[pixel]
             local = _add_rays(local, _MARCH, m[0], m[1], m[2])
-            local[_SEAMS] += wp.int64(b.seams[pixel])
+            seam = b.seams[pixel]  # buffers.SEAM_WORK
+            local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
+            local[_SEAMS + 1] += wp.int64(seam % 2)
+            local[_SEAMS + 2] += wp.int64(seam // SEAM_WORK)
         d = b.direct_work[pixel]  # the direct pass's shadow rays, and an SSR hit's shading's
         local = _add_rays(local, _ANY, d[0], d[1], d[2])
     traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
@@ -144,6 +147,8 @@ class FrameCounts(NamedTuple):
     march: tuple[int, int, int]  # SSR's loop passes, depth samples and pyramid cell tests
     shaded_pixels: int  # pixels the direct pass shaded (not the background)
     seam_pixels: int  # pixels compose blurred
+    seam_tested: int  # pixels whose neighbourhood compose read (their tiles held both kinds of reflection)
+    seam_tile_reads: int  # tile flags compose read
     raster: tuple[int, int, int]  # the camera's draw: tile rows, pixels tested, fragments written
     maps: tuple[int, int, int]  # the shadow maps' draws, all lights
     refresh: tuple[int, int, int]  # the static layers' draws, when they were redrawn in this frame
@@ -186,7 +191,8 @@ class FrameCounters:
             ssr_pixels=c[_STATUS + SSR_HIT] + c[_STATUS + SSR_SKY], sky_pixels=c[_STATUS + SSR_SKY],
             failed=sum(failures.values()), failures=failures, reflective_pixels=reflective,
             rays_per_bounce=c[_BOUNCE: _BOUNCE + bounces], closest=three(_CLOSEST), any=three(_ANY),
-            march=three(_MARCH), shaded_pixels=c[_SHADED], seam_pixels=c[_SEAMS], raster=three(_RASTER),
+            march=three(_MARCH), shaded_pixels=c[_SHADED], seam_pixels=c[_SEAMS],
+            seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]), also=also)
 
 

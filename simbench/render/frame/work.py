@@ -44,6 +44,7 @@ class FrameShape:
     blur_radius: int
     taps_per_light: int  # shadow-map texels a shaded pixel reads per light (shadows.MAP_TEXELS_READ)
     pyramid_levels: int  # SSR's depth pyramid: levels of cells 4^l pixels a side
+    seam_tiles: int  # the tiles compose classifies (buffers.SEAM_TILE)
     refits: bool  # the dynamic tree is our LBVH, refit each frame
 
 
@@ -70,7 +71,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
                 "samples": c.march[1], "cell_tests": c.march[2]},
         "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
-        "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_pixels": c.seam_pixels},
+        "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tested": c.seam_tested,
+                    "seam_tile_reads": c.seam_tile_reads,
+                    "seam_pixels": c.seam_pixels},
     }
     if static_layers:  # over kept layers: every pixel's tile flags; the tiles the dynamic list reached, resolved
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
@@ -93,7 +96,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
-    work["compose"]["bytes"] = s.pixels * 32 + c.reflective_pixels * (9 * 8 + 28) + c.seam_pixels * blur * 20
+    # the tiles' classification reads every status; a reflective pixel reads its tiles' flags, and only
+    # where they hold both kinds its 3 x 3 neighbours' object and status
+    work["compose"]["bytes"] = (s.pixels * (32 + 4) + s.seam_tiles * 4 + c.reflective_pixels * 28
+                                + c.seam_tile_reads * 4 + c.seam_tested * 9 * 8 + c.seam_pixels * blur * 20)
     if refreshed:
         rows, tested, written = c.refresh
         work["static_layers"] = {"tile_rows": rows, "fragments_tested": tested, "fragments_written": written,

@@ -2,16 +2,20 @@
 the two, and final = direct + reflectivity x reflection.
 
 The blur touches only seam pixels (a reflective pixel next to a pixel of the same object whose
-reflection came from the other technique). It is a bilateral Gaussian: it averages only pixels of
-the same object, weighted down by colour difference, so nothing bleeds across object edges and the
-reflected picture's own edges stay sharp while the small steps between SSR and ray tracing fade.
+reflection came from the other technique). Tiles of 8 x 8 pixels are classified first by which
+reflections they hold, so a pixel whose neighbourhood lies in tiles holding only its own kind reads
+one or a few tile flags, not its nine neighbours: most of a reflective floor is SSR's alone.
+
+The blur is a bilateral Gaussian: it averages only pixels of the same object, weighted down by colour
+difference, so nothing bleeds across object edges and the reflected picture's own edges stay sharp
+while the small steps between SSR and ray tracing fade.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.frame.buffers import SEAM_TILE, SEAM_WORK, FrameBuffers, FrameInputs
 from simbench.render.frame.types import NOT_REFLECTIVE, SSR_HIT
 from simbench.render.passes.raster import GBuffer
 
@@ -26,6 +30,51 @@ def _from_ssr(status: wp.array(dtype=wp.int32), pixel: int) -> int:
 
 
 SEAM_COLOR_SIGMA = 0.1  # RGB distance at which a neighbour's weight falls to exp(-1/2)
+FROM_SSR, FROM_ELSEWHERE = 1, 2  # a tile's flags: it holds reflections of that kind (_from_ssr 1, 0)
+
+
+@wp.kernel
+def _seam_tile_kernel(
+    # Data in:
+    status: wp.array(dtype=wp.int32),
+    # In:
+    width: int,
+    height: int,
+    # Data out:
+    tiles: wp.array(dtype=wp.int32),
+):
+    """One tile: which kinds of reflection its reflective pixels hold."""
+    tile = wp.tid()
+    tiles_x = (width + SEAM_TILE - 1) // SEAM_TILE
+    x0 = (tile % tiles_x) * SEAM_TILE
+    y0 = (tile // tiles_x) * SEAM_TILE
+    flags = int(0)
+    for y in range(y0, wp.min(y0 + SEAM_TILE, height)):
+        for x in range(x0, wp.min(x0 + SEAM_TILE, width)):
+            q = y * width + x
+            if status[q] != NOT_REFLECTIVE:
+                flags = flags | wp.where(_from_ssr(status, q) != 0, FROM_SSR, FROM_ELSEWHERE)
+    tiles[tile] = flags
+
+
+@wp.func
+def _may_have_seam(tiles: wp.array(dtype=wp.int32), width: int, height: int, x: int, y: int, mine: int):
+    """Does a tile under the 3 x 3 neighbourhood of (x, y) hold reflections of the other kind? Returns
+    (that, the tile flags read: the pixel's own tile first)."""
+    other = wp.where(mine != 0, FROM_ELSEWHERE, FROM_SSR)
+    tiles_x = (width + SEAM_TILE - 1) // SEAM_TILE
+    own_x = x // SEAM_TILE
+    own_y = y // SEAM_TILE
+    if (tiles[own_y * tiles_x + own_x] & other) != 0:
+        return True, 1
+    read = int(1)
+    for ty in range(wp.max(y - 1, 0) // SEAM_TILE, wp.min(y + 1, height - 1) // SEAM_TILE + 1):
+        for tx in range(wp.max(x - 1, 0) // SEAM_TILE, wp.min(x + 1, width - 1) // SEAM_TILE + 1):
+            if tx != own_x or ty != own_y:
+                read += 1
+                if (tiles[ty * tiles_x + tx] & other) != 0:
+                    return True, read
+    return False, read
 
 
 @wp.kernel
@@ -35,6 +84,7 @@ def _compose_kernel(
     status: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
     direct: wp.array(dtype=wp.vec3),
+    tiles: wp.array(dtype=wp.int32),
     # In:
     width: int,
     height: int,
@@ -42,7 +92,7 @@ def _compose_kernel(
     sigma: float,
     # Data out:
     image: wp.array(dtype=wp.vec3),
-    seams: wp.array(dtype=wp.int32),  # per reflective pixel: 1 where it was blurred (its work, counted)
+    seams: wp.array(dtype=wp.int32),  # per reflective pixel, its work (counted): SEAM_WORK
 ):
     pixel = wp.tid()
     r = gbuffer.reflectivity[pixel]
@@ -54,6 +104,11 @@ def _compose_kernel(
     obj = gbuffer.object[pixel]
     mine = _from_ssr(status, pixel)
     refl = reflection[pixel]
+    may, flags_read = _may_have_seam(tiles, width, height, x, y, mine)
+    if not may:
+        seams[pixel] = SEAM_WORK * flags_read
+        image[pixel] = direct[pixel] + r * refl
+        return
     seam = int(0)
     for dy in range(-1, 2):
         for dx in range(-1, 2):
@@ -63,7 +118,7 @@ def _compose_kernel(
                 q = qy * width + qx
                 if gbuffer.object[q] == obj and status[q] != NOT_REFLECTIVE and _from_ssr(status, q) != mine:
                     seam = 1
-    seams[pixel] = seam
+    seams[pixel] = SEAM_WORK * flags_read + 1 + 2 * seam
     if seam != 0 and radius > 0:
         total = wp.vec3(0.0)
         weights = float(0.0)
@@ -84,11 +139,18 @@ def _compose_kernel(
     image[pixel] = direct[pixel] + r * refl
 
 
+def classify_seam_tiles(frame: FrameBuffers) -> None:
+    """Which kinds of reflection (SSR's, or the fallback's and the rest) each 8 x 8 tile holds."""
+    wp.launch(_seam_tile_kernel, frame.seam_tiles.shape[0], inputs=[frame.status, frame.width, frame.height],
+              outputs=[frame.seam_tiles], device=frame.status.device)
+
+
 def compose(inputs: FrameInputs, blur_radius: int, blur_sigma: float, frame: FrameBuffers) -> None:
     """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
+    classify_seam_tiles(frame)
     wp.launch(_compose_kernel, frame.image.shape[0],
-              inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.width, frame.height,
-                      blur_radius, blur_sigma],
+              inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.seam_tiles, frame.width,
+                      frame.height, blur_radius, blur_sigma],
               outputs=[frame.image, frame.seams], device=frame.image.device)
 
 
