@@ -26,7 +26,7 @@ ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its t
 NODE = 44  # a traversal step: a node's two quantized child boxes and indices (lbvh.PackedNode)
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
-PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
+PYRAMID_CELL = 6  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's (float16)
 TILE_PIXELS = 64  # an 8x8 tile's
 
 
