@@ -4,7 +4,7 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench.render.frame.types import pinhole_view
-from simbench.render.passes.raster import Rasterizer
+from simbench.render.passes.raster import Rasterizer, surface_points
 from simbench.render.passes.shadows import caster_bounds, light_camera, static_casters
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import Camera, Light, build_scene
@@ -69,7 +69,7 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
     n = g.normal.numpy()[drawn]
     assert np.all(np.einsum("ij,ij->i", n, d[drawn]) < 0)
     assert np.allclose(np.linalg.norm(n, axis=1), 1, atol=1e-5)
-    p = g.position.numpy()[drawn]
+    p = surface_points(pinhole_view(scene.render.camera, W, H), g)[drawn]
     assert np.allclose(p, o[drawn] + g.depth.numpy()[drawn, None] * d[drawn], atol=1e-4)
     # ids agree with the triangle's lists
     lists = (scene.render.static, scene.render.dynamic)
@@ -119,7 +119,7 @@ def test_checker_albedo_follows_world_position(device):
     mat = g.material.numpy()
     floor = np.nonzero(mat == scene.render.materials.names.index("floor"))[0]
     cfg = scene.scenario.materials["floor"]
-    p = g.position.numpy()[floor]
+    p = surface_points(pinhole_view(scene.render.camera, W, H), g)[floor]
     even = (np.floor(p[:, 0] / cfg.checker_size) + np.floor(p[:, 1] / cfg.checker_size)) % 2 == 0
     expected = np.where(even[:, None], cfg.albedo, cfg.checker_albedo)
     # pixels a hair from a checker line may round either way

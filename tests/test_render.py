@@ -15,6 +15,7 @@ from simbench.render.frame.types import (
     SSR_SKY,
     STATUS_NAMES,
 )
+from simbench.render.passes.raster import surface_points
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario, scenario_from_dict
 from simbench.scene import build_scene
@@ -64,7 +65,7 @@ def _reflected_hits(renderer, pixels):
     g = renderer.gbuffer
     d = _primary_rays(renderer)[pixels]
     n = g.normal.numpy()[pixels]
-    p = g.position.numpy()[pixels]
+    p = surface_points(renderer.view, g)[pixels]
     r = d - 2 * np.einsum("ij,ij->i", d, n)[:, None] * n
     static = renderer.scene.static
     v = static.points.numpy().astype(np.float64)

@@ -22,7 +22,7 @@ from simbench.render.frame.types import (
 )
 from simbench.render.passes.compose import compose
 from simbench.render.passes.direct import shade_direct
-from simbench.render.passes.raster import GBuffer
+from simbench.render.passes.raster import GBuffer, surface_points
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
@@ -49,7 +49,7 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), frame)
     got, rays = frame.direct.numpy(), frame.direct_work.numpy()[:, 0]
     drawn = g.triangle.numpy() >= 0
-    p, normal = g.position.numpy().astype(np.float64), g.normal.numpy().astype(np.float64)
+    p, normal = surface_points(renderer.view, g).astype(np.float64), g.normal.numpy().astype(np.float64)
     shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
     albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
     points = np.concatenate([t.points.numpy() for t in (scene.render.static, scene.render.dynamic)]).astype(np.float64)
@@ -84,7 +84,7 @@ def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
     g.triangle = wp.array(np.where(objects.reshape(-1) >= 0, 0, -1).astype(np.int32), dtype=wp.int32, device=device)
     for name in ("depth",):
         setattr(g, name, wp.zeros(n, dtype=wp.float32, device=device))
-    for name in ("position", "normal", "shading_normal", "albedo"):
+    for name in ("normal", "shading_normal", "albedo"):
         setattr(g, name, wp.zeros(n, dtype=wp.vec3, device=device))
     g.material = wp.zeros(n, dtype=wp.int32, device=device)
     return g

@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 from simbench.render.frame.counters import FrameCounts
 
 # Bytes of what the passes read and write (float32 vec3: 12).
-GBUFFER_READ = 56  # position, geometric and shading normals, albedo, object, reflectivity
-GBUFFER_WRITE = 68  # depth, position, both normals, albedo, reflectivity, material, object, triangle
+GBUFFER_READ = 48  # depth (the point: raster.surface_point), geometric and shading normals, albedo, object,
+# reflectivity
+GBUFFER_WRITE = 56  # depth, both normals, albedo, reflectivity, material, object, triangle
+SURFACE = 28  # a pixel's depth and both normals: where a reflected ray starts
 TRIANGLE = 48  # three indices and three vertices
 TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit
 SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count and the scan out
@@ -90,10 +92,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
     work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 16 + 20) + levels * PYRAMID_CELL
-                            + (c.reflective_pixels - kept) * (36 + 24 + 28) + kept * 4 + c.march[1] * 4
+                            + (c.reflective_pixels - kept) * (SURFACE + 24 + 28) + kept * 4 + c.march[1] * 4
                             + c.march[2] * PYRAMID_CELL
-                            + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 40))
-    work["raytrace"]["bytes"] = (c.failed * (4 + 36 + 12 + 24) + kept * 28 + c.closest[1] * NODE
+                            + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 32))
+    work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
     # the tiles' classification reads every status; a reflective pixel reads its tiles' flags, and only

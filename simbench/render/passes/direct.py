@@ -10,8 +10,8 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
 from simbench.render.frame.pixel_list import list_flagged
-from simbench.render.frame.types import RayWork
-from simbench.render.passes.raster import GBuffer
+from simbench.render.frame.types import PinholeView, RayWork
+from simbench.render.passes.raster import GBuffer, surface_point
 from simbench.render.passes.shading import DIRECT_SHADING, Lighting
 from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_MAP, SHADOW_RAYTRACE, per_shadow_mode, shadow_undecided
 
@@ -25,6 +25,8 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
 
     @wp.kernel
     def _direct_kernel(
+        # Model:
+        view: PinholeView,
         # Data in:
         gbuffer: GBuffer,
         lighting: Lighting,
@@ -41,7 +43,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
             if wp.static(shadow_mode == SHADOW_HYBRID):
                 undecided[pixel] = 0
             return
-        p = gbuffer.position[pixel]
+        p = surface_point(view, gbuffer.depth[pixel], pixel)
         n = gbuffer.normal[pixel]
         ns = gbuffer.shading_normal[pixel]
         obj = gbuffer.object[pixel]
@@ -60,6 +62,8 @@ _traced_shading = DIRECT_SHADING[SHADOW_RAYTRACE]
 
 @wp.kernel
 def _shadow_ray_kernel(
+    # Model:
+    view: PinholeView,
     # Data in:
     gbuffer: GBuffer,
     lighting: Lighting,
@@ -75,7 +79,8 @@ def _shadow_ray_kernel(
     if i >= count[0]:
         return
     pixel = pixels[i]
-    color, work = _traced_shading(gbuffer.position[pixel], gbuffer.normal[pixel], gbuffer.shading_normal[pixel],
+    color, work = _traced_shading(surface_point(view, gbuffer.depth[pixel], pixel), gbuffer.normal[pixel],
+                                  gbuffer.shading_normal[pixel],
                                   gbuffer.object[pixel], gbuffer.albedo[pixel], gbuffer.reflectivity[pixel], lighting,
                                   geometry)
     direct[pixel] = color
@@ -92,7 +97,7 @@ def shade_direct(inputs: FrameInputs, frame: FrameBuffers) -> None:
     # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
     mode = inputs.lighting.shadow_mode
     wp.launch(_DIRECT_KERNELS[mode], frame.direct.shape[0], block_dim=128,
-              inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry],
+              inputs=[inputs.view, inputs.gbuffer, inputs.lighting, inputs.geometry],
               outputs=[frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)
     if mode == SHADOW_HYBRID:
@@ -104,7 +109,7 @@ def trace_undecided_shadows(inputs: FrameInputs, frame: FrameBuffers) -> None:
     selection = frame.shadow_undecided
     list_flagged(selection)
     wp.launch(_shadow_ray_kernel, selection.pixels.shape[0], block_dim=128,
-              inputs=[inputs.gbuffer, inputs.lighting, inputs.geometry, selection.pixels, selection.count],
+              inputs=[inputs.view, inputs.gbuffer, inputs.lighting, inputs.geometry, selection.pixels, selection.count],
               outputs=[frame.direct, frame.direct_work], device=frame.direct.device)
 
 

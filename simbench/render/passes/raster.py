@@ -1,4 +1,4 @@
-"""Rasterizer: the triangles of both lists -> a G-buffer (depth, position, normal, material, ids).
+"""Rasterizer: the triangles of both lists -> a G-buffer (depth, normals, material, ids).
 
 Method: homogeneous (2D-homogeneous, Olano & Greer 1997) edge functions. For the pinhole ray through
 pixel centre (x, y), d(x, y) = D0 + x Dx + y Dy, each edge (a_i, a_j) of a triangle (vertices relative
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import warp as wp
 
 from simbench.render.bvh.triangles import (
@@ -294,8 +295,7 @@ def _clear_depth_kernel(
 class GBuffer:
     """Per pixel (row-major, H x W). `triangle` is global: static ids first, then num_static + dynamic."""
 
-    depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn
-    position: wp.array(dtype=wp.vec3)
+    depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn (the point: surface_point)
     normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera: ray offsets, back faces
     shading_normal: wp.array(dtype=wp.vec3)  # interpolated (normals.py), on the geometric one's side
     albedo: wp.array(dtype=wp.vec3)
@@ -303,6 +303,34 @@ class GBuffer:
     material: wp.array(dtype=wp.int32)  # -1: background
     object: wp.array(dtype=wp.int32)  # -1: background
     triangle: wp.array(dtype=wp.int32)  # -1: background
+
+
+@wp.func
+def surface_point(view: PinholeView, depth: float, pixel: int) -> wp.vec3:
+    """The point a pixel shows at view depth `depth`: the G-buffer keeps the depth alone, and every pass
+    recomputes the point with this one formula, so all see the same floats."""
+    return view.eye + depth * pixel_direction(view, pixel)
+
+
+@wp.kernel
+def _surface_points_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    depth: wp.array(dtype=wp.float32),
+    # Data out:
+    points: wp.array(dtype=wp.vec3),
+):
+    pixel = wp.tid()
+    points[pixel] = surface_point(view, depth[pixel], pixel)
+
+
+def surface_points(view: PinholeView, gbuffer: GBuffer) -> np.ndarray:
+    """Every pixel's point as the passes compute it (inf where nothing was drawn), for tools and tests."""
+    depth = gbuffer.depth
+    points = wp.empty(depth.shape[0], dtype=wp.vec3, device=depth.device)
+    wp.launch(_surface_points_kernel, depth.shape[0], inputs=[view, depth], outputs=[points], device=depth.device)
+    return points.numpy()
 
 
 @wp.func
@@ -326,9 +354,8 @@ def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTri
         n = -n
     mat = triangle_material(tris, tri)
     obj = triangle_object(tris, tri)
-    p = view.eye + depth * d
+    p = surface_point(view, depth, pixel)
     gbuffer.depth[pixel] = depth
-    gbuffer.position[pixel] = p
     gbuffer.normal[pixel] = n
     gbuffer.shading_normal[pixel] = shading_normal(tris, tri, v0, v1, v2, p, n)
     gbuffer.albedo[pixel] = albedo_at(materials, mat, p)
@@ -464,7 +491,6 @@ class Rasterizer:
         if not depth_only:
             self.gbuffer = GBuffer()
             self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
-            self.gbuffer.position = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.shading_normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)

@@ -26,7 +26,7 @@ from simbench.render.frame.types import (
     pixel_direction,
     ssr_failed,
 )
-from simbench.render.passes.raster import GBuffer
+from simbench.render.passes.raster import GBuffer, surface_point
 from simbench.render.passes.shading import SHADE_HIT, Lighting
 from simbench.render.passes.shadows import SHADOW_RAYTRACE, per_shadow_mode
 
@@ -39,7 +39,7 @@ def reflected_ray(view: PinholeView, gbuffer: GBuffer, pixel: int):
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     r = mirror_direction(d, gbuffer.shading_normal[pixel], n)
-    return offset_ray_origin(gbuffer.position[pixel], n, r), r
+    return offset_ray_origin(surface_point(view, gbuffer.depth[pixel], pixel), n, r), r
 
 
 @wp.func

@@ -78,7 +78,7 @@ from simbench.render.frame.types import (
     screen_point,
     ssr_failed,
 )
-from simbench.render.passes.raster import NEAR, GBuffer
+from simbench.render.passes.raster import NEAR, GBuffer, surface_point
 from simbench.render.passes.shading import SHADE_HIT, Lighting
 from simbench.render.passes.shadows import per_shadow_mode
 
@@ -422,7 +422,7 @@ def _behind_surface_plane(gbuffer: GBuffer, view: PinholeView, q: int, sp: wp.ve
     facing = wp.dot(n, w)
     if facing == 0.0:
         return False
-    plane_z = wp.dot(n, gbuffer.position[q] - view.eye) / facing
+    plane_z = wp.dot(n, surface_point(view, gbuffer.depth[q], q) - view.eye) / facing
     return plane_z > 0.0 and z > plane_z
 
 
@@ -605,7 +605,7 @@ def _ssr_kernel(
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
     rd = mirror_direction(d, gbuffer.shading_normal[pixel], n)
-    p = offset_ray_origin(gbuffer.position[pixel], n, rd)  # where the fallback would start the same ray
+    p = offset_ray_origin(surface_point(view, gbuffer.depth[pixel], pixel), n, rd)  # where the fallback starts it
     a0 = p - view.eye
     z0 = wp.dot(a0, view.forward)
     length = params.max_distance
@@ -666,6 +666,7 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
     @wp.kernel
     def _hit_shading_kernel(
         # Data in:
+        view: PinholeView,
         gbuffer: GBuffer,
         geometry: Geometry,
         lighting: Lighting,
@@ -682,7 +683,8 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
         if status[pixel] != SSR_HIT:
             return
         hp = hit_point[pixel]
-        shade, work, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - gbuffer.position[pixel])
+        seen_from = surface_point(view, gbuffer.depth[pixel], pixel)
+        shade, work, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - seen_from)
         reflection[pixel] = shade
         shadow_work[pixel] = shadow_work[pixel] + work
 
@@ -696,7 +698,7 @@ def shade_ssr_hits(inputs: FrameInputs, frame: FrameBuffers) -> None:
     """render.ssr.shade_hits: every SSR_HIT pixel's reflection shaded where its ray hits; the work of the
     shadow rays that needs is the pixel's."""
     wp.launch(_HIT_SHADING_KERNELS[inputs.lighting.shadow_mode], frame.status.shape[0],
-              inputs=[inputs.gbuffer, inputs.geometry, inputs.lighting, frame.status, frame.ssr_hit_point,
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, frame.status, frame.ssr_hit_point,
                       frame.ssr_hit_triangle],
               outputs=[frame.reflection, frame.direct_work], device=frame.status.device)
 
