@@ -428,30 +428,3 @@ def test_traversal_counts_the_nodes_it_visits_and_the_triangles_it_tests(device,
     assert work[:, 0].max() <= n - 1 and work[:, 1].max() <= n and work[:, 2].max() <= n - 1
     assert work[:, 3].max() <= n and np.all(work[hits, 3] >= 1)
     assert work[100:, 0].mean() > 2  # the others do walk the tree
-
-
-@pytest.mark.parametrize("offset", [0.0, 3000.0])
-def test_quantized_node_boxes_hold_their_float_boxes_exactly(device, rng, offset):
-    """Each node's children as traversal reads them: 8-bit corners on a power-of-two grid that decode
-    (in float32, as on the device) to boxes holding the float boxes, a step or two larger at most;
-    flat and sliver triangles and coordinates far from the origin included."""
-    n = 300
-    v = (rng.normal(size=(n, 3, 3)) * rng.uniform(1e-3, 2.0, (n, 1, 1)) + offset).astype(np.float32)
-    v[: n // 4, :, 2] = v[: n // 4, :1, 2]  # flat in z
-    points = wp.array(v.reshape(-1, 3), dtype=wp.vec3, device=device)
-    bvh = LBVH(points, wp.array(np.arange(3 * n, dtype=np.int32), device=device))
-    packed, boxes = bvh.nodes.numpy(), bvh.child_box.numpy()
-    origin, step = np.asarray(packed["origin"]), np.asarray(packed["step"])
-    corners = np.asarray(packed["corners"]).reshape(-1, 4, 3).astype(np.float32)
-    assert np.all(np.log2(step) == np.round(np.log2(step)))  # powers of two
-    decoded = origin[:, None, :] + corners * step[:, None, :]  # float32, exact by construction
-    for side, slot in ((0, 0), (1, 1)):
-        lower, upper = np.asarray(boxes["lower"])[slot::2], np.asarray(boxes["upper"])[slot::2]
-        assert np.all(decoded[:, 2 * side] <= lower) and np.all(decoded[:, 2 * side + 1] >= upper)
-        extent = np.maximum(np.asarray(boxes["upper"]).reshape(-1, 2, 3).max(1)
-                            - np.asarray(boxes["lower"]).reshape(-1, 2, 3).min(1), 0.0)
-        assert np.all(upper - decoded[:, 2 * side] <= upper - lower + 2 * step + 1e-30)
-        assert np.all(decoded[:, 2 * side + 1] - lower <= upper - lower + 2 * step)
-        assert np.all(step <= np.maximum(extent / 125, (2 * np.abs(origin) + 2 * extent) * 2**-21))  # fits its node
-        np.testing.assert_array_equal(np.asarray(packed["left" if side == 0 else "right"]),
-                                      np.asarray(boxes["child"])[slot::2])

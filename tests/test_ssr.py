@@ -20,8 +20,7 @@ def _renderer(device, name, count=None):
 
 def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
     """Each cell's nearest and farthest depth, and how far its pixels' 1/z rise above the reference
-    plane's (through each pixel's centre), against numpy's pooling: in half precision, rounded
-    outwards (nearest down, the others up) by at most a float16 spacing."""
+    plane's (through each pixel's centre), against numpy's pooling."""
     rng = np.random.default_rng(3)
     width, height = 150, 70  # not multiples of the cell sizes: edge cells are clipped
     depth = rng.uniform(0.5, 9.0, (height, width)).astype(np.float32)
@@ -46,12 +45,10 @@ def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
             padded = np.full((cy * size, cx * size), np.nan, np.float32)  # outside the screen: ignored
             padded[:height, :width] = values
             expected = pool(padded.reshape(cy, size, cx, size), axis=(1, 3))
-            got_k = got[..., k].astype(np.float32)
-            outwards = expected - got_k if k == 0 else got_k - expected
-            rounding = 1e-5 if k == 2 else 0.0  # the plane's 1/z through a pixel, in float32 on the device
-            finite = np.isfinite(expected)
-            assert np.all(outwards[finite] >= -rounding) and np.array_equal(got_k[~finite], expected[~finite])
-            assert np.all(outwards[finite] <= 2e-3 * np.abs(expected[finite]) + 1e-4)
+            if k < 2:
+                np.testing.assert_array_equal(got[..., k], expected)
+            else:  # the plane's 1/z through a pixel, in float32 on the device: to rounding
+                np.testing.assert_allclose(got[..., k], expected, rtol=0, atol=1e-5)
 
 
 def test_reference_plane_is_the_floor(device):

@@ -4,18 +4,11 @@
 Layout. A tree over n triangles has n leaves (one triangle each) and n - 1 internal nodes; internal
 node 0 is the root. Each internal node i keeps its two children in slots 2i (left) and 2i + 1
 (right): `child[slot]` is an internal node index, or ~leaf for a leaf (what the builders write), and
-`child_box[slot]` is that child's box and, again, its index, in float32 (refit writes both). Traversal
-reads `nodes[i]` instead: both children's boxes quantized to 8 bits an axis within the node's box, and
-their indices, 44 bytes where the two float boxes take 64 (`PackedNode`). Leaf k holds the triangle
-`leaf_triangle[k]` (k is its Morton order) and a copy of its three vertices, together, for the ray test
-(`leaf_vertices[k]`). On a large tree each read is a cache miss, so what a visit reads is stored
-together, and small.
-
-Quantized boxes hold their float boxes exactly, with no rounding margin: a node's grid step per axis
-is a power of two, its origin a multiple of it, and the step at least 2^-22 of the coordinates, so
-origin + q step is a float, decoded without rounding; each 8-bit corner is the grid point at or
-beyond its float corner, checked in that same exact arithmetic. Traversal visits what the float boxes
-would and a few more, and finds the same hits.
+`child_box[slot]` is that child's record for traversal: its box and, again, its index (refit writes
+both), 32 bytes, so one visit reads a node's two children from one aligned 64-byte block. Leaf k
+holds the triangle `leaf_triangle[k]` (k is its Morton order) and a copy of its three vertices,
+together, for the ray test (`leaf_vertices[k]`). On a large tree each read is a cache miss, so what a
+visit reads is stored together.
 
 Keys are 63-bit Morton codes of triangle centroids (21 bits per axis) within the centroid bounds;
 equal codes are made unique by appending the leaf's sorted position (Karras' augmented keys). The
@@ -62,17 +55,6 @@ class ChildSlot:
 
 
 @wp.struct
-class PackedNode:
-    """An internal node for traversal: its children's boxes on a grid of `step` from `origin`."""
-
-    origin: wp.vec3
-    step: wp.vec3  # powers of two
-    corners: wp.types.vector(length=12, dtype=wp.uint8)  # left lower xyz, left upper, right lower, right upper
-    left: wp.int32  # as LBVH.child
-    right: wp.int32
-
-
-@wp.struct
 class LeafVertices:
     v0: wp.vec3
     v1: wp.vec3
@@ -83,7 +65,7 @@ class LeafVertices:
 class BVHView:
     """What a kernel needs to traverse one LBVH."""
 
-    nodes: wp.array(dtype=PackedNode)  # the internal nodes
+    child_box: wp.array(dtype=ChildSlot)  # 2 per internal node: slots 2i and 2i + 1
     leaf_triangle: wp.array(dtype=wp.int32)
     leaf_vertices: wp.array(dtype=LeafVertices)
     depth: wp.array(dtype=wp.int32)  # [0]: internal nodes on the longest root-to-leaf path
@@ -119,65 +101,6 @@ def intersect_triangle(ray: Ray, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, t_max: f
     if t <= 0.0 or t >= t_max:
         return False, 0.0, 0.0, 0.0
     return True, t, e1 * inv_det, e2 * inv_det
-
-
-@wp.func
-def _corner(packed: PackedNode, first: int) -> wp.vec3:
-    """The box corner whose grid indices start at `first` in `packed.corners`: exact (PackedNode)."""
-    c = packed.corners
-    return wp.vec3(packed.origin[0] + float(c[first]) * packed.step[0],
-                   packed.origin[1] + float(c[first + 1]) * packed.step[1],
-                   packed.origin[2] + float(c[first + 2]) * packed.step[2])
-
-
-@wp.func
-def _grid_step(lower: float, upper: float) -> float:
-    """The power of two a node's axis is quantized with: 250 steps cover its extent (room for the
-    origin's snapping and a corner's rounding up), and origin + q step stays exact."""
-    need = wp.max((upper - lower) / 250.0, (wp.abs(lower) + wp.abs(upper)) * 2.384185791015625e-07)  # 2^-22
-    need = wp.max(need, 1.0e-30)
-    step = float(1.0)
-    while step < need:
-        step *= 2.0
-    while step * 0.5 >= need:
-        step *= 0.5
-    return step
-
-
-@wp.func
-def _below(origin: float, step: float, x: float) -> wp.uint8:
-    """The last grid point at or below x."""
-    q = wp.clamp(int(wp.floor((x - origin) / step)), 0, 255)
-    while q > 0 and origin + float(q) * step > x:
-        q -= 1
-    return wp.uint8(q)
-
-
-@wp.func
-def _above(origin: float, step: float, x: float) -> wp.uint8:
-    """The first grid point at or above x."""
-    q = wp.clamp(int(wp.ceil((x - origin) / step)), 0, 255)
-    while q < 255 and origin + float(q) * step < x:
-        q += 1
-    return wp.uint8(q)
-
-
-@wp.func
-def pack_node(left: ChildSlot, right: ChildSlot, lower: wp.vec3, upper: wp.vec3) -> PackedNode:
-    """The node over `left` and `right` (whose union is lower..upper) on its grid."""
-    packed = PackedNode()
-    packed.left = left.child
-    packed.right = right.child
-    for k in range(3):
-        step = _grid_step(lower[k], upper[k])
-        origin = wp.floor(lower[k] / step) * step
-        packed.origin[k] = origin
-        packed.step[k] = step
-        packed.corners[k] = _below(origin, step, left.lower[k])
-        packed.corners[3 + k] = _above(origin, step, left.upper[k])
-        packed.corners[6 + k] = _below(origin, step, right.lower[k])
-        packed.corners[9 + k] = _above(origin, step, right.upper[k])
-    return packed
 
 
 @wp.func
@@ -229,11 +152,12 @@ def _closest_hit_with_stack(stack_size: int):
         node = int(0)
         while node >= 0:
             hit.nodes += 1
-            packed = bvh.nodes[node]
-            left = packed.left
-            right = packed.right
-            tl = _box_entry(ray, _corner(packed, 0), _corner(packed, 3), hit.t)
-            tr = _box_entry(ray, _corner(packed, 6), _corner(packed, 9), hit.t)
+            box_left = bvh.child_box[2 * node]
+            box_right = bvh.child_box[2 * node + 1]
+            left = box_left.child
+            right = box_right.child
+            tl = _box_entry(ray, box_left.lower, box_left.upper, hit.t)
+            tr = _box_entry(ray, box_right.lower, box_right.upper, hit.t)
             if left < 0 and tl < hit.t:
                 hit = _test_leaf(bvh, ray, ~left, hit)
                 tl = hit.t
@@ -293,11 +217,12 @@ def _any_hit_with_stack(stack_size: int):
         tests = int(0)
         while node >= 0:
             nodes += 1
-            packed = bvh.nodes[node]
-            left = packed.left
-            right = packed.right
-            go_left = _box_entry(ray, _corner(packed, 0), _corner(packed, 3), t_max) < t_max
-            go_right = _box_entry(ray, _corner(packed, 6), _corner(packed, 9), t_max) < t_max
+            box_left = bvh.child_box[2 * node]
+            box_right = bvh.child_box[2 * node + 1]
+            left = box_left.child
+            right = box_right.child
+            go_left = _box_entry(ray, box_left.lower, box_left.upper, t_max) < t_max
+            go_right = _box_entry(ray, box_right.lower, box_right.upper, t_max) < t_max
             if left < 0 and go_left:
                 tests += 1
                 if _hits_leaf(bvh, ray, ~left, t_max):
@@ -379,7 +304,6 @@ def _refit_kernel(
     # Data out:
     arrivals: wp.array(dtype=wp.int32),
     child_box: wp.array(dtype=ChildSlot),
-    nodes: wp.array(dtype=PackedNode),
     leaf_vertices: wp.array(dtype=LeafVertices),
     root_bounds: wp.array(dtype=wp.vec3),
 ):
@@ -413,7 +337,6 @@ def _refit_kernel(
         box.lower = wp.min(left.lower, right.lower)
         box.child = node
         box.upper = wp.max(left.upper, right.upper)
-        nodes[node] = pack_node(left, right, box.lower, box.upper)
         slot = internal_slot[node]
         if slot >= 0:
             child_box[slot] = box
@@ -512,7 +435,6 @@ class LBVH:
         self._bounds = wp.empty(6, dtype=wp.float32, device=dev)
         self.child = wp.empty(slots, dtype=wp.int32, device=dev)
         self.child_box = wp.zeros(slots, dtype=ChildSlot, device=dev)
-        self.nodes = wp.zeros(max(n - 1, 1), dtype=PackedNode, device=dev)
         self.internal_slot = wp.empty(max(n - 1, 1), dtype=wp.int32, device=dev)
         self.leaf_slot = wp.full(max(n, 1), -1, dtype=wp.int32, device=dev)
         self._arrivals = wp.zeros(max(n - 1, 1), dtype=wp.int32, device=dev)
@@ -524,7 +446,7 @@ class LBVH:
         self.leaf_triangle = self._values[: max(n, 1)]
         self.tree = hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
-        self.view.nodes = self.nodes
+        self.view.child_box = self.child_box
         self.view.leaf_triangle = self.leaf_triangle
         self.view.leaf_vertices = self.leaf_vertices
         self.view.depth = self._depth
@@ -589,7 +511,7 @@ class LBVH:
         wp.launch(
             _refit_kernel, n,
             inputs=[self.points, self.indices, self.leaf_triangle, self.leaf_slot, self.internal_slot, self._arrivals],
-            outputs=[self.child_box, self.nodes, self.leaf_vertices, self.root_bounds],
+            outputs=[self.child_box, self.leaf_vertices, self.root_bounds],
             device=self.device,
         )
 

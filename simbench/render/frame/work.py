@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from simbench.render.frame.counters import FrameCounts
 
-# Bytes of what the passes read and write (float32 vec3: 12).
+# Bytes of what the passes read and write (float32 vec3: 12; a BVH node's two child slots: 64).
 GBUFFER_READ = 48  # depth (the point: raster.surface_point), geometric and shading normals, albedo, object,
 # reflectivity
 GBUFFER_WRITE = 56  # depth, both normals, albedo, reflectivity, material, object, triangle
@@ -25,10 +25,10 @@ TRIANGLE = 48  # three indices and three vertices
 TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit
 SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count and the scan out
 ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its triangle
-NODE = 44  # a traversal step: a node's two quantized child boxes and indices (lbvh.PackedNode)
+NODE = 64  # a traversal step: two child records
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
-PYRAMID_CELL = 6  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's (float16)
+PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
 TILE_PIXELS = 64  # an 8x8 tile's
 
 
@@ -66,7 +66,7 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         if s.map_texels else 0
     work = {
         "refit": {"leaves": n, "nodes": max(2 * n - 1, 0),
-                  "bytes": n * 124 + max(n - 1, 0) * (108 + 2 * 40 + NODE) + s.dynamic_vertices * 12},
+                  "bytes": n * 124 + max(n - 1, 0) * (108 + 2 * 40) + s.dynamic_vertices * 12},
         "raster": {"pixels": s.pixels, **_raster(c.raster, drawn, 16)},
         "shadow_map": {"texels": s.map_texels * s.lights, **_raster(c.maps, drawn_casters * s.lights, 8)},
         "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "shadow_rays": c.any[0]},

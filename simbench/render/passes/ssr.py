@@ -106,10 +106,9 @@ class DepthPyramid:
     plane's there (plane_inverse_depth at the pixel's centre). One array, level after level, each
     row-major. A cell's index is arithmetic on the level: a small vector indexed by a run-time level
     would live in local memory (the GPU's slow, per-thread memory), and the march looks cells up on
-    every pass. Half precision, each bound rounded outwards (`_half_at_most`, `_half_at_least`): a
-    looser bound only tests more, and a cell read is half as many bytes."""
+    every pass."""
 
-    cells: wp.array(dtype=wp.vec3h)  # (nearest, farthest, inverse depth over the plane's at most)
+    cells: wp.array(dtype=wp.vec3)  # (nearest, farthest, inverse depth over the plane's at most)
     width: int  # of the depth buffer
     offset_2: int  # where level 2 starts (level 1 at 0)
     offset_3: int
@@ -273,27 +272,6 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
     return -1
 
 
-_HALF_STEP = 0.0009765625  # 2^-10: a float16's spacing, relative to it, at most (normal numbers)
-_HALF_TINY = 5.9604645e-08  # 2^-24: the spacing of float16's subnormals
-_HALF_MAX = 65504.0
-
-
-@wp.func
-def _half_at_most(x: float) -> wp.float16:
-    h = wp.float16(x)
-    if float(h) > x:  # rounded up: from a float a spacing below, round to nearest is at most x
-        h = wp.float16(wp.min(x - wp.abs(x) * _HALF_STEP - _HALF_TINY, _HALF_MAX))
-    return h
-
-
-@wp.func
-def _half_at_least(x: float) -> wp.float16:
-    h = wp.float16(x)
-    if float(h) < x:
-        h = wp.float16(wp.max(x + wp.abs(x) * _HALF_STEP + _HALF_TINY, -_HALF_MAX))
-    return h
-
-
 @wp.kernel
 def _pyramid_level_kernel(
     # Model:
@@ -308,7 +286,7 @@ def _pyramid_level_kernel(
     offset: int,
     cells_x: int,
     # Data out:
-    cells: wp.array(dtype=wp.vec3h),
+    cells: wp.array(dtype=wp.vec3),
 ):
     """One cell's bounds over its 4 x 4 children: the depth buffer's pixels (child_offset < 0: level 1)
     or the cells of the level below, at `child_offset` in `cells`."""
@@ -327,13 +305,11 @@ def _pyramid_level_kernel(
                     over = 1.0 / z - plane_inverse_depth(view, plane, float(x) + 0.5, float(y) + 0.5)
                     child = wp.vec3(z, z, over)
                 else:
-                    c = cells[child_offset + y * child_cells_x + x]
-                    child = wp.vec3(float(c[0]), float(c[1]), float(c[2]))
+                    child = cells[child_offset + y * child_cells_x + x]
                 nearest = wp.min(nearest, child[0])
                 farthest = wp.max(farthest, child[1])
                 most_over = wp.max(most_over, child[2])
-    cells[offset + cy * cells_x + cx] = wp.vec3h(_half_at_most(nearest), _half_at_least(farthest),
-                                                 _half_at_least(most_over))
+    cells[offset + cy * cells_x + cx] = wp.vec3(nearest, farthest, most_over)
 
 
 def reference_plane(points: np.ndarray, indices: np.ndarray) -> wp.vec4:
@@ -370,7 +346,7 @@ class DepthPyramidBuffers:
             self.offset[level] = total
             total += self.cells_x[level] * self.cells_y[level]
         self.pyramid = DepthPyramid()
-        self.pyramid.cells = wp.zeros(total, dtype=wp.vec3h, device=device)
+        self.pyramid.cells = wp.zeros(total, dtype=wp.vec3, device=device)
         self.pyramid.width = width
         self.pyramid.offset_2 = self.offset[2]
         self.pyramid.offset_3 = self.offset[3]
@@ -491,8 +467,7 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             if last >= i:
                 z_last = _depth_along(seg, float(last + 1) * seg.step)
                 cells += 1
-                packed = pyramid.cells[cell_index]
-                cell = wp.vec3(float(packed[0]), float(packed[1]), float(packed[2]))
+                cell = pyramid.cells[cell_index]
                 # of everything in the cell: no sample can hit (over a plane seen at a slant, as the
                 # floor is, the nearest depth of a large cell is far nearer than where the ray crosses it)
                 in_front = wp.max(z_prev, z_last) < cell[0] or _in_front_over_plane(
