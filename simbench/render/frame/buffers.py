@@ -24,6 +24,7 @@ class SSRBuffers:
     march_work: wp.array(dtype=wp.vec3i)
     hit_point: wp.array(dtype=wp.vec3)
     hit_triangle: wp.array(dtype=wp.int32)
+    failed: wp.array(dtype=wp.int32)  # 1 where the fallback takes the pixel (its list's flags)
 
 
 @wp.struct
@@ -92,3 +93,4 @@ class FrameBuffers:
         self.ssr = SSRBuffers()
         self.ssr.status, self.ssr.reflection, self.ssr.march_work = self.status, self.reflection, self.march_work
         self.ssr.hit_point, self.ssr.hit_triangle = self.ssr_hit_point, self.ssr_hit_triangle
+        self.ssr.failed = self.failures.flags

@@ -541,6 +541,14 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
     return SSR_HIT, _seen_pixel(view, gbuffer, hit, triangle, candidate), hit
 
 
+@wp.func
+def _finish(out: SSRBuffers, pixel: int, status: int, work: wp.vec3i):
+    """A pixel's status, its march's work, and its flag in the fallback's list."""
+    out.status[pixel] = status
+    out.march_work[pixel] = work
+    out.failed[pixel] = wp.where(ssr_failed(status), 1, 0)
+
+
 # Registers capped: a march waits on memory, so more resident warps hide more of it (the cap that
 # benchmarks/kernel_tuning.py measured fastest).
 @wp.kernel(cuda_max_registers=48)
@@ -561,21 +569,16 @@ def _ssr_kernel(
     out: SSRBuffers,
 ):
     pixel = wp.tid()
-    status = out.status
     reflection = out.reflection
-    march_work = out.march_work
     r = gbuffer.reflectivity[pixel]
     if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
-        status[pixel] = NOT_REFLECTIVE
-        march_work[pixel] = wp.vec3i(0)
+        _finish(out, pixel, NOT_REFLECTIVE, wp.vec3i(0))
         return
     if force_fallback != 0:
-        status[pixel] = FORCED
-        march_work[pixel] = wp.vec3i(0)
+        _finish(out, pixel, FORCED, wp.vec3i(0))
         return
     if is_kept(kept, gbuffer, pixel):
-        status[pixel] = STATIC_KEPT  # the fallback traces the dynamic list only (raytrace.kept_first_hit)
-        march_work[pixel] = wp.vec3i(0)
+        _finish(out, pixel, STATIC_KEPT, wp.vec3i(0))  # the fallback traces the dynamic list only (kept_first_hit)
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
@@ -604,25 +607,13 @@ def _ssr_kernel(
         result, candidate, hit = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
         result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
-    status[pixel] = result
-    march_work[pixel] = work
+    _finish(out, pixel, result, work)
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
         out.hit_point[pixel] = hit
         out.hit_triangle[pixel] = gbuffer.triangle[candidate]
     elif result == SSR_SKY:
         reflection[pixel] = background
-
-
-@wp.kernel
-def _failure_flag_kernel(
-    # Data in:
-    status: wp.array(dtype=wp.int32),
-    # Data out:
-    flags: wp.array(dtype=wp.int32),
-):
-    s = status[wp.tid()]
-    flags[wp.tid()] = wp.where(ssr_failed(s), 1, 0)
 
 
 def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: DepthPyramidBuffers,
@@ -679,12 +670,9 @@ def shade_ssr_hits(inputs: FrameInputs, frame: FrameBuffers) -> None:
 
 
 def list_failures(frame: FrameBuffers) -> None:
-    """Collect the pixels that need the fallback (pixel_list.py: in screen order, so neighbours trace
-    together)."""
-    status, failures = frame.status, frame.failures
-    dev = status.device
-    wp.launch(_failure_flag_kernel, status.shape[0], inputs=[status], outputs=[failures.flags], device=dev)
-    list_flagged(failures)
+    """Collect the pixels SSR flagged for the fallback (pixel_list.py: in screen order, so neighbours
+    trace together)."""
+    list_flagged(frame.failures)
 
 
 class SSRPass:
