@@ -77,6 +77,12 @@ def _may_have_seam(tiles: wp.array(dtype=wp.int32), width: int, height: int, x: 
     return False, read
 
 
+@wp.struct
+class SeamBlur:
+    radius: int  # pixels; 0: no blur
+    sigma: float  # of the Gaussian's distance weight, in pixels
+
+
 @wp.kernel
 def _compose_kernel(
     # Data in:
@@ -88,8 +94,7 @@ def _compose_kernel(
     # In:
     width: int,
     height: int,
-    radius: int,
-    sigma: float,
+    blur: SeamBlur,
     # Data out:
     image: wp.array(dtype=wp.vec3),
     seams: wp.array(dtype=wp.int32),  # per reflective pixel, its work (counted): SEAM_WORK
@@ -119,6 +124,8 @@ def _compose_kernel(
                 if gbuffer.object[q] == obj and status[q] != NOT_REFLECTIVE and _from_ssr(status, q) != mine:
                     seam = 1
     seams[pixel] = SEAM_WORK * flags_read + 1 + 2 * seam
+    radius = blur.radius
+    sigma = blur.sigma
     if seam != 0 and radius > 0:
         total = wp.vec3(0.0)
         weights = float(0.0)
@@ -148,9 +155,11 @@ def classify_seam_tiles(frame: FrameBuffers) -> None:
 def compose(inputs: FrameInputs, blur_radius: int, blur_sigma: float, frame: FrameBuffers) -> None:
     """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
     classify_seam_tiles(frame)
+    blur = SeamBlur()
+    blur.radius, blur.sigma = blur_radius, blur_sigma
     wp.launch(_compose_kernel, frame.image.shape[0],
               inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.seam_tiles, frame.width,
-                      frame.height, blur_radius, blur_sigma],
+                      frame.height, blur],
               outputs=[frame.image, frame.seams], device=frame.image.device)
 
 
