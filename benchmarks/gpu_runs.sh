@@ -24,9 +24,11 @@ case "$stage" in
     python3 benchmarks/physics_backends.py --device cuda --rigid-counts 2000 --rigid-frames 100 --fem-counts "" \
       --rigid-cases mujoco-pool,mujoco_warp,mujoco_warp-it100,mujoco_warp-it20-hull32,mujoco_warp-it5-hull32 \
       --out "$out/physics_backends_2000.json" ;;
-  render)  # per-pass, whole-frame (graph) and per-kernel times
+  render)  # per-pass, whole-frame (graph) and per-kernel times; then over kept static layers and answers
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --compare-resolve-sky --cases "" \
-      --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json" ;;
+      --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json"
+    python3 benchmarks/render.py --device cuda --frames 100 --cases "" --set render.reuse_static=true \
+      --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4 --out "$out/render_reuse_static.json" ;;
   shadows)  # the frame with shadow maps and with hybrid shadows, and (maps) with flat shading
     cases=bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4
     python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map,hybrid \
