@@ -49,7 +49,8 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), frame)
     got, rays = frame.direct.numpy(), frame.direct_work.numpy()[:, 0]
     drawn = g.triangle.numpy() >= 0
-    p, normal = surface_points(renderer.view, g).astype(np.float64), g.normal.numpy().astype(np.float64)
+    p = np.where(drawn[:, None], surface_points(renderer.view, g), 0.0).astype(np.float64)  # background: inf
+    normal = g.normal.numpy().astype(np.float64)
     shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
     albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
     points = np.concatenate([t.points.numpy() for t in (scene.render.static, scene.render.dynamic)]).astype(np.float64)
