@@ -58,9 +58,13 @@ def test_reference_plane_is_the_floor(device):
     np.testing.assert_allclose(n_d, [0.0, 0.0, 1.0, floor], atol=1e-6)
 
 
-@pytest.mark.parametrize(("name", "count"), [("bunnies", 30), ("teapots", 10), ("mirrors", None)])
-def test_pyramid_march_equals_the_plain_dda(device, name, count):
-    renderer = _renderer(device, name, count)
+@pytest.mark.parametrize(("name", "count", "sets"), [
+    ("bunnies", 30, ()), ("teapots", 10, ()), ("mirrors", None, ()),
+    ("bunnies", 30, ("camera.position=[0.3, -4.0, 0.25]",)),  # grazing the floor: its plane bound at its tightest
+])
+def test_pyramid_march_equals_the_plain_dda(device, name, count, sets):
+    renderer = HybridRenderer(build_scene(load_scenario(name, Overrides(resolution=(W, H), count=count, sets=sets)),
+                                          device).render)
     results = []
     for levels in (0, PYRAMID_LEVELS):
         renderer.ssr.pyramid_levels = levels

@@ -103,7 +103,7 @@ class SSRParams:
 class DepthPyramid:
     """Per square cell of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0: the depth buffer), clipped to the
     screen: the nearest and farthest view depth, and the most any pixel's 1/z exceeds the reference
-    plane's there (plane_inverse_depth at the pixel's centre). One array, level after level, each
+    plane's there (plane_inverse_depth, at the pixel's centre). One array, level after level, each
     row-major. A cell's index is arithmetic on the level: a small vector indexed by a run-time level
     would live in local memory (the GPU's slow, per-thread memory), and the march looks cells up on
     every pass."""
@@ -118,20 +118,26 @@ class DepthPyramid:
 
 
 @wp.func
-def plane_inverse_depth(view: PinholeView, plane: wp.vec4, x: float, y: float) -> float:
-    """1/z of the plane n.x = d seen through screen point (x, y): affine in x and y (a point is eye + z w
-    with w = pixel_ray_direction, so n.(eye + z w) = d gives 1/z = n.w / (d - n.eye)); 0 for a plane
-    through the eye or none (n = 0)."""
+def plane_inverse_depth(view: PinholeView, plane: wp.vec4) -> wp.vec3:
+    """1/z of the plane n.x = d seen through screen point (x, y), as (c, a, b): c + a x + b y (a point is
+    eye + z w with w = d0 + x dx + y dy, so n.(eye + z w) = d gives 1/z = n.w / (d - n.eye)). Each
+    coefficient is computed directly, so the pyramid and the march evaluate one affine function to
+    rounding. Zero for a plane through the eye or none (n = 0)."""
     n = wp.vec3(plane[0], plane[1], plane[2])
     height = plane[3] - wp.dot(n, view.eye)
     if wp.abs(height) < 1.0e-6:
-        return 0.0
-    return wp.dot(n, pixel_ray_direction(view, x, y)) / height
+        return wp.vec3(0.0)
+    return wp.vec3(wp.dot(n, view.d0), wp.dot(n, view.dx), wp.dot(n, view.dy)) / height
+
+
+@wp.func
+def _affine_at(f: wp.vec3, x: float, y: float) -> float:
+    return f[0] + f[1] * x + f[2] * y
 
 
 @wp.func
 def pyramid_cell(pyramid: DepthPyramid, level: int, px: int, py: int) -> int:
-    """Index in `depth_range` of the level-`level` cell (1..3) holding pixel (px, py)."""
+    """Index in `cells` of the level-`level` cell (1..PYRAMID_LEVELS) holding pixel (px, py)."""
     shift = 2 * level
     cells_x = (pyramid.width + (1 << shift) - 1) >> shift
     offset = wp.where(level == 1, 0, wp.where(level == 2, pyramid.offset_2, wp.where(
@@ -180,10 +186,11 @@ def _segment(view: PinholeView, plane: wp.vec4, s0: wp.vec2, delta: wp.vec2, z0:
     seg.step = stride / wp.max(wp.abs(delta[0]), wp.abs(delta[1]))
     seg.inv_step = 1.0 / seg.step
     seg.inv_k_per_sample = wp.where(seg.k1 < seg.k0, _reciprocal_or_zero((seg.k0 - seg.k1) * seg.step), 0.0)
-    c = plane_inverse_depth(view, plane, 0.0, 0.0)
-    a = plane_inverse_depth(view, plane, 1.0, 0.0) - c
-    b = plane_inverse_depth(view, plane, 0.0, 1.0) - c
-    seg.over_0 = seg.k0 - (c + a * s0[0] + b * s0[1])
+    f = plane_inverse_depth(view, plane)
+    c = f[0]
+    a = f[1]
+    b = f[2]
+    seg.over_0 = seg.k0 - _affine_at(f, s0[0], s0[1])
     seg.over_1 = (seg.k1 - seg.k0) - (a * delta[0] + b * delta[1])
     seg.over_lag = wp.max(0.0, (seg.k1 - seg.k0) * seg.step)
     # a sample and its pixel's centre are at most half a pixel apart on each axis; and float rounding,
@@ -291,6 +298,7 @@ def _pyramid_level_kernel(
     """One cell's bounds over its 4 x 4 children: the depth buffer's pixels (child_offset < 0: level 1)
     or the cells of the level below, at `child_offset` in `cells`."""
     cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
+    plane_k = plane_inverse_depth(view, plane)
     nearest = float(wp.inf)
     farthest = float(0.0)
     most_over = float(-wp.inf)
@@ -302,7 +310,7 @@ def _pyramid_level_kernel(
                 child = wp.vec3()
                 if child_offset < 0:
                     z = depth[y * child_cells_x + x]  # inf where nothing was drawn: 1/z = 0
-                    over = 1.0 / z - plane_inverse_depth(view, plane, float(x) + 0.5, float(y) + 0.5)
+                    over = 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5)
                     child = wp.vec3(z, z, over)
                 else:
                     child = cells[child_offset + y * child_cells_x + x]
@@ -322,10 +330,11 @@ def reference_plane(points: np.ndarray, indices: np.ndarray) -> wp.vec4:
     if not keep.any():
         return wp.vec4(0.0)
     n = cross[keep] / area[keep, None]
-    n *= np.where(n[:, np.argmax(np.abs(n).sum(axis=0))] < 0.0, -1.0, 1.0)[:, None]  # one sign per plane
+    # a plane's two facings as one: the normal's sign set by its largest component
+    n *= np.where(n[np.arange(len(n)), np.argmax(np.abs(n), axis=1)] < 0.0, -1.0, 1.0)[:, None]
     d = np.einsum("ij,ij->i", n, v[keep, 0])
     key = np.round(np.column_stack([n, d]), 4)  # coplanar triangles share a key
-    _planes, which = np.unique(key, axis=0, return_inverse=True)
+    which = np.unique(key, axis=0, return_inverse=True)[1]
     best = np.argmax(np.bincount(which.reshape(-1), weights=area[keep]))
     first = np.flatnonzero(which.reshape(-1) == best)[0]
     return wp.vec4(*n[first], d[first])
