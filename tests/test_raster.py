@@ -76,7 +76,10 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
     tri_obj = np.concatenate([t.triangle_object.numpy() for t in lists])
     tri_mat = np.concatenate([t.triangle_material.numpy() for t in lists])
     assert np.array_equal(g.object.numpy()[drawn], tri_obj[got[drawn]])
-    assert np.array_equal(g.material.numpy()[drawn], tri_mat[got[drawn]])
+    materials, mat = scene.render.materials, tri_mat[got[drawn]]
+    plain = materials.checker_size.numpy()[mat] <= 0  # a checker's albedo varies (the next test)
+    assert np.array_equal(g.albedo.numpy()[drawn][plain], materials.albedo.numpy()[mat][plain])
+    assert np.array_equal(g.reflectivity.numpy()[drawn], materials.reflectivity.numpy()[mat])
 
 
 @pytest.mark.parametrize("name", ["bunnies", "mirrors"])
@@ -116,8 +119,9 @@ def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(d
 def test_checker_albedo_follows_world_position(device):
     scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=0)), device)
     _, g = _render(scene)
-    mat = g.material.numpy()
-    floor = np.nonzero(mat == scene.render.materials.names.index("floor"))[0]
+    tri_mat = np.concatenate([t.triangle_material.numpy() for t in (scene.render.static, scene.render.dynamic)])
+    tri = g.triangle.numpy()
+    floor = np.nonzero((tri >= 0) & (tri_mat[tri] == scene.render.materials.names.index("floor")))[0]
     cfg = scene.scenario.materials["floor"]
     p = surface_points(pinhole_view(scene.render.camera, W, H), g)[floor]
     even = (np.floor(p[:, 0] / cfg.checker_size) + np.floor(p[:, 1] / cfg.checker_size)) % 2 == 0

@@ -87,7 +87,6 @@ def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
         setattr(g, name, wp.zeros(n, dtype=wp.float32, device=device))
     for name in ("normal", "shading_normal", "albedo"):
         setattr(g, name, wp.zeros(n, dtype=wp.vec3, device=device))
-    g.material = wp.zeros(n, dtype=wp.int32, device=device)
     return g
 
 

@@ -48,7 +48,7 @@ def _no_lap(name: str) -> None:
 
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
 # keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
-BYTES_PER_PIXEL = 209
+BYTES_PER_PIXEL = 205
 KEPT_BYTES_PER_PIXEL = 36
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 

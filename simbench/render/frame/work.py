@@ -19,7 +19,7 @@ from simbench.render.frame.counters import FrameCounts
 # Bytes of what the passes read and write (float32 vec3: 12; a BVH node's two child slots: 64).
 GBUFFER_READ = 48  # depth (the point: raster.surface_point), geometric and shading normals, albedo, object,
 # reflectivity
-GBUFFER_WRITE = 56  # depth, both normals, albedo, reflectivity, material, object, triangle
+GBUFFER_WRITE = 52  # depth, both normals, albedo, reflectivity, object, triangle
 SURFACE = 28  # a pixel's depth and both normals: where a reflected ray starts
 TRIANGLE = 48  # three indices and three vertices
 TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit

@@ -1,4 +1,4 @@
-"""Rasterizer: the triangles of both lists -> a G-buffer (depth, normals, material, ids).
+"""Rasterizer: the triangles of both lists -> a G-buffer (depth, normals, albedo, reflectivity, ids).
 
 Method: homogeneous (2D-homogeneous, Olano & Greer 1997) edge functions. For the pinhole ray through
 pixel centre (x, y), d(x, y) = D0 + x Dx + y Dy, each edge (a_i, a_j) of a triangle (vertices relative
@@ -300,7 +300,6 @@ class GBuffer:
     shading_normal: wp.array(dtype=wp.vec3)  # interpolated (normals.py), on the geometric one's side
     albedo: wp.array(dtype=wp.vec3)
     reflectivity: wp.array(dtype=wp.float32)
-    material: wp.array(dtype=wp.int32)  # -1: background
     object: wp.array(dtype=wp.int32)  # -1: background
     triangle: wp.array(dtype=wp.int32)  # -1: background
 
@@ -339,7 +338,6 @@ def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTri
     """The G-buffer of a pixel from its nearest fragment's key (_EMPTY: the background)."""
     if key == _EMPTY:
         gbuffer.depth[pixel] = wp.inf
-        gbuffer.material[pixel] = -1
         gbuffer.object[pixel] = -1
         gbuffer.triangle[pixel] = -1
         gbuffer.reflectivity[pixel] = 0.0
@@ -360,7 +358,6 @@ def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTri
     gbuffer.shading_normal[pixel] = shading_normal(tris, tri, v0, v1, v2, p, n)
     gbuffer.albedo[pixel] = albedo_at(materials, mat, p)
     gbuffer.reflectivity[pixel] = materials.reflectivity[mat]
-    gbuffer.material[pixel] = mat
     gbuffer.object[pixel] = obj
     gbuffer.triangle[pixel] = tri
 
@@ -495,7 +492,6 @@ class Rasterizer:
             self.gbuffer.shading_normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
-            self.gbuffer.material = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
 
