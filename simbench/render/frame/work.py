@@ -73,9 +73,8 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
                 "samples": c.march[1], "cell_tests": c.march[2]},
         "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
-        "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tested": c.seam_tested,
-                    "seam_tile_reads": c.seam_tile_reads,
-                    "seam_pixels": c.seam_pixels},
+        "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tile_reads": c.seam_tile_reads,
+                    "seam_tested": c.seam_tested, "seam_pixels": c.seam_pixels},
     }
     if static_layers:  # over kept layers: every pixel's tile flags; the tiles the dynamic list reached, resolved
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
