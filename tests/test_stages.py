@@ -20,7 +20,7 @@ from simbench.render.frame.types import (
     STATUS_NAMES,
     PathWork,
 )
-from simbench.render.passes.compose import compose
+from simbench.render.passes.compose import compose, seam_blur
 from simbench.render.passes.direct import shade_direct
 from simbench.render.passes.raster import GBuffer, surface_points
 from simbench.render.renderer import HybridRenderer
@@ -138,7 +138,7 @@ def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
     frame.reflection = wp.array(reflection.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
     frame.direct = wp.array(direct.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
     frame.image = _nan((h * w,), device)
-    compose(FrameInputs(_gbuffer(objects, reflectivity, device), None, None, None), radius, 1.0, frame)
+    compose(FrameInputs(_gbuffer(objects, reflectivity, device), None, None, None), seam_blur(radius, 1.0), frame)
     image = frame.image
     expected = _compose_reference(objects, status, reflection, direct, reflectivity, radius, 1.0, SEAM_COLOR_SIGMA)
     np.testing.assert_allclose(image.numpy().reshape(h, w, 3), expected, rtol=1e-5, atol=1e-6)

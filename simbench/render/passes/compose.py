@@ -83,6 +83,12 @@ class SeamBlur:
     sigma: float  # of the Gaussian's distance weight, in pixels
 
 
+def seam_blur(radius: int, sigma: float) -> SeamBlur:
+    blur = SeamBlur()
+    blur.radius, blur.sigma = radius, sigma
+    return blur
+
+
 @wp.kernel
 def _compose_kernel(
     # Data in:
@@ -152,11 +158,9 @@ def classify_seam_tiles(frame: FrameBuffers) -> None:
               outputs=[frame.seam_tiles], device=frame.status.device)
 
 
-def compose(inputs: FrameInputs, blur_radius: int, blur_sigma: float, frame: FrameBuffers) -> None:
+def compose(inputs: FrameInputs, blur: SeamBlur, frame: FrameBuffers) -> None:
     """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
     classify_seam_tiles(frame)
-    blur = SeamBlur()
-    blur.radius, blur.sigma = blur_radius, blur_sigma
     wp.launch(_compose_kernel, frame.image.shape[0],
               inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.seam_tiles, frame.width,
                       frame.height, blur],
@@ -169,8 +173,8 @@ class ComposePass:
     name = "compose"
 
     def __init__(self, blur_radius: int, blur_sigma: float, inputs: FrameInputs, frame: FrameBuffers):
-        self.blur_radius, self.blur_sigma = blur_radius, blur_sigma
+        self.blur = seam_blur(blur_radius, blur_sigma)  # made once: the frame loop only launches
         self.inputs, self.frame = inputs, frame
 
     def run(self, mode: str) -> None:
-        compose(self.inputs, self.blur_radius, self.blur_sigma, self.frame)
+        compose(self.inputs, self.blur, self.frame)
