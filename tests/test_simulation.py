@@ -118,16 +118,18 @@ def test_simulation_moves_deformable_teapots_by_the_fem(device, tmp_path):
     assert fall.mean() == pytest.approx(0.5 * 9.81 * (3 * 8 * 0.002) ** 2, rel=0.1)
 
 
-@pytest.mark.parametrize("name", ["bunnies", "teapots"])
-def test_graph_rendered_frames_equal_launched_ones(device, name):
+@pytest.mark.parametrize(("name", "sets"), [("bunnies", ()), ("teapots", ()),
+                                            ("bunnies", ("render.reuse_static=true",))])
+def test_graph_rendered_frames_equal_launched_ones(device, name, sets):
     """Frames replayed from the captured render graph see each frame's new vertices: the images of a
-    moving scene equal those rendered pass by pass."""
+    moving scene equal those rendered pass by pass. Over kept static layers the replayed frames also
+    give back to the static layer the tiles the objects left, as launched frames do."""
     images = []
     for render_graph in (False, True):
-        scene = build_scene(load_scenario(name, Overrides(count=4, resolution=(48, 27))), device)
+        scene = build_scene(load_scenario(name, Overrides(count=4, resolution=(48, 27), sets=sets)), device)
         sim = Simulation(scene, render_graph=render_graph)
         frames = []
-        for _ in range(4):
+        for _ in range(6):
             sim.step()
             frames.append(sim.renderer.to_numpy(sim.renderer.image).copy())
         images.append(frames)

@@ -28,8 +28,6 @@ corner normals (normals.py) and put on the same side.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import warp as wp
 
@@ -408,15 +406,15 @@ def _resolve_dirty_kernel(
 
 
 @wp.kernel
-def _restore_tiles_kernel(
+def _restore_keys_kernel(
     # Data in:
-    layer: wp.array(dtype=Any),  # the kept static layer (fragment keys, or depth bits)
+    layer: wp.array(dtype=wp.uint64),  # the kept static layer's fragment keys
     was_dirty: wp.array(dtype=wp.int32),
     # In:
     width: int,
     tiles_x: int,
     # Data out:
-    target: wp.array(dtype=Any),
+    target: wp.array(dtype=wp.uint64),
 ):
     """The kept static layer back into the tiles the dynamic list reached last frame."""
     pixel = wp.tid()
@@ -424,8 +422,22 @@ def _restore_tiles_kernel(
         target[pixel] = layer[pixel]
 
 
-for _dtype in (wp.uint64, wp.uint32):  # the layers are fragment keys or depth bits: compiled ahead, as the rest
-    wp.overload(_restore_tiles_kernel, {"layer": wp.array(dtype=_dtype), "target": wp.array(dtype=_dtype)})
+@wp.kernel
+def _restore_depth_kernel(
+    # Data in:
+    layer: wp.array(dtype=wp.uint32),  # the kept static layer's depth bits
+    was_dirty: wp.array(dtype=wp.int32),
+    # In:
+    width: int,
+    tiles_x: int,
+    # Data out:
+    target: wp.array(dtype=wp.uint32),
+):
+    """As _restore_keys_kernel, for a depth map. Two kernels, not two overloads of one generic kernel: with
+    overloads, frames replayed from a graph captured on Warp's CPU device (1.20) restored wrong keys."""
+    pixel = wp.tid()
+    if was_dirty[_tile_of(pixel, width, tiles_x)] != 0:
+        target[pixel] = layer[pixel]
 
 
 class _Draw:
@@ -451,8 +463,9 @@ class Rasterizer:
     their depth-only twins): the nearest fragment is the same either way, so the result is too. Over a
     kept layer, only the 8x8 tiles the dynamic list reached in this frame or the last are touched: the
     last frame's get the static layer back, the dynamic list is drawn, and the G-buffer of those tiles
-    alone is resolved; every other tile still holds the static layer's. `dirty[target, parity, tile]`
-    says which: parity `_parity[target]` the last frame's tiles, the other this frame's.
+    alone is resolved; every other tile still holds the static layer's. `dirty[target, 0, tile]` says
+    which the last frame reached, `dirty[target, 1, tile]` which this one does (moved along on the
+    device, so a captured graph replays it right).
     `work[slot, thread]` holds each draw's counts (tile rows, pixels tested, fragments written): slot
     `target` for a frame's draw, `targets + target` for its static layer's."""
 
@@ -478,7 +491,6 @@ class Rasterizer:
         self.targets = targets
         self.work = wp.zeros((2 * targets, _ITEM_THREADS[dev.is_cuda]), dtype=wp.vec3i, device=dev)
         self.dirty = wp.zeros((targets, 2, self.tiles_x * self.tiles_y), dtype=wp.int32, device=dev)
-        self._parity = [0] * targets
         self._kept: list[wp.array | None] = [None] * targets  # each target's static layer, once drawn
         # (depth, triangle) keys, reset by the G-buffer resolve; a depth-only rasterizer writes its target
         self._fragments = wp.full(0 if depth_only else pixels, _EMPTY, dtype=wp.uint64, device=dev)
@@ -536,16 +548,17 @@ class Rasterizer:
                   outputs=[self._fragments, self.gbuffer], device=self.device)
         return self.gbuffer
 
-    def _flip(self, target: int) -> tuple[wp.array, wp.array]:
+    def _advance(self, target: int) -> tuple[wp.array, wp.array]:
         """(the tiles the dynamic list reached last frame, this frame's: cleared, to be marked)."""
-        was, now = self.dirty[target, self._parity[target]], self.dirty[target, 1 - self._parity[target]]
+        was, now = self.dirty[target, 0], self.dirty[target, 1]
+        wp.copy(was, now)
         now.zero_()
-        self._parity[target] = 1 - self._parity[target]
         return was, now
 
     def _restore(self, target: int, was: wp.array, image: wp.array) -> None:
         """The static layer back into the tiles of `image` the dynamic list reached last frame."""
-        wp.launch(_restore_tiles_kernel, image.shape[0], inputs=[self._kept[target], was, self.width, self.tiles_x],
+        kernel = _restore_keys_kernel if image.dtype == wp.uint64 else _restore_depth_kernel
+        wp.launch(kernel, image.shape[0], inputs=[self._kept[target], was, self.width, self.tiles_x],
                   outputs=[image], device=self.device)
 
     def rasterize(self, view: PinholeView) -> GBuffer:
@@ -570,7 +583,7 @@ class Rasterizer:
         """The G-buffer of the kept static layer (`draw_static_layer`, from the same view) with the
         dynamic list drawn over it: only the dynamic list's fragments are made, and only the tiles it
         reached in this frame or the last are resolved."""
-        was, now = self._flip(0)
+        was, now = self._advance(0)
         self._restore(0, was, self._fragments)
         self._draw(view, self._dynamic(0), dirty=now)
         wp.launch(_resolve_dirty_kernel, self.width * self.height,
@@ -597,7 +610,7 @@ class Rasterizer:
     def rasterize_depth_over(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
         """The kept static depth (`draw_static_depth`, same view) with the dynamic list drawn over it,
         in the tiles it reached in this frame or the last."""
-        was, now = self._flip(target)
+        was, now = self._advance(target)
         self._restore(target, was, depth_bits)
         self._draw(view, self._dynamic(target), depth_bits, dirty=now)
 
