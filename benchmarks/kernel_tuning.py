@@ -70,20 +70,28 @@ def graph_ms(device: wp.Device, launch, reps: int = 20) -> float:
 
 
 def launches(r: HybridRenderer):
-    """Per kernel, a launch of a given kernel object and block size on the renderer's buffers."""
-    g, dev, f = r.gbuffer, r.device, r.frame
+    """Per kernel, a launch of a given kernel object and block size on the renderer's buffers (after a
+    frame). Direct light resolves as it shades: it is launched over a copy of the frame's fragment keys
+    with every tile marked to resolve, so it keeps the keys and each launch resolves every pixel."""
+    g, dev, f, inputs = r.gbuffer, r.device, r.frame, r.inputs
     pyramid = r.pass_named("ssr").pyramid.pyramid
+    r.raster.draw(r.view)
+    fragments = r.raster.fragments()
+    fragments.keys = wp.clone(fragments.keys)
+    fragments.was_dirty = wp.ones(r.raster.tiles_x * r.raster.tiles_y, dtype=wp.int32, device=dev)
+    fragments.is_dirty = fragments.was_dirty
     return {
         "ssr": lambda k, b: wp.launch(
-            k, f.status.shape[0], inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0],
+            k, f.status.shape[0], inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0,
+                                          inputs.kept],
             outputs=[f.ssr], device=dev, block_dim=b),
-        "direct": lambda k, b: wp.launch(k, f.direct.shape[0], inputs=[g, r.lighting, r.geometry],
-                                         outputs=[f.direct, f.direct_shadow_rays, f.shadow_undecided.flags],
+        "direct": lambda k, b: wp.launch(k, f.direct.shape[0], inputs=[r.view, r.lighting, r.geometry],
+                                         outputs=[fragments, g, f.direct, f.direct_work, f.shadow_undecided.flags],
                                          device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(
             k, f.failures.pixels.shape[0],
-            inputs=[r.view, g, r.geometry, r.lighting, f.failures.pixels, f.failures.count, r.bounces],
-            outputs=[f.reflection, f.fallback_rays], device=dev, block_dim=b),
+            inputs=[r.view, g, r.geometry, r.lighting, inputs.kept, f.failures.pixels, f.failures.count, r.bounces],
+            outputs=[f.reflection, f.fallback_work], device=dev, block_dim=b),
     }
 
 

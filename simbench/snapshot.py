@@ -32,7 +32,7 @@ def _gbuffer_views(renderer: HybridRenderer) -> dict[str, np.ndarray]:
     return {
         "depth.png": images.depth_view(g.depth.numpy().reshape(shape)),
         "normal.png": images.normal_view(g.normal.numpy().reshape(*shape, 3), drawn),
-        "albedo.png": np.where(drawn[..., None], g.albedo.numpy().reshape(*shape, 3), 0.0),
+        "albedo.png": renderer.raster.albedo(renderer.view).reshape(*shape, 3),
         "object.png": images.id_view(g.object.numpy().reshape(shape)),
     }
 

@@ -56,7 +56,7 @@ def _render(scene, width=W, height=H):
 @pytest.mark.parametrize("name", ["bunnies", "teapots", "mirrors"])
 def test_visibility_equals_brute_force_ray_casting(device, name):
     scene, (o, d, t, tri, clear) = _scene_and_truth(name, device)
-    _, g = _render(scene)
+    r, g = _render(scene)
     assert clear.mean() > 0.97
     got = g.triangle.numpy()
     same = (got == tri) | np.isclose(g.depth.numpy(), t, rtol=1e-5)  # equal-depth ties may go either way
@@ -78,7 +78,9 @@ def test_visibility_equals_brute_force_ray_casting(device, name):
     assert np.array_equal(g.object.numpy()[drawn], tri_obj[got[drawn]])
     materials, mat = scene.render.materials, tri_mat[got[drawn]]
     plain = materials.checker_size.numpy()[mat] <= 0  # a checker's albedo varies (the next test)
-    assert np.array_equal(g.albedo.numpy()[drawn][plain], materials.albedo.numpy()[mat][plain])
+    albedo = r.albedo(pinhole_view(scene.render.camera, W, H))
+    assert np.array_equal(albedo[drawn][plain], materials.albedo.numpy()[mat][plain])
+    assert not albedo[~drawn].any()
     assert np.array_equal(g.reflectivity.numpy()[drawn], materials.reflectivity.numpy()[mat])
 
 
@@ -118,7 +120,7 @@ def test_a_directional_lights_map_from_far_away_equals_brute_force_ray_casting(d
 
 def test_checker_albedo_follows_world_position(device):
     scene = build_scene(load_scenario("bunnies", Overrides(resolution=(W, H), count=0)), device)
-    _, g = _render(scene)
+    r, g = _render(scene)
     tri_mat = np.concatenate([t.triangle_material.numpy() for t in (scene.render.static, scene.render.dynamic)])
     tri = g.triangle.numpy()
     floor = np.nonzero((tri >= 0) & (tri_mat[tri] == scene.render.materials.names.index("floor")))[0]
@@ -131,8 +133,9 @@ def test_checker_albedo_follows_world_position(device):
                                                                               / cfg.checker_size))
     away = frac.min(axis=1) > 1e-3
     assert away.mean() > 0.95
-    assert np.allclose(g.albedo.numpy()[floor][away], expected[away], atol=1e-6)
-    assert len(set(map(tuple, np.round(g.albedo.numpy()[floor], 4)))) == 2
+    albedo = r.albedo(pinhole_view(scene.render.camera, W, H))[floor]
+    assert np.allclose(albedo[away], expected[away], atol=1e-6)
+    assert len(set(map(tuple, np.round(albedo, 4)))) == 2
 
 
 def test_shared_edges_leave_no_holes_and_frames_repeat(device):

@@ -27,6 +27,8 @@ from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
+GBUFFER_FIELDS = ("depth", "normal", "shading_normal", "reflectivity", "object", "triangle")
+
 
 def _nan(shape, device, dtype=wp.vec3):
     return wp.array(np.full((*shape, 3) if dtype == wp.vec3 else shape, np.nan, np.float32), dtype=dtype,
@@ -35,24 +37,34 @@ def _nan(shape, device, dtype=wp.vec3):
 
 def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     """Every drawn pixel: (1 - r) albedo (ambient + sum over lights of radiance cos / d^2, where a
-    brute-force ray to the light is unblocked); the background elsewhere."""
+    brute-force ray to the light is unblocked); the background elsewhere. The pass resolves the
+    G-buffer as it shades: what it writes equals the rasterizer's own resolve."""
     scenario = load_scenario("bunnies", Overrides(count=3, resolution=(40, 24), seed=2,
                                                   sets=("render.shadow=raytrace",)))
     scene = build_scene(scenario, device)
     renderer = HybridRenderer(scene.render)
-    renderer.render()
-    g = renderer.gbuffer
+    g = renderer.raster.rasterize(renderer.view)
+    resolved = {name: getattr(g, name).numpy().copy() for name in GBUFFER_FIELDS}
     n = renderer.width * renderer.height
+    for name in GBUFFER_FIELDS:  # every field the pass must write: NaN (ids: -2) first
+        getattr(g, name).assign(np.full_like(resolved[name], -2 if name in ("object", "triangle") else np.nan))
     frame = FrameBuffers(renderer.width, renderer.height, device)
     frame.direct = _nan((n,), device)
     frame.direct_work.fill_(wp.vec3i(-1))
-    shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), frame)
+    renderer.raster.draw(renderer.view)
+    shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), renderer.raster.fragments(),
+                 frame)
+    drawn = resolved["triangle"] >= 0
+    for name in GBUFFER_FIELDS:  # the background's normals mean nothing: neither resolve writes them
+        where = drawn if name.endswith("normal") else slice(None)
+        np.testing.assert_array_equal(getattr(g, name).numpy()[where], resolved[name][where], err_msg=name)
     got, rays = frame.direct.numpy(), frame.direct_work.numpy()[:, 0]
     drawn = g.triangle.numpy() >= 0
     p = np.where(drawn[:, None], surface_points(renderer.view, g), 0.0).astype(np.float64)  # background: inf
     normal = g.normal.numpy().astype(np.float64)
     shading = g.shading_normal.numpy().astype(np.float64)  # the cosine's; offsets take the geometric one
-    albedo, refl = g.albedo.numpy().astype(np.float64), g.reflectivity.numpy().astype(np.float64)
+    albedo = renderer.raster.albedo(renderer.view).astype(np.float64)  # test_raster checks it against the materials
+    refl = g.reflectivity.numpy().astype(np.float64)
     points = np.concatenate([t.points.numpy() for t in (scene.render.static, scene.render.dynamic)]).astype(np.float64)
     faces = np.concatenate([scene.render.static.indices.numpy().reshape(-1, 3),
                             scene.render.dynamic.indices.numpy().reshape(-1, 3) + scene.render.static.num_vertices])
@@ -85,7 +97,7 @@ def _gbuffer(objects: np.ndarray, reflectivity: np.ndarray, device) -> GBuffer:
     g.triangle = wp.array(np.where(objects.reshape(-1) >= 0, 0, -1).astype(np.int32), dtype=wp.int32, device=device)
     for name in ("depth",):
         setattr(g, name, wp.zeros(n, dtype=wp.float32, device=device))
-    for name in ("normal", "shading_normal", "albedo"):
+    for name in ("normal", "shading_normal"):
         setattr(g, name, wp.zeros(n, dtype=wp.vec3, device=device))
     return g
 

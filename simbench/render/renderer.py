@@ -1,11 +1,12 @@
 """The hybrid renderer of Macedo & Rodrigues: its passes in order, plus the full ray-traced reference.
 
 A frame runs `self.passes` in order, each timed as a lap: refit the dynamic LBVH (or what the chosen
-implementation does) -> rasterize the G-buffer -> shadow maps (shadow = "map" or "hybrid") -> direct
-light (hybrid: then shadow rays for the pixels the maps left undecided) -> SSR with failure status and
-the list of its failures -> ray-traced fallback for just those pixels -> composition with the seam
-blur. A pass is a module's class with a `name` and `run(mode)`; no pass allocates or reads back, and
-the counters and pass times stay on the device until `stats()` asks for them.
+implementation does) -> shadow maps (shadow = "map" or "hybrid") -> rasterize each pixel's nearest
+fragment -> resolve the G-buffer and shade its direct light, in one pass (hybrid: then shadow rays for
+the pixels the maps left undecided) -> SSR with failure status and the list of its failures ->
+ray-traced fallback for just those pixels -> composition with the seam blur. A pass is a module's class
+with a `name` and `run(mode)`; no pass allocates or reads back, and the counters and pass times stay
+on the device until `stats()` asks for them.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _no_lap(name: str) -> None:
 
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
 # keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
-BYTES_PER_PIXEL = 205
+BYTES_PER_PIXEL = 193
 KEPT_BYTES_PER_PIXEL = 36
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
@@ -107,9 +108,9 @@ class HybridRenderer:
         self.bounces = cfg.max_bounces
         self.passes = [
             RefitPass(self.accel),
+            *([ShadowMapPass(self.shadows)] if self.shadows.has_maps else []),  # before the direct light reads them
             RasterPass(self.raster, self.view, over_static=self.reuse),
-            *([ShadowMapPass(self.shadows)] if self.shadows.has_maps else []),
-            DirectPass(self.inputs, self.frame),
+            DirectPass(self.inputs, self.raster.fragments(over_static=self.reuse), self.frame),
             SSRPass(self.ssr, cfg.ssr.shade_hits, self.inputs, self.frame),
             FallbackPass(self.bounces, self.inputs, self.frame),
             ComposePass(cfg.blur.radius, cfg.blur.sigma, self.inputs, self.frame),

@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 from simbench.render.frame.counters import FrameCounts
 
 # Bytes of what the passes read and write (float32 vec3: 12; a BVH node's two child slots: 64).
-GBUFFER_READ = 48  # depth (the point: raster.surface_point), geometric and shading normals, albedo, object,
-# reflectivity
-GBUFFER_WRITE = 52  # depth, both normals, albedo, reflectivity, object, triangle
+GBUFFER_READ = 36  # a resolved pixel's surface (raster.stored_surface): triangle, depth (the point), both normals,
+# object
+GBUFFER_WRITE = 40  # depth, both normals, reflectivity, object, triangle (the background: 16 of them)
+MATERIAL = 20  # a triangle's material, its albedo and reflectivity
 SURFACE = 28  # a pixel's depth and both normals: where a reflected ray starts
 TRIANGLE = 48  # three indices and three vertices
 TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit
@@ -76,18 +77,24 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tile_reads": c.seam_tile_reads,
                     "seam_tested": c.seam_tested, "seam_pixels": c.seam_pixels},
     }
-    if static_layers:  # over kept layers: every pixel's tile flags; the tiles the dynamic list reached, resolved
+    # direct resolves the G-buffer as it shades: every pixel's colour out, and its shadow-map taps; the
+    # shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback)
+    direct = (s.pixels * 12 + c.shaded_pixels * s.lights * s.taps_per_light * MAP_TAP + c.any[1] * NODE
+              + c.any[2] * LEAF_TEST)
+    resolved = TRIANGLE_SHADING + GBUFFER_WRITE
+    if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back and are
+        # resolved (every pixel reads its tile's flags); elsewhere the kept G-buffer is read
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
         work["raster"].update(dirty_tiles=c.dirty_tiles[0])
         work["shadow_map"].update(dirty_tiles=c.dirty_tiles[1])
-        work["raster"]["bytes"] += s.pixels * 12 + touched * (16 + 8 + TRIANGLE_SHADING + GBUFFER_WRITE)
+        work["raster"]["bytes"] += s.pixels * 4 + touched * 16
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4 + texels * 8
-    else:  # the fragments read and reset, every pixel's G-buffer written (the background's in part)
-        work["raster"]["bytes"] += s.pixels * 28 + c.shaded_pixels * (TRIANGLE_SHADING + GBUFFER_WRITE - 20)
+        untouched = max(c.shaded_pixels - touched, 0)
+        direct += s.pixels * 8 + touched * (8 + resolved) + untouched * (GBUFFER_READ + MATERIAL)
+    else:  # the fragments read and reset; the background's G-buffer written in part
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4
-    # the shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback): here
-    work["direct"]["bytes"] = (s.pixels * 16 + c.shaded_pixels * (GBUFFER_READ + s.lights * s.taps_per_light * MAP_TAP)
-                               + c.any[1] * NODE + c.any[2] * LEAF_TEST)
+        direct += s.pixels * (16 + 16) + c.shaded_pixels * (resolved - 16)
+    work["direct"]["bytes"] = direct
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
     # per pixel: its depth into the pyramid; triangle and reflectivity; status, march work and the

@@ -1,4 +1,5 @@
-"""Rasterizer: the triangles of both lists -> a G-buffer (depth, normals, albedo, reflectivity, ids).
+"""Rasterizer: the triangles of both lists -> each pixel's nearest fragment -> a G-buffer (depth, normals,
+reflectivity, ids).
 
 Method: homogeneous (2D-homogeneous, Olano & Greer 1997) edge functions. For the pinhole ray through
 pixel centre (x, y), d(x, y) = D0 + x Dx + y Dy, each edge (a_i, a_j) of a triangle (vertices relative
@@ -50,7 +51,7 @@ NEAR = 1e-3  # metres: fragments nearer than this along the view axis are droppe
 # The threads that stride over work items: about one full wave of an H100; on the CPU, where threads run
 # one after another, few, since each thread's start and its row of `work` cost as much as a few items.
 _ITEM_THREADS = {True: 1 << 18, False: 1 << 6}
-_EMPTY = wp.uint64(0xFFFFFFFFFFFFFFFF)
+EMPTY_FRAGMENT = wp.uint64(0xFFFFFFFFFFFFFFFF)  # a pixel no fragment reached
 _INF_BITS = wp.uint32(0x7F800000)  # +inf as float32 bits: an empty depth-map texel
 
 
@@ -296,7 +297,6 @@ class GBuffer:
     depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn (the point: surface_point)
     normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera: ray offsets, back faces
     shading_normal: wp.array(dtype=wp.vec3)  # interpolated (normals.py), on the geometric one's side
-    albedo: wp.array(dtype=wp.vec3)
     reflectivity: wp.array(dtype=wp.float32)
     object: wp.array(dtype=wp.int32)  # -1: background
     triangle: wp.array(dtype=wp.int32)  # -1: background
@@ -331,15 +331,16 @@ def surface_points(view: PinholeView, gbuffer: GBuffer) -> np.ndarray:
 
 
 @wp.func
-def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTriangles, materials: MaterialTable,
-                   gbuffer: GBuffer):
-    """The G-buffer of a pixel from its nearest fragment's key (_EMPTY: the background)."""
-    if key == _EMPTY:
+def resolve_fragment(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTriangles, gbuffer: GBuffer,
+                     materials: MaterialTable):
+    """The G-buffer of a pixel from its nearest fragment's key (EMPTY_FRAGMENT: the background), written;
+    returns what shading it needs: (drawn, point, geometric normal, shading normal, object, material)."""
+    if key == EMPTY_FRAGMENT:
         gbuffer.depth[pixel] = wp.inf
         gbuffer.object[pixel] = -1
         gbuffer.triangle[pixel] = -1
         gbuffer.reflectivity[pixel] = 0.0
-        return
+        return False, wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0), -1, -1
     tri = int(key & wp.uint64(0xFFFFFFFF))
     v0, v1, v2 = triangle_vertices(tris, tri)
     d = pixel_direction(view, pixel)
@@ -351,13 +352,24 @@ def _resolve_pixel(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTri
     mat = triangle_material(tris, tri)
     obj = triangle_object(tris, tri)
     p = surface_point(view, depth, pixel)
+    ns = shading_normal(tris, tri, v0, v1, v2, p, n)
     gbuffer.depth[pixel] = depth
     gbuffer.normal[pixel] = n
-    gbuffer.shading_normal[pixel] = shading_normal(tris, tri, v0, v1, v2, p, n)
-    gbuffer.albedo[pixel] = albedo_at(materials, mat, p)
+    gbuffer.shading_normal[pixel] = ns
     gbuffer.reflectivity[pixel] = materials.reflectivity[mat]
     gbuffer.object[pixel] = obj
     gbuffer.triangle[pixel] = tri
+    return True, p, n, ns, obj, mat
+
+
+@wp.func
+def stored_surface(view: PinholeView, pixel: int, tris: SceneTriangles, gbuffer: GBuffer):
+    """As resolve_fragment returns it, read from a G-buffer already resolved."""
+    tri = gbuffer.triangle[pixel]
+    if tri < 0:
+        return False, wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0), -1, -1
+    return (True, surface_point(view, gbuffer.depth[pixel], pixel), gbuffer.normal[pixel],
+            gbuffer.shading_normal[pixel], gbuffer.object[pixel], triangle_material(tris, tri))
 
 
 @wp.kernel
@@ -373,36 +385,31 @@ def _resolve_kernel(
 ):
     pixel = wp.tid()
     key = fragments[pixel]
-    fragments[pixel] = _EMPTY
-    _resolve_pixel(view, pixel, key, tris, materials, gbuffer)
-
-
-@wp.func
-def _tile_of(pixel: int, width: int, tiles_x: int) -> int:
-    return (pixel // width) // TILE * tiles_x + (pixel % width) // TILE
+    fragments[pixel] = EMPTY_FRAGMENT
+    resolve_fragment(view, pixel, key, tris, gbuffer, materials)
 
 
 @wp.kernel
-def _resolve_dirty_kernel(
+def _albedo_kernel(
     # Model:
     view: PinholeView,
     # Data in:
     tris: SceneTriangles,
     materials: MaterialTable,
-    fragments: wp.array(dtype=wp.uint64),
-    was_dirty: wp.array(dtype=wp.int32),  # per tile: the dynamic list reached it last frame...
-    is_dirty: wp.array(dtype=wp.int32),  # ...or in this one
-    # In:
-    tiles_x: int,
-    # Data out:
     gbuffer: GBuffer,
+    # Data out:
+    albedo: wp.array(dtype=wp.vec3),
 ):
-    """The G-buffer of the pixels whose tile the dynamic list reached in this frame or the last; the
-    others still hold the kept static layer's."""
     pixel = wp.tid()
-    tile = _tile_of(pixel, view.width, tiles_x)
-    if was_dirty[tile] != 0 or is_dirty[tile] != 0:
-        _resolve_pixel(view, pixel, fragments[pixel], tris, materials, gbuffer)
+    drawn, p, _n, _ns, _obj, mat = stored_surface(view, pixel, tris, gbuffer)
+    albedo[pixel] = wp.vec3(0.0)
+    if drawn:
+        albedo[pixel] = albedo_at(materials, mat, p)
+
+
+@wp.func
+def tile_of(pixel: int, width: int, tiles_x: int) -> int:
+    return (pixel // width) // TILE * tiles_x + (pixel % width) // TILE
 
 
 @wp.kernel
@@ -418,7 +425,7 @@ def _restore_keys_kernel(
 ):
     """The kept static layer back into the tiles the dynamic list reached last frame."""
     pixel = wp.tid()
-    if was_dirty[_tile_of(pixel, width, tiles_x)] != 0:
+    if was_dirty[tile_of(pixel, width, tiles_x)] != 0:
         target[pixel] = layer[pixel]
 
 
@@ -436,8 +443,21 @@ def _restore_depth_kernel(
     """As _restore_keys_kernel, for a depth map. Two kernels, not two overloads of one generic kernel: with
     overloads, frames replayed from a graph captured on Warp's CPU device (1.20) restored wrong keys."""
     pixel = wp.tid()
-    if was_dirty[_tile_of(pixel, width, tiles_x)] != 0:
+    if was_dirty[tile_of(pixel, width, tiles_x)] != 0:
         target[pixel] = layer[pixel]
+
+
+@wp.struct
+class FrameFragments:
+    """A frame's fragments for its resolve: each pixel's nearest key (reset by the resolve, unless drawn
+    over a kept layer, whose keys stay) and, over a kept layer, the tiles to resolve (those the dynamic
+    list reached last frame or in this one; empty arrays otherwise); the other tiles' G-buffer is the
+    kept layer's."""
+
+    keys: wp.array(dtype=wp.uint64)  # per pixel: (depth bits, triangle), EMPTY_FRAGMENT where none
+    was_dirty: wp.array(dtype=wp.int32)
+    is_dirty: wp.array(dtype=wp.int32)
+    tiles_x: int
 
 
 class _Draw:
@@ -454,16 +474,19 @@ class _Draw:
 
 
 class Rasterizer:
-    """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into a
-    G-buffer of one resolution, or into `targets` depth maps (`depth_only`: shadow maps); owns the
-    per-triangle scratch and, unless depth_only, the G-buffer.
+    """Draws two triangle lists (fixed topology; their vertex buffers may change between frames) into
+    each pixel's nearest fragment and its G-buffer at one resolution, or into `targets` depth maps
+    (`depth_only`: shadow maps); owns the per-triangle scratch and, unless depth_only, the fragments and
+    the G-buffer.
 
-    A draw takes the whole scene (`rasterize`, `rasterize_depth`) or only the dynamic list over a
-    layer of the static list's fragments drawn before (`draw_static_layer`, `rasterize_over`, and
-    their depth-only twins): the nearest fragment is the same either way, so the result is too. Over a
-    kept layer, only the 8x8 tiles the dynamic list reached in this frame or the last are touched: the
-    last frame's get the static layer back, the dynamic list is drawn, and the G-buffer of those tiles
-    alone is resolved; every other tile still holds the static layer's. `dirty[target, 0, tile]` says
+    A draw takes the whole scene (`draw`, `rasterize_depth`) or only the dynamic list over a layer of the
+    static list's fragments drawn before (`draw_static_layer`, `draw_over`, and their depth-only twins):
+    the nearest fragment is the same either way, so the result is too. The frame's resolve of the
+    fragments into the G-buffer is the direct-light pass's (direct.py: it shades each pixel as it
+    resolves it); `rasterize` draws and resolves alone, for tools and tests. Over a kept layer, only the
+    8x8 tiles the dynamic list reached in this frame or the last are touched: the last frame's get the
+    static layer back, the dynamic list is drawn, and only those tiles are resolved
+    (`FrameFragments`); every other tile's G-buffer still holds the static layer's. `dirty[target, 0, tile]` says
     which the last frame reached, `dirty[target, 1, tile]` which this one does (moved along on the
     device, so a captured graph replays it right).
     `work[slot, thread]` holds each draw's counts (tile rows, pixels tested, fragments written): slot
@@ -493,7 +516,7 @@ class Rasterizer:
         self.dirty = wp.zeros((targets, 2, self.tiles_x * self.tiles_y), dtype=wp.int32, device=dev)
         self._kept: list[wp.array | None] = [None] * targets  # each target's static layer, once drawn
         # (depth, triangle) keys, reset by the G-buffer resolve; a depth-only rasterizer writes its target
-        self._fragments = wp.full(0 if depth_only else pixels, _EMPTY, dtype=wp.uint64, device=dev)
+        self._fragments = wp.full(0 if depth_only else pixels, EMPTY_FRAGMENT, dtype=wp.uint64, device=dev)
         self._no_depth = wp.zeros(0, dtype=wp.uint32, device=dev)
         self._no_tiles = wp.zeros(0, dtype=wp.int32, device=dev)
         self.gbuffer = None
@@ -502,7 +525,6 @@ class Rasterizer:
             self.gbuffer.depth = wp.zeros(pixels, dtype=wp.float32, device=dev)
             self.gbuffer.normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.shading_normal = wp.zeros(pixels, dtype=wp.vec3, device=dev)
-            self.gbuffer.albedo = wp.zeros(pixels, dtype=wp.vec3, device=dev)
             self.gbuffer.reflectivity = wp.zeros(pixels, dtype=wp.float32, device=dev)
             self.gbuffer.object = wp.zeros(pixels, dtype=wp.int32, device=dev)
             self.gbuffer.triangle = wp.zeros(pixels, dtype=wp.int32, device=dev)
@@ -561,17 +583,38 @@ class Rasterizer:
         wp.launch(kernel, image.shape[0], inputs=[self._kept[target], was, self.width, self.tiles_x],
                   outputs=[image], device=self.device)
 
-    def rasterize(self, view: PinholeView) -> GBuffer:
-        """Draw both lists into the G-buffer: no allocation, no host synchronisation."""
+    def draw(self, view: PinholeView) -> None:
+        """Both lists' nearest fragment in every pixel (the frame's resolve is direct.py's): no
+        allocation, no host synchronisation."""
         self._draw(view, self._whole(0))
+
+    def rasterize(self, view: PinholeView) -> GBuffer:
+        """Both lists drawn and resolved into the G-buffer (tools and tests; a frame resolves as it shades)."""
+        self.draw(view)
         return self._resolve(view)
 
+    def fragments(self, over_static: bool = False) -> FrameFragments:
+        """What the frame's resolve reads after `draw` (or, `over_static`, after `draw_over`)."""
+        if self.gbuffer is None:
+            raise ValueError("this rasterizer was made depth_only: it has no fragments")
+        out = FrameFragments()
+        out.keys, out.tiles_x = self._fragments, self.tiles_x
+        out.was_dirty, out.is_dirty = (self.dirty[0, 0], self.dirty[0, 1]) if over_static else (self._no_tiles,) * 2
+        return out
+
+    def albedo(self, view: PinholeView) -> np.ndarray:
+        """Every pixel's albedo as the passes shade it (0 where nothing was drawn), for tools and tests."""
+        out = wp.empty(self.width * self.height, dtype=wp.vec3, device=self.device)
+        wp.launch(_albedo_kernel, out.shape[0], inputs=[view, self._triangles, self._materials, self.gbuffer],
+                  outputs=[out], device=self.device)
+        return out.numpy()
+
     def draw_static_layer(self, view: PinholeView) -> GBuffer:
-        """The static list's fragments from `view`, kept for `rasterize_over`; returns the G-buffer of the
+        """The static list's fragments from `view`, kept for `draw_over`; returns the G-buffer of the
         static list alone, which the tiles no dynamic triangle reaches keep."""
         if self._kept[0] is None:
             self._kept[0] = wp.empty_like(self._fragments)
-        self._fragments.fill_(_EMPTY)  # over a kept layer the frames leave their keys in
+        self._fragments.fill_(EMPTY_FRAGMENT)  # over a kept layer the frames leave their keys in
         self._draw(view, self._static(0))
         wp.copy(self._kept[0], self._fragments)
         self._resolve(view)
@@ -579,17 +622,12 @@ class Rasterizer:
         self.dirty[0].zero_()
         return self.gbuffer
 
-    def rasterize_over(self, view: PinholeView) -> GBuffer:
-        """The G-buffer of the kept static layer (`draw_static_layer`, from the same view) with the
-        dynamic list drawn over it: only the dynamic list's fragments are made, and only the tiles it
-        reached in this frame or the last are resolved."""
+    def draw_over(self, view: PinholeView) -> None:
+        """The dynamic list's fragments over the kept static layer (`draw_static_layer`, from the same
+        view), in the tiles it reached in this frame or the last; those tiles are then resolved."""
         was, now = self._advance(0)
         self._restore(0, was, self._fragments)
         self._draw(view, self._dynamic(0), dirty=now)
-        wp.launch(_resolve_dirty_kernel, self.width * self.height,
-                  inputs=[view, self._triangles, self._materials, self._fragments, was, now, self.tiles_x],
-                  outputs=[self.gbuffer], device=self.device)
-        return self.gbuffer
 
     def rasterize_depth(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
         """Draw both lists' view depth into `depth_bits` (H*W uint32: float32 bits, +inf where nothing was
@@ -616,8 +654,8 @@ class Rasterizer:
 
 
 class RasterPass:
-    """The G-buffer of both lists, seen from the camera (`over_static`: the dynamic list drawn over the
-    kept static layer)."""
+    """Each pixel's nearest fragment of both lists, seen from the camera (`over_static`: the dynamic
+    list drawn over the kept static layer); the direct-light pass resolves them."""
 
     name = "raster"
 
@@ -626,6 +664,6 @@ class RasterPass:
 
     def run(self, mode: str) -> None:
         if self.over_static:
-            self.raster.rasterize_over(self.view)
+            self.raster.draw_over(self.view)
         else:
-            self.raster.rasterize(self.view)
+            self.raster.draw(self.view)
