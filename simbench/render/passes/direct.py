@@ -121,7 +121,7 @@ def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuf
     shaded directly (background where nothing was drawn), and the work of the shadow rays each pixel
     traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where it was undecided
     (trace_undecided_shadows)."""
-    # blocks of 128: chosen by benchmarks/kernel_tuning.py (a register cap slowed it instead)
+    # blocks of 128: chosen by benchmarks/kernel_tuning.py for the light alone, before the pass resolved too
     mode = inputs.lighting.shadow_mode
     wp.launch(_DIRECT_KERNELS[mode], frame.direct.shape[0], block_dim=128,
               inputs=[inputs.view, inputs.lighting, inputs.geometry],
