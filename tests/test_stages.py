@@ -209,6 +209,10 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
+    # with shadow maps alone no pass traces a shadow ray, nor writes the direct work: it is not read
+    maps_only = FrameCounters(device, counted_buffers(frame, arr(triangle), (arr(raster, wp.vec3i), arr(raster_dirty)),
+                                                      (arr(maps, wp.vec3i), arr(map_dirty)), shadow_rays=False), lights)
+    assert maps_only.read(True, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
 
 
 def test_ray_distribution_tints_who_made_each_reflection(rng):

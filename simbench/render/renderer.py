@@ -34,6 +34,7 @@ from simbench.render.passes.shading import make_lighting
 from simbench.render.passes.shadows import (
     MAP_TEXELS_READ,
     SHADOW_HYBRID,
+    SHADOW_MAP,
     SHADOW_RAYTRACE,
     ShadowMapPass,
     Shadows,
@@ -117,7 +118,7 @@ class HybridRenderer:
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
         counted = counted_buffers(self.frame, self.gbuffer.triangle, (self.raster.work, self.raster.dirty),
-                                  (self.shadows.work, self.shadows.dirty))
+                                  (self.shadows.work, self.shadows.dirty), shadow_rays=self.shadows.mode != SHADOW_MAP)
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
                                                  self.accel.rebuilds])

@@ -76,7 +76,8 @@ class FrameBuffers:
         pixels = width * height
         self.width, self.height = width, height
         self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)  # direct shading, shadows included
-        self.direct_work = wp.zeros(pixels, dtype=RayWork, device=device)  # its shadow rays' work
+        # its shadow rays' work (with shadow maps alone there are none, and nothing writes it)
+        self.direct_work = wp.zeros(pixels, dtype=RayWork, device=device)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (frame/types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
         # SSR's march, its work: loop passes (samples, cell tests, descents), depth samples, cell tests

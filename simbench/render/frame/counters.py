@@ -113,8 +113,9 @@ def _frame_counts_kernel(
             local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
             local[_SEAMS + 1] += wp.int64(seam % 2)
             local[_SEAMS + 2] += wp.int64(seam // SEAM_WORK)
-        d = b.direct_work[pixel]  # the direct pass's shadow rays, and an SSR hit's shading's
-        local = _add_rays(local, _ANY, d[0], d[1], d[2])
+        if b.direct_work.shape[0] > 0:  # the direct pass's shadow rays, and an SSR hit's shading's
+            d = b.direct_work[pixel]
+            local = _add_rays(local, _ANY, d[0], d[1], d[2])
     traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
     for i in range(t, traced, threads):
         path = b.fallback_work[i]
@@ -197,11 +198,12 @@ class FrameCounters:
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, raster_counts: tuple[wp.array, wp.array],
-                    map_counts: tuple[wp.array, wp.array]) -> CountedBuffers:
-    """`raster_counts`, `map_counts`: the rasterizers' (work, dirty) arrays."""
+                    map_counts: tuple[wp.array, wp.array], shadow_rays: bool = True) -> CountedBuffers:
+    """`raster_counts`, `map_counts`: the rasterizers' (work, dirty) arrays; `shadow_rays`: whether the
+    passes trace any (not with shadow maps alone, where frame.direct_work is neither written nor read)."""
     out = CountedBuffers()
-    out.status, out.triangle, out.march_work, out.direct_work = frame.status, triangle, frame.march_work, \
-        frame.direct_work
+    out.status, out.triangle, out.march_work = frame.status, triangle, frame.march_work
+    out.direct_work = frame.direct_work if shadow_rays else frame.direct_work[:0]
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
     return out

@@ -68,14 +68,16 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         drawn, p, n, ns, obj, material = _surface(view, pixel, geometry, lighting, fragments, gbuffer)
         if not drawn:
             direct[pixel] = lighting.background
-            shadow_work[pixel] = RayWork()
+            if wp.static(shadow_mode != SHADOW_MAP):
+                shadow_work[pixel] = RayWork()
             if wp.static(shadow_mode == SHADOW_HYBRID):
                 undecided[pixel] = 0
             return
         color, work = direct_shading(p, n, ns, obj, albedo_at(lighting.materials, material, p),
                                      lighting.materials.reflectivity[material], lighting, geometry)
         direct[pixel] = color
-        shadow_work[pixel] = work
+        if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray: nothing to count (counters.py)
+            shadow_work[pixel] = work
         if wp.static(shadow_mode == SHADOW_HYBRID):
             undecided[pixel] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
 

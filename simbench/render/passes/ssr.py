@@ -80,7 +80,7 @@ from simbench.render.frame.types import (
 )
 from simbench.render.passes.raster import NEAR, GBuffer, surface_point
 from simbench.render.passes.shading import SHADE_HIT, Lighting
-from simbench.render.passes.shadows import per_shadow_mode
+from simbench.render.passes.shadows import SHADOW_MAP, per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -661,7 +661,8 @@ def _hit_shading_kernel_for(shadow_mode: int) -> wp.Kernel:
         seen_from = surface_point(view, gbuffer.depth[pixel], pixel)
         shade, work, _ng, _ns, _r = shade_hit(geometry, lighting, hit_triangle[pixel], hp, hp - seen_from)
         reflection[pixel] = shade
-        shadow_work[pixel] = shadow_work[pixel] + work
+        if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray
+            shadow_work[pixel] = shadow_work[pixel] + work
 
     return _hit_shading_kernel
 
