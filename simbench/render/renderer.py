@@ -221,6 +221,7 @@ class HybridRenderer:
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (one read-back: call between frames)."""
         traced = self._last_mode != SSR_ONLY
+        self.accel.measure_cost()  # read back with the counts
         counts = self.counters.read(traced, refreshed=self._refreshed, bounces=self.bounces)
         facts = FrameFacts(self._last_mode, traced, self.shadows.mode == SHADOW_HYBRID, self.accel.measures_cost,
                            refreshed=any(self._refreshed), static_layers=self.reuse)

@@ -223,7 +223,8 @@ class SceneBounds:
 
 class AccelerationStructure(Protocol):
     """What the passes trace against (`geometry`) and the per-frame update that keeps it true to the
-    dynamic list's current vertices; `update` allocates nothing and never waits for the device."""
+    dynamic list's current vertices; `update` allocates nothing and never waits for the device, nor does
+    `measure_cost`, which brings `dynamic_cost` up to date for the frame's figures."""
 
     implementation: str  # its name in IMPLEMENTATIONS
     geometry: Geometry
@@ -232,6 +233,8 @@ class AccelerationStructure(Protocol):
     rebuilds: wp.array  # int32 [rebuilds of the dynamic tree so far]
 
     def update(self) -> None: ...
+
+    def measure_cost(self) -> None: ...
 
 
 def _geometry(scene: RenderScene) -> Geometry:
@@ -263,6 +266,7 @@ class TwoTreesRefit:
         self.dynamic_cost = wp.ones(2, dtype=wp.float32, device=dev)  # [now, when built]
         self.rebuilds = wp.zeros(1, dtype=wp.int32, device=dev)
         self.rebuild_bound = scene.config.bvh.rebuild_when_cost_grows
+        self._rebuilds = self.rebuild_bound > 0.0 and d.num_triangles > 1  # in the frame, when its cost grows
         self._rebuild_flag = wp.zeros(1, dtype=wp.int32, device=dev)
         builder = scene.config.bvh.builder
         self.static_bvh = LBVH(s.points, s.indices, builder=builder)
@@ -281,16 +285,23 @@ class TwoTreesRefit:
         wp.launch(_rebuilt_cost_kernel, 1, outputs=[self.dynamic_cost], device=self.device)
 
     def update(self) -> None:
-        """The scene's box, the refit tree and its SAH cost (`dynamic_cost`)."""
+        """The scene's box and the refit tree; where it may be rebuilt, also its SAH cost (`dynamic_cost`),
+        which decides that."""
         self._bounds.update()
         self.dynamic_bvh.refit(self.dynamic.points)
-        self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
-        if self.rebuild_bound > 0.0 and self.dynamic.num_triangles > 1:
+        if self._rebuilds:
+            self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
             wp.launch(_rebuild_flag_kernel, 1, inputs=[self.dynamic_cost, self.rebuild_bound],
                       outputs=[self._rebuild_flag, self.rebuilds], device=self.device)
             # captured: a conditional node; launched as is, capture_if reads the flag (a sync per
             # frame, only with the key set)
             wp.capture_if(self._rebuild_flag, on_true=self._rebuild_dynamic)
+
+    def measure_cost(self) -> None:
+        """`dynamic_cost` brought up to the last frame's tree, for its figures (launches only, outside the
+        frame: no pass needs it); a frame that may rebuild measured it itself."""
+        if not self._rebuilds:
+            self.dynamic_bvh.sah_cost_into(self.dynamic_cost)
 
 
 class OneTreeRebuilt:
@@ -330,6 +341,9 @@ class OneTreeRebuilt:
         self._copy_dynamic()
         self.union_bvh.rebuild_in_frame()
 
+    def measure_cost(self) -> None:
+        pass  # rebuilt every frame: nothing stretches
+
 
 class WarpMeshes:
     """`wp.Mesh` and `wp.Mesh:BUILDER`: NVIDIA Warp's own BVH for each list, the dynamic one refit
@@ -359,6 +373,9 @@ class WarpMeshes:
         self._bounds.update()
         if self.dynamic_mesh is not None:
             self.dynamic_mesh.refit()
+
+    def measure_cost(self) -> None:
+        pass  # wp.Mesh does not say
 
 
 def make_accel(scene: RenderScene, implementation: str = "simbench") -> AccelerationStructure:
