@@ -106,9 +106,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
-    # the tiles' classification reads every status; a reflective pixel reads its tiles' flags, and only
+    # every pixel: its status (twice: the tiles' classification reads them all), direct light in, image
+    # out; a reflective pixel also its reflectivity, reflection and object, its tiles' flags, and only
     # where they hold both kinds its 3 x 3 neighbours' object and status
-    work["compose"]["bytes"] = (s.pixels * (32 + 4) + s.seam_tiles * 4 + c.reflective_pixels * 28
+    work["compose"]["bytes"] = (s.pixels * (28 + 4) + s.seam_tiles * 4 + c.reflective_pixels * 32
                                 + c.seam_tile_reads * 4 + c.seam_tested * 9 * 8 + c.seam_pixels * blur * 20)
     if refreshed:
         rows, tested, written = c.refresh

@@ -106,10 +106,10 @@ def _compose_kernel(
     seams: wp.array(dtype=wp.int32),  # per reflective pixel, its work (counted): SEAM_WORK
 ):
     pixel = wp.tid()
-    r = gbuffer.reflectivity[pixel]
     if status[pixel] == NOT_REFLECTIVE:
         image[pixel] = direct[pixel]
         return
+    r = gbuffer.reflectivity[pixel]
     x = pixel % width
     y = pixel // width
     obj = gbuffer.object[pixel]
