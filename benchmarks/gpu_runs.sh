@@ -2,7 +2,7 @@
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
 #   (several stages in one call, each under a time limit: benchmarks/gpu_session.sh)
-#   STAGE: physics | fem | physics2000 | render | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
+#   STAGE: physics | fem | physics2000 | render | render_goals | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
 #          bvh | pile | tuning
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
@@ -29,6 +29,12 @@ case "$stage" in
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json"
     python3 benchmarks/render.py --device cuda --frames 100 --cases "" --set render.reuse_static=true \
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4 --out "$out/render_reuse_static.json" ;;
+  render_goals)  # the render goals' cases alone (1080p, 5 and 30 objects), full and over kept layers: a short slot
+    cases=bunnies:5,bunnies:30,teapots:5,teapots:30
+    python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" --timing-cases $cases \
+      --out "$out/render.json"
+    python3 benchmarks/render.py --device cuda --frames 100 --cases "" --set render.reuse_static=true \
+      --timing-cases $cases --out "$out/render_reuse_static.json" ;;
   shadows)  # the frame with shadow maps and with hybrid shadows, and (maps) with flat shading
     cases=bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4
     python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map,hybrid \
