@@ -72,9 +72,9 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count, sets):
         renderer.render(HYBRID)
         status = renderer.ssr_mask().copy()
         reflection = renderer.frame.reflection.numpy()[status.reshape(-1) == SSR_HIT]
-        passes = renderer.frame.march_work.numpy()[:, 0]
+        reflective = status.reshape(-1) != NOT_REFLECTIVE  # the only pixels whose march work is written
+        passes = renderer.frame.march_work.numpy()[reflective, 0]
         assert renderer.stats().ssr_march_passes == passes.sum()  # the device reduction counts them all
-        assert np.all(passes[status.reshape(-1) == NOT_REFLECTIVE] == 0)
         results.append((status, reflection, passes.sum()))
     (plain_status, plain_colour, plain_passes), (fast_status, fast_colour, fast_passes) = results
     assert (plain_status == SSR_HIT).sum() > 15  # SSR does resolve pixels here

@@ -97,9 +97,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["direct"]["bytes"] = direct
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
-    # per pixel: its depth into the pyramid; triangle and reflectivity; status, march work and the
-    # fallback's flag out; the flags scanned (read, offsets out) and scattered (read)
-    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 20 + 12) + levels * PYRAMID_CELL
+    # per pixel: its depth into the pyramid; triangle and reflectivity; status and the fallback's flag
+    # out (a reflective pixel's march work too); the flags scanned (read, offsets out) and scattered (read)
+    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 8 + 12) + levels * PYRAMID_CELL + c.reflective_pixels * 12
                             + (c.reflective_pixels - kept) * (SURFACE + 24 + 28) + kept * 4 + c.march[1] * 4
                             + c.march[2] * PYRAMID_CELL
                             + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 32))

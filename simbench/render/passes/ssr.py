@@ -552,9 +552,11 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
 
 @wp.func
 def _finish(out: SSRBuffers, pixel: int, status: int, work: wp.vec3i):
-    """A pixel's status, its march's work, and its flag in the fallback's list."""
+    """A pixel's status, its march's work (a reflective pixel's: the counters read no other), and its flag
+    in the fallback's list."""
     out.status[pixel] = status
-    out.march_work[pixel] = work
+    if status != NOT_REFLECTIVE:
+        out.march_work[pixel] = work
     out.failed[pixel] = wp.where(ssr_failed(status), 1, 0)
 
 
