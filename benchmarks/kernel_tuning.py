@@ -26,6 +26,7 @@ from simbench.device import init_device
 from simbench.files import write_json
 from simbench.render.frame.types import HYBRID
 from simbench.render.passes import direct, raytrace, ssr
+from simbench.render.passes.raster import EMPTY_FRAGMENT
 from simbench.render.passes.shadows import SHADOW_MAP
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
@@ -77,7 +78,9 @@ def launches(r: HybridRenderer):
     pyramid = r.pass_named("ssr").pyramid.pyramid
     r.raster.draw(r.view)
     fragments = r.raster.fragments()
-    fragments.keys = wp.clone(fragments.keys)
+    drawn = fragments.keys
+    fragments.keys = wp.clone(drawn)
+    drawn.fill_(EMPTY_FRAGMENT)  # the renderer's own keys left as its resolve leaves them
     fragments.was_dirty = wp.ones(r.raster.tiles_x * r.raster.tiles_y, dtype=wp.int32, device=dev)
     fragments.is_dirty = fragments.was_dirty
     return {

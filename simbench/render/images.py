@@ -68,5 +68,7 @@ def id_view(ids: np.ndarray) -> np.ndarray:
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
-    """RGB floats in [0, 1] -> 8-bit PNG, written atomically."""
-    write_atomic(Path(path), lambda tmp: iio.imwrite(tmp, (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)))
+    """RGB floats in [0, 1] -> 8-bit PNG, written atomically. Encoded in memory first: imageio writing
+    to a file that fails (a full disk) raises again as it is collected, with a traceback."""
+    png = iio.imwrite("<bytes>", (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8), extension=".png")
+    write_atomic(Path(path), png)

@@ -485,9 +485,9 @@ class Rasterizer:
     fragments into the G-buffer is the direct-light pass's (direct.py: it shades each pixel as it
     resolves it); `rasterize` draws and resolves alone, for tools and tests. Over a kept layer, only the
     8x8 tiles the dynamic list reached in this frame or the last are touched: the last frame's get the
-    static layer back, the dynamic list is drawn, and only those tiles are resolved
-    (`FrameFragments`); every other tile's G-buffer still holds the static layer's. `dirty[target, 0, tile]` says
-    which the last frame reached, `dirty[target, 1, tile]` which this one does (moved along on the
+    static layer back, the dynamic list is drawn, and only those tiles are resolved (`FrameFragments`);
+    every other tile's G-buffer still holds the static layer's. `dirty[target, 0, tile]` says which
+    tiles the last frame reached, `dirty[target, 1, tile]` which this one does (moved along on the
     device, so a captured graph replays it right).
     `work[slot, thread]` holds each draw's counts (tile rows, pixels tested, fragments written): slot
     `target` for a frame's draw, `targets + target` for its static layer's."""
