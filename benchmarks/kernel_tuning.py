@@ -88,7 +88,8 @@ def launches(r: HybridRenderer):
             k, f.status.shape[0], inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0,
                                           inputs.kept],
             outputs=[f.ssr], device=dev, block_dim=b),
-        "direct": lambda k, b: wp.launch(k, f.direct.shape[0], inputs=[r.view, r.lighting, r.geometry],
+        "direct": lambda k, b: wp.launch(k, direct.tile_columns(f.width, f.height),
+                                         inputs=[r.view, r.lighting, r.geometry],
                                          outputs=[fragments, g, f.direct, f.direct_work, f.shadow_undecided.flags],
                                          device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(

@@ -122,23 +122,30 @@ def compute_corner_normals(adjacency: CornerFaces, indices: wp.array, points: wp
 
 
 @wp.func
-def interpolated_normal(normals: wp.array(dtype=wp.vec3), tri: int, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3,
-                        p: wp.vec3, geometric: wp.vec3) -> wp.vec3:
-    """The corner normals of triangle `tri` (list-local, vertices v0 v1 v2) blended at p by its
-    barycentric coordinates, unit, on the side of `geometric` (a double-sided surface seen from
-    behind shades with the flipped normal). Barycentrics from p itself: every ray tracer's hit and
-    the rasterizer's agree."""
+def blend_corner_normals(n0: wp.vec3, n1: wp.vec3, n2: wp.vec3, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, p: wp.vec3,
+                         geometric: wp.vec3) -> wp.vec3:
+    """Corner normals n0 n1 n2 of the triangle v0 v1 v2 blended at p by its barycentric coordinates, unit,
+    on the side of `geometric` (a double-sided surface seen from behind shades with the flipped normal).
+    Barycentrics from p itself: every ray tracer's hit and the rasterizer's agree."""
     e1 = v1 - v0
     e2 = v2 - v0
     area = wp.cross(e1, e2)
     inv = 1.0 / wp.max(wp.length_sq(area), 1.0e-30)
     w1 = wp.dot(wp.cross(p - v0, e2), area) * inv
     w2 = wp.dot(wp.cross(e1, p - v0), area) * inv
-    i = 3 * tri
-    n = (1.0 - w1 - w2) * normals[i] + w1 * normals[i + 1] + w2 * normals[i + 2]
+    n = (1.0 - w1 - w2) * n0 + w1 * n1 + w2 * n2
     if wp.length_sq(n) == 0.0:
         return geometric
     n = wp.normalize(n)
     if wp.dot(n, geometric) < 0.0:
         return -n
     return n
+
+
+@wp.func
+def interpolated_normal(normals: wp.array(dtype=wp.vec3), tri: int, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3,
+                        p: wp.vec3, geometric: wp.vec3) -> wp.vec3:
+    """The shading normal at p of triangle `tri` (list-local, vertices v0 v1 v2): its corner normals
+    (`normals`, 3 per triangle) blended (blend_corner_normals)."""
+    i = 3 * tri
+    return blend_corner_normals(normals[i], normals[i + 1], normals[i + 2], v0, v1, v2, p, geometric)

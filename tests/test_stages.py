@@ -22,7 +22,7 @@ from simbench.render.frame.types import (
 )
 from simbench.render.passes.compose import compose, seam_blur
 from simbench.render.passes.direct import shade_direct
-from simbench.render.passes.raster import GBuffer, surface_points
+from simbench.render.passes.raster import FrameFragments, GBuffer, surface_points
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
@@ -148,8 +148,7 @@ def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
     frame = FrameBuffers(w, h, device)
     frame.status = wp.array(status.reshape(-1).astype(np.int32), dtype=wp.int32, device=device)
     frame.reflection = wp.array(reflection.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
-    frame.direct = wp.array(direct.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
-    frame.image = _nan((h * w,), device)
+    frame.direct = frame.image = wp.array(direct.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
     compose(FrameInputs(_gbuffer(objects, reflectivity, device), None, None, None), seam_blur(radius, 1.0), frame)
     image = frame.image
     expected = _compose_reference(objects, status, reflection, direct, reflectivity, radius, 1.0, SEAM_COLOR_SIGMA)
@@ -164,13 +163,17 @@ def test_compose_blurs_only_across_seams_of_one_object(device, rng, radius):
 def test_frame_counters_equal_numpy_counts(device, rng):
     """The device reduction of every count the passes leave (per pixel, per fallback entry, per
     rasterizer thread and draw slot) against numpy's sums of the same buffers."""
-    n, listed, threads, lights = 5000, 1200, 700, 2
+    width, height, listed, threads, lights = 100, 50, 1200, 700, 2
+    n, tiles_x = width * height, 13
 
     def arr(x, dtype=wp.int32):
         return wp.array(np.ascontiguousarray(x).astype(np.int32), dtype=dtype, device=device)
 
     status = rng.integers(0, NUM_STATUSES, n)
-    triangle = rng.integers(-1, 3, n)
+    triangle = rng.integers(-1, 3, (height, width))
+    for y in range(1, height):  # runs down the columns, as surfaces give
+        same = rng.random(width) < 0.6
+        triangle[y, same] = triangle[y - 1, same]
     march = rng.integers(0, 40, (n, 3))
     direct = rng.integers(0, 9, (n, 3))
     seams = rng.integers(0, 5, n) * SEAM_WORK + rng.choice([0, 1, 3], n)
@@ -178,14 +181,15 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     path[:, 0] = rng.integers(1, 5, n)
     raster = rng.integers(0, 50, (2, threads, 3))
     maps = rng.integers(0, 50, (2 * lights, threads, 3))
-    frame = FrameBuffers(n, 1, device)
+    frame = FrameBuffers(width, height, device)
     frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec3i), arr(direct, wp.vec3i)
     frame.seams, frame.fallback_work = arr(seams), arr(path, PathWork)
     frame.failures.count = arr(np.array([listed]))
-    tiles = 97
+    tiles = tiles_x * 7
     raster_dirty, map_dirty = rng.integers(0, 2, (1, 2, tiles)), rng.integers(0, 2, (lights, 2, tiles))
-    buffers = counted_buffers(frame, arr(triangle), (arr(raster, wp.vec3i), arr(raster_dirty)),
-                              (arr(maps, wp.vec3i), arr(map_dirty)))
+    triangles = arr(triangle.reshape(-1))
+    draws = (arr(raster, wp.vec3i), arr(raster_dirty)), (arr(maps, wp.vec3i), arr(map_dirty))
+    buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws)
     also = wp.array([7, -3], dtype=wp.int32, device=device)
     counters = FrameCounters(device, buffers, lights, also_read=[also])
     reflective = status != NOT_REFLECTIVE
@@ -206,13 +210,47 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.seam_tested == (seams[reflective] % 2).sum()
         assert c.seam_tile_reads == (seams[reflective] // SEAM_WORK).sum()
         assert c.shaded_pixels == (triangle >= 0).sum()
+        assert c.triangle_reads == _triangle_reads(triangle, None, tiles_x)
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
     # with shadow maps alone no pass traces a shadow ray, nor writes the direct work: it is not read
-    maps_only = FrameCounters(device, counted_buffers(frame, arr(triangle), (arr(raster, wp.vec3i), arr(raster_dirty)),
-                                                      (arr(maps, wp.vec3i), arr(map_dirty)), shadow_rays=False), lights)
+    maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws,
+                                                      shadow_rays=False),
+                              lights)
     assert maps_only.read(True, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
+    # over kept layers only the tiles either frame's dynamic list reached are resolved
+    over_kept = FrameCounters(device, counted_buffers(frame, triangles, _fragments(raster_dirty[0], tiles_x, device),
+                                                      *draws), lights)
+    resolved = raster_dirty[0].any(axis=0)
+    assert 0 < resolved.sum() < tiles
+    reads = over_kept.read(True, (False, False), bounces=3).triangle_reads
+    assert reads == _triangle_reads(triangle, resolved, tiles_x)
+
+
+def _fragments(dirty: np.ndarray | None, tiles_x: int, device) -> FrameFragments:
+    """A frame's fragments as the counters see them: over a kept layer (`dirty`: the tiles the dynamic list
+    reached last frame and in this one) or not (None)."""
+    out = FrameFragments()
+    tiles = [np.zeros(0, np.int32)] * 2 if dirty is None else [d.astype(np.int32) for d in dirty]
+    out.keys = wp.empty(0, dtype=wp.uint64, device=device)
+    out.was_dirty, out.is_dirty = (wp.array(t, dtype=wp.int32, device=device) for t in tiles)
+    out.tiles_x = tiles_x
+    return out
+
+
+def _triangle_reads(triangle: np.ndarray, resolved_tiles: np.ndarray | None, tiles_x: int) -> int:
+    """Brute force: the shaded pixels of resolved tiles whose triangle is not that of the last shaded pixel
+    above them in their 8 x 8 tile's column (the first one always reads)."""
+    height, width = triangle.shape
+    reads = 0
+    for x in range(width):
+        for y0 in range(0, height, 8):
+            if resolved_tiles is not None and not resolved_tiles[(y0 // 8) * tiles_x + x // 8]:
+                continue
+            column = [tri for tri in triangle[y0:y0 + 8, x] if tri >= 0]
+            reads += sum(1 for k, tri in enumerate(column) if k == 0 or column[k - 1] != tri)
+    return reads
 
 
 def test_ray_distribution_tints_who_made_each_reflection(rng):

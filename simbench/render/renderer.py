@@ -50,7 +50,7 @@ def _no_lap(name: str) -> None:
 
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
 # keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
-BYTES_PER_PIXEL = 193
+BYTES_PER_PIXEL = 181
 KEPT_BYTES_PER_PIXEL = 36
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
@@ -107,17 +107,18 @@ class HybridRenderer:
         self.frame = FrameBuffers(self.width, self.height, dev)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
+        fragments = self.raster.fragments(over_static=self.reuse)
         self.passes = [
             RefitPass(self.accel),
             *([ShadowMapPass(self.shadows)] if self.shadows.has_maps else []),  # before the direct light reads them
             RasterPass(self.raster, self.view, over_static=self.reuse),
-            DirectPass(self.inputs, self.raster.fragments(over_static=self.reuse), self.frame),
+            DirectPass(self.inputs, fragments, self.frame),
             SSRPass(self.ssr, cfg.ssr.shade_hits, self.inputs, self.frame),
             FallbackPass(self.bounces, self.inputs, self.frame),
             ComposePass(cfg.blur.radius, cfg.blur.sigma, self.inputs, self.frame),
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
-        counted = counted_buffers(self.frame, self.gbuffer.triangle, (self.raster.work, self.raster.dirty),
+        counted = counted_buffers(self.frame, self.gbuffer.triangle, fragments, (self.raster.work, self.raster.dirty),
                                   (self.shadows.work, self.shadows.dirty), shadow_rays=self.shadows.mode != SHADOW_MAP)
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,

@@ -67,6 +67,16 @@ def triangle_object(tris: SceneTriangles, tri: int) -> int:
 
 
 @wp.func
+def corner_normals(tris: SceneTriangles, tri: int):
+    """The three corner normals (normals.py) of global triangle `tri`."""
+    if tri < tris.num_static:
+        i = 3 * tri
+        return tris.static_normals[i], tris.static_normals[i + 1], tris.static_normals[i + 2]
+    i = 3 * (tri - tris.num_static)
+    return tris.dynamic_normals[i], tris.dynamic_normals[i + 1], tris.dynamic_normals[i + 2]
+
+
+@wp.func
 def shading_normal(tris: SceneTriangles, tri: int, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3, p: wp.vec3,
                    geometric: wp.vec3) -> wp.vec3:
     """The shading normal at p on global triangle `tri` (vertices v0 v1 v2), on `geometric`'s side."""

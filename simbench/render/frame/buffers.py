@@ -75,7 +75,9 @@ class FrameBuffers:
     def __init__(self, width: int, height: int, device: wp.Device):
         pixels = width * height
         self.width, self.height = width, height
-        self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)  # direct shading, shadows included
+        # direct shading, shadows included; compose adds the reflections in place: the final image
+        self.direct = wp.zeros(pixels, dtype=wp.vec3, device=device)
+        self.image = self.direct
         # its shadow rays' work (with shadow maps alone there are none, and nothing writes it)
         self.direct_work = wp.zeros(pixels, dtype=RayWork, device=device)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (frame/types.py)
@@ -87,7 +89,6 @@ class FrameBuffers:
         self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work
         self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per failure: its rays' work
-        self.image = wp.zeros(pixels, dtype=wp.vec3, device=device)
         self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: compose's work
         tiles = -(-width // SEAM_TILE) * -(-height // SEAM_TILE)
         self.seam_tiles = wp.zeros(tiles, dtype=wp.int32, device=device)  # per tile: its reflections' kinds

@@ -21,18 +21,19 @@ import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
+from simbench.render.passes.raster import TILE, FrameFragments
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 3),
-           ("shaded", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
+           ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
-_DIRTY = _AT["dirty"]
+_DIRTY, _TRIANGLE_READS = _AT["dirty"], _AT["triangle_reads"]
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
 # since each pays for its own totals.
 _THREADS = {True: 4096, False: 16}
@@ -54,6 +55,8 @@ class CountedBuffers:
     map_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: a slot per light, then per light's static layer
     raster_dirty: wp.array3d(dtype=wp.int32)  # [target, frame, tile]: tiles the dynamic list reached over a kept
     map_dirty: wp.array3d(dtype=wp.int32)  # layer, in this frame and the last (Rasterizer.dirty)
+    fragments: FrameFragments  # what the direct pass resolved from: over a kept layer, the tiles it resolved
+    width: int  # of the frame
 
 
 @wp.func
@@ -73,6 +76,27 @@ def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first:
             w = work[slot, column]
             local = _add_rays(local, at, w[0], w[1], w[2])
     return local
+
+
+@wp.func
+def _reads_triangle(b: CountedBuffers, pixel: int, tri: int) -> bool:
+    """Whether the direct pass read the triangle of a shaded pixel to resolve it: a thread resolves a tile's
+    column top to bottom and keeps the triangle of the last pixel drawn (direct.py), over a kept layer only
+    in the tiles the dynamic list reached in this frame or the last."""
+    x = pixel % b.width
+    y = pixel // b.width
+    f = b.fragments
+    if f.was_dirty.shape[0] > 0:
+        tile = (y // TILE) * f.tiles_x + x // TILE
+        if f.was_dirty[tile] == 0 and f.is_dirty[tile] == 0:
+            return False
+    above = y - 1
+    while above >= (y // TILE) * TILE:
+        last = b.triangle[above * b.width + x]
+        if last >= 0:
+            return last != tri
+        above -= 1
+    return True
 
 
 @wp.func
@@ -104,8 +128,11 @@ def _frame_counts_kernel(
     for pixel in range(t, b.status.shape[0], threads):
         s = b.status[pixel]
         local[_STATUS + s] += wp.int64(1)
-        if b.triangle[pixel] >= 0:
+        tri = b.triangle[pixel]
+        if tri >= 0:
             local[_SHADED] += wp.int64(1)
+            if _reads_triangle(b, pixel, tri):
+                local[_TRIANGLE_READS] += wp.int64(1)
         if s != NOT_REFLECTIVE:
             m = b.march_work[pixel]
             local = _add_rays(local, _MARCH, m[0], m[1], m[2])
@@ -147,6 +174,7 @@ class FrameCounts(NamedTuple):
     any: tuple[int, int, int]  # shadow rays, their nodes and triangles
     march: tuple[int, int, int]  # SSR's loop passes, depth samples and pyramid cell tests
     shaded_pixels: int  # pixels the direct pass shaded (not the background)
+    triangle_reads: int  # triangles the direct pass read to resolve them (a thread's pixels share most)
     seam_pixels: int  # pixels compose blurred
     seam_tested: int  # pixels whose neighbourhood compose read (their tiles held both kinds of reflection)
     seam_tile_reads: int  # tile flags compose read
@@ -192,18 +220,21 @@ class FrameCounters:
             ssr_pixels=c[_STATUS + SSR_HIT] + c[_STATUS + SSR_SKY], sky_pixels=c[_STATUS + SSR_SKY],
             failed=sum(failures.values()), failures=failures, reflective_pixels=reflective,
             rays_per_bounce=c[_BOUNCE: _BOUNCE + bounces], closest=three(_CLOSEST), any=three(_ANY),
-            march=three(_MARCH), shaded_pixels=c[_SHADED], seam_pixels=c[_SEAMS],
+            march=three(_MARCH), shaded_pixels=c[_SHADED], triangle_reads=c[_TRIANGLE_READS], seam_pixels=c[_SEAMS],
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]), also=also)
 
 
-def counted_buffers(frame: FrameBuffers, triangle: wp.array, raster_counts: tuple[wp.array, wp.array],
-                    map_counts: tuple[wp.array, wp.array], shadow_rays: bool = True) -> CountedBuffers:
-    """`raster_counts`, `map_counts`: the rasterizers' (work, dirty) arrays; `shadow_rays`: whether the
-    passes trace any (not with shadow maps alone, where frame.direct_work is neither written nor read)."""
+def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,
+                    raster_counts: tuple[wp.array, wp.array], map_counts: tuple[wp.array, wp.array],
+                    shadow_rays: bool = True) -> CountedBuffers:
+    """`triangle`: the G-buffer's; `fragments`: what the direct pass resolves from; `raster_counts`,
+    `map_counts`: the rasterizers' (work, dirty) arrays; `shadow_rays`: whether the passes trace any (not
+    with shadow maps alone, where frame.direct_work is neither written nor read)."""
     out = CountedBuffers()
     out.status, out.triangle, out.march_work = frame.status, triangle, frame.march_work
     out.direct_work = frame.direct_work if shadow_rays else frame.direct_work[:0]
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
+    out.fragments, out.width = fragments, frame.width
     return out

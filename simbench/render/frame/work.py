@@ -70,7 +70,8 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
                   "bytes": n * 124 + max(n - 1, 0) * (108 + 2 * 40) + s.dynamic_vertices * 12},
         "raster": {"pixels": s.pixels, **_raster(c.raster, drawn, 16)},
         "shadow_map": {"texels": s.map_texels * s.lights, **_raster(c.maps, drawn_casters * s.lights, 8)},
-        "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "shadow_rays": c.any[0]},
+        "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "triangles_read": c.triangle_reads,
+                   "shadow_rays": c.any[0]},
         "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
                 "samples": c.march[1], "cell_tests": c.march[2]},
         "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
@@ -81,7 +82,8 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback)
     direct = (s.pixels * 12 + c.shaded_pixels * s.lights * s.taps_per_light * MAP_TAP + c.any[1] * NODE
               + c.any[2] * LEAF_TEST)
-    resolved = TRIANGLE_SHADING + GBUFFER_WRITE
+    # a resolve reads a pixel's triangle only where it differs from the pixel's above in its tile column
+    direct += c.triangle_reads * TRIANGLE_SHADING
     if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back and are
         # resolved (every pixel reads its tile's flags); elsewhere the kept G-buffer is read
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
@@ -90,10 +92,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         work["raster"]["bytes"] += s.pixels * 4 + touched * 16
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4 + texels * 8
         untouched = max(c.shaded_pixels - touched, 0)
-        direct += s.pixels * 8 + touched * (8 + resolved) + untouched * (GBUFFER_READ + MATERIAL)
+        direct += s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
     else:  # the fragments read and reset; the background's G-buffer written in part
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4
-        direct += s.pixels * (16 + 16) + c.shaded_pixels * (resolved - 16)
+        direct += s.pixels * (16 + 16) + c.shaded_pixels * (GBUFFER_WRITE - 16)
     work["direct"]["bytes"] = direct
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
@@ -106,10 +108,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     blur = (2 * s.blur_radius + 1) ** 2
-    # every pixel: its status (twice: the tiles' classification reads them all), direct light in, image
-    # out; a reflective pixel also its reflectivity, reflection and object, its tiles' flags, and only
-    # where they hold both kinds its 3 x 3 neighbours' object and status
-    work["compose"]["bytes"] = (s.pixels * (28 + 4) + s.seam_tiles * 4 + c.reflective_pixels * 32
+    # every pixel: its status (twice: the tiles' classification reads them all); a reflective pixel its
+    # direct light in and image out (in place), its reflectivity, reflection and object, its tiles' flags,
+    # and only where they hold both kinds its 3 x 3 neighbours' object and status
+    work["compose"]["bytes"] = (s.pixels * 8 + s.seam_tiles * 4 + c.reflective_pixels * (24 + 32)
                                 + c.seam_tile_reads * 4 + c.seam_tested * 9 * 8 + c.seam_pixels * blur * 20)
     if refreshed:
         rows, tested, written = c.refresh

@@ -1,5 +1,6 @@
 """Composition: the SSR/ray-traced reflection merge, an edge-aware Gaussian blur over the seams between
-the two, and final = direct + reflectivity x reflection.
+the two, and final = direct + reflectivity x reflection, added in place to the direct light, so a pixel
+that reflects nothing is neither read nor written.
 
 The blur touches only seam pixels (a reflective pixel next to a pixel of the same object whose
 reflection came from the other technique). Tiles of 8 x 8 pixels are classified first by which
@@ -95,19 +96,17 @@ def _compose_kernel(
     gbuffer: GBuffer,
     status: wp.array(dtype=wp.int32),
     reflection: wp.array(dtype=wp.vec3),
-    direct: wp.array(dtype=wp.vec3),
     tiles: wp.array(dtype=wp.int32),
     # In:
     width: int,
     height: int,
     blur: SeamBlur,
     # Data out:
-    image: wp.array(dtype=wp.vec3),
+    image: wp.array(dtype=wp.vec3),  # the direct light in, the final image out
     seams: wp.array(dtype=wp.int32),  # per reflective pixel, its work (counted): SEAM_WORK
 ):
     pixel = wp.tid()
     if status[pixel] == NOT_REFLECTIVE:
-        image[pixel] = direct[pixel]
         return
     r = gbuffer.reflectivity[pixel]
     x = pixel % width
@@ -118,7 +117,7 @@ def _compose_kernel(
     may, flags_read = _may_have_seam(tiles, width, height, x, y, mine)
     if not may:
         seams[pixel] = SEAM_WORK * flags_read
-        image[pixel] = direct[pixel] + r * refl
+        image[pixel] = image[pixel] + r * refl
         return
     seam = int(0)
     for dy in range(-1, 2):
@@ -149,7 +148,7 @@ def _compose_kernel(
                         total += w * c
                         weights += w
         refl = total / weights
-    image[pixel] = direct[pixel] + r * refl
+    image[pixel] = image[pixel] + r * refl
 
 
 def classify_seam_tiles(frame: FrameBuffers) -> None:
@@ -159,11 +158,12 @@ def classify_seam_tiles(frame: FrameBuffers) -> None:
 
 
 def compose(inputs: FrameInputs, blur: SeamBlur, frame: FrameBuffers) -> None:
-    """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams."""
+    """final = direct + reflectivity x reflection, reflection blurred across SSR/ray-tracing seams, into
+    `frame.image`, which holds the direct light until then."""
     classify_seam_tiles(frame)
     wp.launch(_compose_kernel, frame.image.shape[0],
-              inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.direct, frame.seam_tiles, frame.width,
-                      frame.height, blur],
+              inputs=[inputs.gbuffer, frame.status, frame.reflection, frame.seam_tiles, frame.width, frame.height,
+                      blur],
               outputs=[frame.image, frame.seams], device=frame.image.device)
 
 

@@ -9,19 +9,23 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry
-from simbench.render.bvh.triangles import triangle_material
+from simbench.render.bvh.triangles import SceneTriangles, triangle_material
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
 from simbench.render.frame.pixel_list import list_flagged
 from simbench.render.frame.types import PinholeView, RayWork
-from simbench.render.passes.material import albedo_at
+from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
     EMPTY_FRAGMENT,
+    TILE,
     FrameFragments,
     GBuffer,
-    resolve_fragment,
+    HeldTriangle,
+    fragment_triangle,
+    hold_triangle,
+    resolve_held,
     stored_surface,
     surface_point,
-    tile_of,
+    write_background,
 )
 from simbench.render.passes.shading import DIRECT_SHADING, Lighting
 from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_MAP, SHADOW_RAYTRACE, per_shadow_mode, shadow_undecided
@@ -30,25 +34,38 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 
 
 @wp.func
-def _surface(view: PinholeView, pixel: int, geometry: Geometry, lighting: Lighting, fragments: FrameFragments,
-             gbuffer: GBuffer):
-    """The pixel's surface for shading (raster.resolve_fragment's tuple), its G-buffer written where it
-    is resolved: from its fragment, reset for the next frame; over a kept layer, from its fragment in
-    the tiles to resolve (which keep their keys) and elsewhere from the kept G-buffer."""
-    if fragments.was_dirty.shape[0] > 0:  # over a kept layer
-        tile = tile_of(pixel, view.width, fragments.tiles_x)
-        if fragments.was_dirty[tile] == 0 and fragments.is_dirty[tile] == 0:
-            return stored_surface(view, pixel, geometry.triangles, gbuffer)
-        return resolve_fragment(view, pixel, fragments.keys[pixel], geometry.triangles, gbuffer, lighting.materials)
-    key = fragments.keys[pixel]
-    fragments.keys[pixel] = EMPTY_FRAGMENT
-    return resolve_fragment(view, pixel, key, geometry.triangles, gbuffer, lighting.materials)
+def _held_for(view: PinholeView, tris: SceneTriangles, materials: MaterialTable, tri: int,
+              held: HeldTriangle) -> HeldTriangle:
+    """The triangle `tri` to resolve with: `held` if it is that one, else read."""
+    if tri == held.triangle:
+        return held
+    return hold_triangle(view, tris, materials, tri)
 
 
 def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     """Hybrid: the map's shading and a flag where the map is undecided (traced by
     _shadow_ray_kernel over the list of flagged pixels)."""
     direct_shading = DIRECT_SHADING[SHADOW_MAP if shadow_mode == SHADOW_HYBRID else shadow_mode]
+
+    @wp.func
+    def shade(pixel: int, p: wp.vec3, n: wp.vec3, ns: wp.vec3, obj: int, albedo: wp.vec3, reflectivity: float,
+              lighting: Lighting, geometry: Geometry, direct: wp.array(dtype=wp.vec3),
+              shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
+        color, work = direct_shading(p, n, ns, obj, albedo, reflectivity, lighting, geometry)
+        direct[pixel] = color
+        if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray: nothing to count (counters.py)
+            shadow_work[pixel] = work
+        if wp.static(shadow_mode == SHADOW_HYBRID):
+            undecided[pixel] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
+
+    @wp.func
+    def shade_background(pixel: int, lighting: Lighting, direct: wp.array(dtype=wp.vec3),
+                         shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
+        direct[pixel] = lighting.background
+        if wp.static(shadow_mode != SHADOW_MAP):
+            shadow_work[pixel] = RayWork()
+        if wp.static(shadow_mode == SHADOW_HYBRID):
+            undecided[pixel] = 0
 
     @wp.kernel
     def _direct_kernel(
@@ -64,22 +81,43 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         shadow_work: wp.array(dtype=RayWork),
         undecided: wp.array(dtype=wp.int32),
     ):
-        pixel = wp.tid()
-        drawn, p, n, ns, obj, material = _surface(view, pixel, geometry, lighting, fragments, gbuffer)
-        if not drawn:
-            direct[pixel] = lighting.background
-            if wp.static(shadow_mode != SHADOW_MAP):
-                shadow_work[pixel] = RayWork()
-            if wp.static(shadow_mode == SHADOW_HYBRID):
-                undecided[pixel] = 0
-            return
-        color, work = direct_shading(p, n, ns, obj, albedo_at(lighting.materials, material, p),
-                                     lighting.materials.reflectivity[material], lighting, geometry)
-        direct[pixel] = color
-        if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray: nothing to count (counters.py)
-            shadow_work[pixel] = work
-        if wp.static(shadow_mode == SHADOW_HYBRID):
-            undecided[pixel] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
+        """One column of an 8 x 8 tile, its pixels top to bottom: resolved, keeping the triangle of the last
+        drawn pixel (over a kept layer: only in the tiles to resolve, elsewhere read from the kept G-buffer),
+        and shaded."""
+        t = wp.tid()
+        x = t % view.width
+        y0 = (t // view.width) * TILE
+        over_kept = fragments.was_dirty.shape[0] > 0
+        kept = False
+        if over_kept:
+            tile = (y0 // TILE) * fragments.tiles_x + x // TILE
+            kept = fragments.was_dirty[tile] == 0 and fragments.is_dirty[tile] == 0
+        tris = geometry.triangles
+        materials = lighting.materials
+        held = HeldTriangle()
+        held.triangle = -1
+        for y in range(y0, wp.min(y0 + TILE, view.height)):
+            pixel = y * view.width + x
+            if kept:
+                drawn, p, n, ns, obj, material = stored_surface(view, pixel, tris, gbuffer)
+                if drawn:
+                    shade(pixel, p, n, ns, obj, albedo_at(materials, material, p), materials.reflectivity[material],
+                          lighting, geometry, direct, shadow_work, undecided)
+                else:
+                    shade_background(pixel, lighting, direct, shadow_work, undecided)
+                continue
+            tri = fragment_triangle(fragments.keys[pixel])
+            if not over_kept:
+                fragments.keys[pixel] = EMPTY_FRAGMENT  # ready for the next frame's draw
+            if tri < 0:
+                write_background(pixel, gbuffer)
+                shade_background(pixel, lighting, direct, shadow_work, undecided)
+                continue
+            held = _held_for(view, tris, materials, tri, held)  # read only where the column's triangle changes
+            p, n, ns = resolve_held(view, pixel, held, gbuffer)
+            albedo = wp.where(on_albedo_square(held.checker_size, p), held.albedo, held.checker_albedo)
+            shade(pixel, p, n, ns, held.object, albedo, held.reflectivity, lighting, geometry, direct, shadow_work,
+                  undecided)
 
     return _direct_kernel
 
@@ -118,6 +156,11 @@ def _shadow_ray_kernel(
 _DIRECT_KERNELS = per_shadow_mode(_direct_kernel_for)
 
 
+def tile_columns(width: int, height: int) -> int:
+    """The direct pass's threads: one per column of an 8 x 8 tile (clipped by the screen's edge)."""
+    return width * ((height + TILE - 1) // TILE)
+
+
 def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuffers) -> None:
     """Every pixel's G-buffer resolved from its fragment (over a kept layer: in the tiles to resolve) and
     shaded directly (background where nothing was drawn), and the work of the shadow rays each pixel
@@ -125,7 +168,7 @@ def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuf
     (trace_undecided_shadows)."""
     # blocks of 128: chosen by benchmarks/kernel_tuning.py for the light alone, before the pass resolved too
     mode = inputs.lighting.shadow_mode
-    wp.launch(_DIRECT_KERNELS[mode], frame.direct.shape[0], block_dim=128,
+    wp.launch(_DIRECT_KERNELS[mode], tile_columns(frame.width, frame.height), block_dim=128,
               inputs=[inputs.view, inputs.lighting, inputs.geometry],
               outputs=[fragments, inputs.gbuffer, frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)

@@ -27,10 +27,16 @@ def material_table(materials: Materials) -> MaterialTable:
 
 
 @wp.func
+def on_albedo_square(checker_size: float, p: wp.vec3) -> bool:
+    """Whether world point p lies on a square of the albedo (else of the checker albedo): a checkerboard
+    in world X-Y with squares of checker_size."""
+    cell = int(wp.floor(p[0] / checker_size)) + int(wp.floor(p[1] / checker_size))
+    return cell % 2 == 0
+
+
+@wp.func
 def albedo_at(table: MaterialTable, material: int, p: wp.vec3) -> wp.vec3:
-    """Albedo at world point p: a checkerboard in world X-Y with squares of checker_size."""
-    s = table.checker_size[material]
-    cell = int(wp.floor(p[0] / s)) + int(wp.floor(p[1] / s))
-    if cell % 2 == 0:
+    """Material `material`'s albedo at world point p."""
+    if on_albedo_square(table.checker_size[material], p):
         return table.albedo[material]
     return table.checker_albedo[material]

@@ -32,10 +32,11 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from simbench.normals import blend_corner_normals
 from simbench.render.bvh.triangles import (
     SceneTriangles,
+    corner_normals,
     scene_triangles,
-    shading_normal,
     triangle_material,
     triangle_object,
     triangle_vertices,
@@ -330,41 +331,98 @@ def surface_points(view: PinholeView, gbuffer: GBuffer) -> np.ndarray:
     return points.numpy()
 
 
+@wp.struct
+class HeldTriangle:
+    """What resolving a fragment reads and derives of its triangle, the same for every pixel it covers: a
+    thread that resolves several pixels (direct.py: a tile's column) reads it again only where the
+    triangle changes."""
+
+    triangle: int  # global; -1: none held
+    v0: wp.vec3
+    v1: wp.vec3
+    v2: wp.vec3
+    plane: wp.vec3  # (v1 - v0) x (v2 - v0)
+    plane_offset: float  # plane . (v0 - eye): over plane . d, the depth of the pixel of direction d
+    normal: wp.vec3  # the plane's unit normal (each pixel turns it to face the camera)
+    n0: wp.vec3  # the corner normals (normals.py)
+    n1: wp.vec3
+    n2: wp.vec3
+    material: int
+    object: int
+    reflectivity: float
+    albedo: wp.vec3  # the material's (material.albedo_at)
+    checker_albedo: wp.vec3
+    checker_size: float
+
+
 @wp.func
-def resolve_fragment(view: PinholeView, pixel: int, key: wp.uint64, tris: SceneTriangles, gbuffer: GBuffer,
-                     materials: MaterialTable):
-    """The G-buffer of a pixel from its nearest fragment's key (EMPTY_FRAGMENT: the background), written;
-    returns what shading it needs: (drawn, point, geometric normal, shading normal, object, material)."""
-    if key == EMPTY_FRAGMENT:
-        gbuffer.depth[pixel] = wp.inf
-        gbuffer.object[pixel] = -1
-        gbuffer.triangle[pixel] = -1
-        gbuffer.reflectivity[pixel] = 0.0
-        return False, wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0), -1, -1
-    tri = int(key & wp.uint64(0xFFFFFFFF))
+def hold_triangle(view: PinholeView, tris: SceneTriangles, materials: MaterialTable, tri: int) -> HeldTriangle:
+    """Global triangle `tri` as resolving its fragments seen through `view` needs it."""
+    held = HeldTriangle()
+    held.triangle = tri
     v0, v1, v2 = triangle_vertices(tris, tri)
+    held.v0 = v0
+    held.v1 = v1
+    held.v2 = v2
+    plane = wp.cross(v1 - v0, v2 - v0)
+    held.plane = plane
+    held.plane_offset = wp.dot(plane, v0 - view.eye)
+    held.normal = wp.normalize(plane)
+    n0, n1, n2 = corner_normals(tris, tri)
+    held.n0 = n0
+    held.n1 = n1
+    held.n2 = n2
+    mat = triangle_material(tris, tri)
+    held.material = mat
+    held.object = triangle_object(tris, tri)
+    held.reflectivity = materials.reflectivity[mat]
+    held.albedo = materials.albedo[mat]
+    held.checker_albedo = materials.checker_albedo[mat]
+    held.checker_size = materials.checker_size[mat]
+    return held
+
+
+@wp.func
+def write_background(pixel: int, gbuffer: GBuffer):
+    """The G-buffer of a pixel no fragment reached."""
+    gbuffer.depth[pixel] = wp.inf
+    gbuffer.object[pixel] = -1
+    gbuffer.triangle[pixel] = -1
+    gbuffer.reflectivity[pixel] = 0.0
+
+
+@wp.func
+def resolve_held(view: PinholeView, pixel: int, held: HeldTriangle, gbuffer: GBuffer):
+    """The G-buffer of a pixel whose nearest fragment is of the held triangle, written; returns (point,
+    geometric normal facing the camera, shading normal)."""
     d = pixel_direction(view, pixel)
-    n = wp.cross(v1 - v0, v2 - v0)
-    depth = wp.dot(n, v0 - view.eye) / wp.dot(n, d)
-    n = wp.normalize(n)
+    depth = held.plane_offset / wp.dot(held.plane, d)
+    n = held.normal
     if wp.dot(n, d) > 0.0:
         n = -n
-    mat = triangle_material(tris, tri)
-    obj = triangle_object(tris, tri)
     p = surface_point(view, depth, pixel)
-    ns = shading_normal(tris, tri, v0, v1, v2, p, n)
+    ns = blend_corner_normals(held.n0, held.n1, held.n2, held.v0, held.v1, held.v2, p, n)
     gbuffer.depth[pixel] = depth
     gbuffer.normal[pixel] = n
     gbuffer.shading_normal[pixel] = ns
-    gbuffer.reflectivity[pixel] = materials.reflectivity[mat]
-    gbuffer.object[pixel] = obj
-    gbuffer.triangle[pixel] = tri
-    return True, p, n, ns, obj, mat
+    gbuffer.reflectivity[pixel] = held.reflectivity
+    gbuffer.object[pixel] = held.object
+    gbuffer.triangle[pixel] = held.triangle
+    return p, n, ns
+
+
+@wp.func
+def fragment_triangle(key: wp.uint64) -> int:
+    """The global triangle of a fragment's key; -1 for EMPTY_FRAGMENT."""
+    if key == EMPTY_FRAGMENT:
+        return -1
+    return int(key & wp.uint64(0xFFFFFFFF))
 
 
 @wp.func
 def stored_surface(view: PinholeView, pixel: int, tris: SceneTriangles, gbuffer: GBuffer):
-    """As resolve_fragment returns it, read from a G-buffer already resolved."""
+    """(drawn, point, geometric normal, shading normal, object, material) of a pixel, read from a G-buffer
+    already resolved."""
     tri = gbuffer.triangle[pixel]
     if tri < 0:
         return False, wp.vec3(0.0), wp.vec3(0.0), wp.vec3(0.0), -1, -1
@@ -384,9 +442,12 @@ def _resolve_kernel(
     gbuffer: GBuffer,
 ):
     pixel = wp.tid()
-    key = fragments[pixel]
+    tri = fragment_triangle(fragments[pixel])
     fragments[pixel] = EMPTY_FRAGMENT
-    resolve_fragment(view, pixel, key, tris, gbuffer, materials)
+    if tri < 0:
+        write_background(pixel, gbuffer)
+    else:
+        resolve_held(view, pixel, hold_triangle(view, tris, materials, tri), gbuffer)
 
 
 @wp.kernel
