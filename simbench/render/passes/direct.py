@@ -51,6 +51,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     def shade(pixel: int, p: wp.vec3, n: wp.vec3, ns: wp.vec3, obj: int, albedo: wp.vec3, reflectivity: float,
               lighting: Lighting, geometry: Geometry, direct: wp.array(dtype=wp.vec3),
               shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
+        """A drawn pixel's direct light, its shadow rays' work and (hybrid) whether the map was undecided."""
         color, work = direct_shading(p, n, ns, obj, albedo, reflectivity, lighting, geometry)
         direct[pixel] = color
         if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray: nothing to count (counters.py)
@@ -61,6 +62,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     @wp.func
     def shade_background(pixel: int, lighting: Lighting, direct: wp.array(dtype=wp.vec3),
                          shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
+        """A pixel nothing was drawn in: the background, no shadow rays."""
         direct[pixel] = lighting.background
         if wp.static(shadow_mode != SHADOW_MAP):
             shadow_work[pixel] = RayWork()
