@@ -22,6 +22,8 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+
+from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.render.frame.types import HYBRID
@@ -100,13 +102,13 @@ def launches(r: HybridRenderer):
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cuda")
-    p.add_argument("--resolution", default="1920x1080")
+    p.add_argument("--resolution", type=resolution_arg, default="1920x1080")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     device = init_device(args.device)
-    resolution = tuple(int(v) for v in args.resolution.split("x"))
+    resolution = args.resolution
     kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48)),  # shadow maps: the scenarios' mode
                "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
                "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (128, 96, 80, 64))}
@@ -128,4 +130,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_reporting(main, "kernel_tuning.py"))

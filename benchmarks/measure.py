@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from collections.abc import Callable
@@ -51,3 +52,14 @@ def graph_samples(fn: Callable[[], object], device: wp.Device, repeats: int) -> 
 
 def summary(samples: list[float]) -> dict[str, float]:
     return {"median": statistics.median(samples), "min": min(samples), "max": max(samples)}
+
+
+def cases_arg(text: str) -> list[tuple[str, int]]:
+    """An argparse type: SCENARIO:COUNT, comma-separated."""
+    cases = []
+    for case in text.split(","):
+        name, _, count = case.partition(":")
+        if not name or not count.isdigit() or int(count) < 1:
+            raise argparse.ArgumentTypeError(f"expected SCENARIO:COUNT (COUNT >= 1), comma-separated, got {case!r}")
+        cases.append((name, int(count)))
+    return cases

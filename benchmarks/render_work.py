@@ -19,6 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from measure import cases_arg
+
+from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
@@ -47,20 +50,19 @@ def measure(name: str, count: int, resolution: tuple[int, int], frames: int, set
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cases", default=CASES, help="SCENARIO:COUNT, comma-separated")
-    p.add_argument("--resolution", default="1920x1080")
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cases", type=cases_arg, default=CASES, help="SCENARIO:COUNT, comma-separated")
+    p.add_argument("--resolution", type=resolution_arg, default="1920x1080")
     p.add_argument("--frames", type=int, default=4, help="frames simulated; the last one's work is recorded")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scenario key for every case")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     device = init_device("cpu")
-    resolution = tuple(int(v) for v in args.resolution.split("x"))
+    resolution = args.resolution
     out = {"benchmark": "render_work", **provenance(), "device": "cpu", "resolution": list(resolution),
            "frames": args.frames, "settings": args.set, "cases": []}
-    for case in args.cases.split(","):
-        name, count = case.split(":")
-        row = measure(name, int(count), resolution, args.frames, tuple(args.set), device)
+    for name, count in args.cases:
+        row = measure(name, count, resolution, args.frames, tuple(args.set), device)
         out["cases"].append(row)
         write_json(args.out, out)  # after every case: an interrupted run keeps what it measured
         t = row["work_total"]
@@ -71,4 +73,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_reporting(main, "render_work.py"))

@@ -12,12 +12,15 @@ from simbench.errors import InputError, SimulationError
 from simbench.files import STOPPING_SIGNALS, stop_on_signal
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (exit 2), as every other bad input is."""
+
+    def error(self, message: str) -> None:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _resolution(text: str) -> tuple[int, int]:
+def resolution_arg(text: str) -> tuple[int, int]:
+    """An argparse type: WIDTHxHEIGHT (scenario.parse_resolution)."""
     from simbench.scenario import parse_resolution
 
     try:
@@ -29,7 +32,7 @@ def _resolution(text: str) -> tuple[int, int]:
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario name (scenarios/NAME.toml) or path to a .toml file")
     p.add_argument("--count", type=int, help="number of dynamic objects (overrides dynamic.count)")
-    p.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (overrides render.resolution)")
+    p.add_argument("--resolution", type=resolution_arg, help="WIDTHxHEIGHT (overrides render.resolution)")
     p.add_argument("--frames", type=int, help="frames to simulate (overrides frames)")
     p.add_argument("--seed", type=int, help="spawn seed (overrides dynamic.seed)")
     p.add_argument("--device", help="Warp device: cpu, cuda, cuda:N (default: CUDA if present, else CPU)")
@@ -287,8 +290,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="simbench", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = OneLineParser(prog="simbench", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("scene", help="build a scenario's scene and print its summary")
     _add_scenario_args(p)
@@ -316,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--counts", type=_counts, default=[5, 10, 15, 20, 25, 30], help="object counts (default 5..30)")
     p.add_argument("--frames", type=int, help="measured frames per row (default 300)")
     p.add_argument("--warmup", type=int, default=10, help="frames before measuring (default 10)")
-    p.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (overrides render.resolution)")
+    p.add_argument("--resolution", type=resolution_arg, help="WIDTHxHEIGHT (overrides render.resolution)")
     p.add_argument("--seed", type=int, help="spawn seed (overrides dynamic.seed)")
     p.add_argument("--device", help="Warp device: cpu, cuda, cuda:N (default: CUDA if present, else CPU)")
     p.add_argument("--implementations", default="simbench,rebuild,wp.Mesh",
@@ -364,21 +367,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    run: Callable[[argparse.Namespace], int] = args.run
+def run_reporting(run: Callable[[], int], prog: str = "simbench") -> int:
+    """`run()`, with what can go wrong said in one line and a non-zero exit, never a traceback: bad input
+    (2), a simulation that blew up (3), a stopping signal (128 + its number); what was written is kept.
+    `benchmarks/` scripts run under it too."""
     for sig in STOPPING_SIGNALS:  # each handled as Ctrl-C is (exit 128 + the signal's number)
         signal.signal(sig, stop_on_signal)
     try:
-        return run(args)
+        return run()
     except InputError as exc:
-        print(f"simbench: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     except SimulationError as exc:
-        print(f"simbench: simulation stopped: {exc} (frames and metrics.json up to there are kept)",
+        print(f"{prog}: simulation stopped: {exc} (frames and metrics.json up to there are kept)",
               file=sys.stderr)
         return 3
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
-        print(f"simbench: interrupted ({signal.Signals(signum).name}; what was computed is kept)", file=sys.stderr)
+        print(f"{prog}: interrupted ({signal.Signals(signum).name}; what was computed is kept)", file=sys.stderr)
         return 128 + signum
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    run: Callable[[argparse.Namespace], int] = args.run
+    return run_reporting(lambda: run(args))

@@ -21,7 +21,7 @@ import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
-from simbench.render.passes.raster import TILE, FrameFragments
+from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -83,13 +83,10 @@ def _reads_triangle(b: CountedBuffers, pixel: int, tri: int) -> bool:
     """Whether the direct pass read the triangle of a shaded pixel to resolve it: a thread resolves a tile's
     column top to bottom and keeps the triangle of the last pixel drawn (direct.py), over a kept layer only
     in the tiles the dynamic list reached in this frame or the last."""
+    if not resolves_pixel(b.fragments, pixel, b.width):
+        return False
     x = pixel % b.width
     y = pixel // b.width
-    f = b.fragments
-    if f.was_dirty.shape[0] > 0:
-        tile = (y // TILE) * f.tiles_x + x // TILE
-        if f.was_dirty[tile] == 0 and f.is_dirty[tile] == 0:
-            return False
     above = y - 1
     while above >= (y // TILE) * TILE:
         last = b.triangle[above * b.width + x]

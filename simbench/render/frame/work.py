@@ -82,7 +82,8 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # shadow rays' traversal is counted where they are traced (direct, SSR hits, the fallback)
     direct = (s.pixels * 12 + c.shaded_pixels * s.lights * s.taps_per_light * MAP_TAP + c.any[1] * NODE
               + c.any[2] * LEAF_TEST)
-    # a resolve reads a pixel's triangle only where it differs from the pixel's above in its tile column
+    # a resolve reads a pixel's triangle only where it differs from that of the last pixel drawn above it
+    # in its tile's column (counters._reads_triangle)
     direct += c.triangle_reads * TRIANGLE_SHADING
     if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back and are
         # resolved (every pixel reads its tile's flags); elsewhere the kept G-buffer is read

@@ -23,6 +23,7 @@ from simbench.render.passes.raster import (
     fragment_triangle,
     hold_triangle,
     resolve_held,
+    resolves_pixel,
     stored_surface,
     surface_point,
     write_background,
@@ -90,10 +91,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         x = t % view.width
         y0 = (t // view.width) * TILE
         over_kept = fragments.was_dirty.shape[0] > 0
-        kept = False
-        if over_kept:
-            tile = (y0 // TILE) * fragments.tiles_x + x // TILE
-            kept = fragments.was_dirty[tile] == 0 and fragments.is_dirty[tile] == 0
+        kept = not resolves_pixel(fragments, y0 * view.width + x, view.width)  # the column lies in one tile
         tris = geometry.triangles
         materials = lighting.materials
         held = HeldTriangle()

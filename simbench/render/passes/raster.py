@@ -347,7 +347,6 @@ class HeldTriangle:
     n0: wp.vec3  # the corner normals (normals.py)
     n1: wp.vec3
     n2: wp.vec3
-    material: int
     object: int
     reflectivity: float
     albedo: wp.vec3  # the material's (material.albedo_at)
@@ -373,7 +372,6 @@ def hold_triangle(view: PinholeView, tris: SceneTriangles, materials: MaterialTa
     held.n1 = n1
     held.n2 = n2
     mat = triangle_material(tris, tri)
-    held.material = mat
     held.object = triangle_object(tris, tri)
     held.reflectivity = materials.reflectivity[mat]
     held.albedo = materials.albedo[mat]
@@ -519,6 +517,16 @@ class FrameFragments:
     was_dirty: wp.array(dtype=wp.int32)
     is_dirty: wp.array(dtype=wp.int32)
     tiles_x: int
+
+
+@wp.func
+def resolves_pixel(fragments: FrameFragments, pixel: int, width: int) -> bool:
+    """Whether the frame resolves the pixel from its fragment: always, but over a kept layer only in the
+    tiles the dynamic list reached in this frame or the last (elsewhere the kept G-buffer stands)."""
+    if fragments.was_dirty.shape[0] == 0:
+        return True
+    tile = tile_of(pixel, width, fragments.tiles_x)
+    return fragments.was_dirty[tile] != 0 or fragments.is_dirty[tile] != 0
 
 
 class _Draw:
