@@ -58,3 +58,23 @@ def brute_force_closest(vertices: np.ndarray, faces: np.ndarray, origins: np.nda
         ambiguous = (closer < best_t[sl][:, None]).any(axis=1)
         margin[sl] = np.where(ambiguous, 0.0, margin[sl])
     return best_t, best_tri, best_u, best_v, margin
+
+
+def brute_force_coverage(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, directions: np.ndarray):
+    """Every (ray, triangle) pair of rays from one origin, in float64: the distance along the ray to the
+    triangle's plane (inf where the plane is not ahead or is edge-on) and the pair's smallest
+    barycentric coordinate (>= 0: the ray passes inside the triangle; near 0: it grazes an edge)."""
+    v0 = vertices[faces[:, 0]].astype(np.float64)
+    e1 = vertices[faces[:, 1]].astype(np.float64) - v0
+    e2 = vertices[faces[:, 2]].astype(np.float64) - v0
+    d = directions.astype(np.float64)[:, None, :]
+    p = np.cross(d, e2[None])
+    det = np.einsum("rtk,tk->rt", p, e1)
+    s = origin.astype(np.float64)[None] - v0
+    q = np.cross(s, e1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.einsum("rtk,tk->rt", p, s) / det
+        v = np.einsum("rk,tk->rt", directions.astype(np.float64), q) / det
+        t = np.einsum("tk,tk->t", e2, q)[None] / det
+    t = np.where((det != 0) & (t > 0), t, np.inf)
+    return t, np.fmin(np.fmin(u, v), 1 - u - v)

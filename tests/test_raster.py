@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 import warp as wp
-from reference import brute_force_closest
+from reference import brute_force_closest, brute_force_coverage
 
 from simbench.render.frame.types import pinhole_view
-from simbench.render.passes.raster import Rasterizer, surface_points
+from simbench.render.passes.raster import NEAR, TILE, Rasterizer, surface_points
 from simbench.render.passes.shadows import caster_bounds, light_camera, static_casters
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import Camera, Light, build_scene
@@ -188,3 +188,45 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     clear = margin > 1e-4
     assert (tri[clear] == 1).sum() > 0.2 * W * H
     np.testing.assert_array_equal(g.triangle.numpy()[clear], tri[clear])
+
+
+def test_the_draws_counts_bound_brute_force_coverage(device):
+    """The rasterizer's counts against every (triangle, pixel) pair: the fragments written are the pairs
+    whose pixel ray passes inside the triangle in front of the near plane (those grazing an edge may go
+    either way), every pixel tested is a pixel of an item, and the items are (triangle, tile) pairs: all
+    those holding a written fragment, and only tiles the triangle's projected box reaches, a pixel
+    wider each side."""
+    w, h = 64, 36
+    scene = build_scene(load_scenario("bunnies", Overrides(count=2, resolution=(w, h))), device)
+    lists = (scene.render.static, scene.render.dynamic)
+    vertices = np.concatenate([t.points.numpy() for t in lists]).astype(np.float64)
+    faces = np.concatenate([scene.render.static.indices.numpy().reshape(-1, 3),
+                            scene.render.dynamic.indices.numpy().reshape(-1, 3) + scene.render.static.num_vertices])
+    camera = scene.render.camera
+    r = Rasterizer((w, h), *lists, scene.render.materials)
+    r.rasterize(pinhole_view(camera, w, h))
+    tiles, tested, written = r.work.numpy()[0].sum(0)
+    o, d = _pixel_rays(camera, w, h)
+    t, margin = brute_force_coverage(vertices, faces, o[0], d.astype(np.float32))
+    ahead = t > NEAR  # d's component along the view axis is 1: t is the view depth
+    inside, grazing = ahead & (margin > 1e-6), ahead & (np.abs(margin) <= 1e-6)
+    assert inside.sum() <= written <= inside.sum() + grazing.sum() and written <= tested
+    assert written > inside.any(axis=1).sum()  # some pixels see several layers: bunnies over the floor
+    pixel_tile = (np.arange(h)[:, None] // TILE * r.tiles_x + np.arange(w)[None] // TILE).reshape(-1)
+    pixel, triangle = np.nonzero(inside)
+    assert tiles >= len(np.unique(pixel_tile[pixel] * len(faces) + triangle))
+    right, up, forward = camera.basis()
+    rel = vertices[faces] - camera.position  # triangles x corners x 3
+    z = rel @ forward
+    tan_half = np.tan(np.radians(camera.fov_deg) / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = ((rel @ right) / z / (tan_half * w / h) + 1) / 2 * w
+        y = (1 - (rel @ up) / z / tan_half) / 2 * h
+    in_front = (z > NEAR).all(axis=1)
+    x0, x1 = np.floor(x.min(1)) - 1, np.floor(x.max(1)) + 1
+    y0, y1 = np.floor(y.min(1)) - 1, np.floor(y.max(1)) + 1
+    columns = np.clip(x1 // TILE, -1, r.tiles_x - 1) - np.clip(x0 // TILE, 0, r.tiles_x) + 1
+    rows = np.clip(y1 // TILE, -1, r.tiles_y - 1) - np.clip(y0 // TILE, 0, r.tiles_y) + 1
+    boxed = np.where(in_front, np.maximum(columns, 0) * np.maximum(rows, 0), 0)
+    crossing = (z > NEAR).any(axis=1) & ~in_front  # boxed by their part in front: at most the screen
+    assert tiles <= boxed.sum() + crossing.sum() * r.tiles_x * r.tiles_y

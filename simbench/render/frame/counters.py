@@ -1,8 +1,8 @@
 """A frame's counters, reduced on the device so that `stats()` reads back a few integers, not the
 per-pixel buffers: pixels per SSR status, SSR's march (loop passes, depth samples, pyramid cells), the
 rays traced (closest and any hit: rays, tree nodes visited, triangles tested, fallback rays reaching
-each bounce), the pixels shaded and blurred, and the rasterizers' tile rows, pixels tested and
-fragments written.
+each bounce), the pixels shaded and blurred, and the rasterizers' (triangle, tile) items, pixels tested
+and fragments written.
 
 The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
 here a fixed grid of threads sums strided ranges locally and adds its totals once, so few atomics
@@ -175,7 +175,7 @@ class FrameCounts(NamedTuple):
     seam_pixels: int  # pixels compose blurred
     seam_tested: int  # pixels whose neighbourhood compose read (their tiles held both kinds of reflection)
     seam_tile_reads: int  # tile flags compose read
-    raster: tuple[int, int, int]  # the camera's draw: tile rows, pixels tested, fragments written
+    raster: tuple[int, int, int]  # the camera's draw: triangle tiles, pixels tested, fragments written
     maps: tuple[int, int, int]  # the shadow maps' draws, all lights
     refresh: tuple[int, int, int]  # the static layers' draws, when they were redrawn in this frame
     dirty_tiles: tuple[int, int]  # over kept static layers: the camera's, the maps' 8x8 tiles touched

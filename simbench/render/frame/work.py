@@ -25,7 +25,7 @@ SURFACE = 28  # a pixel's depth and both normals: where a reflected ray starts
 TRIANGLE = 48  # three indices and three vertices
 TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: shading a hit
 SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count and the scan out
-ROW = 116  # a tile row: the owner search, tile box, edges and vertices of its triangle
+TRIANGLE_TILE = 116  # a (triangle, tile) item: the owner search, tile box, edges and vertices of its triangle
 NODE = 64  # a traversal step: two child records
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
@@ -51,10 +51,10 @@ class FrameShape:
     refits: bool  # the dynamic tree is our LBVH, refit each frame
 
 
-def _raster(rows_tested_written: tuple[int, int, int], triangles: int, fragment_bytes: int) -> dict:
-    rows, tested, written = rows_tested_written
-    return {"triangles": triangles, "tile_rows": rows, "fragments_tested": tested, "fragments_written": written,
-            "bytes": triangles * SETUP + rows * ROW + written * fragment_bytes}
+def _raster(tiles_tested_written: tuple[int, int, int], triangles: int, fragment_bytes: int) -> dict:
+    tiles, tested, written = tiles_tested_written
+    return {"triangles": triangles, "triangle_tiles": tiles, "fragments_tested": tested,
+            "fragments_written": written, "bytes": triangles * SETUP + tiles * TRIANGLE_TILE + written * fragment_bytes}
 
 
 def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_layers: bool) -> dict[str, dict]:
@@ -115,10 +115,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["compose"]["bytes"] = (s.pixels * 8 + s.seam_tiles * 4 + c.reflective_pixels * (24 + 32)
                                 + c.seam_tile_reads * 4 + c.seam_tested * 9 * 8 + c.seam_pixels * blur * 20)
     if refreshed:
-        rows, tested, written = c.refresh
-        work["static_layers"] = {"tile_rows": rows, "fragments_tested": tested, "fragments_written": written,
-                                 "bytes": (s.static_triangles + s.caster_triangles * s.lights) * SETUP + rows * ROW
-                                 + written * 16}
+        tiles, tested, written = c.refresh
+        work["static_layers"] = {"triangle_tiles": tiles, "fragments_tested": tested, "fragments_written": written,
+                                 "bytes": (s.static_triangles + s.caster_triangles * s.lights) * SETUP
+                                 + tiles * TRIANGLE_TILE + written * 16}
     return work
 
 

@@ -11,12 +11,13 @@ triangle crossing the plane beside the view gets no tiles at all. Depth is exact
 perspective-correct: the ray-plane distance along d, whose component along the view axis is 1, so
 `depth` is view-space z.
 
-Work is spread over (triangle, 8-pixel tile column, pixel row) items, each the pixels of one tile's
-row inside the triangle's pixel box (its corners' projection, a pixel wider each side): a per-triangle
-count of its items, an exclusive scan, then a fixed grid of threads strides over all items (the total
-is read on the device: no host round-trip, no capacity to overflow). A screen-sized triangle is thus
-many threads' work, never one thread's, and a triangle of a few pixels tests a few pixels: a row tests
-only the span its edge functions allow (_row_span). Fragments resolve by an atomic minimum on (depth
+Work is spread over (triangle, 8x8 tile) items, each the pixels of one tile inside the triangle's
+pixel box (its corners' projection, a pixel wider each side): a per-triangle count of its items, an
+exclusive scan, then a fixed grid of threads strides over all items (the total is read on the device:
+no host round-trip, no capacity to overflow). An item finds its triangle and reads it once for the
+tile's up to 8 rows. A screen-sized triangle is thus many threads' work, never one thread's, and a
+triangle of a few pixels tests a few pixels: a row tests only the span its edge functions allow
+(_row_span). Fragments resolve by an atomic minimum on (depth
 bits, triangle id): deterministic whatever the order, nearer wins, ties go to the lower triangle id.
 
 Fill rule: top-left on edge functions oriented so that inside is positive; a pixel centre exactly on
@@ -186,7 +187,8 @@ def _setup_kernel(
         for ty in range(ty0, ty1):
             for tx in range(tx0, tx1):
                 dirty[ty * tiles_x + tx] = 1
-    tile_count[tri] = (tx1 - tx0) * (pixels[3] - pixels[1] + 1)  # a work item per tile column and pixel row
+    # a work item per tile the pixel box reaches: the box's rows may start a row above the tile box
+    tile_count[tri] = (tx1 - tx0) * (pixels[3] // TILE - pixels[1] // TILE + 1)
 
 
 @wp.func_native("""
@@ -237,50 +239,50 @@ def _fragment_kernel(
     # Data out:
     fragments: wp.array(dtype=wp.uint64),
     depth_bits: wp.array(dtype=wp.uint32),
-    work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tile rows, pixels tested, fragments written
+    work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tiles, pixels tested, fragments written
 ):
-    """Each thread strides over (triangle, tile column, pixel row) items and tests the row's pixels of the
-    tile that lie in the triangle's pixel box; a fragment
-    goes into `fragments` as a (depth, global triangle) key or, `depth_only`, into `depth_bits` as its
-    depth."""
+    """Each thread strides over (triangle, tile) items and tests the tile's pixels that lie in the
+    triangle's pixel box, row by row; a fragment goes into `fragments` as a (depth, global triangle)
+    key or, `depth_only`, into `depth_bits` as its depth."""
     tile_offset = setup.tile_offset
     total = tile_offset[count - 1] + setup.tile_count[count - 1]
-    rows = int(0)
+    tiles = int(0)
     tested = int(0)
     written = int(0)
     for item in range(wp.tid(), total, work.shape[1]):  # a thread per column of `work`
-        rows += 1
+        tiles += 1
         tri = _owner_of_pair(tile_offset, count, item)
         box = setup.tile_box[tri]
         pixels = setup.pixel_box[tri]
         k = item - tile_offset[tri]
         w = box[2] - box[0]
         tx = box[0] + k % w
-        py = pixels[1] + k // w
+        ty = pixels[1] // TILE + k // w
         e0 = setup.edges[tri, 0]
         e1 = setup.edges[tri, 1]
         e2 = setup.edges[tri, 2]
         v0, v1, v2 = triangle_vertices(tris, first + tri)
         n = wp.cross(v1 - v0, v2 - v0)
         plane = wp.dot(n, v0 - view.eye)
-        y = float(py) + 0.5
-        span = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
-        span = _row_span(e0, y, span[0], span[1])
-        span = _row_span(e1, y, span[0], span[1])
-        span = _row_span(e2, y, span[0], span[1])
-        for px in range(span[0], span[1]):
-            x = float(px) + 0.5
-            tested += 1
-            if _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
-                depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                if depth > NEAR:
-                    written += 1
-                    if depth_only != 0:
-                        wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
-                    else:
-                        key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
-                        wp.atomic_min(fragments, py * view.width + px, key)
-    work[slot, wp.tid()] = wp.vec3i(rows, tested, written)
+        columns = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
+        for py in range(wp.max(ty * TILE, pixels[1]), wp.min(ty * TILE + TILE, pixels[3] + 1)):
+            y = float(py) + 0.5
+            span = _row_span(e0, y, columns[0], columns[1])
+            span = _row_span(e1, y, span[0], span[1])
+            span = _row_span(e2, y, span[0], span[1])
+            for px in range(span[0], span[1]):
+                x = float(px) + 0.5
+                tested += 1
+                if _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
+                    depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
+                    if depth > NEAR:
+                        written += 1
+                        if depth_only != 0:
+                            wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
+                        else:
+                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
+                            wp.atomic_min(fragments, py * view.width + px, key)
+    work[slot, wp.tid()] = wp.vec3i(tiles, tested, written)
 
 
 @wp.kernel
@@ -558,7 +560,7 @@ class Rasterizer:
     every other tile's G-buffer still holds the static layer's. `dirty[target, 0, tile]` says which
     tiles the last frame reached, `dirty[target, 1, tile]` which this one does (moved along on the
     device, so a captured graph replays it right).
-    `work[slot, thread]` holds each draw's counts (tile rows, pixels tested, fragments written): slot
+    `work[slot, thread]` holds each draw's counts (tiles, pixels tested, fragments written): slot
     `target` for a frame's draw, `targets + target` for its static layer's."""
 
     def __init__(self, size: tuple[int, int], static: TriangleList, dynamic: TriangleList, materials: Materials,
