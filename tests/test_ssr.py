@@ -32,7 +32,8 @@ def test_depth_pyramid_is_the_depth_range_of_each_cell(device):
     buffers = DepthPyramidBuffers(width, height, device)
     p = build_depth_pyramid(wp.array(depth.reshape(-1), dtype=wp.float32, device=device), view, wp.vec4(*floor),
                             buffers)
-    flat = p.cells.numpy()
+    over_farthest = p.over_farthest.numpy()
+    flat = np.stack([p.nearest.numpy(), over_farthest[:, 1], over_farthest[:, 0]], axis=1)  # near, far, over
     x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     w = np.array(view.d0) + x[..., None] * np.array(view.dx) + y[..., None] * np.array(view.dy)
     plane_k = (w @ floor[:3]) / (floor[3] - floor[:3] @ camera.position)
@@ -73,7 +74,10 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count, sets):
         status = renderer.ssr_mask().copy()
         reflection = renderer.frame.reflection.numpy()[status.reshape(-1) == SSR_HIT]
         reflective = status.reshape(-1) != NOT_REFLECTIVE  # the only pixels whose march work is written
-        passes = renderer.frame.march_work.numpy()[reflective, 0]
+        work = renderer.frame.march_work.numpy()[reflective]
+        passes = work[:, 0]
+        assert np.all(work[:, 3] <= work[:, 2])  # of the cells tested, those the nearest depth decided
+        assert (work[:, 3].sum() > 0) == (levels > 0)
         assert renderer.stats().ssr_march_passes == passes.sum()  # the device reduction counts them all
         results.append((status, reflection, passes.sum()))
     (plain_status, plain_colour, plain_passes), (fast_status, fast_colour, fast_passes) = results

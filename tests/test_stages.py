@@ -174,7 +174,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     for y in range(1, height):  # runs down the columns, as surfaces give
         same = rng.random(width) < 0.6
         triangle[y, same] = triangle[y - 1, same]
-    march = rng.integers(0, 40, (n, 3))
+    march = rng.integers(0, 40, (n, 4))
     direct = rng.integers(0, 9, (n, 3))
     seams = rng.integers(0, 5, n) * SEAM_WORK + rng.choice([0, 1, 3], n)
     path = rng.integers(0, 9, (n, 6))
@@ -182,7 +182,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     raster = rng.integers(0, 50, (2, threads, 3))
     maps = rng.integers(0, 50, (2 * lights, threads, 3))
     frame = FrameBuffers(width, height, device)
-    frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec3i), arr(direct, wp.vec3i)
+    frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec4i), arr(direct, wp.vec3i)
     frame.seams, frame.fallback_work = arr(seams), arr(path, PathWork)
     frame.failures.count = arr(np.array([listed]))
     tiles = tiles_x * 7

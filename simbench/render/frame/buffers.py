@@ -21,7 +21,7 @@ class SSRBuffers:
 
     status: wp.array(dtype=wp.int32)
     reflection: wp.array(dtype=wp.vec3)
-    march_work: wp.array(dtype=wp.vec3i)
+    march_work: wp.array(dtype=wp.vec4i)
     hit_point: wp.array(dtype=wp.vec3)
     hit_triangle: wp.array(dtype=wp.int32)
     failed: wp.array(dtype=wp.int32)  # 1 where the fallback takes the pixel (its list's flags)
@@ -82,8 +82,9 @@ class FrameBuffers:
         self.direct_work = wp.zeros(pixels, dtype=RayWork, device=device)
         self.status = wp.zeros(pixels, dtype=wp.int32, device=device)  # SSR's (frame/types.py)
         self.reflection = wp.zeros(pixels, dtype=wp.vec3, device=device)
-        # SSR's march, its work: loop passes (samples, cell tests, descents), depth samples, cell tests
-        self.march_work = wp.zeros(pixels, dtype=wp.vec3i, device=device)
+        # SSR's march, its work: loop passes (samples, cell tests, descents), depth samples, cell tests,
+        # those the cell's nearest depth alone decided
+        self.march_work = wp.zeros(pixels, dtype=wp.vec4i, device=device)
         self.ssr_hit_point = wp.zeros(pixels, dtype=wp.vec3, device=device)  # where an SSR_HIT's ray hits
         self.ssr_hit_triangle = wp.zeros(pixels, dtype=wp.int32, device=device)
         self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work

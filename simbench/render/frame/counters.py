@@ -27,7 +27,7 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
-_FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 3),
+_FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
            ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
@@ -46,7 +46,7 @@ class CountedBuffers:
 
     status: wp.array(dtype=wp.int32)
     triangle: wp.array(dtype=wp.int32)  # the G-buffer's: a shaded pixel has one
-    march_work: wp.array(dtype=wp.vec3i)
+    march_work: wp.array(dtype=wp.vec4i)
     direct_work: wp.array(dtype=RayWork)
     seams: wp.array(dtype=wp.int32)
     fallback_work: wp.array(dtype=PathWork)
@@ -133,6 +133,7 @@ def _frame_counts_kernel(
         if s != NOT_REFLECTIVE:
             m = b.march_work[pixel]
             local = _add_rays(local, _MARCH, m[0], m[1], m[2])
+            local[_MARCH + 3] += wp.int64(m[3])
             seam = b.seams[pixel]  # buffers.SEAM_WORK
             local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
             local[_SEAMS + 1] += wp.int64(seam % 2)
@@ -169,7 +170,8 @@ class FrameCounts(NamedTuple):
     rays_per_bounce: list[int]  # fallback rays reaching each bounce
     closest: tuple[int, int, int]  # the fallback's reflection rays: rays, tree nodes visited, triangles tested
     any: tuple[int, int, int]  # shadow rays, their nodes and triangles
-    march: tuple[int, int, int]  # SSR's loop passes, depth samples and pyramid cell tests
+    march: tuple[int, int, int, int]  # SSR's loop passes, depth samples, pyramid cell tests, those decided by
+    # the cell's nearest depth alone
     shaded_pixels: int  # pixels the direct pass shaded (not the background)
     triangle_reads: int  # triangles the direct pass read to resolve them (a thread's pixels share most)
     seam_pixels: int  # pixels compose blurred
@@ -217,7 +219,8 @@ class FrameCounters:
             ssr_pixels=c[_STATUS + SSR_HIT] + c[_STATUS + SSR_SKY], sky_pixels=c[_STATUS + SSR_SKY],
             failed=sum(failures.values()), failures=failures, reflective_pixels=reflective,
             rays_per_bounce=c[_BOUNCE: _BOUNCE + bounces], closest=three(_CLOSEST), any=three(_ANY),
-            march=three(_MARCH), shaded_pixels=c[_SHADED], triangle_reads=c[_TRIANGLE_READS], seam_pixels=c[_SEAMS],
+            march=(*three(_MARCH), c[_MARCH + 3]), shaded_pixels=c[_SHADED], triangle_reads=c[_TRIANGLE_READS],
+            seam_pixels=c[_SEAMS],
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]), also=also)
 

@@ -30,6 +30,7 @@ NODE = 64  # a traversal step: two child records
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
 PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
+NEAREST = 4  # a cell test the nearest depth alone decides
 TILE_PIXELS = 64  # an 8x8 tile's
 
 
@@ -73,7 +74,7 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "triangles_read": c.triangle_reads,
                    "shadow_rays": c.any[0]},
         "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
-                "samples": c.march[1], "cell_tests": c.march[2]},
+                "samples": c.march[1], "cell_tests": c.march[2], "cells_passed_by_nearest": c.march[3]},
         "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
         "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tile_reads": c.seam_tile_reads,
                     "seam_tested": c.seam_tested, "seam_pixels": c.seam_pixels},
@@ -104,7 +105,7 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # out (a reflective pixel's march work too); the flags scanned (read, offsets out) and scattered (read)
     work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 8 + 12) + levels * PYRAMID_CELL + c.reflective_pixels * 12
                             + (c.reflective_pixels - kept) * (SURFACE + 24 + 28) + kept * 4 + c.march[1] * 4
-                            + c.march[2] * PYRAMID_CELL
+                            + c.march[3] * NEAREST + (c.march[2] - c.march[3]) * PYRAMID_CELL
                             + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 32))
     work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + 24) + kept * 28 + c.closest[1] * NODE
                                  + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)

@@ -15,15 +15,17 @@ A cell keeps its nearest and farthest depth, and the most its pixels' 1/z exceed
 plane, the static list's largest (the floor): over a plane seen at a slant, a large cell's nearest
 depth is far nearer than where the ray crosses it, so the depth range alone would descend to small
 cells all along the floor, while the ray's 1/z less the plane's is affine along the segment and
-bounds the cell exactly from the stretch's two ends (`_in_front_over_plane`). The samples taken, the
-step count and so every status and colour are those of the plain DDA (`pyramid_levels = 0`); most
+bounds the cell exactly from the stretch's two ends (`_in_front_over_plane`). Most tests end on the
+nearest depth alone, so it is kept apart and the rest of a cell is read only when they do not. The
+samples taken, the step count and so every status and colour are those of the plain DDA (`pyramid_levels = 0`); most
 rays, which leave the screen or run into the sky, just cost a few cell jumps instead of hundreds of
 steps. A cell is tried at most once per level until the march leaves it, and the cells holding the
 origin's pixel never unless the ray starts on the reference plane (they hold the origin's own
 depth): a second try of a failed cell almost never passes. A cell that fails still lets the march
 skip the samples before the ray's depth reaches the cell's nearest, and the march stops at the first
 sample that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
-(`march_work`: loop passes, depth samples and cell tests; `benchmarks/render.py`).
+(`march_work`: loop passes, depth samples, cell tests and those the nearest depth decided;
+`benchmarks/render.py`).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
@@ -103,12 +105,14 @@ class SSRParams:
 class DepthPyramid:
     """Per square cell of 4^l pixels, l = 1..PYRAMID_LEVELS (level 0: the depth buffer), clipped to the
     screen: the nearest and farthest view depth, and the most any pixel's 1/z exceeds the reference
-    plane's there (plane_inverse_depth, at the pixel's centre). One array, level after level, each
-    row-major. A cell's index is arithmetic on the level: a small vector indexed by a run-time level
+    plane's there (plane_inverse_depth, at the pixel's centre). Two arrays, each level after level, each
+    row-major: the nearest depth apart, since most cell tests end on it, and the rest is read only when
+    they do not. A cell's index is arithmetic on the level: a small vector indexed by a run-time level
     would live in local memory (the GPU's slow, per-thread memory), and the march looks cells up on
     every pass."""
 
-    cells: wp.array(dtype=wp.vec3)  # (nearest, farthest, inverse depth over the plane's at most)
+    nearest: wp.array(dtype=wp.float32)
+    over_farthest: wp.array(dtype=wp.vec2)  # (inverse depth over the plane's at most, farthest depth)
     width: int  # of the depth buffer
     offset_2: int  # where level 2 starts (level 1 at 0)
     offset_3: int
@@ -293,10 +297,10 @@ def _pyramid_level_kernel(
     offset: int,
     cells_x: int,
     # Data out:
-    cells: wp.array(dtype=wp.vec3),
+    pyramid: DepthPyramid,
 ):
     """One cell's bounds over its 4 x 4 children: the depth buffer's pixels (child_offset < 0: level 1)
-    or the cells of the level below, at `child_offset` in `cells`."""
+    or the cells of the level below, at `child_offset` in the pyramid's arrays."""
     cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
     plane_k = plane_inverse_depth(view, plane)
     nearest = float(wp.inf)
@@ -307,17 +311,19 @@ def _pyramid_level_kernel(
             x = 4 * cx + i
             y = 4 * cy + j
             if x < child_cells_x and y < child_cells_y:
-                child = wp.vec3()
                 if child_offset < 0:
                     z = depth[y * child_cells_x + x]  # inf where nothing was drawn: 1/z = 0
-                    over = 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5)
-                    child = wp.vec3(z, z, over)
+                    nearest = wp.min(nearest, z)
+                    farthest = wp.max(farthest, z)
+                    most_over = wp.max(most_over, 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5))
                 else:
-                    child = cells[child_offset + y * child_cells_x + x]
-                nearest = wp.min(nearest, child[0])
-                farthest = wp.max(farthest, child[1])
-                most_over = wp.max(most_over, child[2])
-    cells[offset + cy * cells_x + cx] = wp.vec3(nearest, farthest, most_over)
+                    child = child_offset + y * child_cells_x + x
+                    nearest = wp.min(nearest, pyramid.nearest[child])
+                    farthest = wp.max(farthest, pyramid.over_farthest[child][1])
+                    most_over = wp.max(most_over, pyramid.over_farthest[child][0])
+    cell = offset + cy * cells_x + cx
+    pyramid.nearest[cell] = nearest
+    pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
 
 
 def reference_plane(points: np.ndarray, indices: np.ndarray) -> wp.vec4:
@@ -355,7 +361,8 @@ class DepthPyramidBuffers:
             self.offset[level] = total
             total += self.cells_x[level] * self.cells_y[level]
         self.pyramid = DepthPyramid()
-        self.pyramid.cells = wp.zeros(total, dtype=wp.vec3, device=device)
+        self.pyramid.nearest = wp.zeros(total, dtype=wp.float32, device=device)
+        self.pyramid.over_farthest = wp.zeros(total, dtype=wp.vec2, device=device)
         self.pyramid.width = width
         self.pyramid.offset_2 = self.offset[2]
         self.pyramid.offset_3 = self.offset[3]
@@ -373,7 +380,7 @@ def build_depth_pyramid(depth: wp.array, view: PinholeView, plane: wp.vec4,
         children = (-1, b.width, b.height) if level == 1 else (b.offset[below], b.cells_x[below], b.cells_y[below])
         wp.launch(_pyramid_level_kernel, (b.cells_y[level], b.cells_x[level]),
                   inputs=[view, plane, depth, *children, b.offset[level], b.cells_x[level]],
-                  outputs=[b.pyramid.cells], device=depth.device)
+                  outputs=[b.pyramid], device=depth.device)
     return b.pyramid
 
 
@@ -416,13 +423,14 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
            delta: wp.vec2, z0: float, z1: float, ends_outside_scene: int):
     """Walk the screen segment s0 -> s0 + delta (view depths z0 -> z1) over the depth buffer.
     Returns (status, candidate pixel, work); the pixel is -1 unless a sample reached the depth
-    buffer; the work is (loop passes: each a sample, a cell test or a descent; depth samples; cell tests).
+    buffer; the work is (loop passes: each a sample, a cell test or a descent; depth samples; cell tests;
+    cell tests the nearest depth alone decided).
     A walk that reaches the segment's end in front of every sample is DISTANCE, or SSR_SKY if that end
     lies on the scene's box (`ends_outside_scene`): then the end itself is sampled too, and must also
     lie in front of the plane of the surface seen there (the pixel's centre depth alone misses a ray
     that slips under a surface seen at a grazing angle within its last pixel)."""
     if wp.max(wp.abs(delta[0]), wp.abs(delta[1])) < 1.0:
-        return DISTANCE, -1, wp.vec3i(0)
+        return DISTANCE, -1, wp.vec4i(0)
     seg = _segment(view, params.reference_plane, s0, delta, z0, z1, params.stride)
     end_under_surface = int(0)
     z_prev = z0
@@ -443,6 +451,7 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
     passes = int(0)
     samples = int(0)
     cells = int(0)
+    by_nearest = int(0)
     for _ in range((top + 1) * (params.max_steps + 1) + top):  # each pass steps or descends
         passes += 1
         if i >= params.max_steps:
@@ -476,20 +485,27 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
             if last >= i:
                 z_last = _depth_along(seg, float(last + 1) * seg.step)
                 cells += 1
-                cell = pyramid.cells[cell_index]
-                # of everything in the cell: no sample can hit (over a plane seen at a slant, as the
-                # floor is, the nearest depth of a large cell is far nearer than where the ray crosses it)
-                in_front = wp.max(z_prev, z_last) < cell[0] or _in_front_over_plane(
-                    seg, float(i + 1) * seg.step, float(last + 1) * seg.step, cell[2])
-                behind = wp.min(z_prev, z_last) > cell[1] + params.thickness  # of everything, beyond thickness
-                if behind:  # every sample passes behind: whatever follows, the answer is BEHIND
-                    return BEHIND, -1, wp.vec3i(passes, samples, cells)
+                nearest = pyramid.nearest[cell_index]
+                # in front of everything in the cell: no sample can hit
+                in_front = wp.max(z_prev, z_last) < nearest
+                if in_front:
+                    by_nearest += 1
+                else:
+                    over_farthest = pyramid.over_farthest[cell_index]
+                    # beyond everything by more than the thickness: every sample passes behind, and
+                    # whatever follows, the answer is BEHIND
+                    if wp.min(z_prev, z_last) > over_farthest[1] + params.thickness:
+                        return BEHIND, -1, wp.vec4i(passes, samples, cells, by_nearest)
+                    # over a plane seen at a slant, as the floor is, the nearest depth of a large cell is
+                    # far nearer than where the ray crosses it
+                    in_front = _in_front_over_plane(seg, float(i + 1) * seg.step, float(last + 1) * seg.step,
+                                                    over_farthest[0])
                 if in_front:
                     i = last + 1
                     z_prev = z_last
                     level = wp.min(level + 1, top)
                     continue
-                front = _last_sample_in_front(seg, i, last, z_prev, cell[0])
+                front = _last_sample_in_front(seg, i, last, z_prev, nearest)
                 if front >= i:  # the samples before the ray reaches the cell's nearest depth cannot hit
                     z_prev = _depth_along(seg, float(front + 1) * seg.step)
                     i = front + 1
@@ -513,14 +529,14 @@ def _march(gbuffer: GBuffer, view: PinholeView, params: SSRParams, pyramid: Dept
         samples += 1
         scene_z = gbuffer.depth[q]
         if z_hi >= scene_z and z_lo <= scene_z + params.thickness:
-            return SSR_HIT, q, wp.vec3i(passes, samples, cells)
+            return SSR_HIT, q, wp.vec4i(passes, samples, cells, by_nearest)
         if z_lo > scene_z + params.thickness:  # what the ray passes behind may hide what it hits first
-            return BEHIND, -1, wp.vec3i(passes, samples, cells)
+            return BEHIND, -1, wp.vec4i(passes, samples, cells, by_nearest)
         if ends_outside_scene != 0 and t == 1.0 and _behind_surface_plane(gbuffer, view, q, sp, z):
             end_under_surface = 1
         i += 1
         level = wp.min(1, top)
-    return result, -1, wp.vec3i(passes, samples, cells)
+    return result, -1, wp.vec4i(passes, samples, cells, by_nearest)
 
 
 @wp.func
@@ -551,7 +567,7 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
 
 
 @wp.func
-def _finish(out: SSRBuffers, pixel: int, status: int, work: wp.vec3i):
+def _finish(out: SSRBuffers, pixel: int, status: int, work: wp.vec4i):
     """A pixel's status, its march's work (a reflective pixel's: the counters read no other), and its flag
     in the fallback's list."""
     out.status[pixel] = status
@@ -583,13 +599,13 @@ def _ssr_kernel(
     reflection = out.reflection
     r = gbuffer.reflectivity[pixel]
     if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
-        _finish(out, pixel, NOT_REFLECTIVE, wp.vec3i(0))
+        _finish(out, pixel, NOT_REFLECTIVE, wp.vec4i(0))
         return
     if force_fallback != 0:
-        _finish(out, pixel, FORCED, wp.vec3i(0))
+        _finish(out, pixel, FORCED, wp.vec4i(0))
         return
     if is_kept(kept, gbuffer, pixel):
-        _finish(out, pixel, STATIC_KEPT, wp.vec3i(0))  # the fallback traces the dynamic list only (kept_first_hit)
+        _finish(out, pixel, STATIC_KEPT, wp.vec4i(0))  # the fallback traces the dynamic list only (kept_first_hit)
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
