@@ -101,9 +101,11 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     work["direct"]["bytes"] = direct
     levels = sum(s.pixels // 16**k for k in range(1, s.pyramid_levels + 1))
     kept = c.failures.get("static_kept", 0)  # not marched: their surface and status alone
-    # per pixel: its depth into the pyramid; triangle and reflectivity; status and the fallback's flag
-    # out (a reflective pixel's march work too); the flags scanned (read, offsets out) and scattered (read)
-    work["ssr"]["bytes"] = (s.pixels * (4 + 8 + 8 + 12) + levels * PYRAMID_CELL + c.reflective_pixels * 12
+    # per pixel: its depth into the pyramid; reflectivity; status and the fallback's flag out (a
+    # reflective pixel's march work too); the flags scanned (read, offsets out) and scattered (read); over
+    # kept answers a reflective pixel's kept surface and triangle (buffers.is_kept)
+    work["ssr"]["bytes"] = (s.pixels * (4 + 4 + 8 + 12) + levels * PYRAMID_CELL + c.reflective_pixels * 12
+                            + (c.reflective_pixels * 8 if static_layers else 0)
                             + (c.reflective_pixels - kept) * (SURFACE + 24 + 28) + kept * 4 + c.march[1] * 4
                             + c.march[3] * NEAREST + (c.march[2] - c.march[3]) * PYRAMID_CELL
                             + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 32))

@@ -300,7 +300,7 @@ class GBuffer:
     depth: wp.array(dtype=wp.float32)  # view-space z; inf where nothing was drawn (the point: surface_point)
     normal: wp.array(dtype=wp.vec3)  # geometric, facing the camera: ray offsets, back faces
     shading_normal: wp.array(dtype=wp.vec3)  # interpolated (normals.py), on the geometric one's side
-    reflectivity: wp.array(dtype=wp.float32)
+    reflectivity: wp.array(dtype=wp.float32)  # 0 where nothing was drawn: only a drawn pixel reflects
     object: wp.array(dtype=wp.int32)  # -1: background
     triangle: wp.array(dtype=wp.int32)  # -1: background
 

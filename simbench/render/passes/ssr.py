@@ -598,7 +598,7 @@ def _ssr_kernel(
     pixel = wp.tid()
     reflection = out.reflection
     r = gbuffer.reflectivity[pixel]
-    if gbuffer.triangle[pixel] < 0 or r <= 0.0 or params.bounces < 1:
+    if r <= 0.0 or params.bounces < 1:  # a pixel nothing was drawn in has none (GBuffer)
         _finish(out, pixel, NOT_REFLECTIVE, wp.vec4i(0))
         return
     if force_fallback != 0:
