@@ -9,23 +9,22 @@ then validated.
 
 Speed without changing the answer: a pyramid of cells of 4, 16, 64, 256, 1024 pixels a side lets the
 march jump over every sample of a cell at once when the ray's depth over that stretch (monotonic along
-the segment, so known from its two ends) is nearer than everything in the cell (no sample can hit),
-or farther than everything by more than the thickness (no sample can hit; every one passes behind).
-A cell keeps its nearest and farthest depth, and the most its pixels' 1/z exceeds that of a reference
-plane, the static list's largest (the floor): over a plane seen at a slant, a large cell's nearest
-depth is far nearer than where the ray crosses it, so the depth range alone would descend to small
-cells all along the floor, while the ray's 1/z less the plane's is affine along the segment and
-bounds the cell exactly from the stretch's two ends (`_in_front_over_plane`). Most tests end on the
-nearest depth alone, so it is kept apart and the rest of a cell is read only when they do not. The
-samples taken, the step count and so every status and colour are those of the plain DDA (`pyramid_levels = 0`); most
-rays, which leave the screen or run into the sky, just cost a few cell jumps instead of hundreds of
-steps. A cell is tried at most once per level until the march leaves it, and the cells holding the
-origin's pixel never unless the ray starts on the reference plane (they hold the origin's own
-depth): a second try of a failed cell almost never passes. A cell that fails still lets the march
-skip the samples before the ray's depth reaches the cell's nearest, and the march stops at the first
-sample that passes behind a surface, whose answer is BEHIND whatever follows. Counted per frame
-(`march_work`: loop passes, depth samples, cell tests and those the nearest depth decided;
-`benchmarks/render.py`).
+the segment, so known from its two ends) is nearer than everything in the cell (no sample can hit), or
+farther than everything by more than the thickness (no sample can hit; every one passes behind). A cell
+keeps its nearest and farthest depth, and the most its pixels' 1/z exceeds that of a reference plane,
+the static list's largest (the floor): over a plane seen at a slant, a large cell's nearest depth is
+far nearer than where the ray crosses it, so the depth range alone would descend to small cells all
+along the floor, while the ray's 1/z less the plane's is affine along the segment and bounds the cell
+exactly from the stretch's two ends (`_in_front_over_plane`). Most tests end on the nearest depth
+alone, so it is kept apart and the rest of a cell is read only when they do not. The samples taken, the
+step count and so every status and colour are those of the plain DDA (`pyramid_levels = 0`); most rays,
+which leave the screen or run into the sky, just cost a few cell jumps instead of hundreds of steps. A
+cell is tried at most once per level until the march leaves it, and the cells holding the origin's
+pixel never unless the ray starts on the reference plane (they hold the origin's own depth): a second
+try of a failed cell almost never passes. A cell that fails still lets the march skip the samples
+before the ray's depth reaches the cell's nearest, and the march stops at the first sample that passes
+behind a surface, whose answer is BEHIND whatever follows. Counted per frame (`march_work`: loop
+passes, depth samples, cell tests and those the nearest depth decided; `benchmarks/render.py`).
 
 Rays that see the sky (beyond the paper, `resolve_sky`): past the box round every vertex of the frame
 there is nothing to hit, so the segment ends where the ray leaves that box. A ray that reaches that
