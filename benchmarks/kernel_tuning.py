@@ -1,6 +1,6 @@
 """Benchmark: the heaviest per-frame kernels (SSR, direct shading, the ray-traced fallback) as they
-are, against copies compiled with a register cap or launched in blocks of 128 instead of 256, on the
-buffers of a real frame. Each variant's launch is captured 20 times in a CUDA graph; best of 5 replays.
+are, against copies compiled with a register cap or launched in the other block size (128 or 256), on
+the buffers of a real frame. Each variant's launch is captured 20 times in a CUDA graph; best of 5 replays.
 
 How the register caps and block sizes in `ssr.py`, `direct.py` and `raytrace.py` were chosen (the
 fastest variant summed over the scenes, where it beat the kernel as it was by 3% or more):
@@ -11,7 +11,6 @@ fastest variant summed over the scenes, where it beat the kernel as it was by 3%
 from __future__ import annotations
 
 import argparse
-import datetime
 import functools
 import sys
 import time
@@ -26,6 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
+from simbench.provenance import provenance
+from simbench.render.frame.pixel_list import warp_tile_lanes
 from simbench.render.frame.types import HYBRID
 from simbench.render.passes import direct, raytrace, ssr
 from simbench.render.passes.raster import EMPTY_FRAGMENT
@@ -35,7 +36,7 @@ from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5)]
-BLOCK = 256  # Warp's default block size
+SHIPPED_BLOCK = {"ssr": 128, "direct": 128, "fallback": 256}  # the block sizes the passes launch with
 
 
 def capped(kernel: wp.Kernel, registers: int) -> wp.Kernel:
@@ -44,9 +45,10 @@ def capped(kernel: wp.Kernel, registers: int) -> wp.Kernel:
                      options={"cuda_max_registers": registers})
 
 
-def variants(kernel: wp.Kernel, caps: tuple[int, ...]) -> list[tuple[str, wp.Kernel, int]]:
-    return ([("as is", kernel, BLOCK)] + [(f"regs<={c}", capped(kernel, c), BLOCK) for c in caps]
-            + [("block128", kernel, 128)])
+def variants(kernel: wp.Kernel, caps: tuple[int, ...], block: int) -> list[tuple[str, wp.Kernel, int]]:
+    other = 384 - block  # 128 <-> 256
+    return ([("as is", kernel, block)] + [(f"regs<={c}", capped(kernel, c), block) for c in caps]
+            + [(f"block{other}", kernel, other)])
 
 
 def graph_ms(device: wp.Device, launch, reps: int = 20) -> float:
@@ -87,8 +89,8 @@ def launches(r: HybridRenderer):
     fragments.is_dirty = fragments.was_dirty
     return {
         "ssr": lambda k, b: wp.launch(
-            k, f.status.shape[0], inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0,
-                                          inputs.kept],
+            k, warp_tile_lanes(f.width, f.height),
+            inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0, inputs.kept],
             outputs=[f.ssr], device=dev, block_dim=b),
         "direct": lambda k, b: wp.launch(k, direct.tile_columns(f.width, f.height),
                                          inputs=[r.view, r.lighting, r.geometry],
@@ -109,11 +111,12 @@ def main() -> int:
     args = p.parse_args()
     device = init_device(args.device)
     resolution = args.resolution
-    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48)),  # shadow maps: the scenarios' mode
-               "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48)),
-               "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (128, 96, 80, 64))}
-    out = {"benchmark": "kernel_tuning", "device": device.name, "warp": wp.config.version,
-           "date": datetime.date.today().isoformat(), "resolution": list(resolution), "results": []}
+    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 56, 40), SHIPPED_BLOCK["ssr"]),  # shadow maps: the scenarios'
+               "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48), SHIPPED_BLOCK["direct"]),
+               "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (160, 128, 96, 80),
+                                    SHIPPED_BLOCK["fallback"])}
+    out = {"benchmark": "kernel_tuning", **provenance(), "device": device.name, "resolution": list(resolution),
+           "results": []}
     for name, count in CASES:
         scene = build_scene(load_scenario(name, Overrides(resolution=resolution, count=count)), device)
         r = HybridRenderer(scene.render)

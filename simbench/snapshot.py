@@ -54,7 +54,7 @@ def render_snapshot(scenario: Scenario, device: wp.Device, out: Path, shadow_mod
         renderer.render(HYBRID)
         stats = renderer.stats()
         hybrid = renderer.to_numpy(renderer.image)
-        undecided = renderer.frame.shadow_undecided.flags.numpy().reshape(renderer.height, renderer.width) > 0
+        undecided = renderer.frame.shadow_undecided.flagged_pixels()
         raydist = images.ray_distribution(hybrid, renderer.ssr_mask(),
                                           shadow_rays=undecided if mode == "hybrid" else None)
         if k == 0:  # the first mode's frame: G-buffer views, SSR alone and the reference

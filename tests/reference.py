@@ -78,3 +78,18 @@ def brute_force_coverage(vertices: np.ndarray, faces: np.ndarray, origin: np.nda
         t = np.einsum("tk,tk->t", e2, q)[None] / det
     t = np.where((det != 0) & (t > 0), t, np.inf)
     return t, np.fmin(np.fmin(u, v), 1 - u - v)
+
+
+def warp_tile_lanes(width: int, height: int, tile_width: int = 8, tile_height: int = 4) -> np.ndarray:
+    """Per pixel (row-major) its lane when the screen is walked tile by tile (tiles row by row, each
+    tile's pixels row by row, lanes past the screen's edge skipped but counted)."""
+    lane_of = np.full(width * height, -1)
+    lane = 0
+    for ty in range(0, height, tile_height):
+        for tx in range(0, width, tile_width):
+            for y in range(ty, ty + tile_height):
+                for x in range(tx, tx + tile_width):
+                    if x < width and y < height:
+                        lane_of[y * width + x] = lane
+                    lane += 1
+    return lane_of

@@ -5,6 +5,7 @@ import copy
 
 import numpy as np
 import pytest
+from reference import warp_tile_lanes
 from test_render import BASE
 
 from simbench.render.frame.types import HYBRID
@@ -40,15 +41,16 @@ def _renderers(device, shadow_map_resolution=256, lights=LIGHTS):
 def test_hybrid_shadows_are_ray_traced_where_the_map_is_undecided_and_the_map_elsewhere(device):
     r = _renderers(device)
     direct = {mode: r[mode].frame.direct.numpy() for mode in r}
-    undecided = r["hybrid"].frame.shadow_undecided.flags.numpy().astype(bool)
+    undecided = r["hybrid"].frame.shadow_undecided.flagged_pixels().reshape(-1)
     drawn = r["hybrid"].gbuffer.triangle.numpy() >= 0
     assert 0 < undecided.sum() < 0.5 * drawn.sum()  # the map decides most pixels, not all
     np.testing.assert_array_equal(direct["hybrid"][undecided], direct["raytrace"][undecided])
     np.testing.assert_array_equal(direct["hybrid"][~undecided], direct["map"][~undecided])
-    # the list holds exactly the flagged pixels, in order, and each traced a ray per light
+    # the list holds exactly the flagged pixels, in warp-tile order, and each traced a ray per light
     selection = r["hybrid"].frame.shadow_undecided
     count = int(selection.count.numpy()[0])
-    np.testing.assert_array_equal(selection.pixels.numpy()[:count], np.flatnonzero(undecided))
+    in_lane_order = np.argsort(warp_tile_lanes(selection.width, selection.height))
+    np.testing.assert_array_equal(selection.pixels.numpy()[:count], in_lane_order[undecided[in_lane_order]])
     stats = r["hybrid"].stats()
     assert stats.shadow_undecided_pixels == count
     assert stats.shadow_rays == r["hybrid"].frame.direct_work.numpy()[undecided, 0].sum() > 0
@@ -61,7 +63,7 @@ def test_the_map_errs_only_where_it_is_undecided(device, lights):
     in the map (these maps are coarse: 256 texels a side)."""
     r = _renderers(device, lights=lights)
     wrong = np.abs(r["map"].frame.direct.numpy() - r["raytrace"].frame.direct.numpy()).max(axis=1) > 1e-4
-    undecided = r["hybrid"].frame.shadow_undecided.flags.numpy().astype(bool)
+    undecided = r["hybrid"].frame.shadow_undecided.flagged_pixels().reshape(-1)
     assert wrong.sum() > 20  # a map this coarse errs somewhere
     assert undecided[wrong].mean() >= 0.97
     # elsewhere: the same shading, up to the last bit of two kernels' arithmetic
@@ -73,7 +75,10 @@ def test_the_map_errs_only_where_it_is_undecided(device, lights):
 def test_with_every_pixel_in_the_mask_hybrid_is_the_ray_traced_direct_pass(device):
     r = _renderers(device)
     hybrid = r["hybrid"]
-    hybrid.frame.shadow_undecided.flags.fill_(1)
+    selection = hybrid.frame.shadow_undecided
+    every_pixel = np.zeros(selection.flags.shape[0], dtype=np.int32)
+    every_pixel[warp_tile_lanes(selection.width, selection.height)] = 1
+    selection.flags.assign(every_pixel)
     trace_undecided_shadows(hybrid.inputs, hybrid.frame)
     drawn = hybrid.gbuffer.triangle.numpy() >= 0
     np.testing.assert_array_equal(hybrid.frame.direct.numpy()[drawn], r["raytrace"].frame.direct.numpy()[drawn])

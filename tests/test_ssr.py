@@ -4,6 +4,7 @@ min-pooling, the pyramid-accelerated march against the plain DDA, the failure li
 import numpy as np
 import pytest
 import warp as wp
+from reference import warp_tile_lanes
 
 from simbench.render.frame.types import FORCED_FALLBACK, HYBRID, NOT_REFLECTIVE, SSR_HIT, SSR_SKY, pinhole_view
 from simbench.render.passes.ssr import PYRAMID_LEVELS, DepthPyramidBuffers, build_depth_pyramid, reference_plane
@@ -87,13 +88,18 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count, sets):
     assert fast_passes < 0.5 * plain_passes  # the same samples for less work
 
 
-def test_failure_list_holds_exactly_the_failed_pixels_in_screen_order(device):
+def test_failure_list_holds_exactly_the_failed_pixels_in_warp_tile_order(device):
+    """The fallback's list: every pixel SSR failed on, once, tile by tile (8 x 4 pixels: a GPU warp's
+    threads take one tile); the screen's height is not a whole number of tiles."""
     renderer = _renderer(device, "bunnies", 10)
     renderer.render(HYBRID)
     status = renderer.ssr_mask().reshape(-1)
     resolved = (status == SSR_HIT) | (status == SSR_SKY)
-    failed = np.flatnonzero((status != NOT_REFLECTIVE) & ~resolved)
-    assert len(failed) > 100
+    is_failed = (status != NOT_REFLECTIVE) & ~resolved
+    assert is_failed.sum() > 100 and H % 4 != 0
+    np.testing.assert_array_equal(renderer.frame.failures.flagged_pixels().reshape(-1), is_failed)
+    in_lane_order = np.argsort(warp_tile_lanes(W, H))
+    failed = in_lane_order[is_failed[in_lane_order]]
     assert renderer.frame.failures.count.numpy()[0] == len(failed)
     np.testing.assert_array_equal(renderer.frame.failures.pixels.numpy()[: len(failed)], failed)
     stats = renderer.stats()

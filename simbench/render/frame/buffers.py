@@ -24,7 +24,7 @@ class SSRBuffers:
     march_work: wp.array(dtype=wp.vec4i)
     hit_point: wp.array(dtype=wp.vec3)
     hit_triangle: wp.array(dtype=wp.int32)
-    failed: wp.array(dtype=wp.int32)  # 1 where the fallback takes the pixel (its list's flags)
+    failed: wp.array(dtype=wp.int32)  # 1 where the fallback takes the pixel (its list's flags, by lane)
 
 
 @wp.struct
@@ -87,8 +87,8 @@ class FrameBuffers:
         self.march_work = wp.zeros(pixels, dtype=wp.vec4i, device=device)
         self.ssr_hit_point = wp.zeros(pixels, dtype=wp.vec3, device=device)  # where an SSR_HIT's ray hits
         self.ssr_hit_triangle = wp.zeros(pixels, dtype=wp.int32, device=device)
-        self.failures = PixelList(pixels, device)  # SSR's failures: the reflection fallback's work
-        self.shadow_undecided = PixelList(pixels, device)  # shadow = "hybrid": the shadow rays' work
+        self.failures = PixelList(width, height, device)  # SSR's failures: the reflection fallback's work
+        self.shadow_undecided = PixelList(width, height, device)  # shadow = "hybrid": the shadow rays' work
         self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per failure: its rays' work
         self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: compose's work
         tiles = -(-width // SEAM_TILE) * -(-height // SEAM_TILE)

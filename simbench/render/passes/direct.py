@@ -11,7 +11,7 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.triangles import SceneTriangles, triangle_material
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs
-from simbench.render.frame.pixel_list import list_flagged
+from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import PinholeView, RayWork
 from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
@@ -49,26 +49,27 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     direct_shading = DIRECT_SHADING[SHADOW_MAP if shadow_mode == SHADOW_HYBRID else shadow_mode]
 
     @wp.func
-    def shade(pixel: int, p: wp.vec3, n: wp.vec3, ns: wp.vec3, obj: int, albedo: wp.vec3, reflectivity: float,
-              lighting: Lighting, geometry: Geometry, direct: wp.array(dtype=wp.vec3),
+    def shade(pixel: int, lane: int, p: wp.vec3, n: wp.vec3, ns: wp.vec3, obj: int, albedo: wp.vec3,
+              reflectivity: float, lighting: Lighting, geometry: Geometry, direct: wp.array(dtype=wp.vec3),
               shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
-        """A drawn pixel's direct light, its shadow rays' work and (hybrid) whether the map was undecided."""
+        """A drawn pixel's direct light, its shadow rays' work and (hybrid) whether the map was undecided
+        (flagged at its lane of the shadow rays' list: pixel_list.py)."""
         color, work = direct_shading(p, n, ns, obj, albedo, reflectivity, lighting, geometry)
         direct[pixel] = color
         if wp.static(shadow_mode != SHADOW_MAP):  # the maps alone trace no ray: nothing to count (counters.py)
             shadow_work[pixel] = work
         if wp.static(shadow_mode == SHADOW_HYBRID):
-            undecided[pixel] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
+            undecided[lane] = shadow_undecided(lighting.lights, lighting.maps, p, n, ns, obj)
 
     @wp.func
-    def shade_background(pixel: int, lighting: Lighting, direct: wp.array(dtype=wp.vec3),
+    def shade_background(pixel: int, lane: int, lighting: Lighting, direct: wp.array(dtype=wp.vec3),
                          shadow_work: wp.array(dtype=RayWork), undecided: wp.array(dtype=wp.int32)):
         """A pixel nothing was drawn in: the background, no shadow rays."""
         direct[pixel] = lighting.background
         if wp.static(shadow_mode != SHADOW_MAP):
             shadow_work[pixel] = RayWork()
         if wp.static(shadow_mode == SHADOW_HYBRID):
-            undecided[pixel] = 0
+            undecided[lane] = 0
 
     @wp.kernel
     def _direct_kernel(
@@ -98,26 +99,27 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         held.triangle = -1
         for y in range(y0, wp.min(y0 + TILE, view.height)):
             pixel = y * view.width + x
+            lane = pixel_lane(pixel, view.width)
             if kept:
                 drawn, p, n, ns, obj, material = stored_surface(view, pixel, tris, gbuffer)
                 if drawn:
-                    shade(pixel, p, n, ns, obj, albedo_at(materials, material, p), materials.reflectivity[material],
-                          lighting, geometry, direct, shadow_work, undecided)
+                    shade(pixel, lane, p, n, ns, obj, albedo_at(materials, material, p),
+                          materials.reflectivity[material], lighting, geometry, direct, shadow_work, undecided)
                 else:
-                    shade_background(pixel, lighting, direct, shadow_work, undecided)
+                    shade_background(pixel, lane, lighting, direct, shadow_work, undecided)
                 continue
             tri = fragment_triangle(fragments.keys[pixel])
             if not over_kept:
                 fragments.keys[pixel] = EMPTY_FRAGMENT  # ready for the next frame's draw
             if tri < 0:
                 write_background(pixel, gbuffer)
-                shade_background(pixel, lighting, direct, shadow_work, undecided)
+                shade_background(pixel, lane, lighting, direct, shadow_work, undecided)
                 continue
             held = _held_for(view, tris, materials, tri, held)  # read only where the column's triangle changes
             p, n, ns = resolve_held(view, pixel, held, gbuffer)
             albedo = wp.where(on_albedo_square(held.checker_size, p), held.albedo, held.checker_albedo)
-            shade(pixel, p, n, ns, held.object, albedo, held.reflectivity, lighting, geometry, direct, shadow_work,
-                  undecided)
+            shade(pixel, lane, p, n, ns, held.object, albedo, held.reflectivity, lighting, geometry, direct,
+                  shadow_work, undecided)
 
     return _direct_kernel
 

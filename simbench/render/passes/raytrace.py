@@ -142,7 +142,9 @@ _TRACE_PATH = per_shadow_mode(_path_tracer_for)
 def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
     trace_path = _TRACE_PATH[shadow_mode]
 
-    @wp.kernel
+    # Registers capped: a traversal waits on memory, so more resident warps hide more of it (the cap
+    # benchmarks/kernel_tuning.py measured fastest, in Warp's default blocks of 256)
+    @wp.kernel(cuda_max_registers=128)
     def _fallback_kernel(
         # Model:
         view: PinholeView,
@@ -206,9 +208,7 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     """Ray-traced reflections of the pixels listed in `frame.failures`, into `frame.reflection`; each
     list entry's rays' work into `frame.fallback_work`."""
     failures = frame.failures
-    # blocks of 128: a register-heavy kernel fits more warps per SM in small blocks than in one of 256
-    # (benchmarks/kernel_tuning.py chose it, against register caps)
-    wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=128,
+    wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0],
               inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, failures.pixels,
                       failures.count, bounces],
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)

@@ -54,7 +54,7 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry, scene_triangle
 from simbench.render.bvh.lbvh import intersect_triangle
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptReflections, SSRBuffers, is_kept
-from simbench.render.frame.pixel_list import list_flagged
+from simbench.render.frame.pixel_list import lane_pixel, list_flagged, warp_tile_lanes
 from simbench.render.frame.types import (
     BACKFACE,
     BEHIND,
@@ -566,17 +566,17 @@ def _validate(gbuffer: GBuffer, view: PinholeView, geometry: Geometry, p: wp.vec
 
 
 @wp.func
-def _finish(out: SSRBuffers, pixel: int, status: int, work: wp.vec4i):
+def _finish(out: SSRBuffers, pixel: int, lane: int, status: int, work: wp.vec4i):
     """A pixel's status, its march's work (a reflective pixel's: the counters read no other), and its flag
-    in the fallback's list."""
+    in the fallback's list (at its lane: pixel_list.py)."""
     out.status[pixel] = status
     if status != NOT_REFLECTIVE:
         out.march_work[pixel] = work
-    out.failed[pixel] = wp.where(ssr_failed(status), 1, 0)
+    out.failed[lane] = wp.where(ssr_failed(status), 1, 0)
 
 
-# Registers capped: a march waits on memory, so more resident warps hide more of it (the cap that
-# benchmarks/kernel_tuning.py measured fastest).
+# Registers capped and blocks of 128: a march waits on memory, so more resident warps hide more of it
+# (what benchmarks/kernel_tuning.py measured fastest).
 @wp.kernel(cuda_max_registers=48)
 def _ssr_kernel(
     # Model:
@@ -594,17 +594,21 @@ def _ssr_kernel(
     # Data out:
     out: SSRBuffers,
 ):
-    pixel = wp.tid()
+    lane = wp.tid()  # a warp marches an 8 x 4 tile (pixel_list.py)
+    pixel = lane_pixel(lane, view.width, view.height)
+    if pixel < 0:
+        return
     reflection = out.reflection
     r = gbuffer.reflectivity[pixel]
     if r <= 0.0 or params.bounces < 1:  # a pixel nothing was drawn in has none (GBuffer)
-        _finish(out, pixel, NOT_REFLECTIVE, wp.vec4i(0))
+        _finish(out, pixel, lane, NOT_REFLECTIVE, wp.vec4i(0))
         return
     if force_fallback != 0:
-        _finish(out, pixel, FORCED, wp.vec4i(0))
+        _finish(out, pixel, lane, FORCED, wp.vec4i(0))
         return
     if is_kept(kept, gbuffer, pixel):
-        _finish(out, pixel, STATIC_KEPT, wp.vec4i(0))  # the fallback traces the dynamic list only (kept_first_hit)
+        # the fallback traces the dynamic list only (kept_first_hit)
+        _finish(out, pixel, lane, STATIC_KEPT, wp.vec4i(0))
         return
     d = wp.normalize(pixel_direction(view, pixel))
     n = gbuffer.normal[pixel]
@@ -633,7 +637,7 @@ def _ssr_kernel(
         result, candidate, hit = _validate(gbuffer, view, geometry, p, rd, candidate)
     if result == SSR_HIT and gbuffer.reflectivity[candidate] > 0.0 and params.bounces > 1:
         result = REFLECTIVE  # its own reflection is off screen: the ray tracer continues it
-    _finish(out, pixel, result, work)
+    _finish(out, pixel, lane, result, work)
     if result == SSR_HIT:
         reflection[pixel] = direct[candidate]
         out.hit_point[pixel] = hit
@@ -646,7 +650,7 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
                              force_fallback: bool, frame: FrameBuffers) -> None:
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's work."""
     levels = build_depth_pyramid(inputs.gbuffer.depth, inputs.view, params.reference_plane, pyramid)
-    wp.launch(_ssr_kernel, frame.status.shape[0],
+    wp.launch(_ssr_kernel, warp_tile_lanes(frame.width, frame.height), block_dim=128,
               inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
                       inputs.lighting.background, int(force_fallback), inputs.kept],
               outputs=[frame.ssr], device=frame.status.device)
@@ -697,8 +701,8 @@ def shade_ssr_hits(inputs: FrameInputs, frame: FrameBuffers) -> None:
 
 
 def list_failures(frame: FrameBuffers) -> None:
-    """Collect the pixels SSR flagged for the fallback (pixel_list.py: in screen order, so neighbours
-    trace together)."""
+    """Collect the pixels SSR flagged for the fallback (pixel_list.py: in warp-tile order, so a warp
+    traces neighbours)."""
     list_flagged(frame.failures)
 
 
