@@ -392,7 +392,14 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "render_table2": lambda: render_tables(f"table2_teapots_{H100}"),
     "large": lambda: large_table(f"table_bunnies_large_{H100}"),
     "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
-    "render_passes": lambda: render_passes("render_h100_warp1.19.0_1920x1080_2026-12-12.json"),
+    "render_passes": lambda: render_passes("render_h100_warp1.20.1_1920x1080_2026-12-22.json"),
+    "render_ab": lambda: render_ab(
+        [(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run1_{name}.json") for label, name in (
+            ("before the work was counted", "before_render_work"), ("counted and cut", "main"),
+            ("+ 32-byte tree nodes", "quantized_nodes"))],
+        [(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run2_{name}.json") for label, name in (
+            ("counted and cut", "main"), ("+ warp tiles", "warp_tiles"), ("+ warp tiles and launch tuning",
+                                                                        "warp_tiles_tuned"))]),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_noise": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-17.jsonl"),
     "first_run": lambda: first_run("first_run_cpu2_warp1.20.1_2026-12-17.json"),
@@ -441,6 +448,28 @@ def render_work(before: str, full: str, kept: str) -> str:
         meta, f"{meta['resolution'][0]}x{meta['resolution'][1]}, the last of {meta['frames']} frames, "
         "ratios to before; operations: fragments + SSR samples and cells + nodes + shadow rays",
         before, full, kept))
+
+
+def render_ab(*runs: list[tuple[str, str]]) -> str:
+    """Versions of the renderer timed one after another on one machine (each run), beside the run's
+    first version: the whole frame as a CUDA graph per case, and the passes that moved."""
+    first = _load(runs[0][0][1])
+    cases = [(t["scenario"], t["count"]) for t in first["timing"]]
+    big = [c for c in cases if c[1] == max(n for _, n in cases)]
+    lines = _header("run", "version", *(f"{s} x{n}: frame (ms)" for s, n in cases),
+                    *(f"{s} x{n}: ssr / raytrace" for s, n in big))
+    for k, run in enumerate(runs, start=1):
+        timings = [{(t["scenario"], t["count"]): t for t in _load(name)["timing"]} for _, name in run]
+        for (label, _), timing in zip(run, timings):
+            frames = [f"{timing[c]['graph_frame_ms']['median']:.2f} "
+                      f"({timing[c]['graph_frame_ms']['median'] / timings[0][c]['graph_frame_ms']['median']:.2f})"
+                      for c in cases]
+            passes = [f"{timing[c]['ms_median']['ssr']:.2f} / {timing[c]['ms_median']['raytrace']:.2f}" for c in big]
+            lines.append(f"| {k} | {label} | " + " | ".join(frames + passes) + " |")
+    names = [name for run in runs for _, name in run]
+    return "\n".join(lines + _footer(
+        first, f"{first['timing'][0]['resolution'][0]}x{first['timing'][0]['resolution'][1]}, median of the frames "
+        "(the frame as a CUDA graph, its ratio to the run's first row; passes by CUDA events)", *names))
 
 
 def policy_table() -> str:
