@@ -191,3 +191,29 @@ def test_sky_pixels_are_those_whose_traced_reflection_misses_everything(device, 
     renderer.ssr.resolve_sky = 0  # the paper's SSR: those pixels go to the ray tracer
     renderer.render(HYBRID)
     assert not np.any(renderer.ssr_mask() == SSR_SKY)
+
+
+def _warp_cost(per_thread: np.ndarray) -> int:
+    """32 x the largest value of each run of 32 threads: what a GPU warp stepping together pays."""
+    padded = np.zeros(-(-len(per_thread) // 32) * 32, dtype=np.int64)
+    padded[: len(per_thread)] = per_thread
+    return 32 * int(padded.reshape(-1, 32).max(axis=1).sum())
+
+
+def test_warp_tiles_leave_warps_less_idle_than_rows(device):
+    """The same marches and traversals, their warps' cost (counters.py: 32 x each warp's longest thread)
+    in warp tiles against the threads taking the pixels row by row, computed here from the per-pixel work."""
+    renderer = _renderer(device, "bunnies", 10)
+    renderer.render(HYBRID)
+    work = renderer.stats().work
+    status = renderer.ssr_mask().reshape(-1)
+    passes = np.where(status != NOT_REFLECTIVE, renderer.frame.march_work.numpy()[:, 0], 0)
+    lanes = np.zeros(renderer.frame.failures.flags.shape[0], dtype=np.int64)
+    lanes[warp_tile_lanes(W, H)] = passes
+    assert work["ssr"]["warp_loop_passes"] == _warp_cost(lanes) < 0.9 * _warp_cost(passes)
+    count = int(renderer.frame.failures.count.numpy()[0])
+    listed = renderer.frame.failures.pixels.numpy()[:count]
+    nodes = renderer.frame.fallback_work.numpy()[:count, 1]
+    in_rows = nodes[np.argsort(listed)]
+    assert work["raytrace"]["warp_nodes"] == _warp_cost(nodes) < 0.9 * _warp_cost(in_rows)
+    assert nodes.sum() == work["raytrace"]["nodes"]  # the same traversals either way

@@ -5,7 +5,7 @@ theirs with inf), so a pixel a stage forgets to write fails, and compared with a
 import numpy as np
 import pytest
 import warp as wp
-from reference import brute_force_closest
+from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
@@ -214,6 +214,13 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
+        # per warp (32 lanes of SSR's tiles; 32 list entries of the fallback's), 32 x its longest thread's
+        by_lane = np.zeros(-(-width // 8) * 8 * -(-height // 4) * 4, dtype=np.int64)
+        by_lane[warp_tile_lanes(width, height)] = np.where(reflective, march[:, 0], 0)
+        assert c.warp_march_passes == 32 * by_lane.reshape(-1, 32).max(axis=1).sum()
+        nodes = np.zeros(-(-len(traced) // 32) * 32, dtype=np.int64)
+        nodes[:len(traced)] = traced[:, 1]
+        assert c.warp_fallback_nodes == 32 * nodes.reshape(-1, 32).max(axis=1).sum()
     # with shadow maps alone no pass traces a shadow ray, nor writes the direct work: it is not read
     maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws,
                                                       shadow_rays=False),

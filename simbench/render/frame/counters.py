@@ -4,6 +4,12 @@ rays traced (closest and any hit: rays, tree nodes visited, triangles tested, fa
 each bounce), the pixels shaded and blurred, and the rasterizers' (triangle, tile) items, pixels tested
 and fragments written.
 
+Two counts are of warps rather than threads: a GPU warp's 32 threads step together, so a warp of
+SSR's march takes as many loop passes as its longest march, and a warp of the fallback visits as many
+nodes a thread as its deepest traversal. Their totals over 32 x those maxima (`warp_*`) say how much of
+the warps' time does counted work; a change of the order in which threads take pixels
+(pixel_list.py) moves them where the work itself does not move.
+
 The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
 here a fixed grid of threads sums strided ranges locally and adds its totals once, so few atomics
 meet on one address. The totals and any other small arrays the frame reports come back together: each
@@ -20,6 +26,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
+from simbench.render.frame.pixel_list import lane_pixel, warp_tile_lanes
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
@@ -28,12 +35,14 @@ wp.set_module_options({"enable_backward": False})  # nothing here is differentia
 MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
-           ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2))
+           ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2),
+           ("warps", 2))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
-_DIRTY, _TRIANGLE_READS = _AT["dirty"], _AT["triangle_reads"]
+_DIRTY, _TRIANGLE_READS, _WARPS = _AT["dirty"], _AT["triangle_reads"], _AT["warps"]
+_WARP = 32  # a GPU warp's threads
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
 # since each pays for its own totals.
 _THREADS = {True: 4096, False: 16}
@@ -57,6 +66,7 @@ class CountedBuffers:
     map_dirty: wp.array3d(dtype=wp.int32)  # layer, in this frame and the last (Rasterizer.dirty)
     fragments: FrameFragments  # what the direct pass resolved from: over a kept layer, the tiles it resolved
     width: int  # of the frame
+    ssr_lanes: int  # SSR's threads (pixel_list.warp_tile_lanes)
 
 
 @wp.func
@@ -107,6 +117,27 @@ def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int, threads: int) -> w
     return count
 
 
+@wp.func
+def _longest_march(b: CountedBuffers, warp: int, height: int) -> wp.int64:
+    """The loop passes of the longest march among the 32 pixels SSR's warp `warp` took."""
+    most = int(0)
+    for lane in range(warp * _WARP, warp * _WARP + _WARP):
+        pixel = lane_pixel(lane, b.width, height)
+        if pixel >= 0 and b.status[pixel] != NOT_REFLECTIVE:  # march_work is written for those alone
+            most = wp.max(most, b.march_work[pixel][0])
+    return wp.int64(most)
+
+
+@wp.func
+def _deepest_traversal(b: CountedBuffers, warp: int, traced: int) -> wp.int64:
+    """The nodes that the reflection rays of the fallback's list entries 32 warp ... 32 warp + 31
+    visited, those of the entry that visited most."""
+    most = int(0)
+    for i in range(warp * _WARP, wp.min(warp * _WARP + _WARP, traced)):
+        most = wp.max(most, b.fallback_work[i][1])
+    return wp.int64(most)
+
+
 @wp.kernel
 def _frame_counts_kernel(
     # Data in:
@@ -148,6 +179,11 @@ def _frame_counts_kernel(
             local[_BOUNCE + k] += wp.int64(1)
         local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
         local = _add_rays(local, _ANY, path[3], path[4], path[5])
+    height = b.status.shape[0] // b.width
+    for warp in range(t, b.ssr_lanes // _WARP, threads):
+        local[_WARPS] += wp.int64(_WARP) * _longest_march(b, warp, height)
+    for warp in range(t, (traced + _WARP - 1) // _WARP, threads):
+        local[_WARPS + 1] += wp.int64(_WARP) * _deepest_traversal(b, warp, traced)
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads)
     local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads)
     local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads)
@@ -181,6 +217,8 @@ class FrameCounts(NamedTuple):
     maps: tuple[int, int, int]  # the shadow maps' draws, all lights
     refresh: tuple[int, int, int]  # the static layers' draws, when they were redrawn in this frame
     dirty_tiles: tuple[int, int]  # over kept static layers: the camera's, the maps' 8x8 tiles touched
+    warp_march_passes: int  # 32 x the longest march of each of SSR's warps (module docstring)
+    warp_fallback_nodes: int  # 32 x the deepest traversal of each of the fallback's warps
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -222,7 +260,8 @@ class FrameCounters:
             march=(*three(_MARCH), c[_MARCH + 3]), shaded_pixels=c[_SHADED], triangle_reads=c[_TRIANGLE_READS],
             seam_pixels=c[_SEAMS],
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
-            maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]), also=also)
+            maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]),
+            warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], also=also)
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,
@@ -237,4 +276,5 @@ def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFra
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
     out.fragments, out.width = fragments, frame.width
+    out.ssr_lanes = warp_tile_lanes(frame.width, frame.height)
     return out

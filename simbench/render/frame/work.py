@@ -74,8 +74,10 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         "direct": {"pixels": s.pixels, "shaded": c.shaded_pixels, "triangles_read": c.triangle_reads,
                    "shadow_rays": c.any[0]},
         "ssr": {"pixels": s.pixels, "reflective": c.reflective_pixels, "loop_passes": c.march[0],
-                "samples": c.march[1], "cell_tests": c.march[2], "cells_passed_by_nearest": c.march[3]},
-        "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2]},
+                "samples": c.march[1], "cell_tests": c.march[2], "cells_passed_by_nearest": c.march[3],
+                "warp_loop_passes": c.warp_march_passes},
+        "raytrace": {"pixels": c.failed, "rays": c.closest[0], "nodes": c.closest[1], "triangles": c.closest[2],
+                     "warp_nodes": c.warp_fallback_nodes},
         "compose": {"pixels": s.pixels, "reflective": c.reflective_pixels, "seam_tile_reads": c.seam_tile_reads,
                     "seam_tested": c.seam_tested, "seam_pixels": c.seam_pixels},
     }
