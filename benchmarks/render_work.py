@@ -4,7 +4,9 @@ Each case simulates `--frames` frames (physics, vertices, render) and records th
 fragments tested, SSR samples, tree nodes visited, shadow rays, bytes (a model), and the device
 operations a frame issues. The counts are the same on a GPU; on Warp's CPU device, whose threads run
 one after another, they are what a frame's time is made of. `--set` takes scenario keys for every case
-(render.reuse_static=true: the static list's layers and answers kept).
+(render.reuse_static=true: the static list's layers and answers kept). Beside what SSR's and the
+fallback's warps pay for their work in warp tiles (counters.py), what they would pay with the threads
+taking the same pixels row by row (`warp_cost_in_rows`).
 
     python3 benchmarks/render_work.py --out benchmarks/results/render_work_cpu_1920x1080.json
 """
@@ -17,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from measure import cases_arg
@@ -25,11 +29,32 @@ from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
+from simbench.render.frame.types import NOT_REFLECTIVE
+from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import Simulation
 
 CASES = "bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4"
+WARP = 32
+
+
+def _warp_cost(per_thread: np.ndarray) -> int:
+    """32 x the largest value of each run of 32 threads."""
+    padded = np.zeros(-(-len(per_thread) // WARP) * WARP, dtype=np.int64)
+    padded[: len(per_thread)] = per_thread
+    return WARP * int(padded.reshape(-1, WARP).max(axis=1).sum())
+
+
+def warp_cost_in_rows(renderer: HybridRenderer) -> dict[str, int]:
+    """The last frame's SSR loop passes and fallback nodes as warps would pay them if threads took the
+    pixels in row-major order (SSR a pixel a thread, the fallback's list sorted by pixel)."""
+    frame = renderer.frame
+    passes = np.where(frame.status.numpy() != NOT_REFLECTIVE, frame.march_work.numpy()[:, 0], 0)
+    count = int(frame.failures.count.numpy()[0])
+    listed = frame.failures.pixels.numpy()[:count]
+    nodes = frame.fallback_work.numpy()[:count, 1]
+    return {"ssr": _warp_cost(passes), "raytrace": _warp_cost(nodes[np.argsort(listed)])}
 
 
 def measure(name: str, count: int, resolution: tuple[int, int], frames: int, sets: tuple[str, ...], device) -> dict:
@@ -42,9 +67,11 @@ def measure(name: str, count: int, resolution: tuple[int, int], frames: int, set
         ms.append((time.perf_counter() - start) * 1e3)
     stats = sim.stats.as_dict()
     operations = sim.renderer.device_operations()
+    in_rows = warp_cost_in_rows(sim.renderer)
     sim.close()
     return {"scenario": name, "count": count, "settings": list(sets), "frames": frames,
             "work": stats["work"], "work_total": stats["work_total"], "device_operations": operations,
+            "warp_cost_in_rows": in_rows,
             "static_refreshed": stats["static_refreshed"], "render_ms_last": stats["ms"]["frame"],
             "frame_ms_median": statistics.median(ms)}
 
