@@ -431,8 +431,22 @@ def render_work(before: str, full: str, kept: str) -> str:
         ratio = f" ({now[key] / then[key]:.2f})" if then[key] else ""
         return f"{now[key] / 1e6:.2f}{ratio}"
 
+    def warp_use(row: dict) -> str:
+        """SSR's and the fallback's counted work over what their warps pay for it, in warp tiles (and
+        with the threads taking rows)."""
+        if "warp_cost_in_rows" not in row:
+            return "–"
+        ssr, traced, rows = row["work"]["ssr"], row["work"]["raytrace"], row["warp_cost_in_rows"]
+
+        def use(work: int, paid: int) -> str:
+            return f"{work / paid:.2f}" if paid else "–"
+
+        return (f"{use(ssr['loop_passes'], ssr['warp_loop_passes'])} / {use(traced['nodes'], traced['warp_nodes'])} "
+                f"({use(ssr['loop_passes'], rows['ssr'])} / {use(traced['nodes'], rows['raytrace'])})")
+
     lines = _header("case", "frame", "fragments tested (M)", "SSR samples + cells (M)", "nodes visited (M)",
-                    "shadow rays (M)", "bytes (M, model)", "operations (ratio)", "device operations")
+                    "shadow rays (M)", "bytes (M, model)", "operations (ratio)", "device operations",
+                    "warp use: SSR / fallback (in rows)")
     for case in runs[0]["cases"]:
         key = (case["scenario"], case["count"])
         rows = [next(c for c in run["cases"] if (c["scenario"], c["count"]) == key) for run in runs]
@@ -442,7 +456,7 @@ def render_work(before: str, full: str, kept: str) -> str:
             now = row["work_total"]
             ops = sum(now[k] for k in keys[:4])
             lines.append(f"| {key[0]} x{key[1]} | {label} | " + " | ".join(cell(now, then, k) for k in keys)
-                         + f" | {ops / ops_then:.2f} | {row['device_operations']} |")
+                         + f" | {ops / ops_then:.2f} | {row['device_operations']} | {warp_use(row)} |")
     meta = runs[1]
     return "\n".join(lines + _footer(
         meta, f"{meta['resolution'][0]}x{meta['resolution'][1]}, the last of {meta['frames']} frames, "
@@ -483,8 +497,8 @@ def policy_table() -> str:
 
 BLOCKS["policy"] = policy_table
 BLOCKS["render_work"] = lambda: render_work("render_work_cpu2_warp1.20.1_1920x1080_2026-12-17_before.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-18.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-18_reuse_static.json")
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22.json",
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_reuse_static.json")
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 
 
