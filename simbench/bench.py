@@ -109,6 +109,10 @@ def _figures(sim: Simulation) -> dict:
             "ssr_sky_pixels": stats.ssr_sky_pixels, "raytraced_pixels": stats.raytraced_pixels,
             "rays_per_bounce": stats.rays_per_bounce, "ssim": round(metrics.ssim(image, reference), 3),
             **{f"work_{k}": v for k, v in figures["work_total"].items()},
+            # what the warps pay for SSR's marches and the fallback's traversals (counters.py): moves with
+            # the order threads take pixels in, where the work itself does not
+            "warp_loop_passes": figures["work"]["ssr"]["warp_loop_passes"],
+            "warp_nodes": figures["work"]["raytrace"]["warp_nodes"],
             "device_operations": sim.renderer.device_operations()}
 
 
