@@ -3,7 +3,7 @@
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
 #   (several stages in one call, each under a time limit: benchmarks/gpu_session.sh)
 #   STAGE: physics | fem | physics2000 | render | render_goals | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
-#          bvh | pile | tuning
+#          bvh | pile | tuning | ab
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
 set -euo pipefail
@@ -72,6 +72,22 @@ case "$stage" in
     python3 -m simbench table bunnies --counts 2000 --device cuda --resolution $res --frames 300 --reference-every 300 \
       --implementations simbench --set physics.rigid.backend=mujoco_warp --set render.bvh.rebuild_when_cost_grows=1.5 \
       --resume --out "$out/table_pile_rebuild_1.5" ;;
+  ab)  # this tree, each tree of .dev/ab (benchmarks/ab_trees.py), this tree again: the render goals' cases,
+    # per pass, as a graph and per kernel, one after another on this machine
+    cases=bunnies:5,bunnies:30,teapots:5,teapots:30
+    out=$(cd "$out" && pwd)
+    k=0
+    for tree in . .dev/ab/*/ .; do
+      [ -f "$tree/COMMIT" ] || [ "$tree" = . ] || continue
+      k=$((k + 1))
+      name=$([ "$tree" = . ] && echo this || basename "$tree")
+      (cd "$tree" && if [ "$tree" != . ]; then
+         export SIMBENCH_COMMIT=$(cat COMMIT) WARP_CACHE_PATH=/tmp/kc_$name
+         mkdir -p "$WARP_CACHE_PATH" && cp -r kc/. "$WARP_CACHE_PATH"/
+       fi
+       python3 benchmarks/render.py --device cuda --frames 60 --kernels --cases "" --timing-cases $cases \
+         --out "$out/render_ab_${k}_$name.json")
+    done ;;
   tuning)  # register caps and block sizes of the heaviest kernels
     python3 benchmarks/kernel_tuning.py --device cuda --out "$out/kernel_tuning.json" ;;
   *) echo "gpu_runs.sh: unknown stage '$stage' (expected one of the STAGEs above)" >&2
