@@ -4,8 +4,9 @@ working tree on one GPU machine (which has no git, and should not wait for kerne
     python3 benchmarks/ab_trees.py REV [REV ...]     # fills the git-ignored .dev/ab/NAME/, a tree per REV
 
 NAME is the revision with every character other than letters, digits, '-' and '_' made '_'. Each tree
-holds what the GPU machine runs (benchmarks, scenarios, simbench, pyproject.toml), its commit in
-`COMMIT` and Warp's sm_90 cache in `kc/` (benchmarks/kernel_cache.py). Carry `.dev/ab` with the run.
+holds what the GPU machine runs (benchmarks but their results, scenarios, simbench, pyproject.toml),
+its commit in `COMMIT` and Warp's sm_90 cache in `kc/` (benchmarks/kernel_cache.py). Carry `.dev/ab`
+with the run.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from simbench.cli import OneLineParser, run_reporting
 from simbench.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
-PATHS = ("benchmarks", "pyproject.toml", "scenarios", "simbench")
+PATHS = ("benchmarks", "pyproject.toml", "scenarios", "simbench", ":(exclude)benchmarks/results")
 
 
 def tree_name(rev: str) -> str:
