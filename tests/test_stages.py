@@ -8,6 +8,7 @@ import warp as wp
 from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
+from simbench.render.frame import counters
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
 from simbench.render.frame.counters import FrameCounters, counted_buffers
 from simbench.render.frame.types import (
@@ -288,3 +289,20 @@ def test_views_and_png(tmp_path, rng):
     images.write_png(tmp_path / "x.png", rgb)
     np.testing.assert_array_equal(iio.imread(tmp_path / "x.png"), (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+@wp.kernel
+def _shares_kernel(n: int, threads: int, blocks: int, seen: wp.array(dtype=wp.int32)):
+    t = wp.tid()
+    share = counters._share(t, n, threads, blocks)
+    for k in range(share[0], share[1], share[2]):
+        wp.atomic_add(seen, k, 1)
+
+
+@pytest.mark.parametrize("blocks", [0, 1])
+@pytest.mark.parametrize("n, threads", [(0, 16), (5, 16), (100, 16), (4096, 700), (1000, 1)])
+def test_the_counting_threads_shares_cover_a_range_once(device, n, threads, blocks):
+    """Strided (GPU) or in blocks (CPU), the reduction's threads between them take each element once."""
+    seen = wp.zeros(max(n, 1), dtype=wp.int32, device=device)
+    wp.launch(_shares_kernel, threads, inputs=[n, threads, blocks], outputs=[seen], device=device)
+    np.testing.assert_array_equal(seen.numpy()[:n], np.ones(n, dtype=np.int32))

@@ -6,15 +6,17 @@ and fragments written.
 
 Two counts are of warps rather than threads: a GPU warp's 32 threads step together, so a warp of
 SSR's march takes as many loop passes as its longest march, and a warp of the fallback visits as many
-nodes a thread as its deepest traversal. Their totals over 32 x those maxima (`warp_*`) say how much of
-the warps' time does counted work; a change of the order in which threads take pixels
+nodes a thread as its deepest traversal. The counted work over the totals of 32 x those maxima
+(`warp_*`) says how much of the warps' time does counted work; a change of the order in which threads take pixels
 (pixel_list.py) moves them where the work itself does not move.
 
 The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
-here a fixed grid of threads sums strided ranges locally and adds its totals once, so few atomics
-meet on one address. The totals and any other small arrays the frame reports come back together: each
-is copied into its own pinned host buffer, then one wait for the device, so a frame pays one
-synchronisation.
+here a fixed grid of threads sums its share of each range locally and adds its totals once, so few
+atomics meet on one address. A share is strided on a GPU (neighbouring threads read neighbouring
+elements) and a block of consecutive elements on the CPU, whose threads run one after another (a
+strided share would read every cache line once per thread). The totals and any other small arrays
+the frame reports come back together: each is copied into its own pinned host buffer, then one wait
+for the device, so a frame pays one synchronisation.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
-from simbench.render.frame.pixel_list import lane_pixel, warp_tile_lanes
+from simbench.render.frame.pixel_list import WARP_TILE_WIDTH, warp_tile_corner, warp_tile_lanes
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
@@ -78,11 +80,22 @@ def _add_rays(local: _Counts, at: int, rays: int, nodes: int, triangles: int) ->
 
 
 @wp.func
+def _share(t: int, n: int, threads: int, blocks: int) -> wp.vec3i:
+    """Thread t's share of range(n) as (start, stop, step): t, t + threads, ... or, where `blocks`, a
+    block of consecutive elements."""
+    if blocks != 0:
+        size = (n + threads - 1) // threads
+        return wp.vec3i(wp.min(t * size, n), wp.min(t * size + size, n), 1)
+    return wp.vec3i(t, n, threads)
+
+
+@wp.func
 def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first: int, last: int, t: int,
-               threads: int) -> _Counts:
-    """Rows [first, last) of a rasterizer's work, thread columns t, t + threads, ..."""
+               threads: int, blocks: int) -> _Counts:
+    """Rows [first, last) of a rasterizer's work, thread t's share of the thread columns."""
+    share = _share(t, work.shape[1], threads, blocks)
     for slot in range(first, last):
-        for column in range(t, work.shape[1], threads):
+        for column in range(share[0], share[1], share[2]):
             w = work[slot, column]
             local = _add_rays(local, at, w[0], w[1], w[2])
     return local
@@ -107,35 +120,15 @@ def _reads_triangle(b: CountedBuffers, pixel: int, tri: int) -> bool:
 
 
 @wp.func
-def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int, threads: int) -> wp.int64:
-    """Tiles, columns t, t + threads, ... of every target, that either frame's dynamic list reached."""
+def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int, threads: int, blocks: int) -> wp.int64:
+    """Tiles, thread t's share of every target's, that either frame's dynamic list reached."""
     count = wp.int64(0)
+    share = _share(t, dirty.shape[2], threads, blocks)
     for target in range(dirty.shape[0]):
-        for tile in range(t, dirty.shape[2], threads):
+        for tile in range(share[0], share[1], share[2]):
             if dirty[target, 0, tile] != 0 or dirty[target, 1, tile] != 0:
                 count += wp.int64(1)
     return count
-
-
-@wp.func
-def _longest_march(b: CountedBuffers, warp: int, height: int) -> wp.int64:
-    """The loop passes of the longest march among the 32 pixels SSR's warp `warp` took."""
-    most = int(0)
-    for lane in range(warp * _WARP, warp * _WARP + _WARP):
-        pixel = lane_pixel(lane, b.width, height)
-        if pixel >= 0 and b.status[pixel] != NOT_REFLECTIVE:  # march_work is written for those alone
-            most = wp.max(most, b.march_work[pixel][0])
-    return wp.int64(most)
-
-
-@wp.func
-def _deepest_traversal(b: CountedBuffers, warp: int, traced: int) -> wp.int64:
-    """The nodes that the reflection rays of the fallback's list entries 32 warp ... 32 warp + 31
-    visited, those of the entry that visited most."""
-    most = int(0)
-    for i in range(warp * _WARP, wp.min(warp * _WARP + _WARP, traced)):
-        most = wp.max(most, b.fallback_work[i][1])
-    return wp.int64(most)
 
 
 @wp.kernel
@@ -147,51 +140,64 @@ def _frame_counts_kernel(
     refreshed: int,  # the static layers drawn in this frame: 1 the camera's, 2 the maps', 3 both
     lights: int,
     threads: int,  # the launch's
+    blocks: int,  # 1: a thread's share is a block of consecutive elements (_share)
     # Data out:
     counts: wp.array(dtype=wp.int64),
 ):
     t = wp.tid()
     b = buffers
     local = _Counts()
-    for pixel in range(t, b.status.shape[0], threads):
-        s = b.status[pixel]
-        local[_STATUS + s] += wp.int64(1)
-        tri = b.triangle[pixel]
-        if tri >= 0:
-            local[_SHADED] += wp.int64(1)
-            if _reads_triangle(b, pixel, tri):
-                local[_TRIANGLE_READS] += wp.int64(1)
-        if s != NOT_REFLECTIVE:
-            m = b.march_work[pixel]
-            local = _add_rays(local, _MARCH, m[0], m[1], m[2])
-            local[_MARCH + 3] += wp.int64(m[3])
-            seam = b.seams[pixel]  # buffers.SEAM_WORK
-            local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
-            local[_SEAMS + 1] += wp.int64(seam % 2)
-            local[_SEAMS + 2] += wp.int64(seam // SEAM_WORK)
-        if b.direct_work.shape[0] > 0:  # the direct pass's shadow rays, and an SSR hit's shading's
-            d = b.direct_work[pixel]
-            local = _add_rays(local, _ANY, d[0], d[1], d[2])
-    traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
-    for i in range(t, traced, threads):
-        path = b.fallback_work[i]
-        for k in range(wp.min(path[0], MAX_BOUNCES)):
-            local[_BOUNCE + k] += wp.int64(1)
-        local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
-        local = _add_rays(local, _ANY, path[3], path[4], path[5])
     height = b.status.shape[0] // b.width
-    for warp in range(t, b.ssr_lanes // _WARP, threads):
-        local[_WARPS] += wp.int64(_WARP) * _longest_march(b, warp, height)
-    for warp in range(t, (traced + _WARP - 1) // _WARP, threads):
-        local[_WARPS + 1] += wp.int64(_WARP) * _deepest_traversal(b, warp, traced)
-    local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads)
-    local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads)
-    local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads)
-    local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t, threads)
+    warps = _share(t, b.ssr_lanes // _WARP, threads, blocks)
+    for warp in range(warps[0], warps[1], warps[2]):  # the pixels as SSR's warps took them
+        longest_march = int(0)
+        corner = warp_tile_corner(warp, b.width)
+        for lane in range(_WARP):
+            x = corner[0] + lane % WARP_TILE_WIDTH
+            y = corner[1] + lane // WARP_TILE_WIDTH
+            if x >= b.width or y >= height:
+                continue
+            pixel = y * b.width + x
+            s = b.status[pixel]
+            local[_STATUS + s] += wp.int64(1)
+            tri = b.triangle[pixel]
+            if tri >= 0:
+                local[_SHADED] += wp.int64(1)
+                if _reads_triangle(b, pixel, tri):
+                    local[_TRIANGLE_READS] += wp.int64(1)
+            if s != NOT_REFLECTIVE:  # march_work is written for those alone
+                m = b.march_work[pixel]
+                local = _add_rays(local, _MARCH, m[0], m[1], m[2])
+                local[_MARCH + 3] += wp.int64(m[3])
+                longest_march = wp.max(longest_march, m[0])
+                seam = b.seams[pixel]  # buffers.SEAM_WORK
+                local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
+                local[_SEAMS + 1] += wp.int64(seam % 2)
+                local[_SEAMS + 2] += wp.int64(seam // SEAM_WORK)
+            if b.direct_work.shape[0] > 0:  # the direct pass's shadow rays, and an SSR hit's shading's
+                d = b.direct_work[pixel]
+                local = _add_rays(local, _ANY, d[0], d[1], d[2])
+        local[_WARPS] += wp.int64(_WARP * longest_march)
+    traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
+    warps = _share(t, (traced + _WARP - 1) // _WARP, threads, blocks)
+    for warp in range(warps[0], warps[1], warps[2]):  # the list's entries as the fallback's warps
+        deepest_traversal = int(0)  # took them
+        for i in range(warp * _WARP, wp.min(warp * _WARP + _WARP, traced)):
+            path = b.fallback_work[i]
+            for k in range(wp.min(path[0], MAX_BOUNCES)):
+                local[_BOUNCE + k] += wp.int64(1)
+            local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
+            local = _add_rays(local, _ANY, path[3], path[4], path[5])
+            deepest_traversal = wp.max(deepest_traversal, path[1])
+        local[_WARPS + 1] += wp.int64(_WARP * deepest_traversal)
+    local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads, blocks)
+    local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads, blocks)
+    local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads, blocks)
+    local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t, threads, blocks)
     if refreshed % 2 == 1:
-        local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t, threads)
+        local = _add_draws(local, _REFRESH, b.raster_work, 1, 2, t, threads, blocks)
     if refreshed >= 2:
-        local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t, threads)
+        local = _add_draws(local, _REFRESH, b.map_work, lights, 2 * lights, t, threads, blocks)
     for j in range(_NUM_COUNTS):
         if local[j] != wp.int64(0):
             wp.atomic_add(counts, j, local[j])
@@ -240,7 +246,7 @@ class FrameCounters:
         threads = _THREADS[self._device.is_cuda]
         wp.launch(_frame_counts_kernel, threads,
                   inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights,
-                          threads],
+                          threads, int(not self._device.is_cuda)],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
             wp.copy(host, src)
