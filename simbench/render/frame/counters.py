@@ -7,8 +7,8 @@ and fragments written.
 Two counts are of warps rather than threads: a GPU warp's 32 threads step together, so a warp of
 SSR's march takes as many loop passes as its longest march, and a warp of the fallback visits as many
 nodes a thread as its deepest traversal. The counted work over the totals of 32 x those maxima
-(`warp_*`) says how much of the warps' time does counted work; a change of the order in which threads take pixels
-(pixel_list.py) moves them where the work itself does not move.
+(`warp_*`) says how much of the warps' time does counted work; a change of the order in which
+threads take pixels (pixel_list.py) moves these totals where the work itself does not move.
 
 The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
 here a fixed grid of threads sums its share of each range locally and adds its totals once, so few
@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
-from simbench.render.frame.pixel_list import WARP_TILE_WIDTH, warp_tile_corner, warp_tile_lanes
+from simbench.render.frame.pixel_list import lane_pixel, warp_tile_lanes
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
@@ -151,13 +151,10 @@ def _frame_counts_kernel(
     warps = _share(t, b.ssr_lanes // _WARP, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the pixels as SSR's warps took them
         longest_march = int(0)
-        corner = warp_tile_corner(warp, b.width)
-        for lane in range(_WARP):
-            x = corner[0] + lane % WARP_TILE_WIDTH
-            y = corner[1] + lane // WARP_TILE_WIDTH
-            if x >= b.width or y >= height:
+        for lane in range(warp * _WARP, warp * _WARP + _WARP):
+            pixel = lane_pixel(lane, b.width, height)
+            if pixel < 0:  # past the screen's edge
                 continue
-            pixel = y * b.width + x
             s = b.status[pixel]
             local[_STATUS + s] += wp.int64(1)
             tri = b.triangle[pixel]

@@ -25,19 +25,13 @@ def warp_tile_lanes(width: int, height: int) -> int:
 
 
 @wp.func
-def warp_tile_corner(tile: int, width: int) -> wp.vec2i:
-    """The top-left pixel (x, y) of the warp tile `tile` (lanes 32 tile ... 32 tile + 31)."""
-    tiles_x = (width + WARP_TILE_WIDTH - 1) // WARP_TILE_WIDTH
-    return wp.vec2i((tile % tiles_x) * WARP_TILE_WIDTH, (tile // tiles_x) * WARP_TILE_HEIGHT)
-
-
-@wp.func
 def lane_pixel(lane: int, width: int, height: int) -> int:
     """The pixel (row-major) at `lane` of the warp-tile order; -1 past the screen's edge."""
-    corner = warp_tile_corner(lane // _WARP_TILE_PIXELS, width)
+    tiles_x = (width + WARP_TILE_WIDTH - 1) // WARP_TILE_WIDTH
+    tile = lane // _WARP_TILE_PIXELS
     k = lane % _WARP_TILE_PIXELS
-    x = corner[0] + k % WARP_TILE_WIDTH
-    y = corner[1] + k // WARP_TILE_WIDTH
+    x = (tile % tiles_x) * WARP_TILE_WIDTH + k % WARP_TILE_WIDTH
+    y = (tile // tiles_x) * WARP_TILE_HEIGHT + k // WARP_TILE_WIDTH
     if x >= width or y >= height:
         return -1
     return y * width + x
