@@ -2,8 +2,9 @@
 
 The main job (`simbench run` on the default scenario, the README's first command without its install)
 twice: cold, with an empty Warp kernel cache (every kernel compiled), then warm (every kernel loaded
-from that cache); with `--tests`, the README's test command too. Also when the run's first line
-appeared, which says what it is doing while the kernels compile.
+from that cache); with `--tests`, the README's test command too, first and in Warp's usual cache, so
+that the main job's starts empty. Also when the run's first line appeared, which says what it is
+doing while the kernels compile.
 
     python3 benchmarks/first_run.py [--tests] --out benchmarks/results/first_run_cpu2_....json
 """
@@ -51,16 +52,15 @@ def main() -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     result = {"benchmark": "first_run", **provenance(), "device": "cpu", "cores": os.cpu_count(), "runs": {}}
+    if args.tests:  # first: the tests check benchmarks/results against its index, which --out may join
+        result["runs"]["tests"] = timed(TESTS, {**os.environ})
+        print(f"tests: {result['runs']['tests']['seconds']:.0f} s", flush=True)
     with tempfile.TemporaryDirectory() as scratch:
         env = {**os.environ, "WARP_CACHE_PATH": str(Path(scratch) / "kernels"), "CUDA_VISIBLE_DEVICES": ""}
         for kind in ("cold", "warm"):
             result["runs"][kind] = timed(MAIN_JOB.format(out=Path(scratch) / kind), env)
             print(f"{kind}: {result['runs'][kind]['seconds']:.0f} s", flush=True)
             write_json(args.out, result)  # each run kept as it finishes
-    if args.tests:
-        result["runs"]["tests"] = timed(TESTS, {**os.environ})
-        print(f"tests: {result['runs']['tests']['seconds']:.0f} s", flush=True)
-        write_json(args.out, result)
     return 0 if all(run["exit"] == 0 for run in result["runs"].values()) else 1
 
 
