@@ -27,13 +27,13 @@ case "$stage" in
   render)  # per-pass, whole-frame (graph) and per-kernel times; then over kept static layers and answers
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --compare-resolve-sky --cases "" \
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,bunnies:2000 --out "$out/render.json"
-    python3 benchmarks/render.py --device cuda --frames 100 --cases "" --set render.reuse_static=true \
+    python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" --set render.reuse_static=true \
       --timing-cases bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4 --out "$out/render_reuse_static.json" ;;
   render_goals)  # the render goals' cases alone (1080p, 5 and 30 objects), full and over kept layers: a short slot
     cases=bunnies:5,bunnies:30,teapots:5,teapots:30
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" --timing-cases $cases \
       --out "$out/render.json"
-    python3 benchmarks/render.py --device cuda --frames 100 --cases "" --set render.reuse_static=true \
+    python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" --set render.reuse_static=true \
       --timing-cases $cases --out "$out/render_reuse_static.json" ;;
   shadows)  # the frame with shadow maps and with hybrid shadows, and (maps) with flat shading
     cases=bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4
