@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from simbench.render.frame.counters import FrameCounts
+from simbench.render.passes.raster import TILE
 
 # Bytes of what the passes read and write (float32 vec3: 12; a BVH node's two child slots: 64).
 GBUFFER_READ = 36  # a resolved pixel's surface (raster.stored_surface): triangle, depth (the point), both normals,
@@ -31,7 +32,7 @@ LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
 PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
 NEAREST = 4  # a cell test the nearest depth alone decides
-TILE_PIXELS = 64  # an 8x8 tile's
+TILE_PIXELS = TILE * TILE  # a rasterizer tile's
 
 
 @dataclass(frozen=True)
@@ -88,13 +89,14 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # a resolve reads a pixel's triangle only where it differs from that of the last pixel drawn above it
     # in its tile's column (counters._reads_triangle)
     direct += c.triangle_reads * TRIANGLE_SHADING
-    if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back and are
-        # resolved (every pixel reads its tile's flags); elsewhere the kept G-buffer is read
+    if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back (each
+        # tile row reads its tile's flag: raster._restore_keys_kernel) and are resolved (every pixel reads its
+        # tile's flags); elsewhere the kept G-buffer is read
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
         work["raster"].update(dirty_tiles=c.dirty_tiles[0])
         work["shadow_map"].update(dirty_tiles=c.dirty_tiles[1])
-        work["raster"]["bytes"] += s.pixels * 4 + touched * 16
-        work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4 + texels * 8
+        work["raster"]["bytes"] += s.pixels // TILE * 4 + touched * 16
+        work["shadow_map"]["bytes"] += s.map_texels * s.lights // TILE * 4 + texels * 8
         untouched = max(c.shaded_pixels - touched, 0)
         direct += s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
     else:  # the fragments read and reset; the background's G-buffer written in part

@@ -473,6 +473,15 @@ def tile_of(pixel: int, width: int, tiles_x: int) -> int:
     return (pixel // width) // TILE * tiles_x + (pixel % width) // TILE
 
 
+@wp.func
+def _tile_row(t: int, width: int, height: int, tiles_x: int) -> wp.vec3i:
+    """Thread t's part of a restore: one row of one tile, as (its tile, first pixel, last pixel + 1);
+    threads side by side take a row's tiles side by side."""
+    y = t // tiles_x
+    x0 = (t % tiles_x) * TILE
+    return wp.vec3i((y // TILE) * tiles_x + t % tiles_x, y * width + x0, y * width + wp.min(x0 + TILE, width))
+
+
 @wp.kernel
 def _restore_keys_kernel(
     # Data in:
@@ -484,10 +493,12 @@ def _restore_keys_kernel(
     # Data out:
     target: wp.array(dtype=wp.uint64),
 ):
-    """The kept static layer back into the tiles the dynamic list reached last frame."""
-    pixel = wp.tid()
-    if was_dirty[tile_of(pixel, width, tiles_x)] != 0:
-        target[pixel] = layer[pixel]
+    """The kept static layer back into the tiles the dynamic list reached last frame, a tile's row a
+    thread (so a tile the list left alone costs a thread one read of its flag)."""
+    row = _tile_row(wp.tid(), width, target.shape[0] // width, tiles_x)
+    if was_dirty[row[0]] != 0:
+        for pixel in range(row[1], row[2]):
+            target[pixel] = layer[pixel]
 
 
 @wp.kernel
@@ -503,9 +514,10 @@ def _restore_depth_kernel(
 ):
     """As _restore_keys_kernel, for a depth map. Two kernels, not two overloads of one generic kernel: with
     overloads, frames replayed from a graph captured on Warp's CPU device (1.20) restored wrong keys."""
-    pixel = wp.tid()
-    if was_dirty[tile_of(pixel, width, tiles_x)] != 0:
-        target[pixel] = layer[pixel]
+    row = _tile_row(wp.tid(), width, target.shape[0] // width, tiles_x)
+    if was_dirty[row[0]] != 0:
+        for pixel in range(row[1], row[2]):
+            target[pixel] = layer[pixel]
 
 
 @wp.struct
@@ -651,7 +663,7 @@ class Rasterizer:
     def _restore(self, target: int, was: wp.array, image: wp.array) -> None:
         """The static layer back into the tiles of `image` the dynamic list reached last frame."""
         kernel = _restore_keys_kernel if image.dtype == wp.uint64 else _restore_depth_kernel
-        wp.launch(kernel, image.shape[0], inputs=[self._kept[target], was, self.width, self.tiles_x],
+        wp.launch(kernel, self.tiles_x * self.height, inputs=[self._kept[target], was, self.width, self.tiles_x],
                   outputs=[image], device=self.device)
 
     def draw(self, view: PinholeView) -> None:
