@@ -283,43 +283,63 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
 
 
 @wp.kernel
-def _pyramid_level_kernel(
+def _pyramid_from_depth_kernel(
     # Model:
     view: PinholeView,
     plane: wp.vec4,
     # Data in:
     depth: wp.array(dtype=wp.float32),
-    # In:
+    # Data out:
+    pyramid: DepthPyramid,
+):
+    """A level-1 cell's bounds over its 4 x 4 pixels of the depth buffer (level 1 starts at 0)."""
+    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring pixels of the same rows
+    width = pyramid.width
+    height = depth.shape[0] // width
+    plane_k = plane_inverse_depth(view, plane)
+    nearest = float(wp.inf)
+    farthest = float(0.0)
+    most_over = float(-wp.inf)
+    for j in range(4):  # unrolled: the 16 reads go out together
+        for i in range(4):
+            x = 4 * cx + i
+            y = 4 * cy + j
+            if x < width and y < height:
+                z = depth[y * width + x]  # inf where nothing was drawn: 1/z = 0
+                nearest = wp.min(nearest, z)
+                farthest = wp.max(farthest, z)
+                most_over = wp.max(most_over, 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5))
+    cell = cy * ((width + 3) // 4) + cx
+    pyramid.nearest[cell] = nearest
+    pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
+
+
+@wp.kernel
+def _pyramid_from_cells_kernel(
+    # Model:
     child_offset: int,
     child_cells_x: int,
     child_cells_y: int,
     offset: int,
     cells_x: int,
     # Data out:
-    pyramid: DepthPyramid,
+    pyramid: DepthPyramid,  # reads the level below, at child_offset; writes this level, at offset
 ):
-    """One cell's bounds over its 4 x 4 children: the depth buffer's pixels (child_offset < 0: level 1)
-    or the cells of the level below, at `child_offset` in the pyramid's arrays."""
-    cy, cx = wp.tid()  # x fastest: neighbouring threads read neighbouring children of the same rows
-    plane_k = plane_inverse_depth(view, plane)
+    """A cell's bounds over its 4 x 4 cells of the level below."""
+    cy, cx = wp.tid()
     nearest = float(wp.inf)
     farthest = float(0.0)
     most_over = float(-wp.inf)
-    for j in range(4):
+    for j in range(4):  # unrolled: the 16 reads go out together
         for i in range(4):
             x = 4 * cx + i
             y = 4 * cy + j
             if x < child_cells_x and y < child_cells_y:
-                if child_offset < 0:
-                    z = depth[y * child_cells_x + x]  # inf where nothing was drawn: 1/z = 0
-                    nearest = wp.min(nearest, z)
-                    farthest = wp.max(farthest, z)
-                    most_over = wp.max(most_over, 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5))
-                else:
-                    child = child_offset + y * child_cells_x + x
-                    nearest = wp.min(nearest, pyramid.nearest[child])
-                    farthest = wp.max(farthest, pyramid.over_farthest[child][1])
-                    most_over = wp.max(most_over, pyramid.over_farthest[child][0])
+                child = child_offset + y * child_cells_x + x
+                nearest = wp.min(nearest, pyramid.nearest[child])
+                below = pyramid.over_farthest[child]
+                farthest = wp.max(farthest, below[1])
+                most_over = wp.max(most_over, below[0])
     cell = offset + cy * cells_x + cx
     pyramid.nearest[cell] = nearest
     pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
@@ -374,11 +394,12 @@ def build_depth_pyramid(depth: wp.array, view: PinholeView, plane: wp.vec4,
     """Every level's cell bounds, from this frame's depth buffer seen through `view`, against the
     reference plane `plane` ((n, d): n.x = d)."""
     b = buffers
-    for level in range(1, PYRAMID_LEVELS + 1):
+    wp.launch(_pyramid_from_depth_kernel, (b.cells_y[1], b.cells_x[1]), inputs=[view, plane, depth],
+              outputs=[b.pyramid], device=depth.device)
+    for level in range(2, PYRAMID_LEVELS + 1):
         below = level - 1
-        children = (-1, b.width, b.height) if level == 1 else (b.offset[below], b.cells_x[below], b.cells_y[below])
-        wp.launch(_pyramid_level_kernel, (b.cells_y[level], b.cells_x[level]),
-                  inputs=[view, plane, depth, *children, b.offset[level], b.cells_x[level]],
+        wp.launch(_pyramid_from_cells_kernel, (b.cells_y[level], b.cells_x[level]),
+                  inputs=[b.offset[below], b.cells_x[below], b.cells_y[below], b.offset[level], b.cells_x[level]],
                   outputs=[b.pyramid], device=depth.device)
     return b.pyramid
 
