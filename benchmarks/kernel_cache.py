@@ -23,6 +23,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+def compiles_kernels(module) -> bool:
+    """Whether a Warp module has kernels to compile (a generic kernel only through its overloads)."""
+    return any(not k.is_generic or k.overloads for k in module.kernels.values())
+
+
 def kernel_modules() -> list:
     """The Warp modules of every simbench module that defines kernels, as imported."""
     import warp as wp
@@ -35,7 +40,7 @@ def kernel_modules() -> list:
             continue
         python_module = importlib.import_module(info.name)
         module = wp.get_module(python_module.__name__)
-        if any(not k.is_generic or k.overloads for k in module.kernels.values()):
+        if compiles_kernels(module):
             modules.append(module)
     return modules
 

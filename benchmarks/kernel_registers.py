@@ -19,7 +19,11 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from kernel_cache import compiles_kernels
+
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
+from simbench.errors import InputError
 
 _REGCOUNT, _FRAME_SIZE = 0x2F, 0x11  # EIATTR codes of the register count and the stack frame size
 _EIFMT_SVAL = 0x04  # a record with a (symbol, value) payload
@@ -66,8 +70,20 @@ def kernel_resources(cubin: Path) -> dict[str, dict[str, int]]:
     return {k: v for k, v in out.items() if k.endswith("_cuda_kernel_forward")}
 
 
+def simbench_module(name: str):
+    """The simbench module `name` names (--modules), if it holds kernels to compile."""
+    package = "simbench" if name.startswith("physics.") else "simbench.render"
+    try:
+        module = importlib.import_module(f"{package}.{name}")
+    except ModuleNotFoundError:
+        raise InputError("--modules", name, f"expected a module of {package}, e.g. passes.ssr") from None
+    if not compiles_kernels(wp.get_module(module.__name__)):
+        raise InputError("--modules", name, "expected a module that defines kernels")
+    return module
+
+
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability, e.g. 90 (H100, H200)")
     p.add_argument("--modules", default="passes.ssr,passes.compose,passes.raytrace,passes.raster,bvh.accel,bvh.lbvh,"
                                         "frame.counters",
@@ -77,8 +93,7 @@ def main() -> int:
     init_device("cpu")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.modules.split(","):
-            package = "simbench" if name.startswith("physics.") else "simbench.render"
-            module = importlib.import_module(f"{package}.{name}")
+            module = simbench_module(name)
             for cubin in wp.compile_aot_module(module, arch=args.arch, module_dir=tmp, use_ptx=False):
                 for kernel, res in sorted(kernel_resources(Path(cubin)).items()):
                     short = kernel.removesuffix("_cuda_kernel_forward")
@@ -88,4 +103,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_reporting(main, "kernel_registers.py"))

@@ -203,3 +203,17 @@ def test_no_command_line_ends_in_a_traceback(tmp_path, capsys, argv):
     assert not any("Traceback" in line for line in err), (argv, err)
     if code != 0:  # the error is the last line (a run says first how long its kernels took to load)
         assert err and re.match(r"simbench( \w+)?: (error|simulation stopped): ", err[-1]), (argv, err)
+
+
+@pytest.mark.parametrize("script, argv, says", [
+    ("kernel_registers.py", ["--modules", "passes.nosuch"], "--modules: passes.nosuch: expected a module"),
+    ("kernel_registers.py", ["--modules", "passes.shadows"], "expected a module that defines kernels"),
+    ("ab_trees.py", ["no-such-revision"], "REV: no-such-revision: expected a git revision"),
+])
+def test_a_benchmark_script_given_bad_input_says_so_in_one_line(script, argv, says):
+    root = Path(__file__).resolve().parent.parent
+    run = subprocess.run([sys.executable, str(root / "benchmarks" / script), *argv], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+    lines = [line for line in run.stderr.splitlines() if not line.startswith("Warp CUDA warning")]
+    assert run.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"{script}: error: ")
+    assert says in lines[0] and "Traceback" not in run.stderr
