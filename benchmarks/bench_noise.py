@@ -20,6 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench import bench
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
 from simbench.simulation import Simulation
 
@@ -40,7 +41,7 @@ def plant_slowdown(fraction: float) -> None:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--suite", default="ci", choices=sorted(bench.SUITES))
     p.add_argument("--runs", type=int, default=20, help="runs of the unchanged code")
     p.add_argument("--planted-runs", type=int, default=10, help="runs with the slowdown planted, after those")
@@ -63,4 +64,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_reporting(main, "bench_noise.py"))

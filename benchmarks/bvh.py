@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from measure import device_samples, graph_samples, wall_samples
 
 from simbench import meshes
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
@@ -185,7 +186,7 @@ def bench_size(count: int, device, resolution: tuple[int, int], n_random: int, r
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default=None)
     p.add_argument("--sizes", default="30,300,3000", help="bunny counts (500 triangles each)")
     p.add_argument("--resolution", default="1920x1080")
@@ -221,4 +222,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(run_reporting(main, "bvh.py"))

@@ -22,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from simbench.cli import OneLineParser, run_reporting
 from simbench.files import write_json
 from simbench.provenance import provenance
 
@@ -47,7 +48,7 @@ def timed(command: str, env: dict[str, str]) -> dict:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tests", action="store_true", help="also time the README's test command")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
@@ -65,4 +66,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_reporting(main, "first_run.py"))

@@ -55,9 +55,9 @@ def summary(samples: list[float]) -> dict[str, float]:
 
 
 def cases_arg(text: str) -> list[tuple[str, int]]:
-    """An argparse type: SCENARIO:COUNT, comma-separated."""
+    """An argparse type: SCENARIO:COUNT, comma-separated ("": none)."""
     cases = []
-    for case in text.split(","):
+    for case in filter(None, text.split(",")):
         name, _, count = case.partition(":")
         if not name or not count.isdigit() or int(count) < 1:
             raise argparse.ArgumentTypeError(f"expected SCENARIO:COUNT (COUNT >= 1), comma-separated, got {case!r}")

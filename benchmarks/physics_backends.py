@@ -14,7 +14,6 @@ wp.launch) and the drop test's figures (peak and final median strain, rest-shape
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import sys
@@ -27,6 +26,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.physics.registry import backend_for
@@ -171,8 +171,8 @@ def fem_case(count: int, sets: list[str], frames: int, warmup: int, device: wp.D
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--rigid-counts", default="30,300,2000")
     parser.add_argument("--rigid-cases", default=",".join(RIGID_CASES))
@@ -215,7 +215,8 @@ def main() -> None:
                   f"deepest contact {r['deepest_contact_heights']:.4f} h, mean z {r['mean_body_height_m']:.3f} m, "
                   f"E {r['energy_j']:.1f} J{'; ' + r['problem'] if r['problem'] else ''}", flush=True)
             write_json(args.out, result)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_reporting(main, "physics_backends.py"))

@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from measure import device_samples, summary
 
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.render.frame.types import pinhole_view
@@ -38,7 +39,7 @@ def time_rasterize(scene, width: int, height: int, repeats: int) -> dict:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cuda")
     p.add_argument("--scenario", default="bunnies")
     p.add_argument("--counts", default="5,30")
@@ -65,4 +66,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(run_reporting(main, "raster.py"))

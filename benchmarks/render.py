@@ -19,9 +19,10 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import graph_samples, summary
+from measure import cases_arg, graph_samples, summary
 
 from simbench import metrics
+from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
@@ -119,16 +120,16 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default=None)
-    p.add_argument("--quality-resolution", default="1280x720")
-    p.add_argument("--timing-resolution", default="1920x1080")
+    p.add_argument("--quality-resolution", type=resolution_arg, default="1280x720")
+    p.add_argument("--timing-resolution", type=resolution_arg, default="1920x1080")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--images", type=Path, default=None, help="folder for a few example PNGs")
-    p.add_argument("--cases", default=",".join(f"{n}:{c}" for n, c in CASES),
+    p.add_argument("--cases", type=cases_arg, default=",".join(f"{n}:{c}" for n, c in CASES),
                    help="SCENARIO:COUNT,... whose quality is measured")
-    p.add_argument("--timing-cases", default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
+    p.add_argument("--timing-cases", type=cases_arg, default=",".join(f"{n}:{c}" for n, c in CASES[:4]))
     p.add_argument("--shadows", default="",
                    help="shadow modes to measure each case with, e.g. map,hybrid,raytrace (default: the scenario's)")
     p.add_argument("--shadow-map-resolution", type=int, default=None,
@@ -146,8 +147,7 @@ def main() -> int:
     if args.warp_log:
         wp.config.log_level = wp.LOG_INFO
     PassTimer.trace = args.trace
-    qres = tuple(int(x) for x in args.quality_resolution.split("x"))
-    tres = tuple(int(x) for x in args.timing_resolution.split("x"))
+    qres, tres = args.quality_resolution, args.timing_resolution
     result = {"benchmark": "render", **provenance(), "device": device.name if device.is_cuda else "cpu",
               "settings": list(sets), "quality": [], "timing": []}
     shadows = [m for m in args.shadows.split(",") if m] or [None]
@@ -157,8 +157,7 @@ def main() -> int:
 
     if args.images:
         args.images.mkdir(parents=True, exist_ok=True)
-    cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases.split(",") if c]
-    timing_cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.timing_cases.split(",") if c]
+    cases, timing_cases = args.cases, args.timing_cases
     for (name, count), shadow in itertools.product(cases, shadows):
         q = quality(name, count, qres, device, args.images, args.shadow_map_resolution, shadow, sets)
         result["quality"].append(q)
@@ -187,4 +186,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(run_reporting(main, "render.py"))

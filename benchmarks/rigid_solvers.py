@@ -11,7 +11,6 @@ A run stops at `--budget-s` seconds per pair and says so (the frame it reached i
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import os
 import sys
@@ -24,6 +23,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+from simbench.cli import OneLineParser, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.physics.rigid import MujocoSolver
@@ -50,8 +50,8 @@ def time_frames(count: int, solver: str, frames: int, budget_s: float, device: w
             "frame_s": frame_s, "contacts": contacts}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--counts", default="100,300")
     parser.add_argument("--solvers", default="newton,cg")
     parser.add_argument("--frames", type=int, default=300)
@@ -71,7 +71,8 @@ def main() -> None:
             write_json(args.out, {"benchmark": "rigid_solvers", "mujoco": mujoco.__version__,
                                   "date": datetime.date.today().isoformat(), "host_cpus": os.cpu_count(),
                                   "frames": args.frames, "runs": runs})
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_reporting(main, "rigid_solvers.py"))

@@ -10,7 +10,6 @@ two modes' rows agree on everything that does not depend on timing.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -21,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from simbench.cli import OneLineParser, run_reporting
 from simbench.files import write_json
 from simbench.provenance import provenance
 
@@ -42,8 +42,8 @@ def _rows(out: Path) -> list[tuple]:
             for r in json.loads(table.read_text())["rows"]]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--resolution", default="64x36")
@@ -74,7 +74,8 @@ def main() -> None:
     result["speedup"] = result["modes"]["serial"]["wall_s"] / result["modes"]["ray_local"]["wall_s"]
     write_json(args.out, result)
     print(f"speed-up {result['speedup']:.2f}x on {os.cpu_count()} CPUs; rows agree: {result['rows_agree']}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_reporting(main, "sweep_scaling.py"))

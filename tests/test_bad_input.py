@@ -209,6 +209,9 @@ def test_no_command_line_ends_in_a_traceback(tmp_path, capsys, argv):
     ("kernel_registers.py", ["--modules", "passes.nosuch"], "--modules: passes.nosuch: expected a module"),
     ("kernel_registers.py", ["--modules", "passes.shadows"], "expected a module that defines kernels"),
     ("ab_trees.py", ["no-such-revision"], "REV: no-such-revision: expected a git revision"),
+    ("render.py", ["--device", "cpu", "--cases", "", "--timing-cases", "nosuch:5", "--out", "never.json"],
+     "nosuch: no such scenario"),
+    ("render.py", ["--timing-cases", "bunnies:x", "--out", "never.json"], "--timing-cases: expected SCENARIO:COUNT"),
 ])
 def test_a_benchmark_script_given_bad_input_says_so_in_one_line(script, argv, says):
     root = Path(__file__).resolve().parent.parent
