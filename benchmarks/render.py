@@ -19,7 +19,7 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from measure import cases_arg, graph_samples, summary
+from measure import cases_arg, graph_samples, summary, wall_samples
 
 from simbench import metrics
 from simbench.cli import OneLineParser, resolution_arg, run_reporting
@@ -114,6 +114,9 @@ def timing(name: str, count: int, resolution: tuple[int, int], device, frames: i
     graph = graph_samples(lambda: r.render(HYBRID, timed=False), device, frames)
     if graph is not None:
         out["graph_frame_ms"] = summary(graph)
+    # what reading a frame's counters costs (the reduction, one read-back, FrameStats): outside the render's
+    # times, inside every frame of `run` and `table`
+    out["stats_ms"] = summary(wall_samples(r.stats, device, min(frames, 20)))
     if kernels and device.is_cuda:
         out["kernels"] = kernel_profile(lambda: r.render(HYBRID, timed=False), frames)
     return out
