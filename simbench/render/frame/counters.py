@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
-from simbench.render.frame.pixel_list import lane_pixel, warp_tile_lanes
+from simbench.render.frame.pixel_list import WARP_LANES, lane_pixel, warp_tile_lanes
 from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
 from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
@@ -44,7 +44,6 @@ _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _DIRTY, _TRIANGLE_READS, _WARPS = _AT["dirty"], _AT["triangle_reads"], _AT["warps"]
-_WARP = 32  # a GPU warp's threads
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
 # since each pays for its own totals.
 _THREADS = {True: 4096, False: 16}
@@ -148,10 +147,10 @@ def _frame_counts_kernel(
     b = buffers
     local = _Counts()
     height = b.status.shape[0] // b.width
-    warps = _share(t, b.ssr_lanes // _WARP, threads, blocks)
+    warps = _share(t, b.ssr_lanes // WARP_LANES, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the pixels as SSR's warps took them
         longest_march = int(0)
-        for lane in range(warp * _WARP, warp * _WARP + _WARP):
+        for lane in range(warp * WARP_LANES, warp * WARP_LANES + WARP_LANES):
             pixel = lane_pixel(lane, b.width, height)
             if pixel < 0:  # past the screen's edge
                 continue
@@ -174,19 +173,19 @@ def _frame_counts_kernel(
             if b.direct_work.shape[0] > 0:  # the direct pass's shadow rays, and an SSR hit's shading's
                 d = b.direct_work[pixel]
                 local = _add_rays(local, _ANY, d[0], d[1], d[2])
-        local[_WARPS] += wp.int64(_WARP * longest_march)
+        local[_WARPS] += wp.int64(WARP_LANES * longest_march)
     traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
-    warps = _share(t, (traced + _WARP - 1) // _WARP, threads, blocks)
+    warps = _share(t, (traced + WARP_LANES - 1) // WARP_LANES, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the list's entries as the fallback's warps
         deepest_traversal = int(0)  # took them
-        for i in range(warp * _WARP, wp.min(warp * _WARP + _WARP, traced)):
+        for i in range(warp * WARP_LANES, wp.min(warp * WARP_LANES + WARP_LANES, traced)):
             path = b.fallback_work[i]
             for k in range(wp.min(path[0], MAX_BOUNCES)):
                 local[_BOUNCE + k] += wp.int64(1)
             local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
             local = _add_rays(local, _ANY, path[3], path[4], path[5])
             deepest_traversal = wp.max(deepest_traversal, path[1])
-        local[_WARPS + 1] += wp.int64(_WARP * deepest_traversal)
+        local[_WARPS + 1] += wp.int64(WARP_LANES * deepest_traversal)
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads, blocks)
     local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads, blocks)
     local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads, blocks)

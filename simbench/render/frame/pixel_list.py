@@ -14,22 +14,22 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
+WARP_LANES = 32  # a GPU warp's threads: a tile's pixels
 WARP_TILE_WIDTH = 8
-WARP_TILE_HEIGHT = 4
-_WARP_TILE_PIXELS = WARP_TILE_WIDTH * WARP_TILE_HEIGHT
+WARP_TILE_HEIGHT = WARP_LANES // WARP_TILE_WIDTH
 
 
 def warp_tile_lanes(width: int, height: int) -> int:
     """The lanes of a screen in warp-tile order: its pixels padded to whole tiles."""
-    return -(-width // WARP_TILE_WIDTH) * -(-height // WARP_TILE_HEIGHT) * _WARP_TILE_PIXELS
+    return -(-width // WARP_TILE_WIDTH) * -(-height // WARP_TILE_HEIGHT) * WARP_LANES
 
 
 @wp.func
 def lane_pixel(lane: int, width: int, height: int) -> int:
     """The pixel (row-major) at `lane` of the warp-tile order; -1 past the screen's edge."""
     tiles_x = (width + WARP_TILE_WIDTH - 1) // WARP_TILE_WIDTH
-    tile = lane // _WARP_TILE_PIXELS
-    k = lane % _WARP_TILE_PIXELS
+    tile = lane // WARP_LANES
+    k = lane % WARP_LANES
     x = (tile % tiles_x) * WARP_TILE_WIDTH + k % WARP_TILE_WIDTH
     y = (tile // tiles_x) * WARP_TILE_HEIGHT + k // WARP_TILE_WIDTH
     if x >= width or y >= height:
@@ -44,7 +44,7 @@ def pixel_lane(pixel: int, width: int) -> int:
     x = pixel % width
     y = pixel // width
     tile = (y // WARP_TILE_HEIGHT) * tiles_x + x // WARP_TILE_WIDTH
-    return tile * _WARP_TILE_PIXELS + (y % WARP_TILE_HEIGHT) * WARP_TILE_WIDTH + x % WARP_TILE_WIDTH
+    return tile * WARP_LANES + (y % WARP_TILE_HEIGHT) * WARP_TILE_WIDTH + x % WARP_TILE_WIDTH
 
 
 class PixelList:
