@@ -224,65 +224,100 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
     return lo
 
 
-@wp.kernel
-def _fragment_kernel(
-    # Model:
-    view: PinholeView,
-    # Data in:
-    tris: SceneTriangles,
-    setup: TriangleSetup,
-    # In:
-    first: int,  # the draw's first global triangle...
-    count: int,  # ...and its number of triangles
-    depth_only: int,
-    slot: int,  # the draw's row of `work`
-    # Data out:
-    fragments: wp.array(dtype=wp.uint64),
-    depth_bits: wp.array(dtype=wp.uint32),
-    work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tiles, pixels tested, fragments written
-):
-    """Each thread strides over (triangle, tile) items and tests the tile's pixels that lie in the
-    triangle's pixel box, row by row; a fragment goes into `fragments` as a (depth, global triangle)
-    key or, `depth_only`, into `depth_bits` as its depth."""
-    tile_offset = setup.tile_offset
-    total = tile_offset[count - 1] + setup.tile_count[count - 1]
-    tiles = int(0)
-    tested = int(0)
-    written = int(0)
-    for item in range(wp.tid(), total, work.shape[1]):  # a thread per column of `work`
-        tiles += 1
-        tri = _owner_of_pair(tile_offset, count, item)
-        box = setup.tile_box[tri]
-        pixels = setup.pixel_box[tri]
-        k = item - tile_offset[tri]
-        w = box[2] - box[0]
-        tx = box[0] + k % w
-        ty = pixels[1] // TILE + k // w
-        e0 = setup.edges[tri, 0]
-        e1 = setup.edges[tri, 1]
-        e2 = setup.edges[tri, 2]
-        v0, v1, v2 = triangle_vertices(tris, first + tri)
-        n = wp.cross(v1 - v0, v2 - v0)
-        plane = wp.dot(n, v0 - view.eye)
-        columns = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
-        for py in range(wp.max(ty * TILE, pixels[1]), wp.min(ty * TILE + TILE, pixels[3] + 1)):
-            y = float(py) + 0.5
-            span = _row_span(e0, y, columns[0], columns[1])
-            span = _row_span(e1, y, span[0], span[1])
-            span = _row_span(e2, y, span[0], span[1])
-            for px in range(span[0], span[1]):
-                x = float(px) + 0.5
-                tested += 1
-                if _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
-                    depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
-                    if depth > NEAR:
-                        written += 1
-                        if depth_only != 0:
-                            wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
-                        else:
-                            key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
-                            wp.atomic_min(fragments, py * view.width + px, key)
-    work[slot, wp.tid()] = wp.vec3i(tiles, tested, written)
+def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
+    """The fragment kernel. Its threads stride over the (triangle, tile) items, neighbouring threads
+    taking neighbouring items (a GPU's) or, `in_blocks`, each takes a block of consecutive items (the
+    CPU's, whose threads run one after another): then an item's triangle is the last item's or a later
+    one, found by stepping on rather than by a search."""
+
+    @wp.kernel
+    def _fragment_kernel(
+        # Model:
+        view: PinholeView,
+        # Data in:
+        tris: SceneTriangles,
+        setup: TriangleSetup,
+        # In:
+        first: int,  # the draw's first global triangle...
+        count: int,  # ...and its number of triangles
+        depth_only: int,
+        slot: int,  # the draw's row of `work`
+        # Data out:
+        fragments: wp.array(dtype=wp.uint64),
+        depth_bits: wp.array(dtype=wp.uint32),
+        work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tiles, pixels tested, fragments written
+    ):
+        """Each thread takes its share of the (triangle, tile) items and tests the tile's pixels that lie
+        in the triangle's pixel box, row by row; a fragment goes into `fragments` as a (depth, global
+        triangle) key or, `depth_only`, into `depth_bits` as its depth."""
+        tile_offset = setup.tile_offset
+        total = tile_offset[count - 1] + setup.tile_count[count - 1]
+        threads = work.shape[1]  # a thread per column of `work`
+        start = wp.tid()
+        stop = total
+        step = threads
+        if wp.static(in_blocks):
+            size = (total + threads - 1) // threads
+            start = wp.min(wp.tid() * size, total)
+            stop = wp.min(start + size, total)
+            step = 1
+        tiles = int(0)
+        tested = int(0)
+        written = int(0)
+        tri = int(-1)
+        held = int(-1)  # the triangle whose setup is held below
+        box = wp.vec4i()
+        pixels = wp.vec4i()
+        e0 = wp.vec3()
+        e1 = wp.vec3()
+        e2 = wp.vec3()
+        n = wp.vec3()
+        plane = float(0.0)
+        for item in range(start, stop, step):
+            tiles += 1
+            if wp.static(in_blocks) and tri >= 0:
+                while tri + 1 < count and tile_offset[tri + 1] <= item:
+                    tri += 1
+            else:
+                tri = _owner_of_pair(tile_offset, count, item)
+            if tri != held:  # in blocks, consecutive items mostly share their triangle
+                held = tri
+                box = setup.tile_box[tri]
+                pixels = setup.pixel_box[tri]
+                e0 = setup.edges[tri, 0]
+                e1 = setup.edges[tri, 1]
+                e2 = setup.edges[tri, 2]
+                v0, v1, v2 = triangle_vertices(tris, first + tri)
+                n = wp.cross(v1 - v0, v2 - v0)
+                plane = wp.dot(n, v0 - view.eye)
+            k = item - tile_offset[tri]
+            w = box[2] - box[0]
+            tx = box[0] + k % w
+            ty = pixels[1] // TILE + k // w
+            columns = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
+            for py in range(wp.max(ty * TILE, pixels[1]), wp.min(ty * TILE + TILE, pixels[3] + 1)):
+                y = float(py) + 0.5
+                span = _row_span(e0, y, columns[0], columns[1])
+                span = _row_span(e1, y, span[0], span[1])
+                span = _row_span(e2, y, span[0], span[1])
+                for px in range(span[0], span[1]):
+                    x = float(px) + 0.5
+                    tested += 1
+                    if _inside(e0, x, y) and _inside(e1, x, y) and _inside(e2, x, y):
+                        depth = plane / wp.dot(n, pixel_ray_direction(view, x, y))
+                        if depth > NEAR:
+                            written += 1
+                            if depth_only != 0:
+                                wp.atomic_min(depth_bits, py * view.width + px, _float_bits(depth))
+                            else:
+                                key = (wp.uint64(_float_bits(depth)) << wp.uint64(32)) | wp.uint64(first + tri)
+                                wp.atomic_min(fragments, py * view.width + px, key)
+        work[slot, wp.tid()] = wp.vec3i(tiles, tested, written)
+
+    return _fragment_kernel
+
+
+_FRAGMENT_KERNELS = {True: _fragment_kernel_for(False), False: _fragment_kernel_for(True)}  # by device.is_cuda
 
 
 @wp.kernel
@@ -641,7 +676,7 @@ class Rasterizer:
                   outputs=[draw.setup, self._no_tiles if dirty is None else dirty], device=self.device)
         wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
         depth_only = depth_bits is not None
-        wp.launch(_fragment_kernel, self.work.shape[1],
+        wp.launch(_FRAGMENT_KERNELS[self.device.is_cuda], self.work.shape[1],
                   inputs=[view, tris, draw.setup, draw.first, draw.count, int(depth_only), draw.slot],
                   outputs=[self._fragments, depth_bits if depth_only else self._no_depth, self.work],
                   device=self.device)
