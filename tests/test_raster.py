@@ -4,6 +4,7 @@ import warp as wp
 from reference import brute_force_closest, brute_force_coverage
 
 from simbench.render.frame.types import pinhole_view
+from simbench.render.passes import raster
 from simbench.render.passes.raster import NEAR, TILE, Rasterizer, surface_points
 from simbench.render.passes.shadows import caster_bounds, light_camera, static_casters
 from simbench.scenario import Overrides, load_scenario
@@ -230,3 +231,20 @@ def test_the_draws_counts_bound_brute_force_coverage(device):
     boxed = np.where(in_front, np.maximum(columns, 0) * np.maximum(rows, 0), 0)
     crossing = (z > NEAR).any(axis=1) & ~in_front  # boxed by their part in front: at most the screen
     assert tiles <= boxed.sum() + crossing.sum() * r.tiles_x * r.tiles_y
+
+
+def test_threads_in_blocks_draw_what_strided_threads_draw(device, monkeypatch):
+    """The CPU's rasterizer threads take blocks of consecutive items, a GPU's stride over them: the same
+    fragments and the same counts either way (the strided kernel run here on this device)."""
+    w, h = 64, 36
+    scene = build_scene(load_scenario("bunnies", Overrides(count=3, resolution=(w, h))), device)
+    view = pinhole_view(scene.render.camera, w, h)
+    drawn = {}
+    for in_blocks in (True, False):
+        monkeypatch.setitem(raster._FRAGMENT_KERNELS, device.is_cuda, raster._fragment_kernel_for(in_blocks))
+        r = Rasterizer((w, h), scene.render.static, scene.render.dynamic, scene.render.materials)
+        r.draw(view)
+        drawn[in_blocks] = r.fragments().keys.numpy(), r.work.numpy()[0].sum(0)
+    np.testing.assert_array_equal(drawn[True][0], drawn[False][0])
+    np.testing.assert_array_equal(drawn[True][1], drawn[False][1])
+    assert (drawn[True][0] != raster.EMPTY_FRAGMENT).sum() > 0.5 * w * h
