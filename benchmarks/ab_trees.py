@@ -12,16 +12,19 @@ with the run.
 from __future__ import annotations
 
 import argparse
+import io
 import re
 import shutil
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.cli import OneLineParser, run_reporting
 from simbench.errors import InputError
+from simbench.files import write_atomic
 
 ROOT = Path(__file__).resolve().parent.parent
 PATHS = ("benchmarks", "pyproject.toml", "scenarios", "simbench", ":(exclude)benchmarks/results")
@@ -42,10 +45,13 @@ def short_commit(rev: str) -> str:
 def export_tree(commit: str, out: Path) -> None:
     """`commit`'s files into `out` (replaced)."""
     shutil.rmtree(out, ignore_errors=True)
-    out.mkdir(parents=True)
-    archive = subprocess.run(["git", "archive", commit, *PATHS], cwd=ROOT, capture_output=True, check=True)
-    subprocess.run(["tar", "-x", "-C", str(out)], input=archive.stdout, check=True)
-    (out / "COMMIT").write_text(commit + "\n")
+    archive = subprocess.run(["git", "archive", commit, *PATHS], cwd=ROOT, capture_output=True, check=True).stdout
+    try:
+        out.mkdir(parents=True)
+        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+            tar.extractall(out, filter="data")
+    except OSError as exc:
+        raise InputError(str(out), "", f"expected room to write the tree ({exc.strerror})") from None
 
 
 def main() -> int:
@@ -57,8 +63,11 @@ def main() -> int:
     for rev, commit in zip(args.revs, commits):
         out = ROOT / ".dev" / "ab" / tree_name(rev)
         export_tree(commit, out)
-        subprocess.run([sys.executable, "benchmarks/kernel_cache.py", "build", "kc", "--arch", args.arch], cwd=out,
-                       check=True, stdout=subprocess.DEVNULL)
+        build = subprocess.run([sys.executable, "benchmarks/kernel_cache.py", "build", "kc", "--arch", args.arch],
+                               cwd=out, stdout=subprocess.DEVNULL)
+        if build.returncode:
+            raise InputError(str(out / "kc"), "", "kernel_cache.py build failed (its message above)")
+        write_atomic(out / "COMMIT", commit + "\n")  # last: gpu_runs.sh ab times only whole trees
         print(f"{rev} ({commit}) -> {out.relative_to(ROOT)}", flush=True)
     return 0
 

@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from simbench.cli import OneLineParser, run_reporting
-from simbench.files import write_json
+from simbench.files import make_folders, write_json
 from simbench.provenance import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -52,6 +52,7 @@ def main() -> int:
     p.add_argument("--tests", action="store_true", help="also time the README's test command")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
+    make_folders(args.out.parent)  # before minutes of runs
     result = {"benchmark": "first_run", **provenance(), "device": "cpu", "cores": os.cpu_count(), "runs": {}}
     if args.tests:  # first: the tests check benchmarks/results against its index, which --out may join
         result["runs"]["tests"] = timed(TESTS, {**os.environ})

@@ -36,7 +36,7 @@ from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
 
 CASES = [("bunnies", 5), ("bunnies", 30), ("teapots", 5)]
-SHIPPED_BLOCK = {"ssr": 128, "direct": 128, "fallback": 256}  # the block sizes the passes launch with
+SHIPPED_BLOCK = {"ssr": ssr.SSR_BLOCK, "direct": direct.DIRECT_BLOCK, "fallback": raytrace.FALLBACK_BLOCK}
 
 
 def capped(kernel: wp.Kernel, registers: int) -> wp.Kernel:

@@ -13,6 +13,16 @@ from pathlib import Path
 from simbench.errors import InputError
 
 
+def make_folders(*folders: Path, key: str = "--out") -> None:
+    """Each folder made if it is not there (parents too): an InputError naming the first that cannot be,
+    so a run finds out before it computes anything."""
+    for folder in folders:
+        try:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(str(folder), key, f"expected a writable folder ({exc.strerror})") from None
+
+
 def write_atomic(path: Path, data: str | bytes | Callable[[Path], object]) -> None:
     """Write `data` (text, bytes, or a function that writes the file it is given) to a temporary
     file beside `path` with the same suffix, then rename it over `path`. A write that fails (a full

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from simbench import metrics
 from simbench.errors import InputError, SimulationError
-from simbench.files import write_json
+from simbench.files import make_folders, write_json
 from simbench.provenance import provenance
 from simbench.render import images
 from simbench.simulation import Simulation
@@ -51,12 +51,7 @@ def run(
 
     `before_frame` runs before each frame's physics (tests use it to inject faults)."""
     out = Path(out)
-    try:
-        (out / "frames").mkdir(parents=True, exist_ok=True)
-        if reference_every:
-            (out / "raydist").mkdir(exist_ok=True)
-    except OSError as exc:
-        raise InputError(str(out), "--out", f"expected a writable folder ({exc.strerror})") from None
+    make_folders(out, out / "frames", *([out / "raydist"] if reference_every else []))
     writer = _video_writer(out / "frames.mp4") if video else None
     scene, renderer = sim.scene, sim.renderer
     info = scene.summary()

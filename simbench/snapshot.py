@@ -14,8 +14,7 @@ import numpy as np
 import warp as wp
 
 from simbench import metrics
-from simbench.errors import InputError
-from simbench.files import write_json
+from simbench.files import make_folders, write_json
 from simbench.provenance import provenance
 from simbench.render import images
 from simbench.render.frame.types import HYBRID, SSR_ONLY
@@ -40,10 +39,7 @@ def _gbuffer_views(renderer: HybridRenderer) -> dict[str, np.ndarray]:
 def render_snapshot(scenario: Scenario, device: wp.Device, out: Path, shadow_modes: list[str] | None = None) -> dict:
     """Render the first frame into `out` in each shadow mode (default: the scenario's), the first mode's
     frame also as SSR alone, its G-buffer and the reference; returns what render.json holds."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(str(out), "--out", f"expected a writable folder ({exc.strerror})") from None
+    make_folders(out)
     check_limits(scenario, device)
     scene = build_scene(scenario, device)
     modes = shadow_modes or [scenario.render.shadow]

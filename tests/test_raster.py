@@ -3,7 +3,7 @@ import pytest
 import warp as wp
 from reference import brute_force_closest, brute_force_coverage
 
-from simbench.render.frame.types import pinhole_view
+from simbench.render.frame.types import pinhole_view, threads_take_blocks
 from simbench.render.passes import raster
 from simbench.render.passes.raster import NEAR, TILE, Rasterizer, surface_points
 from simbench.render.passes.shadows import caster_bounds, light_camera, static_casters
@@ -239,9 +239,9 @@ def test_threads_in_blocks_draw_what_strided_threads_draw(device, monkeypatch):
     w, h = 64, 36
     scene = build_scene(load_scenario("bunnies", Overrides(count=3, resolution=(w, h))), device)
     view = pinhole_view(scene.render.camera, w, h)
-    drawn = {}
+    drawn, kernels = {}, dict(raster._FRAGMENT_KERNELS)
     for in_blocks in (True, False):
-        monkeypatch.setitem(raster._FRAGMENT_KERNELS, device.is_cuda, raster._fragment_kernel_for(in_blocks))
+        monkeypatch.setitem(raster._FRAGMENT_KERNELS, threads_take_blocks(device), kernels[in_blocks])
         r = Rasterizer((w, h), scene.render.static, scene.render.dynamic, scene.render.materials)
         r.draw(view)
         drawn[in_blocks] = r.fragments().keys.numpy(), r.work.numpy()[0].sum(0)

@@ -8,7 +8,6 @@ import warp as wp
 from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
-from simbench.render.frame import counters
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
 from simbench.render.frame.counters import FrameCounters, counted_buffers
 from simbench.render.frame.types import (
@@ -20,6 +19,7 @@ from simbench.render.frame.types import (
     SSR_SKY,
     STATUS_NAMES,
     PathWork,
+    thread_share,
 )
 from simbench.render.passes.compose import compose, seam_blur
 from simbench.render.passes.direct import shade_direct
@@ -294,15 +294,16 @@ def test_views_and_png(tmp_path, rng):
 @wp.kernel
 def _shares_kernel(n: int, threads: int, blocks: int, seen: wp.array(dtype=wp.int32)):
     t = wp.tid()
-    share = counters._share(t, n, threads, blocks)
+    share = thread_share(t, n, threads, blocks)
     for k in range(share[0], share[1], share[2]):
         wp.atomic_add(seen, k, 1)
 
 
 @pytest.mark.parametrize("blocks", [0, 1])
 @pytest.mark.parametrize("n, threads", [(0, 16), (5, 16), (100, 16), (4096, 700), (1000, 1)])
-def test_the_counting_threads_shares_cover_a_range_once(device, n, threads, blocks):
-    """Strided (GPU) or in blocks (CPU), the reduction's threads between them take each element once."""
+def test_threads_shares_cover_a_range_once(device, n, threads, blocks):
+    """Strided (GPU) or in blocks (CPU), a grid's threads between them take each element once (the
+    counters' reduction and the rasterizer share their work so)."""
     seen = wp.zeros(max(n, 1), dtype=wp.int32, device=device)
     wp.launch(_shares_kernel, threads, inputs=[n, threads, blocks], outputs=[seen], device=device)
     np.testing.assert_array_equal(seen.numpy()[:n], np.ones(n, dtype=np.int32))

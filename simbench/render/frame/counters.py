@@ -11,12 +11,10 @@ nodes a thread as its deepest traversal. The counted work over the totals of 32 
 threads take pixels (pixel_list.py) moves these totals where the work itself does not move.
 
 The passes write counts per pixel, per fallback list entry or per rasterizer thread without atomics;
-here a fixed grid of threads sums its share of each range locally and adds its totals once, so few
-atomics meet on one address. A share is strided on a GPU (neighbouring threads read neighbouring
-elements) and a block of consecutive elements on the CPU, whose threads run one after another (a
-strided share would read every cache line once per thread). The totals and any other small arrays
-the frame reports come back together: each is copied into its own pinned host buffer, then one wait
-for the device, so a frame pays one synchronisation.
+here a fixed grid of threads sums its share of each range locally (types.thread_share: strided on a
+GPU, in blocks on the CPU) and adds its totals once, so few atomics meet on one address. The totals
+and any other small arrays the frame reports come back together: each is copied into its own pinned
+host buffer, then one wait for the device, so a frame pays one synchronisation.
 """
 
 from __future__ import annotations
@@ -29,7 +27,17 @@ import warp as wp
 
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
 from simbench.render.frame.pixel_list import WARP_LANES, lane_pixel, warp_tile_lanes
-from simbench.render.frame.types import NOT_REFLECTIVE, NUM_STATUSES, SSR_HIT, SSR_SKY, STATUS_NAMES, PathWork, RayWork
+from simbench.render.frame.types import (
+    NOT_REFLECTIVE,
+    NUM_STATUSES,
+    SSR_HIT,
+    SSR_SKY,
+    STATUS_NAMES,
+    PathWork,
+    RayWork,
+    thread_share,
+    threads_take_blocks,
+)
 from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -79,20 +87,10 @@ def _add_rays(local: _Counts, at: int, rays: int, nodes: int, triangles: int) ->
 
 
 @wp.func
-def _share(t: int, n: int, threads: int, blocks: int) -> wp.vec3i:
-    """Thread t's share of range(n) as (start, stop, step): t, t + threads, ... or, where `blocks`, a
-    block of consecutive elements."""
-    if blocks != 0:
-        size = (n + threads - 1) // threads
-        return wp.vec3i(wp.min(t * size, n), wp.min(t * size + size, n), 1)
-    return wp.vec3i(t, n, threads)
-
-
-@wp.func
 def _add_draws(local: _Counts, at: int, work: wp.array2d(dtype=wp.vec3i), first: int, last: int, t: int,
                threads: int, blocks: int) -> _Counts:
     """Rows [first, last) of a rasterizer's work, thread t's share of the thread columns."""
-    share = _share(t, work.shape[1], threads, blocks)
+    share = thread_share(t, work.shape[1], threads, blocks)
     for slot in range(first, last):
         for column in range(share[0], share[1], share[2]):
             w = work[slot, column]
@@ -122,7 +120,7 @@ def _reads_triangle(b: CountedBuffers, pixel: int, tri: int) -> bool:
 def _touched_tiles(dirty: wp.array3d(dtype=wp.int32), t: int, threads: int, blocks: int) -> wp.int64:
     """Tiles, thread t's share of every target's, that either frame's dynamic list reached."""
     count = wp.int64(0)
-    share = _share(t, dirty.shape[2], threads, blocks)
+    share = thread_share(t, dirty.shape[2], threads, blocks)
     for target in range(dirty.shape[0]):
         for tile in range(share[0], share[1], share[2]):
             if dirty[target, 0, tile] != 0 or dirty[target, 1, tile] != 0:
@@ -139,7 +137,7 @@ def _frame_counts_kernel(
     refreshed: int,  # the static layers drawn in this frame: 1 the camera's, 2 the maps', 3 both
     lights: int,
     threads: int,  # the launch's
-    blocks: int,  # 1: a thread's share is a block of consecutive elements (_share)
+    blocks: int,  # 1: a thread's share is a block of consecutive elements (types.thread_share)
     # Data out:
     counts: wp.array(dtype=wp.int64),
 ):
@@ -147,7 +145,7 @@ def _frame_counts_kernel(
     b = buffers
     local = _Counts()
     height = b.status.shape[0] // b.width
-    warps = _share(t, b.ssr_lanes // WARP_LANES, threads, blocks)
+    warps = thread_share(t, b.ssr_lanes // WARP_LANES, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the pixels as SSR's warps took them
         longest_march = int(0)
         for lane in range(warp * WARP_LANES, warp * WARP_LANES + WARP_LANES):
@@ -175,7 +173,7 @@ def _frame_counts_kernel(
                 local = _add_rays(local, _ANY, d[0], d[1], d[2])
         local[_WARPS] += wp.int64(WARP_LANES * longest_march)
     traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
-    warps = _share(t, (traced + WARP_LANES - 1) // WARP_LANES, threads, blocks)
+    warps = thread_share(t, (traced + WARP_LANES - 1) // WARP_LANES, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the list's entries as the fallback's warps
         deepest_traversal = int(0)  # took them
         for i in range(warp * WARP_LANES, wp.min(warp * WARP_LANES + WARP_LANES, traced)):
@@ -242,7 +240,7 @@ class FrameCounters:
         threads = _THREADS[self._device.is_cuda]
         wp.launch(_frame_counts_kernel, threads,
                   inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights,
-                          threads, int(not self._device.is_cuda)],
+                          threads, int(threads_take_blocks(self._device))],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
             wp.copy(host, src)

@@ -73,6 +73,26 @@ def screen_point(view: PinholeView, a: wp.vec3, z: float) -> wp.vec2:
                    (1.0 - wp.dot(a, view.up) / (z * wp.length_sq(view.up))) * 0.5 * float(view.height))
 
 
+# --- threads' shares of a range -------------------------------------------------------------------------
+
+
+def threads_take_blocks(device: wp.Device) -> bool:
+    """Whether a fixed grid of threads should each take a block of consecutive elements (the CPU, whose
+    threads run one after another: a strided share would read every cache line once per thread) rather
+    than stride over them (a GPU, where neighbouring threads then read neighbouring elements)."""
+    return not device.is_cuda
+
+
+@wp.func
+def thread_share(t: int, n: int, threads: int, blocks: int) -> wp.vec3i:
+    """Thread t's share of range(n) as (start, stop, step): t, t + threads, ... or, where `blocks`
+    (threads_take_blocks), a block of consecutive elements."""
+    if blocks != 0:
+        size = (n + threads - 1) // threads
+        return wp.vec3i(wp.min(t * size, n), wp.min(t * size + size, n), 1)
+    return wp.vec3i(t, n, threads)
+
+
 # --- rays and hits ------------------------------------------------------------------------------------
 
 

@@ -158,6 +158,10 @@ def _shadow_ray_kernel(
 _DIRECT_KERNELS = per_shadow_mode(_direct_kernel_for)
 
 
+# blocks of 128: chosen by benchmarks/kernel_tuning.py (for the light alone, before the pass resolved too)
+DIRECT_BLOCK = 128
+
+
 def tile_columns(width: int, height: int) -> int:
     """The direct pass's threads: one per column of an 8 x 8 tile (clipped by the screen's edge)."""
     return width * ((height + TILE - 1) // TILE)
@@ -168,9 +172,8 @@ def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuf
     shaded directly (background where nothing was drawn), and the work of the shadow rays each pixel
     traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where it was undecided
     (trace_undecided_shadows)."""
-    # blocks of 128: chosen by benchmarks/kernel_tuning.py for the light alone, before the pass resolved too
     mode = inputs.lighting.shadow_mode
-    wp.launch(_DIRECT_KERNELS[mode], tile_columns(frame.width, frame.height), block_dim=128,
+    wp.launch(_DIRECT_KERNELS[mode], tile_columns(frame.width, frame.height), block_dim=DIRECT_BLOCK,
               inputs=[inputs.view, inputs.lighting, inputs.geometry],
               outputs=[fragments, inputs.gbuffer, frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)

@@ -42,7 +42,14 @@ from simbench.render.bvh.triangles import (
     triangle_object,
     triangle_vertices,
 )
-from simbench.render.frame.types import PinholeView, pixel_direction, pixel_ray_direction, screen_point
+from simbench.render.frame.types import (
+    PinholeView,
+    pixel_direction,
+    pixel_ray_direction,
+    screen_point,
+    thread_share,
+    threads_take_blocks,
+)
 from simbench.render.passes.material import MaterialTable, albedo_at, material_table
 from simbench.scene import Materials, TriangleList
 
@@ -225,10 +232,9 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
 
 
 def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
-    """The fragment kernel. Its threads stride over the (triangle, tile) items, neighbouring threads
-    taking neighbouring items (a GPU's) or, `in_blocks`, each takes a block of consecutive items (the
-    CPU's, whose threads run one after another): then an item's triangle is the last item's or a later
-    one, found by stepping on rather than by a search."""
+    """The fragment kernel. Its threads stride over the (triangle, tile) items or, `in_blocks`, each takes
+    a block of consecutive items (types.threads_take_blocks): then an item's triangle is the last item's
+    or a later one, found by stepping on rather than by a search."""
 
     @wp.kernel
     def _fragment_kernel(
@@ -252,15 +258,7 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         triangle) key or, `depth_only`, into `depth_bits` as its depth."""
         tile_offset = setup.tile_offset
         total = tile_offset[count - 1] + setup.tile_count[count - 1]
-        threads = work.shape[1]  # a thread per column of `work`
-        start = wp.tid()
-        stop = total
-        step = threads
-        if wp.static(in_blocks):
-            size = (total + threads - 1) // threads
-            start = wp.min(wp.tid() * size, total)
-            stop = wp.min(start + size, total)
-            step = 1
+        share = thread_share(wp.tid(), total, work.shape[1], wp.static(int(in_blocks)))  # a thread a column of work
         tiles = int(0)
         tested = int(0)
         written = int(0)
@@ -273,7 +271,7 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         e2 = wp.vec3()
         n = wp.vec3()
         plane = float(0.0)
-        for item in range(start, stop, step):
+        for item in range(share[0], share[1], share[2]):
             tiles += 1
             if wp.static(in_blocks) and tri >= 0:
                 while tri + 1 < count and tile_offset[tri + 1] <= item:
@@ -317,7 +315,7 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
     return _fragment_kernel
 
 
-_FRAGMENT_KERNELS = {True: _fragment_kernel_for(False), False: _fragment_kernel_for(True)}  # by device.is_cuda
+_FRAGMENT_KERNELS = {in_blocks: _fragment_kernel_for(in_blocks) for in_blocks in (False, True)}
 
 
 @wp.kernel
@@ -676,7 +674,7 @@ class Rasterizer:
                   outputs=[draw.setup, self._no_tiles if dirty is None else dirty], device=self.device)
         wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
         depth_only = depth_bits is not None
-        wp.launch(_FRAGMENT_KERNELS[self.device.is_cuda], self.work.shape[1],
+        wp.launch(_FRAGMENT_KERNELS[threads_take_blocks(self.device)], self.work.shape[1],
                   inputs=[view, tris, draw.setup, draw.first, draw.count, int(depth_only), draw.slot],
                   outputs=[self._fragments, depth_bits if depth_only else self._no_depth, self.work],
                   device=self.device)

@@ -139,11 +139,14 @@ def _path_tracer_for(shadow_mode: int):
 _TRACE_PATH = per_shadow_mode(_path_tracer_for)
 
 
+FALLBACK_BLOCK = 256  # Warp's default: with its registers capped the fallback needs no smaller blocks
+
+
 def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
     trace_path = _TRACE_PATH[shadow_mode]
 
     # Registers capped: a traversal waits on memory, so more resident warps hide more of it (the cap
-    # benchmarks/kernel_tuning.py measured fastest, in Warp's default blocks of 256)
+    # benchmarks/kernel_tuning.py measured fastest, in blocks of FALLBACK_BLOCK)
     @wp.kernel(cuda_max_registers=128)
     def _fallback_kernel(
         # Model:
@@ -208,7 +211,7 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     """Ray-traced reflections of the pixels listed in `frame.failures`, into `frame.reflection`; each
     list entry's rays' work into `frame.fallback_work`."""
     failures = frame.failures
-    wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0],
+    wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=FALLBACK_BLOCK,
               inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, failures.pixels,
                       failures.count, bounces],
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)

@@ -282,6 +282,12 @@ def _last_sample_in_cell(seg: _Segment, level: int, px: int, py: int, max_steps:
     return -1
 
 
+@wp.func
+def _store_cell(pyramid: DepthPyramid, cell: int, nearest: float, farthest: float, most_over: float):
+    pyramid.nearest[cell] = nearest
+    pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
+
+
 @wp.kernel
 def _pyramid_from_depth_kernel(
     # Model:
@@ -309,9 +315,7 @@ def _pyramid_from_depth_kernel(
                 nearest = wp.min(nearest, z)
                 farthest = wp.max(farthest, z)
                 most_over = wp.max(most_over, 1.0 / z - _affine_at(plane_k, float(x) + 0.5, float(y) + 0.5))
-    cell = cy * ((width + 3) // 4) + cx
-    pyramid.nearest[cell] = nearest
-    pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
+    _store_cell(pyramid, cy * ((width + 3) // 4) + cx, nearest, farthest, most_over)
 
 
 @wp.kernel
@@ -340,9 +344,7 @@ def _pyramid_from_cells_kernel(
                 below = pyramid.over_farthest[child]
                 farthest = wp.max(farthest, below[1])
                 most_over = wp.max(most_over, below[0])
-    cell = offset + cy * cells_x + cx
-    pyramid.nearest[cell] = nearest
-    pyramid.over_farthest[cell] = wp.vec2(most_over, farthest)
+    _store_cell(pyramid, offset + cy * cells_x + cx, nearest, farthest, most_over)
 
 
 def reference_plane(points: np.ndarray, indices: np.ndarray) -> wp.vec4:
@@ -596,8 +598,11 @@ def _finish(out: SSRBuffers, pixel: int, lane: int, status: int, work: wp.vec4i)
     out.failed[lane] = wp.where(ssr_failed(status), 1, 0)
 
 
-# Registers capped and blocks of 128: a march waits on memory, so more resident warps hide more of it
+# Registers capped and small blocks: a march waits on memory, so more resident warps hide more of it
 # (what benchmarks/kernel_tuning.py measured fastest).
+SSR_BLOCK = 128
+
+
 @wp.kernel(cuda_max_registers=48)
 def _ssr_kernel(
     # Model:
@@ -671,7 +676,7 @@ def screen_space_reflections(inputs: FrameInputs, params: SSRParams, pyramid: De
                              force_fallback: bool, frame: FrameBuffers) -> None:
     """SSR colour of every reflective pixel it resolves, every pixel's status and its march's work."""
     levels = build_depth_pyramid(inputs.gbuffer.depth, inputs.view, params.reference_plane, pyramid)
-    wp.launch(_ssr_kernel, warp_tile_lanes(frame.width, frame.height), block_dim=128,
+    wp.launch(_ssr_kernel, warp_tile_lanes(frame.width, frame.height), block_dim=SSR_BLOCK,
               inputs=[inputs.view, params, inputs.gbuffer, levels, inputs.geometry, frame.direct,
                       inputs.lighting.background, int(force_fallback), inputs.kept],
               outputs=[frame.ssr], device=frame.status.device)
