@@ -291,6 +291,36 @@ def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_
     assert full.work["raster"]["triangles"] == sims[False].scene.num_triangles and full.failures["static_kept"] == 0
 
 
+def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_passes_do(device):
+    """Where no dynamic surface reflects, a hybrid frame over kept answers traces the kept pixels' list
+    and adds each reflection to the image itself, SSR and compose idle: its image, statuses and rays
+    equal, bit for bit, those of the same frame through SSR, the fallback and compose, as the objects
+    move over the kept pixels; a scene whose dynamic objects reflect never takes that path."""
+    sim = Simulation(build_scene(load_scenario("bunnies", Overrides(
+        count=4, resolution=(W, H), seed=1, sets=("render.reuse_static=true",))), device))
+    renderer = sim.renderer
+    assert renderer.inputs.reflections_all_kept
+    covered = []
+    for _ in range(3):
+        sim.step()
+        listed = sim.stats
+        image, status = renderer.image.numpy().copy(), renderer.status.numpy().copy()
+        renderer.inputs.reflections_all_kept = False  # the same frame through every pass
+        renderer.render(HYBRID)
+        passes = renderer.stats()
+        renderer.inputs.reflections_all_kept = True
+        np.testing.assert_array_equal(image, renderer.image.numpy())
+        np.testing.assert_array_equal(status, renderer.status.numpy())
+        covered.append(listed.work["raytrace"]["pixels"] < renderer.frame.kept_pixels.count.numpy()[0])
+        assert (listed.failures, listed.rays_per_bounce) == (passes.failures, passes.rays_per_bounce)
+        assert all(listed.work["raytrace"][k] == passes.work["raytrace"][k] for k in ("rays", "nodes", "triangles"))
+        assert listed.work["ssr"]["bytes"] == listed.work["compose"]["bytes"] == 0 < passes.work["ssr"]["bytes"]
+    assert any(covered)  # some kept pixel shows a bunny now, and reflects nothing
+    reflecting = build_scene(load_scenario("reflective_bunnies", Overrides(
+        count=2, resolution=(W, H), sets=("render.reuse_static=true",))), device)
+    assert not HybridRenderer(reflecting.render).inputs.reflections_all_kept
+
+
 def test_kept_static_answers_need_our_two_trees(device):
     from simbench.errors import InputError
 

@@ -9,7 +9,7 @@ from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
-from simbench.render.frame.counters import FrameCounters, counted_buffers
+from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.types import (
     BEHIND,
     NOT_REFLECTIVE,
@@ -17,6 +17,7 @@ from simbench.render.frame.types import (
     OFFSCREEN,
     SSR_HIT,
     SSR_SKY,
+    STATIC_KEPT,
     STATUS_NAMES,
     PathWork,
     thread_share,
@@ -186,6 +187,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     frame.status, frame.march_work, frame.direct_work = arr(status), arr(march, wp.vec4i), arr(direct, wp.vec3i)
     frame.seams, frame.fallback_work = arr(seams), arr(path, PathWork)
     frame.failures.count = arr(np.array([listed]))
+    kept_listed = 900
+    frame.kept_pixels.count = arr(np.array([kept_listed]))
     tiles = tiles_x * 7
     raster_dirty, map_dirty = rng.integers(0, 2, (1, 2, tiles)), rng.integers(0, 2, (lights, 2, tiles))
     triangles = arr(triangle.reshape(-1))
@@ -194,22 +197,25 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     also = wp.array([7, -3], dtype=wp.int32, device=device)
     counters = FrameCounters(device, buffers, lights, also_read=[also])
     reflective = status != NOT_REFLECTIVE
-    for include, refreshed in ((True, (False, False)), (False, (True, True)), (True, (True, False)),
-                               (False, (False, True))):
-        c = counters.read(include, refreshed, bounces=3)
+    marched = reflective & (status != STATIC_KEPT)
+    for list_traced, refreshed in ((FAILURES, (False, False)), (NO_LIST, (True, True)), (FAILURES, (True, False)),
+                                   (NO_LIST, (False, True)), (KEPT_LIST, (False, False))):
+        c = counters.read(list_traced, refreshed, bounces=3)
         assert c.also[0].tolist() == [7, -3]  # read back with the counts
         counts = np.bincount(status, minlength=NUM_STATUSES)
         assert (c.ssr_pixels, c.sky_pixels) == (counts[SSR_HIT] + counts[SSR_SKY], counts[SSR_SKY])
         assert c.failures == {name: counts[code] for code, name in STATUS_NAMES.items()}
         assert c.failed == sum(c.failures.values()) and c.reflective_pixels == reflective.sum()
-        traced = path[:listed] if include else path[:0]
+        traced = path[:{FAILURES: listed, KEPT_LIST: kept_listed, NO_LIST: 0}[list_traced]]
+        assert c.entries == len(traced)
         assert c.rays_per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
         assert c.closest == tuple(traced[:, :3].sum(0))
         assert c.any == tuple(direct.sum(0) + traced[:, 3:].sum(0))
-        assert c.march == tuple(march[reflective].sum(0))
-        assert c.seam_pixels == (seams[reflective] % SEAM_WORK == 3).sum()
-        assert c.seam_tested == (seams[reflective] % 2).sum()
-        assert c.seam_tile_reads == (seams[reflective] // SEAM_WORK).sum()
+        assert c.march == tuple(march[marched].sum(0))
+        composed = reflective & (list_traced != KEPT_LIST)  # the kept list's frame composes as it traces
+        assert c.seam_pixels == (seams[composed] % SEAM_WORK == 3).sum()
+        assert c.seam_tested == (seams[composed] % 2).sum()
+        assert c.seam_tile_reads == (seams[composed] // SEAM_WORK).sum()
         assert c.shaded_pixels == (triangle >= 0).sum()
         assert c.triangle_reads == _triangle_reads(triangle, None, tiles_x)
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
@@ -217,7 +223,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
         # per warp (32 lanes of SSR's tiles; 32 list entries of the fallback's), 32 x its longest thread's
         by_lane = np.zeros(-(-width // 8) * 8 * -(-height // 4) * 4, dtype=np.int64)
-        by_lane[warp_tile_lanes(width, height)] = np.where(reflective, march[:, 0], 0)
+        by_lane[warp_tile_lanes(width, height)] = np.where(marched, march[:, 0], 0)
         assert c.warp_march_passes == 32 * by_lane.reshape(-1, 32).max(axis=1).sum()
         nodes = np.zeros(-(-len(traced) // 32) * 32, dtype=np.int64)
         nodes[:len(traced)] = traced[:, 1]
@@ -226,13 +232,13 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws,
                                                       shadow_rays=False),
                               lights)
-    assert maps_only.read(True, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
+    assert maps_only.read(FAILURES, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
     # over kept layers only the tiles either frame's dynamic list reached are resolved
     over_kept = FrameCounters(device, counted_buffers(frame, triangles, _fragments(raster_dirty[0], tiles_x, device),
                                                       *draws), lights)
     resolved = raster_dirty[0].any(axis=0)
     assert 0 < resolved.sum() < tiles
-    reads = over_kept.read(True, (False, False), bounces=3).triangle_reads
+    reads = over_kept.read(FAILURES, (False, False), bounces=3).triangle_reads
     assert reads == _triangle_reads(triangle, resolved, tiles_x)
 
 

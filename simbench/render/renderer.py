@@ -18,8 +18,8 @@ import warp as wp
 
 from simbench.errors import InputError
 from simbench.render.bvh.accel import RefitPass, TwoTreesRefit, make_accel
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, kept_reflections
-from simbench.render.frame.counters import FrameCounters, counted_buffers
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, every_reflection_kept, kept_reflections
+from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.launches import device_operations
 from simbench.render.frame.timer import PassTimer
 from simbench.render.frame.types import HYBRID, SSR_ONLY, pinhole_view
@@ -51,7 +51,7 @@ def _no_lap(name: str) -> None:
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
 # keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
 BYTES_PER_PIXEL = 181
-KEPT_BYTES_PER_PIXEL = 36
+KEPT_BYTES_PER_PIXEL = 48
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
@@ -61,6 +61,12 @@ def frame_memory(config: RenderConfig, lights: int) -> int:
     per_pixel = BYTES_PER_PIXEL + (KEPT_BYTES_PER_PIXEL if config.reuse_static else 0) + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps
+
+
+def dynamic_reflects(scene: RenderScene) -> bool:
+    """Whether any dynamic triangle's material is reflective."""
+    used = np.unique(scene.dynamic.triangle_material.numpy())
+    return bool(np.any(scene.materials.reflectivity.numpy()[used] > 0.0))
 
 
 def ssr_params(scene: RenderScene) -> SSRParams:
@@ -104,7 +110,8 @@ class HybridRenderer:
         self.inputs = FrameInputs(self.raster.gbuffer, self.view, self.accel.geometry, lighting,
                                   kept_reflections(self.width * self.height if self.reuse else 1, dev))
         self.reference_lighting = make_lighting(materials, lights, SHADOW_RAYTRACE, self.shadows.maps, background)
-        self.frame = FrameBuffers(self.width, self.height, dev)
+        self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
+        self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
         fragments = self.raster.fragments(over_static=self.reuse)
@@ -179,7 +186,7 @@ class HybridRenderer:
         if not self.reuse or self._layers_camera is self.camera:
             return False, False
         self.raster.draw_static_layer(self.view)
-        keep_static_reflections(self.inputs, self.bounces)
+        keep_static_reflections(self.inputs, self.bounces, self.frame)
         self._layers_camera = self.camera
         return True, self.shadows.draw_static_layers()
 
@@ -221,11 +228,13 @@ class HybridRenderer:
 
     def stats(self) -> FrameStats:
         """Counters and pass times of the last `render` (one read-back: call between frames)."""
-        traced = self._last_mode != SSR_ONLY
+        kept_list = every_reflection_kept(self.inputs, self._last_mode)
+        traced = NO_LIST if self._last_mode == SSR_ONLY else KEPT_LIST if kept_list else FAILURES
         self.accel.measure_cost()  # read back with the counts
         counts = self.counters.read(traced, refreshed=self._refreshed, bounces=self.bounces)
-        facts = FrameFacts(self._last_mode, traced, self.shadows.mode == SHADOW_HYBRID, self.accel.measures_cost,
-                           refreshed=any(self._refreshed), static_layers=self.reuse)
+        facts = FrameFacts(self._last_mode, traced != NO_LIST, self.shadows.mode == SHADOW_HYBRID,
+                           self.accel.measures_cost, refreshed=any(self._refreshed), static_layers=self.reuse,
+                           reflections_kept=kept_list)
         return frame_stats(self.timer.milliseconds(), counts, self.shape, facts)
 
     def device_operations(self, mode: str = HYBRID) -> int:

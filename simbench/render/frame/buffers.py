@@ -10,7 +10,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.frame.pixel_list import PixelList
-from simbench.render.frame.types import Hit, PathWork, PinholeView, RayWork
+from simbench.render.frame.types import HYBRID, Hit, PathWork, PinholeView, RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import Lighting
 
@@ -35,6 +35,15 @@ class KeptReflections:
 
     surface: wp.array(dtype=wp.int32)
     hit: wp.array(dtype=Hit)
+
+
+@wp.struct
+class KeptFrameBuffers:
+    """What a frame of kept reflections alone writes (FrameBuffers' arrays, handed to its kernel as one)."""
+
+    status: wp.array(dtype=wp.int32)
+    image: wp.array(dtype=wp.vec3)  # the direct light in, the final image out
+    path_work: wp.array(dtype=PathWork)  # per entry of the kept pixels' list
 
 
 def kept_reflections(pixels: int, device: wp.Device) -> KeptReflections:
@@ -63,6 +72,15 @@ class FrameInputs:
     geometry: Geometry  # both lists' triangles and BVHs
     lighting: Lighting  # materials, lights, shadows, the background
     kept: KeptReflections | None = None  # render.reuse_static (else one pixel's, never kept: no pixel uses it)
+    # reuse_static where no dynamic surface reflects: every reflection a frame shows is kept, so a hybrid
+    # frame traces the kept pixels' list and adds their reflections to the image itself (every_reflection_kept)
+    reflections_all_kept: bool = False
+
+
+def every_reflection_kept(inputs: FrameInputs, mode: str) -> bool:
+    """Whether a frame of `mode` traces the kept reflections' list and composes them as it traces, so that
+    SSR and compose have nothing to do: a hybrid frame where every reflective pixel is a kept static one."""
+    return inputs.reflections_all_kept and mode == HYBRID
 
 
 SEAM_TILE = 8  # pixels a side of the tiles compose classifies before it looks for seams
@@ -72,7 +90,7 @@ SEAM_WORK = 4  # compose's work per pixel, in `seams`: tile flags read x SEAM_WO
 class FrameBuffers:
     """Per pixel (row-major, height x width) unless said otherwise."""
 
-    def __init__(self, width: int, height: int, device: wp.Device):
+    def __init__(self, width: int, height: int, device: wp.Device, keeps_reflections: bool = False):
         pixels = width * height
         self.width, self.height = width, height
         # direct shading, shadows included; compose adds the reflections in place: the final image
@@ -89,7 +107,9 @@ class FrameBuffers:
         self.ssr_hit_triangle = wp.zeros(pixels, dtype=wp.int32, device=device)
         self.failures = PixelList(width, height, device)  # SSR's failures: the reflection fallback's work
         self.shadow_undecided = PixelList(width, height, device)  # shadow = "hybrid": the shadow rays' work
-        self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per failure: its rays' work
+        # reuse_static: the pixels whose reflection is kept, listed when the static layers are drawn
+        self.kept_pixels = PixelList(*((width, height) if keeps_reflections else (1, 1)), device)
+        self.fallback_work = wp.zeros(pixels, dtype=PathWork, device=device)  # per list entry: its rays' work
         self.seams = wp.zeros(pixels, dtype=wp.int32, device=device)  # per reflective pixel: compose's work
         tiles = -(-width // SEAM_TILE) * -(-height // SEAM_TILE)
         self.seam_tiles = wp.zeros(tiles, dtype=wp.int32, device=device)  # per tile: its reflections' kinds
@@ -97,3 +117,6 @@ class FrameBuffers:
         self.ssr.status, self.ssr.reflection, self.ssr.march_work = self.status, self.reflection, self.march_work
         self.ssr.hit_point, self.ssr.hit_triangle = self.ssr_hit_point, self.ssr_hit_triangle
         self.ssr.failed = self.failures.flags
+        self.kept_frame = KeptFrameBuffers()
+        self.kept_frame.status, self.kept_frame.image, self.kept_frame.path_work = (self.status, self.image,
+                                                                                  self.fallback_work)

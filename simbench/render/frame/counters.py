@@ -32,6 +32,7 @@ from simbench.render.frame.types import (
     NUM_STATUSES,
     SSR_HIT,
     SSR_SKY,
+    STATIC_KEPT,
     STATUS_NAMES,
     PathWork,
     RayWork,
@@ -46,12 +47,14 @@ MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
            ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2),
-           ("warps", 2))
+           ("warps", 2), ("entries", 1))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
-_DIRTY, _TRIANGLE_READS, _WARPS = _AT["dirty"], _AT["triangle_reads"], _AT["warps"]
+_DIRTY, _TRIANGLE_READS, _WARPS, _ENTRIES = _AT["dirty"], _AT["triangle_reads"], _AT["warps"], _AT["entries"]
+# Which list the frame's reflection rays were traced for (FrameCounters.read's `traced`)
+NO_LIST, FAILURES, KEPT_LIST = 0, 1, 2
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
 # since each pays for its own totals.
 _THREADS = {True: 4096, False: 16}
@@ -68,7 +71,8 @@ class CountedBuffers:
     direct_work: wp.array(dtype=RayWork)
     seams: wp.array(dtype=wp.int32)
     fallback_work: wp.array(dtype=PathWork)
-    fallback_count: wp.array(dtype=wp.int32)
+    fallback_count: wp.array(dtype=wp.int32)  # SSR's failures' list's
+    kept_count: wp.array(dtype=wp.int32)  # the kept reflections' list's (reuse_static)
     raster_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: slot 0 the frame's draw, 1 the static layer's
     map_work: wp.array2d(dtype=wp.vec3i)  # [slot, thread]: a slot per light, then per light's static layer
     raster_dirty: wp.array3d(dtype=wp.int32)  # [target, frame, tile]: tiles the dynamic list reached over a kept
@@ -133,7 +137,7 @@ def _frame_counts_kernel(
     # Data in:
     buffers: CountedBuffers,
     # In:
-    include_fallback: int,
+    traced: int,  # the list the reflection rays were traced for: NO_LIST, FAILURES or KEPT_LIST (not composed)
     refreshed: int,  # the static layers drawn in this frame: 1 the camera's, 2 the maps', 3 both
     lights: int,
     threads: int,  # the launch's
@@ -159,11 +163,12 @@ def _frame_counts_kernel(
                 local[_SHADED] += wp.int64(1)
                 if _reads_triangle(b, pixel, tri):
                     local[_TRIANGLE_READS] += wp.int64(1)
-            if s != NOT_REFLECTIVE:  # march_work is written for those alone
+            if s != NOT_REFLECTIVE and s != STATIC_KEPT:  # march_work is written for those SSR looked at
                 m = b.march_work[pixel]
                 local = _add_rays(local, _MARCH, m[0], m[1], m[2])
                 local[_MARCH + 3] += wp.int64(m[3])
                 longest_march = wp.max(longest_march, m[0])
+            if s != NOT_REFLECTIVE and traced != KEPT_LIST:  # and seams by compose
                 seam = b.seams[pixel]  # buffers.SEAM_WORK
                 local[_SEAMS] += wp.int64((seam % SEAM_WORK) // 2)
                 local[_SEAMS + 1] += wp.int64(seam % 2)
@@ -172,11 +177,17 @@ def _frame_counts_kernel(
                 d = b.direct_work[pixel]
                 local = _add_rays(local, _ANY, d[0], d[1], d[2])
         local[_WARPS] += wp.int64(WARP_LANES * longest_march)
-    traced = wp.where(include_fallback != 0, b.fallback_count[0], 0)
-    warps = thread_share(t, (traced + WARP_LANES - 1) // WARP_LANES, threads, blocks)
+    entries = int(0)
+    if traced == FAILURES:
+        entries = b.fallback_count[0]
+    elif traced == KEPT_LIST:
+        entries = b.kept_count[0]
+    if t == 0:
+        local[_ENTRIES] += wp.int64(entries)
+    warps = thread_share(t, (entries + WARP_LANES - 1) // WARP_LANES, threads, blocks)
     for warp in range(warps[0], warps[1], warps[2]):  # the list's entries as the fallback's warps
         deepest_traversal = int(0)  # took them
-        for i in range(warp * WARP_LANES, wp.min(warp * WARP_LANES + WARP_LANES, traced)):
+        for i in range(warp * WARP_LANES, wp.min(warp * WARP_LANES + WARP_LANES, entries)):
             path = b.fallback_work[i]
             for k in range(wp.min(path[0], MAX_BOUNCES)):
                 local[_BOUNCE + k] += wp.int64(1)
@@ -219,6 +230,7 @@ class FrameCounts(NamedTuple):
     dirty_tiles: tuple[int, int]  # over kept static layers: the camera's, the maps' 8x8 tiles touched
     warp_march_passes: int  # 32 x the longest march of each of SSR's warps (module docstring)
     warp_fallback_nodes: int  # 32 x the deepest traversal of each of the fallback's warps
+    entries: int  # of the list the reflection rays were traced for
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -233,13 +245,14 @@ class FrameCounters:
         self._read = [(a, wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=device.is_cuda))
                       for a in (self._counts, *also_read)]
 
-    def read(self, include_fallback: bool, refreshed: tuple[bool, bool], bounces: int) -> FrameCounts:
+    def read(self, traced: int, refreshed: tuple[bool, bool], bounces: int) -> FrameCounts:
         """The last frame's counts, and the arrays of `also_read`: one read-back, which waits for every
-        stream of the device. `refreshed`: the frame drew the camera's and the maps' static layers."""
+        stream of the device. `traced`: the list its reflection rays were traced for (NO_LIST: SSR alone,
+        FAILURES, or KEPT_LIST); `refreshed`: the frame drew the camera's and the maps' static layers."""
         self._counts.zero_()
         threads = _THREADS[self._device.is_cuda]
         wp.launch(_frame_counts_kernel, threads,
-                  inputs=[self.buffers, int(include_fallback), int(refreshed[0]) + 2 * int(refreshed[1]), self.lights,
+                  inputs=[self.buffers, traced, int(refreshed[0]) + 2 * int(refreshed[1]), self.lights,
                           threads, int(threads_take_blocks(self._device))],
                   outputs=[self._counts], device=self._device)
         for src, host in self._read:
@@ -261,7 +274,7 @@ class FrameCounters:
             seam_pixels=c[_SEAMS],
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]),
-            warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], also=also)
+            warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], entries=c[_ENTRIES], also=also)
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,
@@ -274,6 +287,7 @@ def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFra
     out.status, out.triangle, out.march_work = frame.status, triangle, frame.march_work
     out.direct_work = frame.direct_work if shadow_rays else frame.direct_work[:0]
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
+    out.kept_count = frame.kept_pixels.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
     out.fragments, out.width = fragments, frame.width
     out.ssr_lanes = warp_tile_lanes(frame.width, frame.height)

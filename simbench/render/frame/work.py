@@ -59,9 +59,12 @@ def _raster(tiles_tested_written: tuple[int, int, int], triangles: int, fragment
             "fragments_written": written, "bytes": triangles * SETUP + tiles * TRIANGLE_TILE + written * fragment_bytes}
 
 
-def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_layers: bool) -> dict[str, dict]:
+def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_layers: bool,
+              reflections_kept: bool = False) -> dict[str, dict]:
     """Each pass's work in the frame just counted; `static_layers`: the static list's fragments were
-    kept from an earlier frame (render.reuse_static), so the frame drew only the dynamic list over them."""
+    kept from an earlier frame (render.reuse_static), so the frame drew only the dynamic list over them;
+    `reflections_kept`: every reflection was a kept one, traced and composed from the kept list
+    (buffers.every_reflection_kept), so SSR and compose did nothing."""
     c, s = counts, shape
     n = s.dynamic_triangles if s.refits else 0
     drawn = s.dynamic_triangles if static_layers else s.static_triangles + s.dynamic_triangles
@@ -121,6 +124,13 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # and only where they hold both kinds its 3 x 3 neighbours' object and status
     work["compose"]["bytes"] = (s.pixels * 8 + s.seam_tiles * 4 + c.reflective_pixels * (24 + 32)
                                 + c.seam_tile_reads * 4 + c.seam_tested * 9 * 8 + c.seam_pixels * blur * 20)
+    if reflections_kept:
+        for name in ("ssr", "compose"):
+            work[name] = dict.fromkeys(work[name], 0) | {"bytes": 0}
+        # per list entry: its pixel, its kept surface and G-buffer triangle (buffers.is_kept), its status and
+        # its rays' work out; per pixel traced: its ray (SURFACE), its kept hit, reflectivity, the image in and out
+        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + 24) + c.failed * (SURFACE + 24 + 4 + 24)
+                                     + c.closest[1] * NODE + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
     if refreshed:
         tiles, tested, written = c.refresh
         work["static_layers"] = {"triangle_tiles": tiles, "fragments_tested": tested, "fragments_written": written,
@@ -184,6 +194,7 @@ class FrameFacts:
     measures_cost: bool  # the dynamic tree's cost is its own
     refreshed: bool  # the static layers were drawn in it
     static_layers: bool  # it drew only the dynamic list over kept static layers
+    reflections_kept: bool = False  # it traced and composed the kept reflections' list (SSR and compose idle)
 
 
 def frame_stats(ms: dict[str, float], counts: FrameCounts, shape: FrameShape, facts: FrameFacts) -> FrameStats:
@@ -196,5 +207,6 @@ def frame_stats(ms: dict[str, float], counts: FrameCounts, shape: FrameShape, fa
         shadow_rays=counts.any[0], failures=counts.failures, ssr_march_passes=counts.march[0],
         shadow_undecided_pixels=int(shadow_undecided[0]) if facts.hybrid_shadows else 0,
         bvh_cost=float(cost_now / cost_built) if facts.measures_cost else None, bvh_rebuilds=int(rebuilds[0]),
-        work=pass_work(counts, shape, facts.refreshed, facts.static_layers), static_refreshed=facts.refreshed,
+        work=pass_work(counts, shape, facts.refreshed, facts.static_layers, facts.reflections_kept),
+        static_refreshed=facts.refreshed,
     )

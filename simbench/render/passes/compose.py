@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.frame.buffers import SEAM_TILE, SEAM_WORK, FrameBuffers, FrameInputs
+from simbench.render.frame.buffers import SEAM_TILE, SEAM_WORK, FrameBuffers, FrameInputs, every_reflection_kept
 from simbench.render.frame.types import NOT_REFLECTIVE, SSR_HIT
 from simbench.render.passes.raster import GBuffer
 
@@ -177,4 +177,6 @@ class ComposePass:
         self.inputs, self.frame = inputs, frame
 
     def run(self, mode: str) -> None:
+        if every_reflection_kept(self.inputs, mode):  # the fallback composed the kept reflections
+            return
         compose(self.inputs, self.blur, self.frame)

@@ -12,9 +12,19 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_closest_hit
 from simbench.render.bvh.lbvh import closest_hit
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptReflections, is_kept
+from simbench.render.frame.buffers import (
+    FrameBuffers,
+    FrameInputs,
+    KeptFrameBuffers,
+    KeptReflections,
+    every_reflection_kept,
+    is_kept,
+)
+from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import (
+    NOT_REFLECTIVE,
     SSR_ONLY,
+    STATIC_KEPT,
     Hit,
     PathWork,
     PinholeView,
@@ -68,24 +78,31 @@ def _keep_reflections_kernel(
     bounces: int,
     # Data out:
     kept: KeptReflections,
+    kept_flags: wp.array(dtype=wp.int32),  # by lane (pixel_list.py): 1 where the pixel's reflection is kept
 ):
     """Per reflective static pixel: its surface and its reflected ray's first hit among the static
     triangles (the walk closest_hit_two_lists starts with)."""
     pixel = wp.tid()
     tri = gbuffer.triangle[pixel]
     kept.surface[pixel] = -1
+    kept_flags[pixel_lane(pixel, view.width)] = 0
     if tri < 0 or gbuffer.reflectivity[pixel] <= 0.0 or bounces < 1:
         return
     origin, r = reflected_ray(view, gbuffer, pixel)
     kept.hit[pixel] = closest_hit(geometry.static_bvh, make_ray(origin, r), 1.0e30)
     kept.surface[pixel] = tri
+    kept_flags[pixel_lane(pixel, view.width)] = 1
 
 
-def keep_static_reflections(inputs: FrameInputs, bounces: int) -> None:
-    """inputs.kept from the G-buffer of the static list alone: each reflective pixel's first static hit."""
+def keep_static_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> None:
+    """inputs.kept from the G-buffer of the static list alone: each reflective pixel's first static hit,
+    and `frame.kept_pixels`, their list; every pixel's status cleared, since a frame that traces that
+    list (buffers.every_reflection_kept) writes only its pixels'."""
     wp.launch(_keep_reflections_kernel, inputs.kept.surface.shape[0],
-              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, bounces], outputs=[inputs.kept],
-              device=inputs.kept.surface.device)
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, bounces],
+              outputs=[inputs.kept, frame.kept_pixels.flags], device=inputs.kept.surface.device)
+    list_flagged(frame.kept_pixels)
+    frame.status.fill_(NOT_REFLECTIVE)
 
 
 def _path_tracer_for(shadow_mode: int):
@@ -185,6 +202,50 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
 
 
 _FALLBACK_KERNELS = per_shadow_mode(_fallback_kernel_for)
+
+
+def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
+    trace_path = _TRACE_PATH[shadow_mode]
+
+    @wp.kernel(cuda_max_registers=128)  # as the fallback's
+    def _kept_reflections_kernel(
+        # Model:
+        view: PinholeView,
+        # Data in:
+        gbuffer: GBuffer,
+        geometry: Geometry,
+        lighting: Lighting,
+        kept: KeptReflections,
+        pixels: wp.array(dtype=wp.int32),
+        count: wp.array(dtype=wp.int32),
+        # In:
+        bounces: int,
+        # Data out:
+        out: KeptFrameBuffers,
+    ):
+        """A listed pixel that still shows its kept static surface: its reflection, the first ray traced
+        through the dynamic list alone, added to the image as compose adds one no seam touches (there
+        are no SSR reflections to make seams with); one a dynamic surface covers now reflects nothing.
+        Each pixel's status, and entry i's rays' work as the fallback's."""
+        i = wp.tid()
+        if i >= count[0]:
+            return
+        pixel = pixels[i]
+        if not is_kept(kept, gbuffer, pixel):
+            out.status[pixel] = NOT_REFLECTIVE
+            out.path_work[i] = PathWork()
+            return
+        out.status[pixel] = STATIC_KEPT
+        origin, r = reflected_ray(view, gbuffer, pixel)
+        first = kept_first_hit(geometry, kept.hit[pixel], make_ray(origin, r))
+        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, first, 1)
+        out.image[pixel] = out.image[pixel] + gbuffer.reflectivity[pixel] * color
+        out.path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
+
+    return _kept_reflections_kernel
+
+
+_KEPT_REFLECTIONS_KERNELS = per_shadow_mode(_kept_reflections_kernel_for)
 _trace_path_traced_shadows = _TRACE_PATH[SHADOW_RAYTRACE]  # the reference traces every shadow ray
 
 
@@ -217,6 +278,17 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)
 
 
+def trace_kept_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> None:
+    """Every kept reflection (buffers.every_reflection_kept): the pixels of `frame.kept_pixels` traced and
+    added to `frame.image`, their statuses into `frame.status`, each entry's rays' work into
+    `frame.fallback_work`."""
+    listed = frame.kept_pixels
+    wp.launch(_KEPT_REFLECTIONS_KERNELS[inputs.lighting.shadow_mode], listed.pixels.shape[0], block_dim=FALLBACK_BLOCK,
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, listed.pixels,
+                      listed.count, bounces],
+              outputs=[frame.kept_frame], device=listed.pixels.device)
+
+
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:
     """The full ray-traced image, one primary ray per pixel centre; its shadows are always traced,
     whatever `lighting.shadow_mode` says."""
@@ -246,7 +318,8 @@ def fill_ssr_failures(inputs: FrameInputs, frame: FrameBuffers) -> None:
 
 
 class FallbackPass:
-    """The reflections SSR failed on, ray traced (SSR alone: the background instead)."""
+    """The reflections SSR failed on, ray traced (SSR alone: the background instead); where every
+    reflection is kept, those, composed as they are traced."""
 
     name = "raytrace"
 
@@ -256,5 +329,7 @@ class FallbackPass:
     def run(self, mode: str) -> None:
         if mode == SSR_ONLY:
             fill_ssr_failures(self.inputs, self.frame)
+        elif every_reflection_kept(self.inputs, mode):
+            trace_kept_reflections(self.inputs, self.bounces, self.frame)
         else:
             trace_fallback(self.inputs, self.bounces, self.frame)

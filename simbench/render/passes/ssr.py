@@ -53,7 +53,14 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_triangle
 from simbench.render.bvh.lbvh import intersect_triangle
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptReflections, SSRBuffers, is_kept
+from simbench.render.frame.buffers import (
+    FrameBuffers,
+    FrameInputs,
+    KeptReflections,
+    SSRBuffers,
+    every_reflection_kept,
+    is_kept,
+)
 from simbench.render.frame.pixel_list import lane_pixel, list_flagged, warp_tile_lanes
 from simbench.render.frame.types import (
     BACKFACE,
@@ -744,6 +751,8 @@ class SSRPass:
         self.pyramid = DepthPyramidBuffers(frame.width, frame.height, frame.status.device)
 
     def run(self, mode: str) -> None:
+        if every_reflection_kept(self.inputs, mode):  # nothing for SSR: the fallback traces the kept list
+            return
         screen_space_reflections(self.inputs, self.params, self.pyramid, mode == FORCED_FALLBACK, self.frame)
         if self.shade_hits:
             shade_ssr_hits(self.inputs, self.frame)
