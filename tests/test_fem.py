@@ -1,6 +1,8 @@
 """The Warp FEM backend (physics.dynamics = "deformable"): lattice, both solvers, contacts, graphs."""
 
 
+import functools
+
 import numpy as np
 import pytest
 import warp as wp
@@ -144,16 +146,19 @@ def test_jacobi_fem_needs_a_few_launches_a_substep_whatever_the_colours(device, 
 
 def test_a_block_per_object_moves_every_node_as_the_launches_per_pass_do(device):
     """The same arithmetic in the same order: on the CPU (one thread per object) the same state bit for
-    bit, frame after frame, for teapots that fall, land and touch."""
+    bit, frame after frame, for teapots that fall, land and touch; on a GPU, where the two kernels'
+    compilers may fuse different multiply-adds, the same to rounding."""
     runs = [_teapot_solver(device, spawn_z=(0.05, 0.2), count=3, threads_per_object=t)[1:] for t in (0, 128)]
+    same = (functools.partial(np.testing.assert_allclose, rtol=1e-4, atol=1e-5) if device.is_cuda
+            else np.testing.assert_array_equal)
     for _ in range(12):
         for solver, state in runs:
             solver.step(state, state)
         (a, a_state), (b, b_state) = runs
         for name in ("x", "v", "rotations"):
-            assert np.array_equal(getattr(a_state, name).numpy(), getattr(b_state, name).numpy()), name
+            same(getattr(a_state, name).numpy(), getattr(b_state, name).numpy(), err_msg=name)
         for name in ("x_prev", "multipliers", "bounds_lower", "bounds_upper"):
-            assert np.array_equal(getattr(a.scratch, name).numpy(), getattr(b.scratch, name).numpy()), name
+            same(getattr(a.scratch, name).numpy(), getattr(b.scratch, name).numpy(), err_msg=name)
     assert np.abs(runs[1][1].v.numpy()).max() > 0.1  # they moved
 
 

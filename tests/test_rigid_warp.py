@@ -89,7 +89,7 @@ def test_auto_backend_is_mujoco_c_on_the_cpu_and_for_few_bodies(device):
     class FakeCuda:
         is_cuda = True
 
-    assert backend_for(_scenario(count=5000), device).name == "mujoco"  # no GPU: MuJoCo C
+    assert backend_for(_scenario(count=5000), wp.get_device("cpu")).name == "mujoco"  # no GPU: MuJoCo C
     assert backend_for(_scenario(count=30), FakeCuda()).name == "mujoco"
     assert backend_for(_scenario(count=2000), FakeCuda()).name == "mujoco_warp"
     assert backend_for(_scenario(count=30, backend="mujoco_warp"), wp.get_device("cpu")).name == "mujoco_warp"
@@ -104,12 +104,13 @@ def test_mjwarps_sleep_with_another_solver_than_newton_is_refused_before_buildin
     assert world.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
 
 
-def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(tmp_path):
+def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(device, tmp_path):
     path = SCENARIO_DIR / "bunnies.toml"
     out = tmp_path / "out"
     result = subprocess.run([sys.executable, "-m", "simbench", "run", "bunnies", "--count", "6", "--frames", "40",
-                             "--resolution", "32x18", "--device", "cpu", "--set", "physics.rigid.backend=mujoco_warp",
-                             "--set", "physics.rigid.nconmax=2", "--out", str(out)], capture_output=True, text=True)
+                             "--resolution", "32x18", "--device", device.alias,
+                             "--set", "physics.rigid.backend=mujoco_warp", "--set", "physics.rigid.nconmax=2",
+                             "--out", str(out)], capture_output=True, text=True)
     assert result.returncode == 3, result.stderr
     errors = ("simbench: error", "simbench: simulation")
     lines = [line for line in result.stderr.splitlines() if line.startswith(errors)]

@@ -84,9 +84,10 @@ def test_overlapped_physics_draws_the_same_frames(device, tmp_path):
         assert np.array_equal(iio.imread(tmp_path / "a" / name), iio.imread(tmp_path / "b" / name))
 
 
-def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(tmp_path):
+def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(device, tmp_path):
     result = subprocess.run([sys.executable, "-m", "simbench", "run", "bunnies", "--count", "3", "--frames", "5",
-                             "--resolution", "32x18", "--device", "cpu", "--set", "physics.gravity=[0.0, 0.0, -1.0e8]",
+                             "--resolution", "32x18", "--device", device.alias,
+                             "--set", "physics.gravity=[0.0, 0.0, -1.0e8]",
                              "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert result.returncode == 3
     errors = ("simbench: error", "simbench: simulation")

@@ -360,35 +360,45 @@ def _depth_kernel(
     wp.atomic_max(depth, 0, d)
 
 
+_SAH_THREADS = 1024  # partial sums of the SAH cost's terms, reduced by one block
+_SAH_BLOCK = 256
+
+
 @wp.kernel
-def _weighted_areas_kernel(
+def _partial_areas_kernel(
     # Data in:
     child_box: wp.array(dtype=ChildSlot),
     # In:
     traversal_cost: float,
     intersection_cost: float,
     # Data out:
-    weighted: wp.array(dtype=wp.float32),
+    partial: wp.array(dtype=wp.float32),
 ):
-    """Each child box's half-area times its cost: C_i for a leaf, C_t for an internal node."""
-    slot = wp.tid()
-    box = child_box[slot]
-    weighted[slot] = half_area(box.lower, box.upper) * wp.where(
-        box.child < 0, intersection_cost, traversal_cost)
+    """Thread t's sum over child boxes t, t + T, t + 2T, ... (T = _SAH_THREADS) of each one's half-area
+    times its cost: C_i for a leaf, C_t for an internal node."""
+    t = wp.tid()
+    total = float(0.0)
+    for slot in range(t, child_box.shape[0], _SAH_THREADS):
+        box = child_box[slot]
+        total += half_area(box.lower, box.upper) * wp.where(box.child < 0, intersection_cost, traversal_cost)
+    partial[t] = total
 
 
 @wp.kernel
 def _sah_cost_kernel(
     # Data in:
     root_bounds: wp.array(dtype=wp.vec3),
-    total: wp.array(dtype=wp.float32),
+    partial: wp.array(dtype=wp.float32),
     # In:
     traversal_cost: float,
     # Data out:
     cost: wp.array(dtype=wp.float32),
 ):
+    """The partial sums reduced by one block (Warp's array_sum allocates scratch, which a conditional
+    branch of a captured frame may not), and the root's term."""
+    total = wp.tile_reduce(wp.add, wp.tile_load(partial, shape=_SAH_THREADS))[0]
     root = wp.max(half_area(root_bounds[0], root_bounds[1]), 1.0e-30)
-    cost[0] = (traversal_cost * root + total[0]) / root
+    cost[0] = (traversal_cost * root + total) / root  # every thread of the block writes the same cost
 
 
 BUILDERS = ("karras", "ploc", "hploc")
@@ -441,8 +451,7 @@ class LBVH:
         self.leaf_vertices = wp.empty(max(n, 1), dtype=LeafVertices, device=dev)
         self.root_bounds = wp.zeros(2, dtype=wp.vec3, device=dev)
         self._depth = wp.zeros(1, dtype=wp.int32, device=dev)
-        self._weighted_areas = wp.zeros(slots, dtype=wp.float32, device=dev)  # sah_cost_into's
-        self._area_total = wp.zeros(1, dtype=wp.float32, device=dev)
+        self._partial_areas = wp.zeros(_SAH_THREADS, dtype=wp.float32, device=dev)  # sah_cost_into's
         self.leaf_triangle = self._values[: max(n, 1)]
         self.tree = hierarchy(self.child, self.internal_slot, self.leaf_slot)
         self.view = BVHView()
@@ -521,12 +530,10 @@ class LBVH:
         if self.num_triangles <= 1:
             cost.fill_(intersection_cost * self.num_triangles)
             return
-        wp.launch(_weighted_areas_kernel, self.child_box.shape[0],
-                  inputs=[self.child_box, traversal_cost, intersection_cost],
-                  outputs=[self._weighted_areas], device=self.device)
-        wp.utils.array_sum(self._weighted_areas, out=self._area_total)
-        wp.launch(_sah_cost_kernel, 1, inputs=[self.root_bounds, self._area_total, traversal_cost],
-                  outputs=[cost], device=self.device)
+        wp.launch(_partial_areas_kernel, _SAH_THREADS, inputs=[self.child_box, traversal_cost, intersection_cost],
+                  outputs=[self._partial_areas], device=self.device)
+        wp.launch_tiled(_sah_cost_kernel, dim=[1], inputs=[self.root_bounds, self._partial_areas, traversal_cost],
+                        outputs=[cost], block_dim=_SAH_BLOCK, device=self.device)
 
     # --- host-side tools (tests, tables, diagnostics); not for the frame loop ---------------------
 
