@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from simbench.render.frame.pixel_list import WARP_TILE_HEIGHT, WARP_TILE_WIDTH
+
 
 def brute_force_closest(vertices: np.ndarray, faces: np.ndarray, origins: np.ndarray, directions: np.ndarray,
                         max_t: float = np.inf, chunk: int = 128):
@@ -80,7 +82,8 @@ def brute_force_coverage(vertices: np.ndarray, faces: np.ndarray, origin: np.nda
     return t, np.fmin(np.fmin(u, v), 1 - u - v)
 
 
-def warp_tile_lanes(width: int, height: int, tile_width: int = 8, tile_height: int = 4) -> np.ndarray:
+def warp_tile_lanes(width: int, height: int, tile_width: int = WARP_TILE_WIDTH,
+                    tile_height: int = WARP_TILE_HEIGHT) -> np.ndarray:
     """Per pixel (row-major) its lane when the screen is walked tile by tile (tiles row by row, each
     tile's pixels row by row, lanes past the screen's edge skipped but counted)."""
     lane_of = np.full(width * height, -1)

@@ -6,7 +6,14 @@ import pytest
 import warp as wp
 from reference import warp_tile_lanes
 
-from simbench.render.frame.pixel_list import PixelList, lane_pixel, list_flagged, pixel_lane
+from simbench.render.frame.pixel_list import (
+    WARP_TILE_HEIGHT,
+    WARP_TILE_WIDTH,
+    PixelList,
+    lane_pixel,
+    list_flagged,
+    pixel_lane,
+)
 from simbench.render.frame.pixel_list import warp_tile_lanes as lanes_of_screen
 
 
@@ -26,7 +33,7 @@ def _pixel_lanes_kernel(width: int, lanes: wp.array(dtype=wp.int32)):
 def test_lanes_walk_the_screen_tile_by_tile_and_back(device, width, height):
     expected = warp_tile_lanes(width, height)
     lanes = lanes_of_screen(width, height)
-    assert lanes == -(-width // 8) * 8 * -(-height // 4) * 4
+    assert lanes == -(-width // WARP_TILE_WIDTH) * WARP_TILE_WIDTH * -(-height // WARP_TILE_HEIGHT) * WARP_TILE_HEIGHT
     lane_pixels = wp.full(lanes, 7, dtype=wp.int32, device=device)
     wp.launch(_lane_pixels_kernel, lanes, inputs=[width, height], outputs=[lane_pixels], device=device)
     pixel_lanes = wp.full(width * height, -7, dtype=wp.int32, device=device)

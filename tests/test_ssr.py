@@ -89,7 +89,7 @@ def test_pyramid_march_equals_the_plain_dda(device, name, count, sets):
 
 
 def test_failure_list_holds_exactly_the_failed_pixels_in_warp_tile_order(device):
-    """The fallback's list: every pixel SSR failed on, once, tile by tile (8 x 4 pixels: a GPU warp's
+    """The fallback's list: every pixel SSR failed on, once, tile by tile (4 x 8 pixels: a GPU warp's
     threads take one tile); the screen's height is not a whole number of tiles."""
     renderer = _renderer(device, "bunnies", 10)
     renderer.render(HYBRID)

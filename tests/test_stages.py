@@ -10,6 +10,7 @@ from reference import brute_force_closest, warp_tile_lanes
 from simbench.render import images
 from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
 from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
+from simbench.render.frame.pixel_list import WARP_TILE_HEIGHT, WARP_TILE_WIDTH
 from simbench.render.frame.types import (
     BEHIND,
     NOT_REFLECTIVE,
@@ -222,7 +223,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
         # per warp (32 lanes of SSR's tiles; 32 list entries of the fallback's), 32 x its longest thread's
-        by_lane = np.zeros(-(-width // 8) * 8 * -(-height // 4) * 4, dtype=np.int64)
+        padded = -(-width // WARP_TILE_WIDTH) * WARP_TILE_WIDTH * -(-height // WARP_TILE_HEIGHT) * WARP_TILE_HEIGHT
+        by_lane = np.zeros(padded, dtype=np.int64)
         by_lane[warp_tile_lanes(width, height)] = np.where(marched, march[:, 0], 0)
         assert c.warp_march_passes == 32 * by_lane.reshape(-1, 32).max(axis=1).sum()
         nodes = np.zeros(-(-len(traced) // 32) * 32, dtype=np.int64)

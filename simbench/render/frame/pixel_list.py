@@ -1,9 +1,9 @@
 """A list of the pixels a pass selected (SSR's failures, the shadow map's undecided pixels), built
 without atomics: flags, an exclusive scan, a scatter.
 
-The flags and the list are in warp-tile order: the screen cut into tiles of 8 x 4 pixels, the tiles
-row by row and each tile's pixels row by row, so the 32 threads of a GPU warp take one compact tile
-rather than 32 pixels of a row. Reflected rays that start close together take close paths, so a warp's
+The flags and the list are in warp-tile order: the screen cut into tiles of 4 x 8 pixels (4 wide, 8
+high), the tiles row by row and each tile's pixels row by row, so the 32 threads of a GPU warp take one
+compact tile rather than 32 pixels of a row. Reflected rays that start close together take close paths, so a warp's
 marches and traversals diverge less and read what its neighbours read (benchmarks/README.md, "Render
 work"). The screen is padded to whole tiles; the lanes past its edge are never flagged."""
 
@@ -15,7 +15,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
 WARP_LANES = 32  # a GPU warp's threads: a tile's pixels
-WARP_TILE_WIDTH = 8
+WARP_TILE_WIDTH = 4
 WARP_TILE_HEIGHT = WARP_LANES // WARP_TILE_WIDTH
 
 

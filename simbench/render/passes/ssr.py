@@ -627,7 +627,7 @@ def _ssr_kernel(
     # Data out:
     out: SSRBuffers,
 ):
-    lane = wp.tid()  # a warp marches an 8 x 4 tile (pixel_list.py)
+    lane = wp.tid()  # a warp marches a 4 x 8 tile (pixel_list.py)
     pixel = lane_pixel(lane, view.width, view.height)
     if pixel < 0:
         return
