@@ -49,16 +49,19 @@ def _no_lap(name: str) -> None:
 
 
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
-# keys, the reference image and the depth pyramid; with kept static layers their keys and answers too.
+# keys, the reference image and the depth pyramid; with kept static layers their keys, the kept surface
+# and list, and a kept hit per ray of a reflection's path.
 BYTES_PER_PIXEL = 181
-KEPT_BYTES_PER_PIXEL = 48
+KEPT_BYTES_PER_PIXEL = 24
+KEPT_HIT_BYTES = 24  # types.Hit
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
 def frame_memory(config: RenderConfig, lights: int) -> int:
     """The bytes one renderer of `config` allocates, and what reading its images back takes on the host."""
     w, h = config.resolution
-    per_pixel = BYTES_PER_PIXEL + (KEPT_BYTES_PER_PIXEL if config.reuse_static else 0) + HOST_BYTES_PER_PIXEL
+    kept = KEPT_BYTES_PER_PIXEL + KEPT_HIT_BYTES * max(config.max_bounces, 1) if config.reuse_static else 0
+    per_pixel = BYTES_PER_PIXEL + kept + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps
 
@@ -108,7 +111,7 @@ class HybridRenderer:
         background = wp.vec3(*cfg.background)
         lighting = make_lighting(materials, lights, self.shadows.mode, self.shadows.maps, background)
         self.inputs = FrameInputs(self.raster.gbuffer, self.view, self.accel.geometry, lighting,
-                                  kept_reflections(self.width * self.height if self.reuse else 1, dev))
+                                  kept_reflections(self.width * self.height if self.reuse else 1, cfg.max_bounces, dev))
         self.reference_lighting = make_lighting(materials, lights, SHADOW_RAYTRACE, self.shadows.maps, background)
         self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)

@@ -30,11 +30,12 @@ class SSRBuffers:
 @wp.struct
 class KeptReflections:
     """render.reuse_static: per pixel, the static triangle it showed when the static layers were drawn
-    (-1: none, or not reflective) and that surface's reflected ray's first hit among the static triangles
-    (t = 1e30 where it hits none), kept while the camera stays put."""
+    (-1: none, or not reflective) and the static path of its reflection: the first hit among the static
+    triangles of its reflected ray and, while those hits are reflective, of each reflection ray after it
+    (t = 1e30 where a ray hits none), kept while the camera stays put."""
 
     surface: wp.array(dtype=wp.int32)
-    hit: wp.array(dtype=Hit)
+    hit: wp.array2d(dtype=Hit)  # [ray of the path, pixel]: a row per bounce (render.max_bounces)
 
 
 @wp.struct
@@ -46,12 +47,12 @@ class KeptFrameBuffers:
     path_work: wp.array(dtype=PathWork)  # per entry of the kept pixels' list
 
 
-def kept_reflections(pixels: int, device: wp.Device) -> KeptReflections:
-    """Buffers for `pixels` pixels (1: none is kept, and kernels look only where the buffers reach);
-    none of them kept until they are filled."""
+def kept_reflections(pixels: int, bounces: int, device: wp.Device) -> KeptReflections:
+    """Buffers for `pixels` pixels' paths of `bounces` rays (1 pixel: none is kept, and kernels look only
+    where the buffers reach); none of them kept until they are filled."""
     kept = KeptReflections()
     kept.surface = wp.full(pixels, -1, dtype=wp.int32, device=device)
-    kept.hit = wp.zeros(pixels, dtype=Hit, device=device)
+    kept.hit = wp.zeros((max(bounces, 1), pixels), dtype=Hit, device=device)
     return kept
 
 

@@ -28,6 +28,7 @@ TRIANGLE_SHADING = 124  # a triangle, its corner normals, material and object: s
 SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count and the scan out
 TRIANGLE_TILE = 116  # a (triangle, tile) item: the owner search, tile box, edges and vertices of its triangle
 NODE = 64  # a traversal step: two child records
+KEPT_HIT = 24  # a kept static hit (types.Hit)
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
 PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
@@ -128,9 +129,11 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         for name in ("ssr", "compose"):
             work[name] = dict.fromkeys(work[name], 0) | {"bytes": 0}
         # per list entry: its pixel, its kept surface and G-buffer triangle (buffers.is_kept), its status and
-        # its rays' work out; per pixel traced: its ray (SURFACE), its kept hit, reflectivity, the image in and out
-        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + 24) + c.failed * (SURFACE + 24 + 4 + 24)
-                                     + c.closest[1] * NODE + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
+        # its rays' work out; per pixel traced: its ray (SURFACE), reflectivity, the image in and out; per ray
+        # its kept hit (a bound: a path that met a dynamic triangle reads no more of them)
+        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + 24) + c.failed * (SURFACE + 4 + 24)
+                                     + c.closest[0] * (KEPT_HIT + TRIANGLE_SHADING) + c.closest[1] * NODE
+                                     + c.closest[2] * LEAF_TEST)
     if refreshed:
         tiles, tested, written = c.refresh
         work["static_layers"] = {"triangle_tiles": tiles, "fragments_tested": tested, "fragments_written": written,

@@ -36,8 +36,9 @@ from simbench.render.frame.types import (
     pixel_direction,
     ssr_failed,
 )
+from simbench.render.passes.material import MaterialTable
 from simbench.render.passes.raster import GBuffer, surface_point
-from simbench.render.passes.shading import SHADE_HIT, Lighting
+from simbench.render.passes.shading import SHADE_HIT, Lighting, hit_surface
 from simbench.render.passes.shadows import SHADOW_RAYTRACE, per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -56,7 +57,7 @@ def reflected_ray(view: PinholeView, gbuffer: GBuffer, pixel: int):
 def kept_first_hit(geometry: Geometry, kept: Hit, ray: Ray) -> Hit:
     """A ray's first hit over both lists from its first hit among the static triangles (`kept`), found
     before: the dynamic list traced up to it, as closest_hit_two_lists does after its static walk. The
-    work is the dynamic walk's."""
+    work is the dynamic walk's. A dynamic hit's triangle is past the static ones (num_static on)."""
     dyn = closest_hit(geometry.dynamic_bvh, ray, kept.t)
     if dyn.triangle >= 0:
         dyn.triangle = dyn.triangle + geometry.triangles.num_static
@@ -74,32 +75,44 @@ def _keep_reflections_kernel(
     # Data in:
     gbuffer: GBuffer,  # of the static list alone
     geometry: Geometry,
+    materials: MaterialTable,
     # In:
     bounces: int,
     # Data out:
     kept: KeptReflections,
     kept_flags: wp.array(dtype=wp.int32),  # by lane (pixel_list.py): 1 where the pixel's reflection is kept
 ):
-    """Per reflective static pixel: its surface and its reflected ray's first hit among the static
-    triangles (the walk closest_hit_two_lists starts with)."""
+    """Per reflective static pixel: its surface and the static path of its reflection, each ray's first
+    hit among the static triangles (the walk closest_hit_two_lists starts with) while the hits reflect,
+    for up to `bounces` rays, turned as trace_path turns them."""
     pixel = wp.tid()
     tri = gbuffer.triangle[pixel]
     kept.surface[pixel] = -1
     kept_flags[pixel_lane(pixel, view.width)] = 0
     if tri < 0 or gbuffer.reflectivity[pixel] <= 0.0 or bounces < 1:
         return
-    origin, r = reflected_ray(view, gbuffer, pixel)
-    kept.hit[pixel] = closest_hit(geometry.static_bvh, make_ray(origin, r), 1.0e30)
+    o, d = reflected_ray(view, gbuffer, pixel)
+    for k in range(bounces):
+        hit = closest_hit(geometry.static_bvh, make_ray(o, d), 1.0e30)
+        kept.hit[k, pixel] = hit
+        if hit.triangle < 0:
+            break
+        hp = o + hit.t * d
+        ng, ns, _material, r = hit_surface(geometry, materials, hit.triangle, hp, d)
+        if r <= 0.0:
+            break
+        d = mirror_direction(d, ns, ng)
+        o = offset_ray_origin(hp, ng, d)
     kept.surface[pixel] = tri
     kept_flags[pixel_lane(pixel, view.width)] = 1
 
 
 def keep_static_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> None:
-    """inputs.kept from the G-buffer of the static list alone: each reflective pixel's first static hit,
-    and `frame.kept_pixels`, their list; every pixel's status cleared, since a frame that traces that
+    """inputs.kept from the G-buffer of the static list alone: each reflective pixel's static path, and
+    `frame.kept_pixels`, their list; every pixel's status cleared, since a frame that traces that
     list (buffers.every_reflection_kept) writes only its pixels'."""
     wp.launch(_keep_reflections_kernel, inputs.kept.surface.shape[0],
-              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, bounces],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting.materials, bounces],
               outputs=[inputs.kept, frame.kept_pixels.flags], device=inputs.kept.surface.device)
     list_flagged(frame.kept_pixels)
     frame.status.fill_(NOT_REFLECTIVE)
@@ -117,23 +130,28 @@ def _path_tracer_for(shadow_mode: int):
         origin: wp.vec3,
         direction: wp.vec3,
         max_rays: int,
-        first: Hit,
-        first_known: int,
+        kept: KeptReflections,
+        pixel: int,
     ):
         """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
-        hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees
-        (`first_known`: the first ray's hit is `first`, found already). Also returns the work
-        (types.RayWork) of the rays traced and of the shadow rays they needed (counted here, not by
-        atomics)."""
+        hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
+        `pixel` >= 0: the ray is that pixel's reflection, whose static path is kept: while the path meets
+        no dynamic triangle each ray traces the dynamic list alone, up to its kept static hit. Also
+        returns the work (types.RayWork) of the rays traced and of the shadow rays they needed (counted
+        here, not by atomics)."""
         color = wp.vec3(0.0)
         work = RayWork()
         shadow_work = RayWork()
         weight = float(1.0)
         o = origin
         d = direction
+        on_kept_path = pixel >= 0
         for k in range(max_rays):
-            hit = first
-            if k > 0 or first_known == 0:
+            hit = Hit()
+            if on_kept_path:
+                hit = kept_first_hit(geometry, kept.hit[k, pixel], make_ray(o, d))
+                on_kept_path = hit.triangle < geometry.triangles.num_static
+            else:
                 hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
             work += RayWork(1, hit.nodes, hit.triangles)
             if hit.triangle < 0:
@@ -189,12 +207,8 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
             return
         pixel = pixels[i]
         origin, r = reflected_ray(view, gbuffer, pixel)
-        first = Hit()
-        first_known = int(0)
-        if is_kept(kept, gbuffer, pixel):
-            first = kept_first_hit(geometry, kept.hit[pixel], make_ray(origin, r))
-            first_known = 1
-        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, first, first_known)
+        path_kept = wp.where(is_kept(kept, gbuffer, pixel), pixel, -1)
+        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, path_kept)
         reflection[pixel] = color
         path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
 
@@ -237,8 +251,7 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
             return
         out.status[pixel] = STATIC_KEPT
         origin, r = reflected_ray(view, gbuffer, pixel)
-        first = kept_first_hit(geometry, kept.hit[pixel], make_ray(origin, r))
-        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, first, 1)
+        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, pixel)
         out.image[pixel] = out.image[pixel] + gbuffer.reflectivity[pixel] * color
         out.path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
 
@@ -264,7 +277,9 @@ def _reference_kernel(
     """Every pixel fully ray traced: the primary ray and `bounces` reflection rays, with shadow rays."""
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
-    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1, Hit(), 0)
+    nothing_kept = KeptReflections()  # pixel -1: every ray traced through both lists
+    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1,
+                                                            nothing_kept, -1)
     image[pixel] = color
 
 

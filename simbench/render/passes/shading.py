@@ -80,21 +80,28 @@ def _direct_shading_for(shadow_mode: int):
 DIRECT_SHADING = per_shadow_mode(_direct_shading_for)  # the shading function kernels of each mode call
 
 
+@wp.func
+def hit_surface(geometry: Geometry, materials: MaterialTable, tri: int, p: wp.vec3, d: wp.vec3):
+    """The surface at point p of global triangle `tri`, reached along direction d: (the geometric normal
+    facing where d came from, the shading normal, the material, the reflectivity), as every ray hit
+    sees it: what a reflection turns on and shade_hit shades."""
+    v0, v1, v2, material = scene_triangle(geometry, tri)
+    ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
+    if wp.dot(ng, d) > 0.0:
+        ng = -ng
+    ns = shading_normal(geometry.triangles, tri, v0, v1, v2, p, ng)
+    return ng, ns, material, materials.reflectivity[material]
+
+
 def _hit_shading_for(shadow_mode: int):
     direct_shading = DIRECT_SHADING[shadow_mode]
 
     @wp.func
     def shade_hit(geometry: Geometry, lighting: Lighting, tri: int, p: wp.vec3, d: wp.vec3):
         """Direct shading at point p of global triangle `tri`, reached along direction d, as every ray
-        hit is shaded (the fallback's, the reference's, an SSR hit's): (colour, shadow rays, the
-        geometric normal facing where d came from, the shading normal, the reflectivity); the shadow
-        rays' work is a types.RayWork."""
-        v0, v1, v2, material = scene_triangle(geometry, tri)
-        ng = wp.normalize(wp.cross(v1 - v0, v2 - v0))
-        if wp.dot(ng, d) > 0.0:
-            ng = -ng
-        ns = shading_normal(geometry.triangles, tri, v0, v1, v2, p, ng)
-        r = lighting.materials.reflectivity[material]
+        hit is shaded (the fallback's, the reference's, an SSR hit's): (colour, shadow rays, and the
+        hit_surface: normals and reflectivity); the shadow rays' work is a types.RayWork."""
+        ng, ns, material, r = hit_surface(geometry, lighting.materials, tri, p, d)
         shade, shadow_work = direct_shading(p, ng, ns, triangle_object(geometry.triangles, tri),
                                             albedo_at(lighting.materials, material, p), r, lighting, geometry)
         return shade, shadow_work, ng, ns, r
