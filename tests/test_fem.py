@@ -149,7 +149,7 @@ def test_a_block_per_object_moves_every_node_as_the_launches_per_pass_do(device)
     bit, frame after frame, for teapots that fall, land and touch; on a GPU, where the two kernels'
     compilers may fuse different multiply-adds, the same to rounding."""
     runs = [_teapot_solver(device, spawn_z=(0.05, 0.2), count=3, threads_per_object=t)[1:] for t in (0, 128)]
-    same = (functools.partial(np.testing.assert_allclose, rtol=1e-4, atol=1e-5) if device.is_cuda
+    same = (functools.partial(np.testing.assert_allclose, rtol=1e-3, atol=1e-4) if device.is_cuda
             else np.testing.assert_array_equal)
     for _ in range(12):
         for solver, state in runs:

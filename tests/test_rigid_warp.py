@@ -10,9 +10,11 @@ import pytest
 from keys import overrides
 
 from simbench.errors import InputError
+from simbench.physics.mujoco_model import constraint_solver
 from simbench.physics.registry import backend_for
 from simbench.physics.rigid import MujocoSolver
-from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes
+from simbench.physics.rigid_warp import MujocoWarpSolver, buffer_sizes, newton_fails
+from simbench.physics.rigid_warp import check_limits as mjwarp_limits
 from simbench.scenario import SCENARIO_DIR, load_scenario
 from simbench.scene import build_scene
 from simbench.simulation import Simulation, check_limits
@@ -102,6 +104,26 @@ def test_mjwarps_sleep_with_another_solver_than_newton_is_refused_before_buildin
     world = MujocoWarpSolver(build_scene(_scenario(count=2, backend="mujoco_warp", sleep=True), device).physics).world
     assert world.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON  # auto: Newton, which MJWarp's sleeping needs
     assert world.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
+
+
+def test_mjwarps_newton_is_refused_on_a_gpu_above_five_bodies_and_auto_takes_cg_there():
+    """On a GPU MJWarp's Newton fails to launch once its Jacobian is sparse (rigid_warp.newton_fails):
+    asked for, it is refused before anything is built (so is MJWarp's sleeping, which needs it); auto
+    takes CG there, and Newton still where the Jacobian is dense and on the CPU."""
+    import warp as wp
+
+    class FakeCuda:
+        is_cuda = True
+
+    gpu, cpu = FakeCuda(), wp.get_device("cpu")
+    with pytest.raises(InputError, match=r"physics\.rigid\.solver: .*fails to launch"):
+        mjwarp_limits(_scenario(count=30, backend="mujoco_warp", solver="newton"), gpu)
+    with pytest.raises(InputError, match=r"physics\.rigid\.sleep: .*fails to launch"):
+        mjwarp_limits(_scenario(count=30, backend="mujoco_warp", sleep=True), gpu)
+    mjwarp_limits(_scenario(count=5, backend="mujoco_warp", solver="newton"), gpu)  # 30 DoFs: dense
+    mjwarp_limits(_scenario(count=30, backend="mujoco_warp", solver="newton"), cpu)
+    assert [constraint_solver("auto", n, newton_fails=newton_fails(n, d)) for n, d in
+            ((5, gpu), (6, gpu), (30, cpu))] == ["newton", "cg", "newton"]
 
 
 def test_contact_buffer_overflow_stops_with_one_line_and_exit_3(device, tmp_path):

@@ -45,11 +45,14 @@ def _mjwarp_sleeps(choice: bool | str, backend: str, bodies: int) -> bool:
     return backend == "mujoco_warp" and sleeping(choice, backend, bodies)
 
 
-def constraint_solver(choice: str, bodies: int, newton_required: bool = False) -> str:
+def constraint_solver(choice: str, bodies: int, newton_required: bool = False, newton_fails: bool = False) -> str:
     """The MuJoCo solver a scenario's `physics.rigid.solver` means for `bodies` free bodies
-    (`newton_required`: MJWarp's sleeping islands, which refuse the others)."""
+    (`newton_required`: MJWarp's sleeping islands, which refuse the others; `newton_fails`: MJWarp's
+    Newton cannot launch there, see rigid_warp.newton_fails)."""
     if choice != "auto":
         return choice
+    if newton_fails:
+        return "cg"
     return "newton" if bodies <= AUTO_NEWTON_BODIES or newton_required else "cg"
 
 
@@ -73,8 +76,9 @@ class RigidWorld:
     body_ids: np.ndarray  # MuJoCo body id of each dynamic object, in scene order
 
 
-def build_model(scene: PhysicsScene, backend: str) -> RigidWorld:
-    """The MuJoCo model of a scene whose dynamic objects are rigid, for `backend` to step."""
+def build_model(scene: PhysicsScene, backend: str, newton_fails: bool = False) -> RigidWorld:
+    """The MuJoCo model of a scene whose dynamic objects are rigid, for `backend` to step
+    (`newton_fails`: auto picks CG, see constraint_solver)."""
     phys = scene.config
     count = scene.count
     spec = mujoco.MjSpec()
@@ -82,7 +86,8 @@ def build_model(scene: PhysicsScene, backend: str) -> RigidWorld:
     spec.option.gravity = list(phys.gravity)
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     spec.option.solver = SOLVERS[constraint_solver(phys.rigid.solver, count,
-                                                   newton_required=_mjwarp_sleeps(phys.rigid.sleep, backend, count))]
+                                                   newton_required=_mjwarp_sleeps(phys.rigid.sleep, backend, count),
+                                                   newton_fails=newton_fails)]
     spec.option.iterations = phys.rigid.iterations
     spec.option.tolerance = phys.rigid.tolerance
     if sleeping(phys.rigid.sleep, backend, count):

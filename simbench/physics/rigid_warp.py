@@ -23,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from simbench.errors import InputError
-from simbench.physics.mujoco_model import build_model, check_model_limits
+from simbench.physics.mujoco_model import build_model, check_model_limits, sleeping
 from simbench.physics.types import Problem
 from simbench.scenario import Scenario
 from simbench.scene import PhysicsScene
@@ -38,8 +38,26 @@ CONTACTS_PER_BODY = 12  # a piled bunny touches the floor or several others, up 
 ROWS_PER_CONTACT = 4  # a pyramidal friction cone of condim 3: 2 (condim - 1) rows
 
 
+SPARSE_DOFS = 32  # MJWarp's Jacobian is sparse above this many degrees of freedom (6 a free body)
+
+
+def newton_fails(bodies: int, device: wp.Device) -> bool:
+    """Whether MJWarp's Newton solver cannot step `bodies` free bodies in one world on `device`: with a
+    sparse Jacobian it scatters constraint forces in blocks sized from another compile of the kernel than
+    the one it launches, and on a GPU that block asks for more registers than one has (CUDA error 701,
+    seen with mujoco-warp 4.1.0 and Warp 1.20.1 on an H100 at 30 bunnies)."""
+    return device.is_cuda and 6 * bodies > SPARSE_DOFS
+
+
 def check_limits(scenario: Scenario, device: wp.Device) -> None:
     check_model_limits(scenario, "mujoco_warp")
+    rigid, count = scenario.physics.rigid, scenario.dynamic.count
+    if newton_fails(count, device) and (rigid.solver == "newton" or sleeping(rigid.sleep, "mujoco_warp", count)):
+        key = "physics.rigid.solver" if rigid.solver == "newton" else "physics.rigid.sleep"
+        raise InputError(scenario.where(key), key,
+                         f"expected no Newton solver (nor MJWarp's sleeping, which needs it) for MJWarp on a GPU "
+                         f"above {SPARSE_DOFS // 6} bodies, where its Newton fails to launch: solver 'cg' or "
+                         f"'auto', or backend 'mujoco'; got {count} bodies")
 
 
 def buffer_sizes(count: int, nconmax: int, njmax: int) -> tuple[int, int]:
@@ -130,7 +148,8 @@ class MujocoWarpSolver:
     def __init__(self, scene: PhysicsScene, use_graph: bool = True):
         self.device = scene.device
         self.source = scene.source
-        self.world = build_model(scene, "mujoco_warp")  # MuJoCo C's model and data: the source MJWarp copies
+        # MuJoCo C's model and data: the source MJWarp copies
+        self.world = build_model(scene, "mujoco_warp", newton_fails=newton_fails(scene.count, scene.device))
         self.layout = scene.layout
         self.count = scene.count
         self.substeps = scene.config.substeps
