@@ -111,7 +111,7 @@ def main() -> int:
     args = p.parse_args()
     device = init_device(args.device)
     resolution = args.resolution
-    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 56, 40), SHIPPED_BLOCK["ssr"]),  # shadow maps: the scenarios'
+    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48, 40), SHIPPED_BLOCK["ssr"]),  # shadow maps: the scenarios'
                "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48), SHIPPED_BLOCK["direct"]),
                "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (160, 128, 96, 80),
                                     SHIPPED_BLOCK["fallback"])}

@@ -174,7 +174,7 @@ def _path_tracer_for(shadow_mode: int):
 _TRACE_PATH = per_shadow_mode(_path_tracer_for)
 
 
-FALLBACK_BLOCK = 256  # Warp's default: with its registers capped the fallback needs no smaller blocks
+FALLBACK_BLOCK = 128  # blocks of 128 and the registers capped: what benchmarks/kernel_tuning.py measured fastest
 
 
 def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:

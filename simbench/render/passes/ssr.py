@@ -610,7 +610,7 @@ def _finish(out: SSRBuffers, pixel: int, lane: int, status: int, work: wp.vec4i)
 SSR_BLOCK = 128
 
 
-@wp.kernel(cuda_max_registers=48)
+@wp.kernel(cuda_max_registers=56)
 def _ssr_kernel(
     # Model:
     view: PinholeView,
