@@ -387,19 +387,33 @@ def index() -> str:
     return "\n".join(lines)
 
 
+RENDER_H100 = "render_h100_warp1.20.1_1920x1080_2026-12-22"  # the render goals' runs
 BLOCKS: dict[str, Callable[[], str]] = {
     "render_table1": lambda: render_tables(f"table1_bunnies_{H100}"),
     "render_table2": lambda: render_tables(f"table2_teapots_{H100}"),
     "large": lambda: large_table(f"table_bunnies_large_{H100}"),
     "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
-    "render_passes": lambda: render_passes("render_h100_warp1.20.1_1920x1080_2026-12-22.json"),
+    "render_passes": lambda: render_passes(f"{RENDER_H100}_kept_paths.json"),
+    "render_passes_kept": lambda: render_passes(f"{RENDER_H100}_kept_paths_reuse_static.json"),
+    "render_goals": lambda: render_goals([
+        ("counted and cut", f"{RENDER_H100}.json",
+         f"{RENDER_H100}_reuse_static.json"),
+        ("+ warp tiles 8 x 4, launch tuning, kept reflections alone",
+         f"{RENDER_H100}_kept_reflections.json",
+         f"{RENDER_H100}_kept_reflections_reuse_static.json"),
+        ("+ kept static paths, warp tiles 4 x 8", f"{RENDER_H100}_kept_paths.json",
+         f"{RENDER_H100}_kept_paths_reuse_static.json")], (0.5, 0.25)),
     "render_ab": lambda: render_ab(
         [(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run1_{name}.json") for label, name in (
             ("before the work was counted", "before_render_work"), ("counted and cut", "main"),
             ("+ 32-byte tree nodes", "quantized_nodes"))],
         [(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run2_{name}.json") for label, name in (
             ("counted and cut", "main"), ("+ warp tiles", "warp_tiles"), ("+ warp tiles and launch tuning",
-                                                                        "warp_tiles_tuned"))]),
+                                                                        "warp_tiles_tuned"))],
+        *([(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run{run}_{name}.json") for label, name in (
+            ("warp tiles 8 x 4, tuned", "main"), ("+ direct light a thread per row", "direct_1_rows"),
+            ("+ direct light a thread per 2 rows", "direct_2_rows"), ("warp tiles 4 x 8", "tiles_4x8"),
+            ("warp tiles 8 x 4, tuned, again", "main_again"))] for run in (3, 4))),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_noise": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-17.jsonl"),
     "first_run": lambda: first_run("first_run_cpu2_warp1.20.1_2026-12-22.json"),
@@ -484,6 +498,23 @@ def render_ab(*runs: list[tuple[str, str]]) -> str:
     return "\n".join(lines + _footer(
         first, f"{first['timing'][0]['resolution'][0]}x{first['timing'][0]['resolution'][1]}, median of the frames "
         "(the frame as a CUDA graph, its ratio to the run's first row; passes by CUDA events)", *names))
+
+
+def render_goals(versions: list[tuple[str, str, str]], goals: tuple[float, float]) -> str:
+    """The render goals' cases per version: the frame as a CUDA graph, the full per-frame render and over
+    kept static layers and answers (render.reuse_static), each version's pair of files from one run."""
+    runs = [(label, _load(full), _load(kept)) for label, full, kept in versions]
+    cases = [(t["scenario"], t["count"]) for t in runs[0][1]["timing"]]
+    lines = _header("version", "frame", *(f"{s} x{n} (ms)" for s, n in cases))
+    for label, *modes in runs:
+        for mode, data in zip((f"full per frame (goal {goals[0]} ms)", f"kept static (goal {goals[1]} ms)"), modes):
+            timing = {(t["scenario"], t["count"]): t for t in data["timing"]}
+            lines.append(f"| {label} | {mode} | "
+                         + " | ".join(f"{timing[c]['graph_frame_ms']['median']:.2f}" for c in cases) + " |")
+    names = [name for _, *pair in versions for name in pair]
+    return "\n".join(lines + _footer(runs[0][1], "1920x1080, median of 100 frames as a CUDA graph; each version's "
+                                     "two rows from one machine, the versions from different starts of one kind",
+                                     *names))
 
 
 def policy_table() -> str:
