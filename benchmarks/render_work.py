@@ -29,7 +29,8 @@ from simbench.cli import OneLineParser, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
-from simbench.render.frame.types import NOT_REFLECTIVE
+from simbench.render.frame.buffers import every_reflection_kept
+from simbench.render.frame.types import HYBRID, NOT_REFLECTIVE, STATIC_KEPT
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
@@ -50,9 +51,11 @@ def warp_cost_in_rows(renderer: HybridRenderer) -> dict[str, int]:
     """The last frame's SSR loop passes and fallback nodes as warps would pay them if threads took the
     pixels in row-major order (SSR a pixel a thread, the fallback's list sorted by pixel)."""
     frame = renderer.frame
-    passes = np.where(frame.status.numpy() != NOT_REFLECTIVE, frame.march_work.numpy()[:, 0], 0)
-    count = int(frame.failures.count.numpy()[0])
-    listed = frame.failures.pixels.numpy()[:count]
+    status = frame.status.numpy()
+    passes = np.where((status != NOT_REFLECTIVE) & (status != STATIC_KEPT), frame.march_work.numpy()[:, 0], 0)
+    traced = frame.kept_pixels if every_reflection_kept(renderer.inputs, HYBRID) else frame.failures
+    count = int(traced.count.numpy()[0])
+    listed = traced.pixels.numpy()[:count]
     nodes = frame.fallback_work.numpy()[:count, 1]
     return {"ssr": _warp_cost(passes), "raytrace": _warp_cost(nodes[np.argsort(listed)])}
 
