@@ -200,7 +200,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         path_work: wp.array(dtype=PathWork),
     ):
         """Reflection rays for the listed pixels SSR failed on (and those whose reflection is kept:
-        their first ray is traced through the dynamic list alone); path_work[i]: the work of list
+        the rays of their kept static path trace the dynamic list alone); path_work[i]: the work of list
         entry i's reflection rays and of their shadow rays."""
         i = wp.tid()
         if i >= count[0]:
@@ -237,9 +237,10 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
         # Data out:
         out: KeptFrameBuffers,
     ):
-        """A listed pixel that still shows its kept static surface: its reflection, the first ray traced
-        through the dynamic list alone, added to the image as compose adds one no seam touches (there
-        are no SSR reflections to make seams with); one a dynamic surface covers now reflects nothing.
+        """A listed pixel that still shows its kept static surface: its reflection, the rays of its kept
+        static path traced through the dynamic list alone (trace_path), added to the image as compose
+        adds one no seam touches (there are no SSR reflections to make seams with); one a dynamic
+        surface covers now reflects nothing.
         Each pixel's status, and entry i's rays' work as the fallback's."""
         i = wp.tid()
         if i >= count[0]:
