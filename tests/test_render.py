@@ -272,8 +272,8 @@ def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_
     pixel's first static hit, and each frame draws and traces the dynamic list alone: its frames equal,
     bit for bit, the full renderer's with every reflection ray traced (FORCED_FALLBACK; the dynamic
     objects here reflect nothing), frame after frame as the objects move, and with the camera orbiting
-    (the layers drawn again each frame). A frame over kept layers makes only the dynamic list's fragments
-    and marches no SSR sample."""
+    (the layers drawn again each frame). A frame over kept layers makes only the dynamic list's fragments,
+    marches no SSR sample and, with shadow maps alone, keeps most pixels' direct light."""
     sims = {reuse: Simulation(build_scene(load_scenario(name, Overrides(
         count=3, resolution=(W, H), seed=1, sets=(f"render.reuse_static={str(reuse).lower()}", *sets))), device))
         for reuse in (False, True)}
@@ -286,6 +286,9 @@ def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_
         np.testing.assert_array_equal(sims[True].renderer.image.numpy(), traced.numpy())
         assert kept.static_refreshed == (frame == 0 or orbiting)
         assert kept.work["ssr"]["samples"] == 0 and kept.failures["static_kept"] > 0
+        # with shadow maps alone most pixels keep their direct light (hybrid shadows keep none)
+        maps_alone = "render.shadow=hybrid" not in sets
+        assert (kept.work["direct"]["kept_light"] > kept.work["direct"]["shaded"] // 2) == maps_alone
         assert kept.work["raster"]["triangles"] == sims[True].scene.render.dynamic.num_triangles
     full = sims[False].stats
     assert full.work["raster"]["triangles"] == sims[False].scene.num_triangles and full.failures["static_kept"] == 0

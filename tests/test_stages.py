@@ -8,7 +8,7 @@ import warp as wp
 from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
-from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs, kept_light
 from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.pixel_list import WARP_TILE_HEIGHT, WARP_TILE_WIDTH
 from simbench.render.frame.types import (
@@ -55,8 +55,8 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     frame.direct = _nan((n,), device)
     frame.direct_work.fill_(wp.vec3i(-1))
     renderer.raster.draw(renderer.view)
-    shade_direct(FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting), renderer.raster.fragments(),
-                 frame)
+    inputs = FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting, light=renderer.inputs.light)
+    shade_direct(inputs, renderer.raster.fragments(), frame)
     drawn = resolved["triangle"] >= 0
     for name in GBUFFER_FIELDS:  # the background's normals mean nothing: neither resolve writes them
         where = drawn if name.endswith("normal") else slice(None)
@@ -194,7 +194,11 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     raster_dirty, map_dirty = rng.integers(0, 2, (1, 2, tiles)), rng.integers(0, 2, (lights, 2, tiles))
     triangles = arr(triangle.reshape(-1))
     draws = (arr(raster, wp.vec3i), arr(raster_dirty)), (arr(maps, wp.vec3i), arr(map_dirty))
-    buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws)
+    # the direct light kept per pixel, per light the map tile its lookup reads (-2: none, -1: spread)
+    map_tile = rng.integers(-2, tiles, (lights, n))
+    light = kept_light(n, lights, arr(map_dirty), device)
+    light.map_tile = arr(map_tile)
+    buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws, light)
     also = wp.array([7, -3], dtype=wp.int32, device=device)
     counters = FrameCounters(device, buffers, lights, also_read=[also])
     reflective = status != NOT_REFLECTIVE
@@ -219,6 +223,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.seam_tile_reads == (seams[composed] // SEAM_WORK).sum()
         assert c.shaded_pixels == (triangle >= 0).sum()
         assert c.triangle_reads == _triangle_reads(triangle, None, tiles_x)
+        assert c.kept_light == 0  # not over a kept layer: every tile is resolved
         assert c.raster == tuple(raster[0].sum(0)) and c.maps == tuple(maps[:lights].sum((0, 1)))
         assert c.refresh == tuple(raster[1].sum(0) * refreshed[0] + maps[lights:].sum((0, 1)) * refreshed[1])
         assert c.dirty_tiles == (raster_dirty.any(axis=1).sum(), map_dirty.any(axis=1).sum())
@@ -231,17 +236,24 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         nodes[:len(traced)] = traced[:, 1]
         assert c.warp_fallback_nodes == 32 * nodes.reshape(-1, 32).max(axis=1).sum()
     # with shadow maps alone no pass traces a shadow ray, nor writes the direct work: it is not read
-    maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), *draws,
-                                                      shadow_rays=False),
+    maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws,
+                                                      light, shadow_rays=False),
                               lights)
     assert maps_only.read(FAILURES, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
     # over kept layers only the tiles either frame's dynamic list reached are resolved
     over_kept = FrameCounters(device, counted_buffers(frame, triangles, _fragments(raster_dirty[0], tiles_x, device),
-                                                      *draws), lights)
+                                                      draws, light), lights)
     resolved = raster_dirty[0].any(axis=0)
     assert 0 < resolved.sum() < tiles
-    reads = over_kept.read(FAILURES, (False, False), bounces=3).triangle_reads
-    assert reads == _triangle_reads(triangle, resolved, tiles_x)
+    c = over_kept.read(FAILURES, (False, False), bounces=3)
+    assert c.triangle_reads == _triangle_reads(triangle, resolved, tiles_x)
+    # a shaded pixel of a tile not resolved keeps its light where no tile its lookups read is drawn into now
+    ys, xs = np.divmod(np.arange(n), width)
+    in_kept_tile = ~resolved[(ys // 8) * tiles_x + xs // 8]
+    reads_now = (map_tile >= 0) & (map_dirty[np.arange(lights)[:, None], 1, np.maximum(map_tile, 0)] != 0)
+    holds = ~np.any((map_tile == -1) | reads_now, axis=0)
+    expected = int(((triangle.reshape(-1) >= 0) & in_kept_tile & holds).sum())
+    assert c.kept_light == expected > 0
 
 
 def _fragments(dirty: np.ndarray | None, tiles_x: int, device) -> FrameFragments:

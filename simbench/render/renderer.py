@@ -18,14 +18,20 @@ import warp as wp
 
 from simbench.errors import InputError
 from simbench.render.bvh.accel import RefitPass, TwoTreesRefit, make_accel
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, every_reflection_kept, kept_reflections
+from simbench.render.frame.buffers import (
+    FrameBuffers,
+    FrameInputs,
+    every_reflection_kept,
+    kept_light,
+    kept_reflections,
+)
 from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.launches import device_operations
 from simbench.render.frame.timer import PassTimer
 from simbench.render.frame.types import HYBRID, SSR_ONLY, pinhole_view
 from simbench.render.frame.work import FrameFacts, FrameShape, FrameStats, frame_stats
 from simbench.render.passes.compose import ComposePass
-from simbench.render.passes.direct import DirectPass
+from simbench.render.passes.direct import DirectPass, keep_static_light
 from simbench.render.passes.lights import make_lights
 from simbench.render.passes.material import material_table
 from simbench.render.passes.raster import Rasterizer, RasterPass
@@ -54,6 +60,7 @@ def _no_lap(name: str) -> None:
 BYTES_PER_PIXEL = 181
 KEPT_BYTES_PER_PIXEL = 24
 KEPT_HIT_BYTES = 24  # types.Hit
+KEPT_LIGHT_BYTES = 12  # with shadow maps alone: a pixel's kept light, and 4 per light (its lookups' tile)
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
@@ -61,6 +68,8 @@ def frame_memory(config: RenderConfig, lights: int) -> int:
     """The bytes one renderer of `config` allocates, and what reading its images back takes on the host."""
     w, h = config.resolution
     kept = KEPT_BYTES_PER_PIXEL + KEPT_HIT_BYTES * max(config.max_bounces, 1) if config.reuse_static else 0
+    if config.reuse_static and config.shadow == "map":
+        kept += KEPT_LIGHT_BYTES + 4 * lights
     per_pixel = BYTES_PER_PIXEL + kept + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps
@@ -114,6 +123,9 @@ class HybridRenderer:
                                   kept_reflections(self.width * self.height if self.reuse else 1, cfg.max_bounces, dev))
         self.reference_lighting = make_lighting(materials, lights, SHADOW_RAYTRACE, self.shadows.maps, background)
         self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
+        keeps_light = self.reuse and self.shadows.mode == SHADOW_MAP
+        self.inputs.light = kept_light(self.width * self.height if keeps_light else 1, len(scene.lights),
+                                       self.shadows.dirty, dev)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
@@ -128,8 +140,9 @@ class HybridRenderer:
             ComposePass(cfg.blur.radius, cfg.blur.sigma, self.inputs, self.frame),
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
-        counted = counted_buffers(self.frame, self.gbuffer.triangle, fragments, (self.raster.work, self.raster.dirty),
-                                  (self.shadows.work, self.shadows.dirty), shadow_rays=self.shadows.mode != SHADOW_MAP)
+        draws = (self.raster.work, self.raster.dirty), (self.shadows.work, self.shadows.dirty)
+        counted = counted_buffers(self.frame, self.gbuffer.triangle, fragments, draws, self.inputs.light,
+                                  shadow_rays=self.shadows.mode != SHADOW_MAP)
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
                                                  self.accel.rebuilds])
@@ -191,7 +204,11 @@ class HybridRenderer:
         self.raster.draw_static_layer(self.view)
         keep_static_reflections(self.inputs, self.bounces, self.frame)
         self._layers_camera = self.camera
-        return True, self.shadows.draw_static_layers()
+        maps_drawn = self.shadows.draw_static_layers()
+        if not maps_drawn:  # the kept light is shaded from the maps' static layers alone
+            self.shadows.restore_static_layers()
+        keep_static_light(self.inputs)
+        return True, maps_drawn
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:
         """One frame from the scene's current vertex buffers (`mode`: types.HYBRID, SSR_ONLY or

@@ -13,6 +13,7 @@ from simbench.render.frame.pixel_list import PixelList
 from simbench.render.frame.types import HYBRID, Hit, PathWork, PinholeView, RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import Lighting
+from simbench.render.passes.shadows import TAPS_SPREAD
 
 
 @wp.struct
@@ -66,6 +67,44 @@ def is_kept(kept: KeptReflections, gbuffer: GBuffer, pixel: int) -> bool:
     return surface >= 0 and surface == gbuffer.triangle[pixel]
 
 
+@wp.struct
+class KeptLight:
+    """render.reuse_static with shadow maps alone: per pixel of the static list's layer, its direct light
+    shaded from the maps' static layers, and per light the map tile its shadow lookup reads
+    (shadows.map_taps_tile); a pixel the dynamic list did not reach keeps that light while no such tile
+    has the dynamic list drawn into it (kept_light_holds)."""
+
+    color: wp.array(dtype=wp.vec3)  # one element: nothing kept
+    map_tile: wp.array2d(dtype=wp.int32)  # [light, pixel]
+    map_dirty: wp.array3d(dtype=wp.int32)  # the maps' rasterizer's [light, frame, tile] (Rasterizer.dirty)
+
+
+def kept_light(pixels: int, lights: int, map_dirty: wp.array, device: wp.Device) -> KeptLight:
+    """Buffers for `pixels` pixels (1: none is kept) lit by `lights` lights, whose maps' tiles the
+    dynamic list reached are flagged in `map_dirty`."""
+    kept = KeptLight()
+    kept.color = wp.zeros(pixels, dtype=wp.vec3, device=device)
+    kept.map_tile = wp.zeros((max(lights, 1), pixels), dtype=wp.int32, device=device)
+    kept.map_dirty = map_dirty
+    return kept
+
+
+@wp.func
+def kept_light_holds(kept: KeptLight, pixel: int) -> bool:
+    """Whether a pixel showing its kept static surface keeps its direct light in this frame: no tile its
+    shadow lookups read has the dynamic list drawn into it now (the map's other tiles hold the static
+    layer)."""
+    if kept.color.shape[0] <= 1:
+        return False
+    for light in range(kept.map_tile.shape[0]):
+        tile = kept.map_tile[light, pixel]
+        if tile == TAPS_SPREAD:
+            return False
+        if tile >= 0 and kept.map_dirty[light, 1, tile] != 0:
+            return False
+    return True
+
+
 @dataclass
 class FrameInputs:
     gbuffer: GBuffer
@@ -73,6 +112,7 @@ class FrameInputs:
     geometry: Geometry  # both lists' triangles and BVHs
     lighting: Lighting  # materials, lights, shadows, the background
     kept: KeptReflections | None = None  # render.reuse_static (else one pixel's, never kept: no pixel uses it)
+    light: KeptLight | None = None  # render.reuse_static with shadow maps alone (else one pixel's, never kept)
     # reuse_static where no dynamic surface reflects: every reflection a frame shows is kept, so a hybrid
     # frame traces the kept pixels' list and adds their reflections to the image itself (every_reflection_kept)
     reflections_all_kept: bool = False

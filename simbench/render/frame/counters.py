@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import warp as wp
 
-from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, KeptLight, kept_light_holds
 from simbench.render.frame.pixel_list import WARP_LANES, lane_pixel, warp_tile_lanes
 from simbench.render.frame.types import (
     NOT_REFLECTIVE,
@@ -47,12 +47,13 @@ MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
            ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2),
-           ("warps", 2), ("entries", 1))
+           ("warps", 2), ("entries", 1), ("kept_light", 1))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _DIRTY, _TRIANGLE_READS, _WARPS, _ENTRIES = _AT["dirty"], _AT["triangle_reads"], _AT["warps"], _AT["entries"]
+_KEPT_LIGHT = _AT["kept_light"]
 # Which list the frame's reflection rays were traced for (FrameCounters.read's `traced`)
 NO_LIST, FAILURES, KEPT_LIST = 0, 1, 2
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
@@ -78,6 +79,7 @@ class CountedBuffers:
     raster_dirty: wp.array3d(dtype=wp.int32)  # [target, frame, tile]: tiles the dynamic list reached over a kept
     map_dirty: wp.array3d(dtype=wp.int32)  # layer, in this frame and the last (Rasterizer.dirty)
     fragments: FrameFragments  # what the direct pass resolved from: over a kept layer, the tiles it resolved
+    light: KeptLight  # over a kept layer with shadow maps alone: the direct light kept
     width: int  # of the frame
     ssr_lanes: int  # SSR's threads (pixel_list.warp_tile_lanes)
 
@@ -163,6 +165,8 @@ def _frame_counts_kernel(
                 local[_SHADED] += wp.int64(1)
                 if _reads_triangle(b, pixel, tri):
                     local[_TRIANGLE_READS] += wp.int64(1)
+                elif not resolves_pixel(b.fragments, pixel, b.width) and kept_light_holds(b.light, pixel):
+                    local[_KEPT_LIGHT] += wp.int64(1)  # the direct pass took its kept light
             if s != NOT_REFLECTIVE and s != STATIC_KEPT:  # march_work is written for those SSR looked at
                 m = b.march_work[pixel]
                 local = _add_rays(local, _MARCH, m[0], m[1], m[2])
@@ -231,6 +235,7 @@ class FrameCounts(NamedTuple):
     warp_march_passes: int  # 32 x the longest march of each of SSR's warps (module docstring)
     warp_fallback_nodes: int  # 32 x the deepest traversal of each of the fallback's warps
     entries: int  # of the list the reflection rays were traced for
+    kept_light: int  # shaded pixels whose direct light was kept (KeptLight)
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -274,21 +279,24 @@ class FrameCounters:
             seam_pixels=c[_SEAMS],
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]),
-            warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], entries=c[_ENTRIES], also=also)
+            warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], entries=c[_ENTRIES],
+            kept_light=c[_KEPT_LIGHT], also=also)
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,
-                    raster_counts: tuple[wp.array, wp.array], map_counts: tuple[wp.array, wp.array],
+                    draws: tuple[tuple[wp.array, wp.array], tuple[wp.array, wp.array]], light: KeptLight,
                     shadow_rays: bool = True) -> CountedBuffers:
-    """`triangle`: the G-buffer's; `fragments`: what the direct pass resolves from; `raster_counts`,
-    `map_counts`: the rasterizers' (work, dirty) arrays; `shadow_rays`: whether the passes trace any (not
-    with shadow maps alone, where frame.direct_work is neither written nor read)."""
+    """`triangle`: the G-buffer's; `fragments`: what the direct pass resolves from; `draws`: the camera's
+    and the maps' rasterizers' (work, dirty) arrays; `light`: the direct light kept; `shadow_rays`:
+    whether the passes trace any (not with shadow maps alone, where frame.direct_work is neither written
+    nor read)."""
+    raster_counts, map_counts = draws
     out = CountedBuffers()
     out.status, out.triangle, out.march_work = frame.status, triangle, frame.march_work
     out.direct_work = frame.direct_work if shadow_rays else frame.direct_work[:0]
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
     out.kept_count = frame.kept_pixels.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
-    out.fragments, out.width = fragments, frame.width
+    out.fragments, out.width, out.light = fragments, frame.width, light
     out.ssr_lanes = warp_tile_lanes(frame.width, frame.height)
     return out

@@ -10,9 +10,10 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.triangles import SceneTriangles, triangle_material
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs
+from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptLight, kept_light_holds
 from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import PinholeView, RayWork
+from simbench.render.passes.lights import light_direction
 from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
     EMPTY_FRAGMENT,
@@ -29,7 +30,15 @@ from simbench.render.passes.raster import (
     write_background,
 )
 from simbench.render.passes.shading import DIRECT_SHADING, Lighting
-from simbench.render.passes.shadows import SHADOW_HYBRID, SHADOW_MAP, SHADOW_RAYTRACE, per_shadow_mode, shadow_undecided
+from simbench.render.passes.shadows import (
+    NO_MAP_READ,
+    SHADOW_HYBRID,
+    SHADOW_MAP,
+    SHADOW_RAYTRACE,
+    map_taps_tile,
+    per_shadow_mode,
+    shadow_undecided,
+)
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -78,6 +87,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         # Data in:
         lighting: Lighting,
         geometry: Geometry,
+        kept_light: KeptLight,  # over a kept layer with shadow maps alone
         # Data out:
         fragments: FrameFragments,  # read, and reset unless over a kept layer
         gbuffer: GBuffer,
@@ -86,8 +96,8 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         undecided: wp.array(dtype=wp.int32),
     ):
         """One column of an 8 x 8 tile, its pixels top to bottom: resolved, keeping the triangle of the last
-        drawn pixel (over a kept layer: only in the tiles to resolve, elsewhere read from the kept G-buffer),
-        and shaded."""
+        drawn pixel (over a kept layer: only in the tiles to resolve, elsewhere read from the kept G-buffer,
+        or their kept light taken where it holds), and shaded."""
         t = wp.tid()
         x = t % view.width
         y0 = (t // view.width) * TILE
@@ -101,6 +111,9 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
             pixel = y * view.width + x
             lane = pixel_lane(pixel, view.width)
             if kept:
+                if kept_light_holds(kept_light, pixel):
+                    direct[pixel] = kept_light.color[pixel]
+                    continue
                 drawn, p, n, ns, obj, material = stored_surface(view, pixel, tris, gbuffer)
                 if drawn:
                     shade(pixel, lane, p, n, ns, obj, albedo_at(materials, material, p),
@@ -122,6 +135,51 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
                   shadow_work, undecided)
 
     return _direct_kernel
+
+
+_map_shading = DIRECT_SHADING[SHADOW_MAP]
+
+
+@wp.kernel
+def _keep_light_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    gbuffer: GBuffer,  # of the static list alone
+    lighting: Lighting,  # its maps holding their static layers alone
+    geometry: Geometry,
+    # Data out:
+    kept: KeptLight,
+):
+    """A pixel's direct light as the direct pass shades it from the kept G-buffer, and per light the map
+    tile its shadow lookup reads (none where the light cannot reach it, as direct_shading skips it)."""
+    pixel = wp.tid()
+    drawn, p, n, ns, obj, material = stored_surface(view, pixel, geometry.triangles, gbuffer)
+    lights = lighting.lights
+    for light in range(kept.map_tile.shape[0]):
+        kept.map_tile[light, pixel] = NO_MAP_READ
+    if not drawn:
+        kept.color[pixel] = lighting.background
+        return
+    materials = lighting.materials
+    color, _work = _map_shading(p, n, ns, obj, albedo_at(materials, material, p), materials.reflectivity[material],
+                                lighting, geometry)
+    kept.color[pixel] = color
+    for light in range(lights.count):
+        to_light, _dist, _scale = light_direction(lights, light, p)
+        if wp.dot(ns, to_light) > 0.0 and wp.dot(n, to_light) > 0.0:
+            kept.map_tile[light, pixel] = map_taps_tile(lighting.maps, light, p, n)
+
+
+def keep_static_light(inputs: FrameInputs) -> None:
+    """inputs.light from the G-buffer of the static list alone and the maps' static layers (shadow maps
+    alone; nothing where inputs.light holds one pixel)."""
+    kept = inputs.light
+    if kept.color.shape[0] <= 1:
+        return
+    wp.launch(_keep_light_kernel, kept.color.shape[0], inputs=[inputs.view, inputs.gbuffer, inputs.lighting,
+                                                              inputs.geometry], outputs=[kept],
+              device=kept.color.device)
 
 
 _traced_shading = DIRECT_SHADING[SHADOW_RAYTRACE]
@@ -174,7 +232,7 @@ def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuf
     (trace_undecided_shadows)."""
     mode = inputs.lighting.shadow_mode
     wp.launch(_DIRECT_KERNELS[mode], tile_columns(frame.width, frame.height), block_dim=DIRECT_BLOCK,
-              inputs=[inputs.view, inputs.lighting, inputs.geometry],
+              inputs=[inputs.view, inputs.lighting, inputs.geometry, inputs.light],
               outputs=[fragments, inputs.gbuffer, frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)
     if mode == SHADOW_HYBRID:

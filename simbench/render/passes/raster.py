@@ -761,6 +761,10 @@ class Rasterizer:
         wp.copy(depth_bits, kept)
         self.dirty[target].zero_()
 
+    def restore_static_depth(self, depth_bits: wp.array, target: int = 0) -> None:
+        """`depth_bits` = the kept static depth (`draw_static_depth`), every texel."""
+        wp.copy(depth_bits, self._kept[target])
+
     def rasterize_depth_over(self, view: PinholeView, depth_bits: wp.array, target: int = 0) -> None:
         """The kept static depth (`draw_static_depth`, same view) with the dynamic list drawn over it,
         in the tiles it reached in this frame or the last."""

@@ -22,7 +22,7 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry, scene_any_hit
 from simbench.render.frame.types import PinholeView, RayWork, make_ray, offset_ray_origin, pinhole_view, screen_point
 from simbench.render.passes.lights import Lights, light_direction
-from simbench.render.passes.raster import Rasterizer, float_from_bits
+from simbench.render.passes.raster import TILE, Rasterizer, float_from_bits
 from simbench.scene import Camera, Light, RenderScene, TriangleList, triangle_list
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
@@ -94,6 +94,28 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
             elif z - depth_bias <= float_from_bits(maps.depth_bits[light, y * maps.resolution + x]):
                 lit += w
     return lit
+
+
+NO_MAP_READ = -2  # map_taps_tile: the lookup reads no texel
+TAPS_SPREAD = -1  # map_taps_tile: its texels lie in more than one tile, or partly off the map
+
+
+@wp.func
+def map_taps_tile(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> int:
+    """The rasterizer tile (raster.TILE texels a side) of light `light`'s map holding every texel
+    shadow_map_visibility reads at p: NO_MAP_READ where it reads none, TAPS_SPREAD where they spread."""
+    z, _depth_bias, s = _map_projection(maps, light, p, n)
+    if z <= 0.0:
+        return NO_MAP_READ
+    x0 = int(wp.floor(s[0] - 0.5))
+    y0 = int(wp.floor(s[1] - 0.5))
+    if x0 < 0 or y0 < 0 or x0 + 1 >= maps.resolution or y0 + 1 >= maps.resolution:
+        return TAPS_SPREAD
+    tx = x0 // TILE
+    ty = y0 // TILE
+    if (x0 + 1) // TILE != tx or (y0 + 1) // TILE != ty:
+        return TAPS_SPREAD
+    return ty * ((maps.resolution + TILE - 1) // TILE) + tx
 
 
 # Where the map cannot decide (shadow = "hybrid"): taps of the TAPS x TAPS texels around p's projection
@@ -303,6 +325,13 @@ class Shadows:
             self.raster.draw_static_depth(view, self.maps.depth_bits[i], target=i)
         self._static_drawn = True
         return True
+
+    def restore_static_layers(self) -> None:
+        """Every light's map back to its static layer alone, whole (what the static list's kept light is
+        shaded from); the next render_maps draws the dynamic list over it as over any frame's."""
+        if self.has_maps and self.over_static:
+            for i in range(len(self.views)):
+                self.raster.restore_static_depth(self.maps.depth_bits[i], target=i)
 
     def render_maps(self) -> None:
         """Re-render every light's map from the lists' current vertices (over its static layer, kept)."""
