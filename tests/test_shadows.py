@@ -5,11 +5,14 @@ import copy
 
 import numpy as np
 import pytest
+import warp as wp
 from reference import warp_tile_lanes
 from test_render import BASE
 
 from simbench.render.frame.types import HYBRID
 from simbench.render.passes.direct import trace_undecided_shadows
+from simbench.render.passes.raster import surface_points
+from simbench.render.passes.shadows import NO_MAP_READ, TAPS_OFF_MAP, ShadowMaps, _map_projection, map_taps_tile
 from simbench.render.renderer import HybridRenderer
 from simbench.scenario import scenario_from_dict
 from simbench.scene import build_scene
@@ -112,3 +115,40 @@ def test_render_each_shadow_mode_and_a_picture_of_the_error(tmp_path):
         assert np.abs(nearest - expected).max() < 0.05, mode
         np.testing.assert_array_equal(error[27:, 0], np.repeat(lut[:1], error.shape[0] - 27, axis=0))
         np.testing.assert_array_equal(error[27:, -1], np.repeat(lut[-1:], error.shape[0] - 27, axis=0))
+
+
+@wp.kernel
+def _lookup_kernel(maps: ShadowMaps, points: wp.array(dtype=wp.vec3), normals: wp.array(dtype=wp.vec3),
+                   code: wp.array(dtype=wp.int32), first_texel: wp.array(dtype=wp.vec3i)):
+    i = wp.tid()
+    code[i] = map_taps_tile(maps, 0, points[i], normals[i])
+    z, _bias, s = _map_projection(maps, 0, points[i], normals[i])
+    first_texel[i] = wp.vec3i(int(wp.floor(s[0] - 0.5)), int(wp.floor(s[1] - 0.5)), wp.where(z > 0.0, 1, 0))
+
+
+def test_the_kept_lights_tiles_are_those_of_every_texel_the_map_lookup_reads(device):
+    """map_taps_tile against the texels shadow_map_visibility reads (its bilinear 2 x 2 from the first):
+    the tiles it names are exactly theirs, it says where a texel is off the map or none is read."""
+    renderer = _renderers(device, shadow_map_resolution=64)["map"]
+    maps, tile = renderer.lighting.maps, 8
+    drawn = renderer.gbuffer.triangle.numpy() >= 0
+    points = wp.array(surface_points(renderer.view, renderer.gbuffer)[drawn], dtype=wp.vec3, device=device)
+    normals = wp.array(renderer.gbuffer.normal.numpy()[drawn], dtype=wp.vec3, device=device)
+    code = wp.empty(points.shape[0], dtype=wp.int32, device=device)
+    first = wp.empty(points.shape[0], dtype=wp.vec3i, device=device)
+    wp.launch(_lookup_kernel, points.shape[0], inputs=[maps, points, normals], outputs=[code, first], device=device)
+    tiles_x = -(-maps.resolution // tile)
+    spans = 0
+    for c, (x0, y0, in_front) in zip(code.numpy(), first.numpy()):
+        if not in_front:
+            assert c == NO_MAP_READ
+            continue
+        texels = [(x0 + dx, y0 + dy) for dy in (0, 1) for dx in (0, 1)]
+        if any(not (0 <= x < maps.resolution and 0 <= y < maps.resolution) for x, y in texels):
+            assert c == TAPS_OFF_MAP
+            continue
+        first_tile, right, down = c // 4, c % 2, c // 2 % 2
+        named = {first_tile + dy * tiles_x + dx for dy in range(down + 1) for dx in range(right + 1)}
+        assert named == {(y // tile) * tiles_x + x // tile for x, y in texels}
+        spans += right + down > 0
+    assert spans > 10  # lookups across a tile's edge were checked

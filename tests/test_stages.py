@@ -194,9 +194,12 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     raster_dirty, map_dirty = rng.integers(0, 2, (1, 2, tiles)), rng.integers(0, 2, (lights, 2, tiles))
     triangles = arr(triangle.reshape(-1))
     draws = (arr(raster, wp.vec3i), arr(raster_dirty)), (arr(maps, wp.vec3i), arr(map_dirty))
-    # the direct light kept per pixel, per light the map tile its lookup reads (-2: none, -1: spread)
-    map_tile = rng.integers(-2, tiles, (lights, n))
-    light = kept_light(n, lights, arr(map_dirty), device)
+    # the direct light kept per pixel, per light where its lookup reads (shadows.map_taps_tile: -2 none,
+    # -1 off the map, else 4 x its first tile + 1 if it reaches right + 2 if down)
+    first_tile = rng.integers(0, tiles - tiles_x - 1, (lights, n))
+    map_tile = np.where(rng.random((lights, n)) < 0.1, rng.integers(-2, 0, (lights, n)),
+                        4 * first_tile + rng.integers(0, 4, (lights, n)))
+    light = kept_light(n, lights, arr(map_dirty), tiles_x, device)
     light.map_tile = arr(map_tile)
     buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws, light)
     also = wp.array([7, -3], dtype=wp.int32, device=device)
@@ -250,8 +253,15 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     # a shaded pixel of a tile not resolved keeps its light where no tile its lookups read is drawn into now
     ys, xs = np.divmod(np.arange(n), width)
     in_kept_tile = ~resolved[(ys // 8) * tiles_x + xs // 8]
-    reads_now = (map_tile >= 0) & (map_dirty[np.arange(lights)[:, None], 1, np.maximum(map_tile, 0)] != 0)
-    holds = ~np.any((map_tile == -1) | reads_now, axis=0)
+    drawn_now = np.zeros((lights, n), dtype=bool)
+    for light in range(lights):
+        for pixel in range(n):
+            code = map_tile[light, pixel]
+            if code >= 0:
+                tile, right, down = code // 4, code % 2, code // 2 % 2
+                read = [tile + dy * tiles_x + dx for dy in range(down + 1) for dx in range(right + 1)]
+                drawn_now[light, pixel] = any(map_dirty[light, 1, t] for t in read)
+    holds = ~np.any((map_tile == -1) | drawn_now, axis=0)
     expected = int(((triangle.reshape(-1) >= 0) & in_kept_tile & holds).sum())
     assert c.kept_light == expected > 0
 

@@ -125,7 +125,7 @@ class HybridRenderer:
         self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
         keeps_light = self.reuse and self.shadows.mode == SHADOW_MAP
         self.inputs.light = kept_light(self.width * self.height if keeps_light else 1, len(scene.lights),
-                                       self.shadows.dirty, dev)
+                                       self.shadows.dirty, self.shadows.tiles_x, dev)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces

@@ -13,7 +13,7 @@ from simbench.render.frame.pixel_list import PixelList
 from simbench.render.frame.types import HYBRID, Hit, PathWork, PinholeView, RayWork
 from simbench.render.passes.raster import GBuffer
 from simbench.render.passes.shading import Lighting
-from simbench.render.passes.shadows import TAPS_SPREAD
+from simbench.render.passes.shadows import TAPS_OFF_MAP, map_taps_tiles_drawn
 
 
 @wp.struct
@@ -75,17 +75,19 @@ class KeptLight:
     has the dynamic list drawn into it (kept_light_holds)."""
 
     color: wp.array(dtype=wp.vec3)  # one element: nothing kept
-    map_tile: wp.array2d(dtype=wp.int32)  # [light, pixel]
+    map_tile: wp.array2d(dtype=wp.int32)  # [light, pixel]: shadows.map_taps_tile
     map_dirty: wp.array3d(dtype=wp.int32)  # the maps' rasterizer's [light, frame, tile] (Rasterizer.dirty)
+    map_tiles_x: int  # of the maps' rasterizer
 
 
-def kept_light(pixels: int, lights: int, map_dirty: wp.array, device: wp.Device) -> KeptLight:
-    """Buffers for `pixels` pixels (1: none is kept) lit by `lights` lights, whose maps' tiles the
-    dynamic list reached are flagged in `map_dirty`."""
+def kept_light(pixels: int, lights: int, map_dirty: wp.array, map_tiles_x: int, device: wp.Device) -> KeptLight:
+    """Buffers for `pixels` pixels (1: none is kept) lit by `lights` lights, whose maps' tiles (rows of
+    `map_tiles_x`) the dynamic list reached are flagged in `map_dirty`."""
     kept = KeptLight()
     kept.color = wp.zeros(pixels, dtype=wp.vec3, device=device)
     kept.map_tile = wp.zeros((max(lights, 1), pixels), dtype=wp.int32, device=device)
     kept.map_dirty = map_dirty
+    kept.map_tiles_x = map_tiles_x
     return kept
 
 
@@ -97,10 +99,10 @@ def kept_light_holds(kept: KeptLight, pixel: int) -> bool:
     if kept.color.shape[0] <= 1:
         return False
     for light in range(kept.map_tile.shape[0]):
-        tile = kept.map_tile[light, pixel]
-        if tile == TAPS_SPREAD:
+        code = kept.map_tile[light, pixel]
+        if code == TAPS_OFF_MAP:
             return False
-        if tile >= 0 and kept.map_dirty[light, 1, tile] != 0:
+        if code >= 0 and map_taps_tiles_drawn(code, kept.map_tiles_x, kept.map_dirty[light, 1]):
             return False
     return True
 

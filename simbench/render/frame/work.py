@@ -101,12 +101,12 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         work["shadow_map"].update(dirty_tiles=c.dirty_tiles[1])
         work["raster"]["bytes"] += s.pixels // TILE * 4 + touched * 16
         work["shadow_map"]["bytes"] += s.map_texels * s.lights // TILE * 4 + texels * 8
-        # a pixel whose light is kept reads it, and per light its lookups' tile and that tile's flag, instead
-        # of its surface, its material and its map taps (buffers.kept_light_holds)
+        # a pixel whose light is kept reads it, and per light where its lookup reads and those tiles' flags
+        # (up to four: a bound), instead of its surface, its material and its map taps (buffers.kept_light_holds)
         lit = c.kept_light
         untouched = max(c.shaded_pixels - touched - lit, 0)
         direct += (s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
-                   + lit * (12 + s.lights * 8) - lit * s.lights * s.taps_per_light * MAP_TAP)
+                   + lit * (12 + s.lights * (4 + 4 * 4)) - lit * s.lights * s.taps_per_light * MAP_TAP)
         work["direct"].update(kept_light=lit)
     else:  # the fragments read and reset; the background's G-buffer written in part
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4

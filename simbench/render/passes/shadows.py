@@ -97,25 +97,42 @@ def shadow_map_visibility(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) 
 
 
 NO_MAP_READ = -2  # map_taps_tile: the lookup reads no texel
-TAPS_SPREAD = -1  # map_taps_tile: its texels lie in more than one tile, or partly off the map
+TAPS_OFF_MAP = -1  # map_taps_tile: some of its texels lie off the map
 
 
 @wp.func
 def map_taps_tile(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> int:
-    """The rasterizer tile (raster.TILE texels a side) of light `light`'s map holding every texel
-    shadow_map_visibility reads at p: NO_MAP_READ where it reads none, TAPS_SPREAD where they spread."""
+    """Where in light `light`'s map shadow_map_visibility reads at p, in the rasterizer's tiles
+    (raster.TILE texels a side): 4 x the tile of its first texel, plus 1 if its texels reach into the
+    next tile to the right and 2 if into the next one down (map_taps_tiles_drawn reads it); NO_MAP_READ
+    where it reads none, TAPS_OFF_MAP where some lie off the map."""
     z, _depth_bias, s = _map_projection(maps, light, p, n)
     if z <= 0.0:
         return NO_MAP_READ
     x0 = int(wp.floor(s[0] - 0.5))
     y0 = int(wp.floor(s[1] - 0.5))
     if x0 < 0 or y0 < 0 or x0 + 1 >= maps.resolution or y0 + 1 >= maps.resolution:
-        return TAPS_SPREAD
-    tx = x0 // TILE
-    ty = y0 // TILE
-    if (x0 + 1) // TILE != tx or (y0 + 1) // TILE != ty:
-        return TAPS_SPREAD
-    return ty * ((maps.resolution + TILE - 1) // TILE) + tx
+        return TAPS_OFF_MAP
+    tile = (y0 // TILE) * map_tiles_x(maps) + x0 // TILE
+    return 4 * tile + wp.where((x0 + 1) // TILE != x0 // TILE, 1, 0) + wp.where((y0 + 1) // TILE != y0 // TILE, 2, 0)
+
+
+@wp.func
+def map_tiles_x(maps: ShadowMaps) -> int:
+    return (maps.resolution + TILE - 1) // TILE
+
+
+@wp.func
+def map_taps_tiles_drawn(code: int, tiles_x: int, drawn: wp.array(dtype=wp.int32)) -> bool:
+    """Whether any tile a lookup reads (`code`: map_taps_tile's, a tile or more) is flagged in `drawn`."""
+    tile = code // 4
+    right = code % 2
+    down = (code // 2) % 2
+    for dy in range(down + 1):
+        for dx in range(right + 1):
+            if drawn[tile + dy * tiles_x + dx] != 0:
+                return True
+    return False
 
 
 # Where the map cannot decide (shadow = "hybrid"): taps of the TAPS x TAPS texels around p's projection
@@ -325,6 +342,11 @@ class Shadows:
             self.raster.draw_static_depth(view, self.maps.depth_bits[i], target=i)
         self._static_drawn = True
         return True
+
+    @property
+    def tiles_x(self) -> int:
+        """Tiles a row of each map's rasterizer (1 without maps)."""
+        return self.raster.tiles_x if self.raster is not None else 1
 
     def restore_static_layers(self) -> None:
         """Every light's map back to its static layer alone, whole (what the static list's kept light is
