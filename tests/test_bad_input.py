@@ -123,8 +123,8 @@ def test_a_run_stopped_by_a_signal_keeps_its_frames_and_says_interrupted(tmp_pat
     os.kill(run.pid, sig)
     _, err = run.communicate(timeout=120)
     report = json.loads(metrics.read_text())
-    assert run.returncode == code and "Traceback" not in err
-    assert err.strip().splitlines()[-1].startswith(f"simbench: interrupted ({sig.name}")
+    assert run.returncode == code and "Traceback" not in err, (run.returncode, err[-2000:])
+    assert err.strip().splitlines()[-1].startswith(f"simbench: interrupted ({sig.name}"), err[-2000:]
     assert report["status"] == "interrupted" and len(report["frames"]) >= 1
     assert len(list((out / "frames").glob("frame_*.png"))) >= len(report["frames"])
 
