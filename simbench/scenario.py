@@ -143,7 +143,8 @@ class RigidConfig:
     # who steps the bodies: MuJoCo C on the host, MJWarp on the render's device, or auto: MJWarp on a CUDA
     # device from {AUTO_WARP_BODIES} bodies, MuJoCo C below and on the CPU (physics.registry)
     backend: Literal[("auto", *RIGID)] = "auto"
-    # MuJoCo's constraint solver; auto: Newton up to {AUTO_NEWTON_BODIES} free bodies, CG past them
+    # MuJoCo's constraint solver; auto: Newton up to {AUTO_NEWTON_BODIES} free bodies, CG past them and for
+    # MJWarp on a GPU above 5 (where its Newton cannot launch)
     solver: Literal["auto", "newton", "cg", "pgs"] = "auto"
     # MuJoCo's opt.iterations: 20, not MuJoCo's 100, which Newton stays under and CG's piles need not reach
     iterations: int = _bounded(1, 10_000, default=20)
