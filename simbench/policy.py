@@ -18,7 +18,8 @@ RULES = {
         "MJWarp steps one world of a few bodies slower than MuJoCo C (its launches dominate) and a pile of "
         "hundreds faster (benchmarks/physics_backends.py)"),
     "physics.rigid.solver": (
-        AUTO_NEWTON_BODIES, "Newton up to this many free bodies, CG past them (Newton for MJWarp's sleeping)",
+        AUTO_NEWTON_BODIES, "Newton up to this many free bodies, CG past them (Newton for MJWarp's sleeping; CG "
+        "for MJWarp on a GPU above 5 bodies, where its Newton cannot launch)",
         "Newton factorizes each island's constraint Hessian, which fills in once hundreds of bodies pile up "
         "(benchmarks/rigid_solvers.py)"),
     "physics.rigid.threads": (

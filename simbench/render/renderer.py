@@ -123,8 +123,8 @@ class HybridRenderer:
                                   kept_reflections(self.width * self.height if self.reuse else 1, cfg.max_bounces, dev))
         self.reference_lighting = make_lighting(materials, lights, SHADOW_RAYTRACE, self.shadows.maps, background)
         self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
-        keeps_light = self.reuse and self.shadows.mode == SHADOW_MAP
-        self.inputs.light = kept_light(self.width * self.height if keeps_light else 1, len(scene.lights),
+        self.keeps_light = self.reuse and self.shadows.mode == SHADOW_MAP
+        self.inputs.light = kept_light(self.width * self.height if self.keeps_light else 1, len(scene.lights),
                                        self.shadows.dirty, self.shadows.tiles_x, dev)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
@@ -205,9 +205,10 @@ class HybridRenderer:
         keep_static_reflections(self.inputs, self.bounces, self.frame)
         self._layers_camera = self.camera
         maps_drawn = self.shadows.draw_static_layers()
-        if not maps_drawn:  # the kept light is shaded from the maps' static layers alone
-            self.shadows.restore_static_layers()
-        keep_static_light(self.inputs)
+        if self.keeps_light:
+            if not maps_drawn:  # the kept light is shaded from the maps' static layers alone
+                self.shadows.restore_static_layers()
+            keep_static_light(self.inputs)
         return True, maps_drawn
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:

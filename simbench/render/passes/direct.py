@@ -173,10 +173,8 @@ def _keep_light_kernel(
 
 def keep_static_light(inputs: FrameInputs) -> None:
     """inputs.light from the G-buffer of the static list alone and the maps' static layers (shadow maps
-    alone; nothing where inputs.light holds one pixel)."""
+    alone)."""
     kept = inputs.light
-    if kept.color.shape[0] <= 1:
-        return
     wp.launch(_keep_light_kernel, kept.color.shape[0], inputs=[inputs.view, inputs.gbuffer, inputs.lighting,
                                                               inputs.geometry], outputs=[kept],
               device=kept.color.device)

@@ -174,11 +174,29 @@ def _path_tracer_for(shadow_mode: int):
 _TRACE_PATH = per_shadow_mode(_path_tracer_for)
 
 
+def _reflection_tracer_for(shadow_mode: int):
+    trace_path = _TRACE_PATH[shadow_mode]
+
+    @wp.func
+    def trace_reflection(view: PinholeView, gbuffer: GBuffer, geometry: Geometry, lighting: Lighting,
+                         kept: KeptReflections, pixel: int, path_kept: int, bounces: int):
+        """A G-buffer pixel's reflection, as both list kernels trace it (`path_kept`: the pixel whose kept
+        static path it follows, or -1), and the work of its rays and their shadow rays (types.PathWork)."""
+        origin, r = reflected_ray(view, gbuffer, pixel)
+        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, path_kept)
+        return color, PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
+
+    return trace_reflection
+
+
+_TRACE_REFLECTION = per_shadow_mode(_reflection_tracer_for)
+
+
 FALLBACK_BLOCK = 128  # blocks of 128 and the registers capped: what benchmarks/kernel_tuning.py measured fastest
 
 
 def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
-    trace_path = _TRACE_PATH[shadow_mode]
+    trace_reflection = _TRACE_REFLECTION[shadow_mode]
 
     # Registers capped: a traversal waits on memory, so more resident warps hide more of it (the cap
     # benchmarks/kernel_tuning.py measured fastest, in blocks of FALLBACK_BLOCK)
@@ -206,11 +224,10 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         if i >= count[0]:
             return
         pixel = pixels[i]
-        origin, r = reflected_ray(view, gbuffer, pixel)
         path_kept = wp.where(is_kept(kept, gbuffer, pixel), pixel, -1)
-        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, path_kept)
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, pixel, path_kept, bounces)
         reflection[pixel] = color
-        path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
+        path_work[i] = work
 
     return _fallback_kernel
 
@@ -219,7 +236,7 @@ _FALLBACK_KERNELS = per_shadow_mode(_fallback_kernel_for)
 
 
 def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
-    trace_path = _TRACE_PATH[shadow_mode]
+    trace_reflection = _TRACE_REFLECTION[shadow_mode]
 
     @wp.kernel(cuda_max_registers=128)  # as the fallback's
     def _kept_reflections_kernel(
@@ -240,8 +257,8 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
         """A listed pixel that still shows its kept static surface: its reflection, the rays of its kept
         static path traced through the dynamic list alone (trace_path), added to the image as compose
         adds one no seam touches (there are no SSR reflections to make seams with); one a dynamic
-        surface covers now reflects nothing.
-        Each pixel's status, and entry i's rays' work as the fallback's."""
+        surface covers now reflects nothing. Each pixel's status, and entry i's rays' work as the
+        fallback's."""
         i = wp.tid()
         if i >= count[0]:
             return
@@ -251,10 +268,9 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
             out.path_work[i] = PathWork()
             return
         out.status[pixel] = STATIC_KEPT
-        origin, r = reflected_ray(view, gbuffer, pixel)
-        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, pixel)
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, pixel, pixel, bounces)
         out.image[pixel] = out.image[pixel] + gbuffer.reflectivity[pixel] * color
-        out.path_work[i] = PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
+        out.path_work[i] = work
 
     return _kept_reflections_kernel
 
