@@ -93,7 +93,7 @@ def launches(r: HybridRenderer):
             inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0, inputs.kept],
             outputs=[f.ssr], device=dev, block_dim=b),
         "direct": lambda k, b: wp.launch(k, direct.tile_columns(f.width, f.height),
-                                         inputs=[r.view, r.lighting, r.geometry],
+                                         inputs=[r.view, r.lighting, r.geometry, inputs.light],
                                          outputs=[fragments, g, f.direct, f.direct_work, f.shadow_undecided.flags],
                                          device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(

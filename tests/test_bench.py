@@ -109,3 +109,19 @@ def test_bench_cli_exit_codes_and_history(tmp_path):
     missing = subprocess.run([sys.executable, "-m", "simbench", "bench", "--baseline", str(tmp_path / "none.json")],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "no baseline" in missing.stderr
+
+
+def test_kernel_tuning_launches_every_variant_on_a_real_frames_buffers(tmp_path):
+    """benchmarks/kernel_tuning.py launches each tuned kernel as the renderer does (its arguments
+    follow the kernels'), on the CPU at a tiny size: one result per scene, kernel and variant."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "kernel_tuning.py"
+    out = tmp_path / "tuning.json"
+    result = subprocess.run([sys.executable, str(script), "--device", "cpu", "--resolution", "32x18", "--out",
+                             str(out)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+    results = json.loads(out.read_text())["results"]
+    kernels = {(r["scenario"], r["count"], r["kernel"]) for r in results}
+    assert len(kernels) == 3 * 3 and all(r["ms"] > 0 for r in results)
+    assert {r["kernel"] for r in results} == {"ssr", "direct", "fallback"}
