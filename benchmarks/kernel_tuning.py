@@ -98,7 +98,8 @@ def launches(r: HybridRenderer):
                                          device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(
             k, f.failures.pixels.shape[0],
-            inputs=[r.view, g, r.geometry, r.lighting, inputs.kept, f.failures.pixels, f.failures.count, r.bounces],
+            inputs=[r.view, g, r.geometry, r.lighting, inputs.kept, inputs.light, f.failures.pixels, f.failures.count,
+                    r.bounces],
             outputs=[f.reflection, f.fallback_work], device=dev, block_dim=b),
     }
 

@@ -180,7 +180,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     march = rng.integers(0, 40, (n, 4))
     direct = rng.integers(0, 9, (n, 3))
     seams = rng.integers(0, 5, n) * SEAM_WORK + rng.choice([0, 1, 3], n)
-    path = rng.integers(0, 9, (n, 6))
+    path = rng.integers(0, 9, (n, 7))
     path[:, 0] = rng.integers(1, 5, n)
     raster = rng.integers(0, 50, (2, threads, 3))
     maps = rng.integers(0, 50, (2 * lights, threads, 3))
@@ -218,7 +218,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         assert c.entries == len(traced)
         assert c.rays_per_bounce == [int((traced[:, 0] > k).sum()) for k in range(3)]
         assert c.closest == tuple(traced[:, :3].sum(0))
-        assert c.any == tuple(direct.sum(0) + traced[:, 3:].sum(0))
+        assert c.any == tuple(direct.sum(0) + traced[:, 3:6].sum(0))
+        assert c.kept_hit_light == traced[:, 6].sum()
         assert c.march == tuple(march[marched].sum(0))
         composed = reflective & (list_traced != KEPT_LIST)  # the kept list's frame composes as it traces
         assert c.seam_pixels == (seams[composed] % SEAM_WORK == 3).sum()
@@ -242,7 +243,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws,
                                                       light, shadow_rays=False),
                               lights)
-    assert maps_only.read(FAILURES, (False, False), bounces=3).any == tuple(path[:listed, 3:].sum(0))
+    assert maps_only.read(FAILURES, (False, False), bounces=3).any == tuple(path[:listed, 3:6].sum(0))
     # over kept layers only the tiles either frame's dynamic list reached are resolved
     over_kept = FrameCounters(device, counted_buffers(frame, triangles, _fragments(raster_dirty[0], tiles_x, device),
                                                       draws, light), lights)

@@ -35,7 +35,12 @@ from simbench.render.passes.direct import DirectPass, keep_static_light
 from simbench.render.passes.lights import make_lights
 from simbench.render.passes.material import material_table
 from simbench.render.passes.raster import Rasterizer, RasterPass
-from simbench.render.passes.raytrace import FallbackPass, keep_static_reflections, trace_reference
+from simbench.render.passes.raytrace import (
+    FallbackPass,
+    keep_static_hit_light,
+    keep_static_reflections,
+    trace_reference,
+)
 from simbench.render.passes.shading import make_lighting
 from simbench.render.passes.shadows import (
     MAP_TEXELS_READ,
@@ -56,11 +61,11 @@ def _no_lap(name: str) -> None:
 
 # Device bytes a frame keeps per pixel: the frame buffers (FrameBuffers), the G-buffer, the fragment
 # keys, the reference image and the depth pyramid; with kept static layers their keys, the kept surface
-# and list, and a kept hit per ray of a reflection's path.
-BYTES_PER_PIXEL = 181
+# and list, and a kept hit and turn per ray of a reflection's path.
+BYTES_PER_PIXEL = 185
 KEPT_BYTES_PER_PIXEL = 24
-KEPT_HIT_BYTES = 24  # types.Hit
-KEPT_LIGHT_BYTES = 12  # with shadow maps alone: a pixel's kept light, and 4 per light (its lookups' tile)
+KEPT_HIT_BYTES = 24 + 28  # types.Hit, buffers.KeptTurn
+KEPT_LIGHT_BYTES = 12  # with shadow maps alone: a pixel's kept light and each kept hit's, and 4 per light each
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
@@ -69,7 +74,7 @@ def frame_memory(config: RenderConfig, lights: int) -> int:
     w, h = config.resolution
     kept = KEPT_BYTES_PER_PIXEL + KEPT_HIT_BYTES * max(config.max_bounces, 1) if config.reuse_static else 0
     if config.reuse_static and config.shadow == "map":
-        kept += KEPT_LIGHT_BYTES + 4 * lights
+        kept += (KEPT_LIGHT_BYTES + 4 * lights) * (1 + max(config.max_bounces, 1))
     per_pixel = BYTES_PER_PIXEL + kept + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps
@@ -125,7 +130,8 @@ class HybridRenderer:
         self.inputs.reflections_all_kept = self.reuse and not dynamic_reflects(scene)
         self.keeps_light = self.reuse and self.shadows.mode == SHADOW_MAP
         self.inputs.light = kept_light(self.width * self.height if self.keeps_light else 1, len(scene.lights),
-                                       self.shadows.dirty, self.shadows.tiles_x, dev)
+                                       self.shadows.dirty, self.shadows.tiles_x, dev,
+                                       bounces=cfg.max_bounces if self.keeps_light else 0)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
@@ -209,6 +215,7 @@ class HybridRenderer:
             if not maps_drawn:  # the kept light is shaded from the maps' static layers alone
                 self.shadows.restore_static_layers()
             keep_static_light(self.inputs)
+            keep_static_hit_light(self.inputs)
         return True, maps_drawn
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:

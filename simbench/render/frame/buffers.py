@@ -29,14 +29,25 @@ class SSRBuffers:
 
 
 @wp.struct
+class KeptTurn:
+    """How a kept static hit turns a path (as trace_path turns it): the reflectivity of the surface hit
+    and the reflection ray it starts there (meaningful where the reflectivity is above 0)."""
+
+    reflectivity: float
+    origin: wp.vec3
+    direction: wp.vec3
+
+
+@wp.struct
 class KeptReflections:
     """render.reuse_static: per pixel, the static triangle it showed when the static layers were drawn
     (-1: none, or not reflective) and the static path of its reflection: the first hit among the static
     triangles of its reflected ray and, while those hits are reflective, of each reflection ray after it
-    (t = 1e30 where a ray hits none), kept while the camera stays put."""
+    (t = 1e30 where a ray hits none), and how each hit turns the path, kept while the camera stays put."""
 
     surface: wp.array(dtype=wp.int32)
     hit: wp.array2d(dtype=Hit)  # [ray of the path, pixel]: a row per bounce (render.max_bounces)
+    turn: wp.array2d(dtype=KeptTurn)  # [ray of the path, pixel]: where its hit sends the next ray
 
 
 @wp.struct
@@ -54,6 +65,7 @@ def kept_reflections(pixels: int, bounces: int, device: wp.Device) -> KeptReflec
     kept = KeptReflections()
     kept.surface = wp.full(pixels, -1, dtype=wp.int32, device=device)
     kept.hit = wp.zeros((max(bounces, 1), pixels), dtype=Hit, device=device)
+    kept.turn = wp.zeros((max(bounces, 1), pixels), dtype=KeptTurn, device=device)
     return kept
 
 
@@ -72,37 +84,62 @@ class KeptLight:
     """render.reuse_static with shadow maps alone: per pixel of the static list's layer, its direct light
     shaded from the maps' static layers, and per light the map tile its shadow lookup reads
     (shadows.map_taps_tile); a pixel the dynamic list did not reach keeps that light while no such tile
-    has the dynamic list drawn into it (kept_light_holds)."""
+    has the dynamic list drawn into it (kept_light_holds). The same for each kept static hit of its
+    reflection's path (kept_hit_light_holds)."""
 
     color: wp.array(dtype=wp.vec3)  # one element: nothing kept
     map_tile: wp.array2d(dtype=wp.int32)  # [light, pixel]: shadows.map_taps_tile
+    hit_color: wp.array2d(dtype=wp.vec3)  # [ray of the path, pixel]: its kept hit's direct shading
+    hit_map_tile: wp.array3d(dtype=wp.int32)  # [ray of the path, light, pixel]: where that shading's lookup reads
     map_dirty: wp.array3d(dtype=wp.int32)  # the maps' rasterizer's [light, frame, tile] (Rasterizer.dirty)
     map_tiles_x: int  # of the maps' rasterizer
 
 
-def kept_light(pixels: int, lights: int, map_dirty: wp.array, map_tiles_x: int, device: wp.Device) -> KeptLight:
-    """Buffers for `pixels` pixels (1: none is kept) lit by `lights` lights, whose maps' tiles (rows of
-    `map_tiles_x`) the dynamic list reached are flagged in `map_dirty`."""
+def kept_light(pixels: int, lights: int, map_dirty: wp.array, map_tiles_x: int, device: wp.Device,
+               bounces: int = 0) -> KeptLight:
+    """Buffers for `pixels` pixels (1: none is kept) lit by `lights` lights, and for their reflections'
+    paths of `bounces` rays, whose maps' tiles (rows of `map_tiles_x`) the dynamic list reached are
+    flagged in `map_dirty`."""
     kept = KeptLight()
     kept.color = wp.zeros(pixels, dtype=wp.vec3, device=device)
     kept.map_tile = wp.zeros((max(lights, 1), pixels), dtype=wp.int32, device=device)
+    kept.hit_color = wp.zeros((max(bounces, 1), pixels), dtype=wp.vec3, device=device)
+    kept.hit_map_tile = wp.zeros((max(bounces, 1), max(lights, 1), pixels), dtype=wp.int32, device=device)
     kept.map_dirty = map_dirty
     kept.map_tiles_x = map_tiles_x
     return kept
 
 
 @wp.func
+def _lookup_holds(kept: KeptLight, light: int, code: int) -> bool:
+    """Whether a shadow lookup of light `light` that reads where `code` says (shadows.map_taps_tile)
+    reads the map's static layer alone in this frame: no tile it reads has the dynamic list drawn into
+    it now (the map's other tiles hold the static layer)."""
+    if code == TAPS_OFF_MAP:
+        return False
+    return code < 0 or not map_taps_tiles_drawn(code, kept.map_tiles_x, kept.map_dirty[light, 1])
+
+
+@wp.func
 def kept_light_holds(kept: KeptLight, pixel: int) -> bool:
-    """Whether a pixel showing its kept static surface keeps its direct light in this frame: no tile its
-    shadow lookups read has the dynamic list drawn into it now (the map's other tiles hold the static
-    layer)."""
+    """Whether a pixel showing its kept static surface keeps its direct light in this frame (every
+    lookup of it reads the static layers alone)."""
     if kept.color.shape[0] <= 1:
         return False
-    for light in range(kept.map_tile.shape[0]):
-        code = kept.map_tile[light, pixel]
-        if code == TAPS_OFF_MAP:
+    for light in range(kept.map_tile.shape[0]):  # noqa: SIM110  (a Warp function: no generators)
+        if not _lookup_holds(kept, light, kept.map_tile[light, pixel]):
             return False
-        if code >= 0 and map_taps_tiles_drawn(code, kept.map_tiles_x, kept.map_dirty[light, 1]):
+    return True
+
+
+@wp.func
+def kept_hit_light_holds(kept: KeptLight, ray: int, pixel: int) -> bool:
+    """Whether the kept static hit of ray `ray` of a pixel's kept path keeps its direct light in this
+    frame, as kept_light_holds says of the pixel."""
+    if kept.color.shape[0] <= 1:
+        return False
+    for light in range(kept.hit_map_tile.shape[1]):
+        if not _lookup_holds(kept, light, kept.hit_map_tile[ray, light, pixel]):
             return False
     return True
 

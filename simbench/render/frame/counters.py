@@ -47,13 +47,13 @@ MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
            ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2),
-           ("warps", 2), ("entries", 1), ("kept_light", 1))
+           ("warps", 2), ("entries", 1), ("kept_light", 1), ("kept_hit_light", 1))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _DIRTY, _TRIANGLE_READS, _WARPS, _ENTRIES = _AT["dirty"], _AT["triangle_reads"], _AT["warps"], _AT["entries"]
-_KEPT_LIGHT = _AT["kept_light"]
+_KEPT_LIGHT, _KEPT_HIT_LIGHT = _AT["kept_light"], _AT["kept_hit_light"]
 # Which list the frame's reflection rays were traced for (FrameCounters.read's `traced`)
 NO_LIST, FAILURES, KEPT_LIST = 0, 1, 2
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
@@ -197,6 +197,7 @@ def _frame_counts_kernel(
                 local[_BOUNCE + k] += wp.int64(1)
             local = _add_rays(local, _CLOSEST, path[0], path[1], path[2])
             local = _add_rays(local, _ANY, path[3], path[4], path[5])
+            local[_KEPT_HIT_LIGHT] += wp.int64(path[6])
             deepest_traversal = wp.max(deepest_traversal, path[1])
         local[_WARPS + 1] += wp.int64(WARP_LANES * deepest_traversal)
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads, blocks)
@@ -236,6 +237,7 @@ class FrameCounts(NamedTuple):
     warp_fallback_nodes: int  # 32 x the deepest traversal of each of the fallback's warps
     entries: int  # of the list the reflection rays were traced for
     kept_light: int  # shaded pixels whose direct light was kept (KeptLight)
+    kept_hit_light: int  # reflection rays' hits whose direct light was kept (buffers.kept_hit_light_holds)
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -280,7 +282,7 @@ class FrameCounters:
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]),
             warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], entries=c[_ENTRIES],
-            kept_light=c[_KEPT_LIGHT], also=also)
+            kept_light=c[_KEPT_LIGHT], kept_hit_light=c[_KEPT_HIT_LIGHT], also=also)
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,

@@ -108,8 +108,9 @@ class Hit:
 
 # A traced ray's work, summed over rays: (rays, tree nodes visited, ray-triangle tests)
 RayWork = wp.types.vector(length=3, dtype=wp.int32)
-# A reflection path's: its closest-hit rays' RayWork, then its shadow rays'
-PathWork = wp.types.vector(length=6, dtype=wp.int32)
+# A reflection path's: its closest-hit rays' RayWork, then its shadow rays', then its hits whose direct
+# light was kept (buffers.kept_hit_light_holds) rather than shaded
+PathWork = wp.types.vector(length=7, dtype=wp.int32)
 
 
 @wp.struct

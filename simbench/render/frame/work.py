@@ -29,6 +29,8 @@ SETUP = 112  # a triangle's setup: its vertices in; edges, tile box, tile count 
 TRIANGLE_TILE = 116  # a (triangle, tile) item: the owner search, tile box, edges and vertices of its triangle
 NODE = 64  # a traversal step: two child records
 KEPT_HIT = 24  # a kept static hit (types.Hit)
+KEPT_TURN = 28  # how a kept hit turns its path (buffers.KeptTurn)
+PATH_WORK = 28  # a list entry's rays' work (types.PathWork)
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
 PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
@@ -122,8 +124,13 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
                             + (c.reflective_pixels - kept) * (SURFACE + 24 + 28) + kept * 4 + c.march[1] * 4
                             + c.march[3] * NEAREST + (c.march[2] - c.march[3]) * PYRAMID_CELL
                             + (c.ssr_pixels - c.sky_pixels) * (TRIANGLE_SHADING + 32))
-    work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + 24) + kept * 28 + c.closest[1] * NODE
-                                 + c.closest[2] * LEAF_TEST + c.closest[0] * TRIANGLE_SHADING)
+    # a hit whose direct light was kept reads that light, its turn and per light where its lookup reads and
+    # those tiles' flags (up to four: a bound), instead of its triangle's shading (buffers.kept_hit_light_holds)
+    hits_shaded = (c.closest[0] - c.kept_hit_light) * TRIANGLE_SHADING + c.kept_hit_light * (
+        12 + KEPT_TURN + s.lights * (4 + 4 * 4))
+    work["raytrace"]["bytes"] = (c.failed * (4 + SURFACE + 12 + PATH_WORK) + kept * 28 + c.closest[1] * NODE
+                                 + c.closest[2] * LEAF_TEST + hits_shaded)
+    work["raytrace"].update(kept_hit_light=c.kept_hit_light)
     blur = (2 * s.blur_radius + 1) ** 2
     # every pixel: its status (twice: the tiles' classification reads them all); a reflective pixel its
     # direct light in and image out (in place), its reflectivity, reflection and object, its tiles' flags,
@@ -136,8 +143,8 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         # per list entry: its pixel, its kept surface and G-buffer triangle (buffers.is_kept), its status and
         # its rays' work out; per pixel traced: its ray (SURFACE), reflectivity, the image in and out; per ray
         # its kept hit (a bound: a path that met a dynamic triangle reads no more of them)
-        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + 24) + c.failed * (SURFACE + 4 + 24)
-                                     + c.closest[0] * (KEPT_HIT + TRIANGLE_SHADING) + c.closest[1] * NODE
+        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + PATH_WORK) + c.failed * (SURFACE + 4 + 24)
+                                     + c.closest[0] * KEPT_HIT + hits_shaded + c.closest[1] * NODE
                                      + c.closest[2] * LEAF_TEST)
     if refreshed:
         tiles, tested, written = c.refresh

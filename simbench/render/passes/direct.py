@@ -13,7 +13,6 @@ from simbench.render.bvh.triangles import SceneTriangles, triangle_material
 from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptLight, kept_light_holds
 from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import PinholeView, RayWork
-from simbench.render.passes.lights import light_direction
 from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
     EMPTY_FRAGMENT,
@@ -35,7 +34,7 @@ from simbench.render.passes.shadows import (
     SHADOW_HYBRID,
     SHADOW_MAP,
     SHADOW_RAYTRACE,
-    map_taps_tile,
+    lookup_tile,
     per_shadow_mode,
     shadow_undecided,
 )
@@ -166,9 +165,7 @@ def _keep_light_kernel(
                                 lighting, geometry)
     kept.color[pixel] = color
     for light in range(lights.count):
-        to_light, _dist, _scale = light_direction(lights, light, p)
-        if wp.dot(ns, to_light) > 0.0 and wp.dot(n, to_light) > 0.0:
-            kept.map_tile[light, pixel] = map_taps_tile(lighting.maps, light, p, n)
+        kept.map_tile[light, pixel] = lookup_tile(lights, lighting.maps, light, p, n, ns)
 
 
 def keep_static_light(inputs: FrameInputs) -> None:

@@ -16,9 +16,12 @@ from simbench.render.frame.buffers import (
     FrameBuffers,
     FrameInputs,
     KeptFrameBuffers,
+    KeptLight,
     KeptReflections,
+    KeptTurn,
     every_reflection_kept,
     is_kept,
+    kept_hit_light_holds,
 )
 from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import (
@@ -39,7 +42,7 @@ from simbench.render.frame.types import (
 from simbench.render.passes.material import MaterialTable
 from simbench.render.passes.raster import GBuffer, surface_point
 from simbench.render.passes.shading import SHADE_HIT, Lighting, hit_surface
-from simbench.render.passes.shadows import SHADOW_RAYTRACE, per_shadow_mode
+from simbench.render.passes.shadows import NO_MAP_READ, SHADOW_MAP, SHADOW_RAYTRACE, lookup_tile, per_shadow_mode
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -84,7 +87,7 @@ def _keep_reflections_kernel(
 ):
     """Per reflective static pixel: its surface and the static path of its reflection, each ray's first
     hit among the static triangles (the walk closest_hit_two_lists starts with) while the hits reflect,
-    for up to `bounces` rays, turned as trace_path turns them."""
+    for up to `bounces` rays, turned as trace_path turns them (and how each hit turned it)."""
     pixel = wp.tid()
     tri = gbuffer.triangle[pixel]
     kept.surface[pixel] = -1
@@ -99,10 +102,16 @@ def _keep_reflections_kernel(
             break
         hp = o + hit.t * d
         ng, ns, _material, r = hit_surface(geometry, materials, hit.triangle, hp, d)
+        turn = KeptTurn()
+        turn.reflectivity = r
+        if r > 0.0:
+            d = mirror_direction(d, ns, ng)
+            o = offset_ray_origin(hp, ng, d)
+            turn.origin = o
+            turn.direction = d
+        kept.turn[k, pixel] = turn
         if r <= 0.0:
             break
-        d = mirror_direction(d, ns, ng)
-        o = offset_ray_origin(hp, ng, d)
     kept.surface[pixel] = tri
     kept_flags[pixel_lane(pixel, view.width)] = 1
 
@@ -118,6 +127,54 @@ def keep_static_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffe
     frame.status.fill_(NOT_REFLECTIVE)
 
 
+_map_hit_shading = SHADE_HIT[SHADOW_MAP]
+
+
+@wp.kernel
+def _keep_hit_light_kernel(
+    # Model:
+    view: PinholeView,
+    # Data in:
+    gbuffer: GBuffer,  # of the static list alone
+    geometry: Geometry,
+    lighting: Lighting,  # its maps holding their static layers alone
+    kept: KeptReflections,
+    # Data out:
+    light: KeptLight,
+):
+    """Each kept static hit of a pixel's kept path: its direct light as trace_path shades it from the
+    maps' static layers, and per light the map tile its lookup reads (as the direct light's keep does)."""
+    pixel = wp.tid()
+    if kept.surface[pixel] < 0:
+        return
+    lights = lighting.lights
+    o, d = reflected_ray(view, gbuffer, pixel)
+    for k in range(kept.hit.shape[0]):
+        hit = kept.hit[k, pixel]
+        if hit.triangle < 0:
+            return
+        hp = o + hit.t * d
+        shade, _work, ng, ns, _r = _map_hit_shading(geometry, lighting, hit.triangle, hp, d)
+        light.hit_color[k, pixel] = shade
+        for i in range(light.hit_map_tile.shape[1]):
+            light.hit_map_tile[k, i, pixel] = NO_MAP_READ
+        for i in range(lights.count):
+            light.hit_map_tile[k, i, pixel] = lookup_tile(lights, lighting.maps, i, hp, ng, ns)
+        turn = kept.turn[k, pixel]
+        if turn.reflectivity <= 0.0:
+            return
+        o = turn.origin
+        d = turn.direction
+
+
+def keep_static_hit_light(inputs: FrameInputs) -> None:
+    """inputs.light's kept hits (shadow maps alone): the direct light of every kept static hit of
+    inputs.kept, from the maps' static layers (keep_static_reflections first)."""
+    wp.launch(_keep_hit_light_kernel, inputs.kept.surface.shape[0],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept],
+              outputs=[inputs.light], device=inputs.kept.surface.device)
+
+
 def _path_tracer_for(shadow_mode: int):
     """`trace_path` for one shadow mode, fixed when compiled (see shading.DIRECT_SHADING: with shadow
     maps, no shadow-ray traversal holds registers)."""
@@ -131,17 +188,20 @@ def _path_tracer_for(shadow_mode: int):
         direction: wp.vec3,
         max_rays: int,
         kept: KeptReflections,
+        light: KeptLight,
         pixel: int,
     ):
         """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
         hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
         `pixel` >= 0: the ray is that pixel's reflection, whose static path is kept: while the path meets
-        no dynamic triangle each ray traces the dynamic list alone, up to its kept static hit. Also
-        returns the work (types.RayWork) of the rays traced and of the shadow rays they needed (counted
-        here, not by atomics)."""
+        no dynamic triangle each ray traces the dynamic list alone, up to its kept static hit, whose
+        direct light and turn are read where `light` holds it (buffers.kept_hit_light_holds). Also
+        returns the work (types.RayWork) of the rays traced and of the shadow rays they needed, and the
+        hits whose light was kept (counted here, not by atomics)."""
         color = wp.vec3(0.0)
         work = RayWork()
         shadow_work = RayWork()
+        kept_shades = int(0)
         weight = float(1.0)
         o = origin
         d = direction
@@ -157,6 +217,16 @@ def _path_tracer_for(shadow_mode: int):
             if hit.triangle < 0:
                 color += weight * lighting.background
                 break
+            if on_kept_path and kept_hit_light_holds(light, k, pixel):
+                color += weight * light.hit_color[k, pixel]
+                kept_shades += 1
+                turn = kept.turn[k, pixel]
+                if turn.reflectivity <= 0.0:
+                    break
+                weight *= turn.reflectivity
+                o = turn.origin
+                d = turn.direction
+                continue
             hp = o + hit.t * d
             shade, shadows, ng, ns, r = shade_hit(geometry, lighting, hit.triangle, hp, d)
             color += weight * shade
@@ -166,7 +236,7 @@ def _path_tracer_for(shadow_mode: int):
             weight *= r
             d = mirror_direction(d, ns, ng)
             o = offset_ray_origin(hp, ng, d)
-        return color, work, shadow_work
+        return color, work, shadow_work, kept_shades
 
     return trace_path
 
@@ -179,12 +249,14 @@ def _reflection_tracer_for(shadow_mode: int):
 
     @wp.func
     def trace_reflection(view: PinholeView, gbuffer: GBuffer, geometry: Geometry, lighting: Lighting,
-                         kept: KeptReflections, pixel: int, path_kept: int, bounces: int):
+                         kept: KeptReflections, light: KeptLight, pixel: int, path_kept: int, bounces: int):
         """A G-buffer pixel's reflection, as both list kernels trace it (`path_kept`: the pixel whose kept
         static path it follows, or -1), and the work of its rays and their shadow rays (types.PathWork)."""
         origin, r = reflected_ray(view, gbuffer, pixel)
-        color, work, shadow_work = trace_path(geometry, lighting, origin, r, bounces, kept, path_kept)
-        return color, PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2])
+        color, work, shadow_work, kept_shades = trace_path(geometry, lighting, origin, r, bounces, kept, light,
+                                                          path_kept)
+        return color, PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2],
+                               kept_shades)
 
     return trace_reflection
 
@@ -209,6 +281,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         geometry: Geometry,
         lighting: Lighting,
         kept: KeptReflections,
+        light: KeptLight,
         pixels: wp.array(dtype=wp.int32),
         count: wp.array(dtype=wp.int32),
         # In:
@@ -225,7 +298,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
             return
         pixel = pixels[i]
         path_kept = wp.where(is_kept(kept, gbuffer, pixel), pixel, -1)
-        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, pixel, path_kept, bounces)
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, pixel, path_kept, bounces)
         reflection[pixel] = color
         path_work[i] = work
 
@@ -247,6 +320,7 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
         geometry: Geometry,
         lighting: Lighting,
         kept: KeptReflections,
+        light: KeptLight,
         pixels: wp.array(dtype=wp.int32),
         count: wp.array(dtype=wp.int32),
         # In:
@@ -268,7 +342,7 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
             out.path_work[i] = PathWork()
             return
         out.status[pixel] = STATIC_KEPT
-        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, pixel, pixel, bounces)
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, pixel, pixel, bounces)
         out.image[pixel] = out.image[pixel] + gbuffer.reflectivity[pixel] * color
         out.path_work[i] = work
 
@@ -295,8 +369,8 @@ def _reference_kernel(
     pixel = wp.tid()
     d = wp.normalize(pixel_direction(view, pixel))
     nothing_kept = KeptReflections()  # pixel -1: every ray traced through both lists
-    color, _work, _shadow_work = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1,
-                                                            nothing_kept, -1)
+    color, _work, _shadow_work, _kept = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1,
+                                                                   nothing_kept, KeptLight(), -1)
     image[pixel] = color
 
 
@@ -305,8 +379,8 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     list entry's rays' work into `frame.fallback_work`."""
     failures = frame.failures
     wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=FALLBACK_BLOCK,
-              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, failures.pixels,
-                      failures.count, bounces],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, inputs.light,
+                      failures.pixels, failures.count, bounces],
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)
 
 
@@ -316,8 +390,8 @@ def trace_kept_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffer
     `frame.fallback_work`."""
     listed = frame.kept_pixels
     wp.launch(_KEPT_REFLECTIONS_KERNELS[inputs.lighting.shadow_mode], listed.pixels.shape[0], block_dim=FALLBACK_BLOCK,
-              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, listed.pixels,
-                      listed.count, bounces],
+              inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, inputs.light,
+                      listed.pixels, listed.count, bounces],
               outputs=[frame.kept_frame], device=listed.pixels.device)
 
 

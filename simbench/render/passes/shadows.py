@@ -118,6 +118,17 @@ def map_taps_tile(maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3) -> int:
 
 
 @wp.func
+def lookup_tile(lights: Lights, maps: ShadowMaps, light: int, p: wp.vec3, n: wp.vec3, shading: wp.vec3) -> int:
+    """Where the shading of p (geometric normal n, `shading` normal) reads light `light`'s map
+    (map_taps_tile), or NO_MAP_READ where it asks no lookup (the light behind the surface: the
+    shading's own test)."""
+    to_light, _dist, _scale = light_direction(lights, light, p)
+    if wp.dot(shading, to_light) > 0.0 and wp.dot(n, to_light) > 0.0:
+        return map_taps_tile(maps, light, p, n)
+    return NO_MAP_READ
+
+
+@wp.func
 def map_tiles_x(maps: ShadowMaps) -> int:
     return (maps.resolution + TILE - 1) // TILE
 
