@@ -93,13 +93,12 @@ def launches(r: HybridRenderer):
             inputs=[r.view, r.ssr, g, pyramid, r.geometry, f.direct, r.lighting.background, 0, inputs.kept],
             outputs=[f.ssr], device=dev, block_dim=b),
         "direct": lambda k, b: wp.launch(k, direct.tile_columns(f.width, f.height),
-                                         inputs=[r.view, r.lighting, r.geometry, inputs.light],
+                                         inputs=[r.view, r.lighting, r.geometry, inputs.light, inputs.tiles],
                                          outputs=[fragments, g, f.direct, f.direct_work, f.shadow_undecided.flags],
                                          device=dev, block_dim=b),
         "fallback": lambda k, b: wp.launch(
             k, f.failures.pixels.shape[0],
-            inputs=[r.view, g, r.geometry, r.lighting, inputs.kept, inputs.light, f.failures.pixels, f.failures.count,
-                    r.bounces],
+            inputs=[r.view, g, r.geometry, r.lighting, inputs.kept, inputs.light, f.failures.listed, r.bounces],
             outputs=[f.reflection, f.fallback_work], device=dev, block_dim=b),
     }
 

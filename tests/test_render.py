@@ -273,9 +273,11 @@ def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_
     bit for bit, the full renderer's with every reflection ray traced (FORCED_FALLBACK; the dynamic
     objects here reflect nothing), frame after frame as the objects move, and with the camera orbiting
     (the layers drawn again each frame). A frame over kept layers makes only the dynamic list's fragments,
-    marches no SSR sample and, with shadow maps alone, keeps most pixels' direct light."""
-    sims = {reuse: Simulation(build_scene(load_scenario(name, Overrides(
-        count=3, resolution=(W, H), seed=1, sets=(f"render.reuse_static={str(reuse).lower()}", *sets))), device))
+    marches no SSR sample and, with shadow maps alone, keeps most pixels' direct light and shows many
+    tiles' kept image."""
+    sims = {reuse: Simulation(build_scene(load_scenario(name, Overrides(  # maps small enough for tiles to hold
+        count=3, resolution=(W, H), seed=1, sets=(f"render.reuse_static={str(reuse).lower()}",
+                                                  "render.shadow_map_resolution=512", *sets))), device))
         for reuse in (False, True)}
     orbiting = bool(sets) and sets[0].startswith("camera")
     for frame in range(4):
@@ -289,6 +291,8 @@ def test_kept_static_layers_and_answers_draw_the_frames_that_trace_every_static_
         # with shadow maps alone most pixels keep their direct light (hybrid shadows keep none)
         maps_alone = "render.shadow=hybrid" not in sets
         assert (kept.work["direct"]["kept_light"] > kept.work["direct"]["shaded"] // 2) == maps_alone
+        # and where every reflection is kept too, many tiles show their kept image (kept_tiles.py)
+        assert (kept.work["direct"].get("held_pixels", 0) > W * H // 4) == maps_alone
         assert kept.work["raster"]["triangles"] == sims[True].scene.render.dynamic.num_triangles
     full = sims[False].stats
     assert full.work["raster"]["triangles"] == sims[False].scene.num_triangles and full.failures["static_kept"] == 0
@@ -298,27 +302,44 @@ def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_p
     """Where no dynamic surface reflects, a hybrid frame over kept answers traces the kept pixels' list
     and adds each reflection to the image itself, SSR and compose idle: its image, statuses and rays
     equal, bit for bit, those of the same frame through SSR, the fallback and compose, as the objects
-    move over the kept pixels; a scene whose dynamic objects reflect never takes that path."""
+    move over the kept pixels; its rays are those of the pixels outside the tiles that showed their kept
+    image (kept_tiles.py). A scene whose dynamic objects reflect never takes that path."""
+    # maps of 512 texels: at this size a tile's lookups read few enough of their tiles to be checked
     sim = Simulation(build_scene(load_scenario("bunnies", Overrides(
-        count=4, resolution=(W, H), seed=1, sets=("render.reuse_static=true",))), device))
+        count=4, resolution=(W, H), seed=1, sets=("render.reuse_static=true", "render.shadow_map_resolution=512"))),
+        device))
     renderer = sim.renderer
     assert renderer.inputs.reflections_all_kept
-    covered = []
+    covered, held = [], []
     for _ in range(3):
         sim.step()
         listed = sim.stats
         image, status = renderer.image.numpy().copy(), renderer.status.numpy().copy()
+        tiles = renderer.inputs.tiles
+        holds = tiles.holds.numpy().copy()
         renderer.inputs.reflections_all_kept = False  # the same frame through every pass
         renderer.render(HYBRID)
         passes = renderer.stats()
         renderer.inputs.reflections_all_kept = True
         np.testing.assert_array_equal(image, renderer.image.numpy())
         np.testing.assert_array_equal(status, renderer.status.numpy())
-        covered.append(listed.work["raytrace"]["pixels"] < renderer.frame.kept_pixels.count.numpy()[0])
-        assert (listed.failures, listed.rays_per_bounce) == (passes.failures, passes.rays_per_bounce)
-        assert all(listed.work["raytrace"][k] == passes.work["raytrace"][k] for k in ("rays", "nodes", "triangles"))
+        covered.append(listed.failures["static_kept"] < renderer.frame.kept_pixels.count.numpy()[0])
+        assert listed.failures == passes.failures
+        # the list traced all but the pixels of tiles that showed their kept image (kept_tiles.py)
+        failed = renderer.frame.failures
+        traced = failed.pixels.numpy()[:failed.count.numpy()[0]]
+        ys, xs = np.divmod(traced, W)
+        in_held_tile = holds[(ys // 8) * tiles.tiles_x + xs // 8] != 0
+        held.append(in_held_tile.mean())
+        work = renderer.frame.fallback_work.numpy()[:len(traced)][~in_held_tile]
+        assert (listed.work["raytrace"]["rays"], listed.work["raytrace"]["nodes"],
+                listed.work["raytrace"]["triangles"]) == tuple(work[:, :3].sum(0))
+        ys, xs = np.divmod(np.arange(W * H), W)
+        assert listed.work["direct"]["held_pixels"] == (holds[(ys // 8) * tiles.tiles_x + xs // 8] != 0).sum()
+        assert not tiles.holds.numpy().any()  # a frame through every pass shows no kept tile
         assert listed.work["ssr"]["bytes"] == listed.work["compose"]["bytes"] == 0 < passes.work["ssr"]["bytes"]
     assert any(covered)  # some kept pixel shows a bunny now, and reflects nothing
+    assert min(held) > 0.1 and max(held) < 0.9  # some tiles showed their kept image, others did not
     reflecting = build_scene(load_scenario("reflective_bunnies", Overrides(
         count=2, resolution=(W, H), sets=("render.reuse_static=true",))), device)
     assert not HybridRenderer(reflecting.render).inputs.reflections_all_kept

@@ -8,7 +8,7 @@ import warp as wp
 from reference import brute_force_closest, warp_tile_lanes
 
 from simbench.render import images
-from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs, kept_light
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, FrameInputs, kept_light, kept_tiles
 from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.pixel_list import WARP_TILE_HEIGHT, WARP_TILE_WIDTH
 from simbench.render.frame.types import (
@@ -55,7 +55,8 @@ def test_direct_shading_is_lambert_with_brute_force_shadow_rays(device):
     frame.direct = _nan((n,), device)
     frame.direct_work.fill_(wp.vec3i(-1))
     renderer.raster.draw(renderer.view)
-    inputs = FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting, light=renderer.inputs.light)
+    inputs = FrameInputs(g, renderer.view, renderer.geometry, renderer.lighting, light=renderer.inputs.light,
+                         tiles=renderer.inputs.tiles)
     shade_direct(inputs, renderer.raster.fragments(), frame)
     drawn = resolved["triangle"] >= 0
     for name in GBUFFER_FIELDS:  # the background's normals mean nothing: neither resolve writes them
@@ -201,7 +202,8 @@ def test_frame_counters_equal_numpy_counts(device, rng):
                         4 * first_tile + rng.integers(0, 4, (lights, n)))
     light = kept_light(n, lights, arr(map_dirty), tiles_x, device)
     light.map_tile = arr(map_tile)
-    buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws, light)
+    none_held = kept_tiles(width, height, 3, lights, device, keeps=False)
+    buffers = counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws, (light, none_held))
     also = wp.array([7, -3], dtype=wp.int32, device=device)
     counters = FrameCounters(device, buffers, lights, also_read=[also])
     reflective = status != NOT_REFLECTIVE
@@ -239,14 +241,39 @@ def test_frame_counters_equal_numpy_counts(device, rng):
         nodes = np.zeros(-(-len(traced) // 32) * 32, dtype=np.int64)
         nodes[:len(traced)] = traced[:, 1]
         assert c.warp_fallback_nodes == 32 * nodes.reshape(-1, 32).max(axis=1).sum()
+    # a frame of kept reflections alone: the pixels of tiles that showed their kept image are not shaded, and
+    # their list entries not traced (their work not read); the tiles' test is summed
+    held_tiles = kept_tiles(width, height, 3, lights, device, keeps=True)
+    assert held_tiles.tiles_x == tiles_x and held_tiles.holds.shape[0] == tiles
+    tile_held = rng.random(tiles) < 0.4
+    tile_work = rng.integers(0, 30, (tiles, 4))
+    held_tiles.holds, held_tiles.work = arr(tile_held), arr(tile_work, wp.vec4i)
+    frame.kept_pixels.pixels = arr(rng.permutation(n))
+    held_frame = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws,
+                                                       (light, held_tiles)), lights)
+    ys, xs = np.divmod(np.arange(n), width)
+    pixel_held = tile_held[(ys // 8) * tiles_x + xs // 8]
+    entry_held = pixel_held[frame.kept_pixels.pixels.numpy()[:kept_listed]]
+    assert 0 < entry_held.sum() < kept_listed
+    c = held_frame.read(KEPT_LIST, (False, False), bounces=3)
+    assert c.held == (pixel_held.sum(), entry_held.sum()) and c.tile_work == tuple(tile_work.sum(0))
+    assert c.shaded_pixels == ((triangle.reshape(-1) >= 0) & ~pixel_held).sum()
+    traced = np.where(entry_held[:, None], 0, path[:kept_listed])
+    assert c.entries == kept_listed and c.closest == tuple(traced[:, :3].sum(0))
+    assert c.kept_hit_light == traced[:, 6].sum()
+    nodes = np.zeros(-(-kept_listed // 32) * 32, dtype=np.int64)
+    nodes[:kept_listed] = traced[:, 1]
+    assert c.warp_fallback_nodes == 32 * nodes.reshape(-1, 32).max(axis=1).sum()
+    c = held_frame.read(FAILURES, (False, False), bounces=3)  # the tiles hold only in a kept-list frame
+    assert c.held == (0, 0) and c.tile_work == (0, 0, 0, 0) and c.closest == tuple(path[:listed, :3].sum(0))
     # with shadow maps alone no pass traces a shadow ray, nor writes the direct work: it is not read
     maps_only = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws,
-                                                      light, shadow_rays=False),
+                                                      (light, none_held), shadow_rays=False),
                               lights)
     assert maps_only.read(FAILURES, (False, False), bounces=3).any == tuple(path[:listed, 3:6].sum(0))
     # over kept layers only the tiles either frame's dynamic list reached are resolved
     over_kept = FrameCounters(device, counted_buffers(frame, triangles, _fragments(raster_dirty[0], tiles_x, device),
-                                                      draws, light), lights)
+                                                      draws, (light, none_held)), lights)
     resolved = raster_dirty[0].any(axis=0)
     assert 0 < resolved.sum() < tiles
     c = over_kept.read(FAILURES, (False, False), bounces=3)

@@ -24,6 +24,7 @@ from simbench.render.frame.buffers import (
     every_reflection_kept,
     kept_light,
     kept_reflections,
+    kept_tiles,
 )
 from simbench.render.frame.counters import FAILURES, KEPT_LIST, NO_LIST, FrameCounters, counted_buffers
 from simbench.render.frame.launches import device_operations
@@ -32,6 +33,7 @@ from simbench.render.frame.types import HYBRID, SSR_ONLY, pinhole_view
 from simbench.render.frame.work import FrameFacts, FrameShape, FrameStats, frame_stats
 from simbench.render.passes.compose import ComposePass
 from simbench.render.passes.direct import DirectPass, keep_static_light
+from simbench.render.passes.kept_tiles import keep_static_tiles
 from simbench.render.passes.lights import make_lights
 from simbench.render.passes.material import material_table
 from simbench.render.passes.raster import Rasterizer, RasterPass
@@ -66,6 +68,7 @@ BYTES_PER_PIXEL = 185
 KEPT_BYTES_PER_PIXEL = 24
 KEPT_HIT_BYTES = 24 + 28  # types.Hit, buffers.KeptTurn
 KEPT_LIGHT_BYTES = 12  # with shadow maps alone: a pixel's kept light and each kept hit's, and 4 per light each
+KEPT_IMAGE_BYTES = 12  # and a pixel's kept image; per tile (kept_tiles.py) a beam per ray and a rectangle per light
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
@@ -74,7 +77,8 @@ def frame_memory(config: RenderConfig, lights: int) -> int:
     w, h = config.resolution
     kept = KEPT_BYTES_PER_PIXEL + KEPT_HIT_BYTES * max(config.max_bounces, 1) if config.reuse_static else 0
     if config.reuse_static and config.shadow == "map":
-        kept += (KEPT_LIGHT_BYTES + 4 * lights) * (1 + max(config.max_bounces, 1))
+        kept += (KEPT_LIGHT_BYTES + 4 * lights) * (1 + max(config.max_bounces, 1)) + KEPT_IMAGE_BYTES
+        kept += -(-(52 * max(config.max_bounces, 1) + 16 * max(lights, 1) + 24) // 64)  # a tile's, per pixel
     per_pixel = BYTES_PER_PIXEL + kept + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps
@@ -132,6 +136,9 @@ class HybridRenderer:
         self.inputs.light = kept_light(self.width * self.height if self.keeps_light else 1, len(scene.lights),
                                        self.shadows.dirty, self.shadows.tiles_x, dev,
                                        bounces=cfg.max_bounces if self.keeps_light else 0)
+        self.keeps_tiles = self.keeps_light and self.inputs.reflections_all_kept
+        self.inputs.tiles = kept_tiles(self.width, self.height, cfg.max_bounces, len(scene.lights), dev,
+                                       keeps=self.keeps_tiles)
         self.frame = FrameBuffers(self.width, self.height, dev, keeps_reflections=self.reuse)
         self.ssr = ssr_params(scene)
         self.bounces = cfg.max_bounces
@@ -147,8 +154,8 @@ class HybridRenderer:
         ]
         # read back with the counts: the hybrid shadows' pixels, the dynamic tree's cost and its rebuilds
         draws = (self.raster.work, self.raster.dirty), (self.shadows.work, self.shadows.dirty)
-        counted = counted_buffers(self.frame, self.gbuffer.triangle, fragments, draws, self.inputs.light,
-                                  shadow_rays=self.shadows.mode != SHADOW_MAP)
+        counted = counted_buffers(self.frame, self.gbuffer.triangle, fragments, draws,
+                                  (self.inputs.light, self.inputs.tiles), shadow_rays=self.shadows.mode != SHADOW_MAP)
         self.counters = FrameCounters(dev, counted, len(scene.lights) if self.shadows.has_maps else 0,
                                       also_read=[self.frame.shadow_undecided.count, self.accel.dynamic_cost,
                                                  self.accel.rebuilds])
@@ -158,7 +165,7 @@ class HybridRenderer:
             lights=len(scene.lights), map_texels=cfg.shadow_map_resolution**2 if self.shadows.has_maps else 0,
             caster_triangles=self.shadows.caster_triangles, blur_radius=cfg.blur.radius,
             taps_per_light=MAP_TEXELS_READ[self.shadows.mode], pyramid_levels=PYRAMID_LEVELS,
-            seam_tiles=self.frame.seam_tiles.shape[0],
+            seam_tiles=self.frame.seam_tiles.shape[0], tiles=self.raster.tiles_x * self.raster.tiles_y,
             refits=isinstance(self.accel, TwoTreesRefit))
         self.reference_image = wp.zeros(self.width * self.height, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)
@@ -216,6 +223,8 @@ class HybridRenderer:
                 self.shadows.restore_static_layers()
             keep_static_light(self.inputs)
             keep_static_hit_light(self.inputs)
+            if self.keeps_tiles:
+                keep_static_tiles(self.inputs)
         return True, maps_drawn
 
     def render(self, mode: str = HYBRID, timed: bool = True) -> wp.array:

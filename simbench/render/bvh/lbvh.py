@@ -289,6 +289,118 @@ def any_hit_two_lists(static_bvh: BVHView, dynamic_bvh: BVHView, ray: Ray, t_max
     return found, nodes + more_nodes, tests + more_tests
 
 
+@wp.struct
+class Beam:
+    """Rays whose origins lie in one box and directions in another, each up to t_max (t_max < 0: no
+    ray): a bound on where a bundle of rays (a tile's, one bounce) can go."""
+
+    origin_lower: wp.vec3
+    origin_upper: wp.vec3
+    direction_lower: wp.vec3
+    direction_upper: wp.vec3
+    t_max: float
+
+
+BEAM_MARGIN = 1.0e-4  # boxes grown by this x max(1, |coordinate|): a beam's test errs on the side of meeting
+
+
+@wp.func
+def empty_beam() -> Beam:
+    beam = Beam()
+    beam.origin_lower = wp.vec3(1.0e30)
+    beam.origin_upper = wp.vec3(-1.0e30)
+    beam.direction_lower = wp.vec3(1.0e30)
+    beam.direction_upper = wp.vec3(-1.0e30)
+    beam.t_max = -1.0
+    return beam
+
+
+@wp.func
+def beam_with(beam: Beam, origin: wp.vec3, direction: wp.vec3, t_max: float) -> Beam:
+    """`beam` grown to hold the ray (origin, direction) up to t_max."""
+    beam.origin_lower = wp.min(beam.origin_lower, origin)
+    beam.origin_upper = wp.max(beam.origin_upper, origin)
+    beam.direction_lower = wp.min(beam.direction_lower, direction)
+    beam.direction_upper = wp.max(beam.direction_upper, direction)
+    beam.t_max = wp.max(beam.t_max, t_max)
+    return beam
+
+
+@wp.func
+def _beam_reaches(beam: Beam, lower: wp.vec3, upper: wp.vec3) -> bool:
+    """Whether a point o + t d of the beam (o and d in their boxes, 0 <= t <= t_max) may lie in the box:
+    per axis the span [o_lo + t d_lo, o_hi + t d_hi] overlaps the box's for t in an interval, and the
+    intervals meet (a bound: the three axes' points may come from different rays). The box is grown by
+    BEAM_MARGIN."""
+    t0 = float(0.0)
+    t1 = beam.t_max
+    for a in range(3):
+        margin = BEAM_MARGIN * wp.max(1.0, wp.max(wp.abs(lower[a]), wp.abs(upper[a])))
+        above = upper[a] + margin - beam.origin_lower[a]  # t d_lo <= above
+        d = beam.direction_lower[a]
+        if d > 0.0:
+            t1 = wp.min(t1, above / d)
+        elif d < 0.0:
+            t0 = wp.max(t0, above / d)
+        elif above < 0.0:
+            return False
+        below = lower[a] - margin - beam.origin_upper[a]  # t d_hi >= below
+        d = beam.direction_upper[a]
+        if d > 0.0:
+            t0 = wp.max(t0, below / d)
+        elif d < 0.0:
+            t1 = wp.min(t1, below / d)
+        elif below > 0.0:
+            return False
+    return t0 <= t1 * _BOX_SLACK
+
+
+@wp.func
+def _leaf_box_reached(bvh: BVHView, beam: Beam, leaf: int) -> bool:
+    tri = bvh.leaf_vertices[leaf]
+    return _beam_reaches(beam, wp.min(wp.min(tri.v0, tri.v1), tri.v2), wp.max(wp.max(tri.v0, tri.v1), tri.v2))
+
+
+_BeamStack = wp.types.vector(length=STACK_SIZE, dtype=wp.int32)
+
+
+@wp.func
+def beam_reaches_leaf(bvh: BVHView, beam: Beam):
+    """Whether the beam may reach a triangle of the tree (its box, as _beam_reaches bounds it): a walk
+    that stops at the first leaf reached; and the tree nodes it visited. False means no ray of the beam
+    meets the tree's triangles."""
+    if bvh.num_leaves == 0 or beam.t_max < 0.0:
+        return False, 0
+    if bvh.num_leaves == 1:
+        return _leaf_box_reached(bvh, beam, 0), 0
+    stack = _BeamStack()
+    depth = int(0)
+    node = int(0)
+    nodes = int(0)
+    while node >= 0:
+        nodes += 1
+        box_left = bvh.child_box[2 * node]
+        box_right = bvh.child_box[2 * node + 1]
+        go_left = _beam_reaches(beam, box_left.lower, box_left.upper)
+        go_right = _beam_reaches(beam, box_right.lower, box_right.upper)
+        if (go_left and box_left.child < 0) or (go_right and box_right.child < 0):
+            return True, nodes
+        if go_left and go_right:
+            stack[depth] = box_right.child
+            depth += 1
+            node = box_left.child
+        elif go_left:
+            node = box_left.child
+        elif go_right:
+            node = box_right.child
+        elif depth > 0:
+            depth -= 1
+            node = stack[depth]
+        else:
+            node = -1
+    return False, nodes
+
+
 # --- build and refit kernels ----------------------------------------------------------------------
 
 

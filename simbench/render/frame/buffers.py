@@ -9,9 +9,10 @@ from dataclasses import dataclass
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry
+from simbench.render.bvh.lbvh import Beam
 from simbench.render.frame.pixel_list import PixelList
 from simbench.render.frame.types import HYBRID, Hit, PathWork, PinholeView, RayWork
-from simbench.render.passes.raster import GBuffer
+from simbench.render.passes.raster import TILE, GBuffer
 from simbench.render.passes.shading import Lighting
 from simbench.render.passes.shadows import TAPS_OFF_MAP, map_taps_tiles_drawn
 
@@ -144,6 +145,47 @@ def kept_hit_light_holds(kept: KeptLight, ray: int, pixel: int) -> bool:
     return True
 
 
+@wp.struct
+class KeptTiles:
+    """render.reuse_static where every reflection and the direct light are kept: per pixel its kept image
+    (its static surface's direct light plus its reflection, as a frame shows them where nothing dynamic
+    reaches), and per rasterizer tile (raster.TILE pixels a side) what could change it: per ray of its
+    pixels' kept paths a Beam holding those rays, and per light the rectangle of map tiles their lookups
+    read. A frame shows a tile's kept image where its pixels show their kept surfaces, no beam reaches a
+    dynamic triangle and no tile of a rectangle is drawn into (kept_tiles.classify_kept_tiles)."""
+
+    color: wp.array(dtype=wp.vec3)  # [pixel]; one element: nothing kept
+    beam: wp.array2d(dtype=Beam)  # [ray of the path, tile]
+    map_rect: wp.array2d(dtype=wp.vec4i)  # [light, tile]: map tiles x0, y0, x1, y1 (x0 > x1: none read)
+    may_hold: wp.array(dtype=wp.int32)  # [tile]: 0 where a lookup reads off the map, or the rectangles are too large
+    holds: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame shows the kept image
+    # [tile]: this frame's test: tree nodes visited, map tile flags, beams and rectangles read
+    work: wp.array(dtype=wp.vec4i)
+    tiles_x: int
+
+
+def kept_tiles(width: int, height: int, bounces: int, lights: int, device: wp.Device, keeps: bool) -> KeptTiles:
+    """Buffers for a frame of width x height pixels in the rasterizer's tiles, whose pixels' paths have
+    `bounces` rays, lit by `lights` lights (keeps=False: one element each, nothing kept)."""
+    tiles_x = -(-width // TILE)
+    tiles = tiles_x * -(-height // TILE) if keeps else 1
+    kept = KeptTiles()
+    kept.color = wp.zeros(width * height if keeps else 1, dtype=wp.vec3, device=device)
+    kept.beam = wp.zeros((max(bounces, 1), tiles), dtype=Beam, device=device)
+    kept.map_rect = wp.zeros((max(lights, 1), tiles), dtype=wp.vec4i, device=device)
+    kept.may_hold = wp.zeros(tiles, dtype=wp.int32, device=device)
+    kept.holds = wp.zeros(tiles, dtype=wp.int32, device=device)
+    kept.work = wp.zeros(tiles, dtype=wp.vec4i, device=device)
+    kept.tiles_x = tiles_x
+    return kept
+
+
+@wp.func
+def tile_holds(kept: KeptTiles, tile: int) -> bool:
+    """Whether this frame shows tile `tile`'s kept image (classify_kept_tiles)."""
+    return kept.color.shape[0] > 1 and kept.holds[tile] != 0
+
+
 @dataclass
 class FrameInputs:
     gbuffer: GBuffer
@@ -152,6 +194,7 @@ class FrameInputs:
     lighting: Lighting  # materials, lights, shadows, the background
     kept: KeptReflections | None = None  # render.reuse_static (else one pixel's, never kept: no pixel uses it)
     light: KeptLight | None = None  # render.reuse_static with shadow maps alone (else one pixel's, never kept)
+    tiles: KeptTiles | None = None  # reflections_all_kept with the light kept (else one element, never kept)
     # reuse_static where no dynamic surface reflects: every reflection a frame shows is kept, so a hybrid
     # frame traces the kept pixels' list and adds their reflections to the image itself (every_reflection_kept)
     reflections_all_kept: bool = False

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import warp as wp
 
-from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, KeptLight, kept_light_holds
+from simbench.render.frame.buffers import SEAM_WORK, FrameBuffers, KeptLight, KeptTiles, kept_light_holds, tile_holds
 from simbench.render.frame.pixel_list import WARP_LANES, lane_pixel, warp_tile_lanes
 from simbench.render.frame.types import (
     NOT_REFLECTIVE,
@@ -39,7 +39,7 @@ from simbench.render.frame.types import (
     thread_share,
     threads_take_blocks,
 )
-from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel
+from simbench.render.passes.raster import TILE, FrameFragments, resolves_pixel, tile_of
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -47,13 +47,14 @@ MAX_BOUNCES = 16  # the scenario's bound on render.max_bounces
 # The counts' layout: each name's first index (a name of several counts takes that many).
 _FIELDS = (("status", NUM_STATUSES), ("bounce_rays", MAX_BOUNCES), ("closest", 3), ("any", 3), ("march", 4),
            ("shaded", 1), ("triangle_reads", 1), ("seams", 3), ("raster", 3), ("maps", 3), ("refresh", 3), ("dirty", 2),
-           ("warps", 2), ("entries", 1), ("kept_light", 1), ("kept_hit_light", 1))
+           ("warps", 2), ("entries", 1), ("kept_light", 1), ("kept_hit_light", 1), ("held", 2), ("tile_work", 4))
 _AT = {name: sum(size for _, size in _FIELDS[:k]) for k, (name, _) in enumerate(_FIELDS)}
 _NUM_COUNTS = sum(size for _, size in _FIELDS)
 _STATUS, _BOUNCE, _CLOSEST, _ANY, _MARCH = _AT["status"], _AT["bounce_rays"], _AT["closest"], _AT["any"], _AT["march"]
 _SHADED, _SEAMS, _RASTER, _MAPS, _REFRESH = _AT["shaded"], _AT["seams"], _AT["raster"], _AT["maps"], _AT["refresh"]
 _DIRTY, _TRIANGLE_READS, _WARPS, _ENTRIES = _AT["dirty"], _AT["triangle_reads"], _AT["warps"], _AT["entries"]
 _KEPT_LIGHT, _KEPT_HIT_LIGHT = _AT["kept_light"], _AT["kept_hit_light"]
+_HELD, _TILE_WORK = _AT["held"], _AT["tile_work"]
 # Which list the frame's reflection rays were traced for (FrameCounters.read's `traced`)
 NO_LIST, FAILURES, KEPT_LIST = 0, 1, 2
 # The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
@@ -80,6 +81,8 @@ class CountedBuffers:
     map_dirty: wp.array3d(dtype=wp.int32)  # layer, in this frame and the last (Rasterizer.dirty)
     fragments: FrameFragments  # what the direct pass resolved from: over a kept layer, the tiles it resolved
     light: KeptLight  # over a kept layer with shadow maps alone: the direct light kept
+    tiles: KeptTiles  # and every reflection kept: the tiles that showed their kept image (kept_tiles.py)
+    kept_pixels: wp.array(dtype=wp.int32)  # the kept reflections' list's
     width: int  # of the frame
     ssr_lanes: int  # SSR's threads (pixel_list.warp_tile_lanes)
 
@@ -161,7 +164,9 @@ def _frame_counts_kernel(
             s = b.status[pixel]
             local[_STATUS + s] += wp.int64(1)
             tri = b.triangle[pixel]
-            if tri >= 0:
+            if traced == KEPT_LIST and tile_holds(b.tiles, tile_of(pixel, b.width, b.tiles.tiles_x)):
+                local[_HELD] += wp.int64(1)  # its kept image shown: not shaded
+            elif tri >= 0:
                 local[_SHADED] += wp.int64(1)
                 if _reads_triangle(b, pixel, tri):
                     local[_TRIANGLE_READS] += wp.int64(1)
@@ -192,6 +197,9 @@ def _frame_counts_kernel(
     for warp in range(warps[0], warps[1], warps[2]):  # the list's entries as the fallback's warps
         deepest_traversal = int(0)  # took them
         for i in range(warp * WARP_LANES, wp.min(warp * WARP_LANES + WARP_LANES, entries)):
+            if traced == KEPT_LIST and tile_holds(b.tiles, tile_of(b.kept_pixels[i], b.width, b.tiles.tiles_x)):
+                local[_HELD + 1] += wp.int64(1)  # in its tile's kept image: not traced, no work written
+                continue
             path = b.fallback_work[i]
             for k in range(wp.min(path[0], MAX_BOUNCES)):
                 local[_BOUNCE + k] += wp.int64(1)
@@ -202,6 +210,12 @@ def _frame_counts_kernel(
         local[_WARPS + 1] += wp.int64(WARP_LANES * deepest_traversal)
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads, blocks)
     local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads, blocks)
+    if traced == KEPT_LIST and b.tiles.color.shape[0] > 1:  # the tiles were classified
+        share = thread_share(t, b.tiles.work.shape[0], threads, blocks)
+        for tile in range(share[0], share[1], share[2]):
+            w = b.tiles.work[tile]
+            for j in range(4):
+                local[_TILE_WORK + j] += wp.int64(w[j])
     local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads, blocks)
     local[_DIRTY + 1] += _touched_tiles(b.map_dirty, t, threads, blocks)
     if refreshed % 2 == 1:
@@ -238,6 +252,9 @@ class FrameCounts(NamedTuple):
     entries: int  # of the list the reflection rays were traced for
     kept_light: int  # shaded pixels whose direct light was kept (KeptLight)
     kept_hit_light: int  # reflection rays' hits whose direct light was kept (buffers.kept_hit_light_holds)
+    held: tuple[int, int]  # the pixels, and the kept list's entries, of tiles that showed their kept image
+    tile_work: tuple[int, int, int, int]  # the tiles' test (KeptTiles.work): tree nodes, map tile flags, beams,
+    # rectangles read
     also: list[np.ndarray]  # the arrays of `also_read`, in order (host copies, valid until the next read)
 
 
@@ -282,16 +299,17 @@ class FrameCounters:
             seam_tested=c[_SEAMS + 1], seam_tile_reads=c[_SEAMS + 2], raster=three(_RASTER),
             maps=three(_MAPS), refresh=three(_REFRESH), dirty_tiles=(c[_DIRTY], c[_DIRTY + 1]),
             warp_march_passes=c[_WARPS], warp_fallback_nodes=c[_WARPS + 1], entries=c[_ENTRIES],
-            kept_light=c[_KEPT_LIGHT], kept_hit_light=c[_KEPT_HIT_LIGHT], also=also)
+            kept_light=c[_KEPT_LIGHT], kept_hit_light=c[_KEPT_HIT_LIGHT], held=(c[_HELD], c[_HELD + 1]),
+            tile_work=(c[_TILE_WORK], c[_TILE_WORK + 1], c[_TILE_WORK + 2], c[_TILE_WORK + 3]), also=also)
 
 
 def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFragments,
-                    draws: tuple[tuple[wp.array, wp.array], tuple[wp.array, wp.array]], light: KeptLight,
-                    shadow_rays: bool = True) -> CountedBuffers:
+                    draws: tuple[tuple[wp.array, wp.array], tuple[wp.array, wp.array]],
+                    kept: tuple[KeptLight, KeptTiles], shadow_rays: bool = True) -> CountedBuffers:
     """`triangle`: the G-buffer's; `fragments`: what the direct pass resolves from; `draws`: the camera's
-    and the maps' rasterizers' (work, dirty) arrays; `light`: the direct light kept; `shadow_rays`:
-    whether the passes trace any (not with shadow maps alone, where frame.direct_work is neither written
-    nor read)."""
+    and the maps' rasterizers' (work, dirty) arrays; `kept`: the direct light kept, and the kept tiles;
+    `shadow_rays`: whether the passes trace any (not with shadow maps alone, where frame.direct_work is
+    neither written nor read)."""
     raster_counts, map_counts = draws
     out = CountedBuffers()
     out.status, out.triangle, out.march_work = frame.status, triangle, frame.march_work
@@ -299,6 +317,7 @@ def counted_buffers(frame: FrameBuffers, triangle: wp.array, fragments: FrameFra
     out.seams, out.fallback_work, out.fallback_count = frame.seams, frame.fallback_work, frame.failures.count
     out.kept_count = frame.kept_pixels.count
     (out.raster_work, out.raster_dirty), (out.map_work, out.map_dirty) = raster_counts, map_counts
-    out.fragments, out.width, out.light = fragments, frame.width, light
+    out.fragments, out.width, (out.light, out.tiles) = fragments, frame.width, kept
+    out.kept_pixels = frame.kept_pixels.pixels
     out.ssr_lanes = warp_tile_lanes(frame.width, frame.height)
     return out

@@ -47,6 +47,14 @@ def pixel_lane(pixel: int, width: int) -> int:
     return tile * WARP_LANES + (y % WARP_TILE_HEIGHT) * WARP_TILE_WIDTH + x % WARP_TILE_WIDTH
 
 
+@wp.struct
+class ListedPixels:
+    """A PixelList's list as a kernel reads it: the selected pixels, and their number (count[0])."""
+
+    pixels: wp.array(dtype=wp.int32)
+    count: wp.array(dtype=wp.int32)
+
+
 class PixelList:
     """Per lane of the warp-tile order a flag (1: its pixel selected); after `list_flagged`, the selected
     pixels in that order and their number, on the device."""
@@ -58,6 +66,12 @@ class PixelList:
         self.offsets = wp.zeros(lanes, dtype=wp.int32, device=device)
         self.pixels = wp.zeros(width * height, dtype=wp.int32, device=device)
         self.count = wp.zeros(1, dtype=wp.int32, device=device)
+
+    @property
+    def listed(self) -> ListedPixels:
+        out = ListedPixels()
+        out.pixels, out.count = self.pixels, self.count
+        return out
 
     def flagged_pixels(self) -> np.ndarray:
         """(height, width) bool on the host: which pixels are flagged (for pictures and tests)."""

@@ -31,6 +31,7 @@ NODE = 64  # a traversal step: two child records
 KEPT_HIT = 24  # a kept static hit (types.Hit)
 KEPT_TURN = 28  # how a kept hit turns its path (buffers.KeptTurn)
 PATH_WORK = 28  # a list entry's rays' work (types.PathWork)
+BEAM = 52  # a kept tile's bound on a bounce's rays (lbvh.Beam)
 LEAF_TEST = 40  # a leaf's vertices and triangle id
 MAP_TAP = 4  # a shadow-map texel
 PYRAMID_CELL = 12  # an SSR pyramid cell: nearest and farthest depth, 1/z over the reference plane's
@@ -53,6 +54,7 @@ class FrameShape:
     taps_per_light: int  # shadow-map texels a shaded pixel reads per light (shadows.MAP_TEXELS_READ)
     pyramid_levels: int  # SSR's depth pyramid: levels of cells 4^l pixels a side
     seam_tiles: int  # the tiles compose classifies (buffers.SEAM_TILE)
+    tiles: int  # the rasterizer's (raster.TILE pixels a side): what kept_tiles.py classifies
     refits: bool  # the dynamic tree is our LBVH, refit each frame
 
 
@@ -110,6 +112,12 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         direct += (s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
                    + lit * (12 + s.lights * (4 + 4 * 4)) - lit * s.lights * s.taps_per_light * MAP_TAP)
         work["direct"].update(kept_light=lit)
+        if reflections_kept:  # the tiles classified (kept_tiles.py): each its flags in, its answer and work out,
+            # and what its test read; a pixel of a tile that held its kept image in
+            nodes, flags, beams, rects = c.tile_work
+            direct += (s.tiles * (4 + 8 + 4 + 16) + nodes * NODE + flags * 4 + beams * BEAM + rects * 16
+                       + c.held[0] * 12)
+            work["direct"].update(held_pixels=c.held[0], tile_nodes=nodes)
     else:  # the fragments read and reset; the background's G-buffer written in part
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4
         direct += s.pixels * (16 + 16) + c.shaded_pixels * (GBUFFER_WRITE - 16)
@@ -143,9 +151,12 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         # per list entry: its pixel, its kept surface and G-buffer triangle (buffers.is_kept), its status and
         # its rays' work out; per pixel traced: its ray (SURFACE), reflectivity, the image in and out; per ray
         # its kept hit (a bound: a path that met a dynamic triangle reads no more of them)
-        work["raytrace"]["bytes"] = (c.entries * (4 + 8 + 4 + PATH_WORK) + c.failed * (SURFACE + 4 + 24)
-                                     + c.closest[0] * KEPT_HIT + hits_shaded + c.closest[1] * NODE
-                                     + c.closest[2] * LEAF_TEST)
+        # (an entry of a tile that held: its pixel, its tile's flag, its status out)
+        held, traced = c.held[1], c.entries - c.held[1]
+        work["raytrace"]["pixels"] = c.failed - held
+        work["raytrace"]["bytes"] = (traced * (4 + 8 + 4 + PATH_WORK) + held * 12
+                                     + (c.failed - held) * (SURFACE + 4 + 24) + c.closest[0] * KEPT_HIT + hits_shaded
+                                     + c.closest[1] * NODE + c.closest[2] * LEAF_TEST)
     if refreshed:
         tiles, tested, written = c.refresh
         work["static_layers"] = {"triangle_tiles": tiles, "fragments_tested": tested, "fragments_written": written,

@@ -10,9 +10,18 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.triangles import SceneTriangles, triangle_material
-from simbench.render.frame.buffers import FrameBuffers, FrameInputs, KeptLight, kept_light_holds
+from simbench.render.frame.buffers import (
+    FrameBuffers,
+    FrameInputs,
+    KeptLight,
+    KeptTiles,
+    every_reflection_kept,
+    kept_light_holds,
+    tile_holds,
+)
 from simbench.render.frame.pixel_list import list_flagged, pixel_lane
 from simbench.render.frame.types import PinholeView, RayWork
+from simbench.render.passes.kept_tiles import classify_kept_tiles
 from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
     EMPTY_FRAGMENT,
@@ -87,6 +96,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         lighting: Lighting,
         geometry: Geometry,
         kept_light: KeptLight,  # over a kept layer with shadow maps alone
+        kept_tiles: KeptTiles,  # and every reflection kept: the tiles that show their kept image
         # Data out:
         fragments: FrameFragments,  # read, and reset unless over a kept layer
         gbuffer: GBuffer,
@@ -96,12 +106,16 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
     ):
         """One column of an 8 x 8 tile, its pixels top to bottom: resolved, keeping the triangle of the last
         drawn pixel (over a kept layer: only in the tiles to resolve, elsewhere read from the kept G-buffer,
-        or their kept light taken where it holds), and shaded."""
+        or their kept light taken where it holds; the kept image where the tile holds), and shaded."""
         t = wp.tid()
         x = t % view.width
         y0 = (t // view.width) * TILE
         over_kept = fragments.was_dirty.shape[0] > 0
         kept = not resolves_pixel(fragments, y0 * view.width + x, view.width)  # the column lies in one tile
+        if kept and tile_holds(kept_tiles, (y0 // TILE) * kept_tiles.tiles_x + x // TILE):
+            for y in range(y0, wp.min(y0 + TILE, view.height)):
+                direct[y * view.width + x] = kept_tiles.color[y * view.width + x]
+            return
         tris = geometry.triangles
         materials = lighting.materials
         held = HeldTriangle()
@@ -223,11 +237,12 @@ def tile_columns(width: int, height: int) -> int:
 def shade_direct(inputs: FrameInputs, fragments: FrameFragments, frame: FrameBuffers) -> None:
     """Every pixel's G-buffer resolved from its fragment (over a kept layer: in the tiles to resolve) and
     shaded directly (background where nothing was drawn), and the work of the shadow rays each pixel
-    traced. Hybrid shadows: the map everywhere, then shadow rays for the pixels where it was undecided
+    traced; a tile that holds (kept_tiles.classify_kept_tiles) shows its kept image, reflections
+    included. Hybrid shadows: the map everywhere, then shadow rays for the pixels where it was undecided
     (trace_undecided_shadows)."""
     mode = inputs.lighting.shadow_mode
     wp.launch(_DIRECT_KERNELS[mode], tile_columns(frame.width, frame.height), block_dim=DIRECT_BLOCK,
-              inputs=[inputs.view, inputs.lighting, inputs.geometry, inputs.light],
+              inputs=[inputs.view, inputs.lighting, inputs.geometry, inputs.light, inputs.tiles],
               outputs=[fragments, inputs.gbuffer, frame.direct, frame.direct_work, frame.shadow_undecided.flags],
               device=frame.direct.device)
     if mode == SHADOW_HYBRID:
@@ -244,7 +259,8 @@ def trace_undecided_shadows(inputs: FrameInputs, frame: FrameBuffers) -> None:
 
 
 class DirectPass:
-    """Every pixel's G-buffer from its fragment, and its direct light, shadows included."""
+    """Every pixel's G-buffer from its fragment, and its direct light, shadows included (in a frame of kept
+    reflections alone, first which tiles show their kept image)."""
 
     name = "direct"
 
@@ -252,4 +268,7 @@ class DirectPass:
         self.inputs, self.fragments, self.frame = inputs, fragments, frame
 
     def run(self, mode: str) -> None:
+        if self.inputs.tiles.color.shape[0] > 1:
+            classify_kept_tiles(self.inputs, self.fragments, self.frame.width,
+                                shown=every_reflection_kept(self.inputs, mode))
         shade_direct(self.inputs, self.fragments, self.frame)

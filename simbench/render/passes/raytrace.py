@@ -18,12 +18,14 @@ from simbench.render.frame.buffers import (
     KeptFrameBuffers,
     KeptLight,
     KeptReflections,
+    KeptTiles,
     KeptTurn,
     every_reflection_kept,
     is_kept,
     kept_hit_light_holds,
+    tile_holds,
 )
-from simbench.render.frame.pixel_list import list_flagged, pixel_lane
+from simbench.render.frame.pixel_list import ListedPixels, list_flagged, pixel_lane
 from simbench.render.frame.types import (
     NOT_REFLECTIVE,
     SSR_ONLY,
@@ -40,7 +42,7 @@ from simbench.render.frame.types import (
     ssr_failed,
 )
 from simbench.render.passes.material import MaterialTable
-from simbench.render.passes.raster import GBuffer, surface_point
+from simbench.render.passes.raster import GBuffer, surface_point, tile_of
 from simbench.render.passes.shading import SHADE_HIT, Lighting, hit_surface
 from simbench.render.passes.shadows import NO_MAP_READ, SHADOW_MAP, SHADOW_RAYTRACE, lookup_tile, per_shadow_mode
 
@@ -282,8 +284,7 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         lighting: Lighting,
         kept: KeptReflections,
         light: KeptLight,
-        pixels: wp.array(dtype=wp.int32),
-        count: wp.array(dtype=wp.int32),
+        listed: ListedPixels,
         # In:
         bounces: int,
         # Data out:
@@ -294,9 +295,9 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
         the rays of their kept static path trace the dynamic list alone); path_work[i]: the work of list
         entry i's reflection rays and of their shadow rays."""
         i = wp.tid()
-        if i >= count[0]:
+        if i >= listed.count[0]:
             return
-        pixel = pixels[i]
+        pixel = listed.pixels[i]
         path_kept = wp.where(is_kept(kept, gbuffer, pixel), pixel, -1)
         color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, pixel, path_kept, bounces)
         reflection[pixel] = color
@@ -321,8 +322,8 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
         lighting: Lighting,
         kept: KeptReflections,
         light: KeptLight,
-        pixels: wp.array(dtype=wp.int32),
-        count: wp.array(dtype=wp.int32),
+        tiles: KeptTiles,
+        listed: ListedPixels,
         # In:
         bounces: int,
         # Data out:
@@ -332,11 +333,15 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
         static path traced through the dynamic list alone (trace_path), added to the image as compose
         adds one no seam touches (there are no SSR reflections to make seams with); one a dynamic
         surface covers now reflects nothing. Each pixel's status, and entry i's rays' work as the
-        fallback's."""
+        fallback's; a pixel of a tile that shows its kept image (kept_tiles.py) has its reflection in it
+        already, and no work written."""
         i = wp.tid()
-        if i >= count[0]:
+        if i >= listed.count[0]:
             return
-        pixel = pixels[i]
+        pixel = listed.pixels[i]
+        if tile_holds(tiles, tile_of(pixel, view.width, tiles.tiles_x)):
+            out.status[pixel] = STATIC_KEPT
+            return
         if not is_kept(kept, gbuffer, pixel):
             out.status[pixel] = NOT_REFLECTIVE
             out.path_work[i] = PathWork()
@@ -380,7 +385,7 @@ def trace_fallback(inputs: FrameInputs, bounces: int, frame: FrameBuffers) -> No
     failures = frame.failures
     wp.launch(_FALLBACK_KERNELS[inputs.lighting.shadow_mode], failures.pixels.shape[0], block_dim=FALLBACK_BLOCK,
               inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, inputs.light,
-                      failures.pixels, failures.count, bounces],
+                      failures.listed, bounces],
               outputs=[frame.reflection, frame.fallback_work], device=failures.pixels.device)
 
 
@@ -388,11 +393,12 @@ def trace_kept_reflections(inputs: FrameInputs, bounces: int, frame: FrameBuffer
     """Every kept reflection (buffers.every_reflection_kept): the pixels of `frame.kept_pixels` traced and
     added to `frame.image`, their statuses into `frame.status`, each entry's rays' work into
     `frame.fallback_work`."""
-    listed = frame.kept_pixels
-    wp.launch(_KEPT_REFLECTIONS_KERNELS[inputs.lighting.shadow_mode], listed.pixels.shape[0], block_dim=FALLBACK_BLOCK,
+    kept_pixels = frame.kept_pixels
+    wp.launch(_KEPT_REFLECTIONS_KERNELS[inputs.lighting.shadow_mode], kept_pixels.pixels.shape[0],
+              block_dim=FALLBACK_BLOCK,
               inputs=[inputs.view, inputs.gbuffer, inputs.geometry, inputs.lighting, inputs.kept, inputs.light,
-                      listed.pixels, listed.count, bounces],
-              outputs=[frame.kept_frame], device=listed.pixels.device)
+                      inputs.tiles, kept_pixels.listed, bounces],
+              outputs=[frame.kept_frame], device=kept_pixels.pixels.device)
 
 
 def trace_reference(view: PinholeView, geometry: Geometry, lighting: Lighting, bounces: int, image: wp.array) -> None:
