@@ -246,7 +246,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     held_tiles = kept_tiles(width, height, 3, lights, device, keeps=True)
     assert held_tiles.tiles_x == tiles_x and held_tiles.holds.shape[0] == tiles
     tile_held = rng.random(tiles) < 0.4
-    tile_work = rng.integers(0, 30, (tiles, 4))
+    tile_work = rng.integers(0, 30, (lights + 3, tiles, 4))
     held_tiles.holds, held_tiles.work = arr(tile_held), arr(tile_work, wp.vec4i)
     frame.kept_pixels.pixels = arr(rng.permutation(n))
     held_frame = FrameCounters(device, counted_buffers(frame, triangles, _fragments(None, tiles_x, device), draws,
@@ -256,7 +256,7 @@ def test_frame_counters_equal_numpy_counts(device, rng):
     entry_held = pixel_held[frame.kept_pixels.pixels.numpy()[:kept_listed]]
     assert 0 < entry_held.sum() < kept_listed
     c = held_frame.read(KEPT_LIST, (False, False), bounces=3)
-    assert c.held == (pixel_held.sum(), entry_held.sum()) and c.tile_work == tuple(tile_work.sum(0))
+    assert c.held == (pixel_held.sum(), entry_held.sum()) and c.tile_work == tuple(tile_work.sum((0, 1)))
     assert c.shaded_pixels == ((triangle.reshape(-1) >= 0) & ~pixel_held).sum()
     traced = np.where(entry_held[:, None], 0, path[:kept_listed])
     assert c.entries == kept_listed and c.closest == tuple(traced[:, :3].sum(0))

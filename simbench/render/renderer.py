@@ -166,6 +166,7 @@ class HybridRenderer:
             caster_triangles=self.shadows.caster_triangles, blur_radius=cfg.blur.radius,
             taps_per_light=MAP_TEXELS_READ[self.shadows.mode], pyramid_levels=PYRAMID_LEVELS,
             seam_tiles=self.frame.seam_tiles.shape[0], tiles=self.raster.tiles_x * self.raster.tiles_y,
+            tile_tests=self.inputs.tiles.work.shape[0] if self.keeps_tiles else 0,
             refits=isinstance(self.accel, TwoTreesRefit))
         self.reference_image = wp.zeros(self.width * self.height, dtype=wp.vec3, device=dev)
         self.timer = PassTimer(dev)

@@ -158,9 +158,11 @@ class KeptTiles:
     beam: wp.array2d(dtype=Beam)  # [ray of the path, tile]
     map_rect: wp.array2d(dtype=wp.vec4i)  # [light, tile]: map tiles x0, y0, x1, y1 (x0 > x1: none read)
     may_hold: wp.array(dtype=wp.int32)  # [tile]: 0 where a lookup reads off the map, or the rectangles are too large
+    candidate: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame tests it (kept_tiles._tile_candidates_kernel)
     holds: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame shows the kept image
-    # [tile]: this frame's test: tree nodes visited, map tile flags, beams and rectangles read
-    work: wp.array(dtype=wp.vec4i)
+    # [test, tile]: this frame's tests, a light's rectangle each and then a ray's beam each: tree nodes
+    # visited, map tile flags read, beams and rectangles read
+    work: wp.array2d(dtype=wp.vec4i)
     tiles_x: int
 
 
@@ -174,8 +176,9 @@ def kept_tiles(width: int, height: int, bounces: int, lights: int, device: wp.De
     kept.beam = wp.zeros((max(bounces, 1), tiles), dtype=Beam, device=device)
     kept.map_rect = wp.zeros((max(lights, 1), tiles), dtype=wp.vec4i, device=device)
     kept.may_hold = wp.zeros(tiles, dtype=wp.int32, device=device)
+    kept.candidate = wp.zeros(tiles, dtype=wp.int32, device=device)
     kept.holds = wp.zeros(tiles, dtype=wp.int32, device=device)
-    kept.work = wp.zeros(tiles, dtype=wp.vec4i, device=device)
+    kept.work = wp.zeros((max(lights, 1) + max(bounces, 1), tiles), dtype=wp.vec4i, device=device)
     kept.tiles_x = tiles_x
     return kept
 

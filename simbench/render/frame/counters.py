@@ -211,9 +211,10 @@ def _frame_counts_kernel(
     local = _add_draws(local, _RASTER, b.raster_work, 0, 1, t, threads, blocks)
     local = _add_draws(local, _MAPS, b.map_work, 0, lights, t, threads, blocks)
     if traced == KEPT_LIST and b.tiles.color.shape[0] > 1:  # the tiles were classified
-        share = thread_share(t, b.tiles.work.shape[0], threads, blocks)
-        for tile in range(share[0], share[1], share[2]):
-            w = b.tiles.work[tile]
+        tiles = b.tiles.work.shape[1]
+        share = thread_share(t, b.tiles.work.shape[0] * tiles, threads, blocks)
+        for slot in range(share[0], share[1], share[2]):
+            w = b.tiles.work[slot // tiles, slot % tiles]
             for j in range(4):
                 local[_TILE_WORK + j] += wp.int64(w[j])
     local[_DIRTY] += _touched_tiles(b.raster_dirty, t, threads, blocks)

@@ -56,6 +56,7 @@ class FrameShape:
     seam_tiles: int  # the tiles compose classifies (buffers.SEAM_TILE)
     tiles: int  # the rasterizer's (raster.TILE pixels a side): what kept_tiles.py classifies
     refits: bool  # the dynamic tree is our LBVH, refit each frame
+    tile_tests: int = 0  # kept_tiles.py's tests of a tile (a light's rectangle each, a ray's beam each)
 
 
 def _raster(tiles_tested_written: tuple[int, int, int], triangles: int, fragment_bytes: int) -> dict:
@@ -112,11 +113,12 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         direct += (s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
                    + lit * (12 + s.lights * (4 + 4 * 4)) - lit * s.lights * s.taps_per_light * MAP_TAP)
         work["direct"].update(kept_light=lit)
-        if reflections_kept:  # the tiles classified (kept_tiles.py): each its flags in, its answer and work out,
-            # and what its test read; a pixel of a tile that held its kept image in
+        if reflections_kept:  # the tiles classified (kept_tiles.py): each its flags in and its candidacy and
+            # answer out, then each test its candidacy in, what it read and its work out; a pixel of a tile
+            # that held its kept image in
             nodes, flags, beams, rects = c.tile_work
-            direct += (s.tiles * (4 + 8 + 4 + 16) + nodes * NODE + flags * 4 + beams * BEAM + rects * 16
-                       + c.held[0] * 12)
+            direct += (s.tiles * (4 + 8 + 8 + s.tile_tests * (4 + 16)) + nodes * NODE + flags * 4 + beams * BEAM
+                       + rects * 16 + c.held[0] * 12)
             work["direct"].update(held_pixels=c.held[0], tile_nodes=nodes)
     else:  # the fragments read and reset; the background's G-buffer written in part
         work["shadow_map"]["bytes"] += s.map_texels * s.lights * 4

@@ -134,45 +134,59 @@ def keep_static_tiles(inputs: FrameInputs) -> None:
 
 
 @wp.kernel
-def _classify_tiles_kernel(
+def _tile_candidates_kernel(
     # Model:
     width: int,
     # In:
     shown: int,  # 0: no tile holds (a frame that does not trace the kept reflections' list alone)
     # Data in:
     fragments: FrameFragments,
+    # Data out:
+    tiles: KeptTiles,
+):
+    """Whether a tile may show its kept image in this frame: its frames can check it, and the dynamic list
+    drew none of its pixels in this frame or the last; the tests then only clear `holds`."""
+    tile = wp.tid()
+    first = (tile // tiles.tiles_x) * TILE * width + (tile % tiles.tiles_x) * TILE
+    candidate = shown != 0 and tiles.may_hold[tile] != 0 and not resolves_pixel(fragments, first, width)
+    tiles.candidate[tile] = wp.where(candidate, 1, 0)
+    tiles.holds[tile] = wp.where(candidate, 1, 0)
+
+
+@wp.kernel
+def _tile_tests_kernel(
+    # Data in:
     geometry: Geometry,
     light: KeptLight,
     # Data out:
     tiles: KeptTiles,
 ):
-    """Whether a tile shows its kept image in this frame, and the work of finding out."""
-    tile = wp.tid()
-    first = (tile // tiles.tiles_x) * TILE * width + (tile % tiles.tiles_x) * TILE
-    holds = shown != 0 and tiles.may_hold[tile] != 0 and not resolves_pixel(fragments, first, width)
+    """One test of a candidate tile, a thread each (test i < lights: light i's rectangle has no map tile
+    drawn into; then ray k = i - lights of its pixels' paths: its beam reaches no leaf of the dynamic
+    tree); a failed test clears the tile's `holds`. Every test of a candidate runs, whatever the others
+    found, so that its work does not depend on the threads' order."""
+    i, tile = wp.tid()
     work = wp.vec4i(0)
-    if holds:
-        for i in range(tiles.map_rect.shape[0]):
+    if tiles.candidate[tile] != 0:
+        lights = tiles.map_rect.shape[0]
+        passed = bool(True)
+        if i < lights:
             rect = tiles.map_rect[i, tile]
-            work[3] += 1
+            work[3] = 1
             for y in range(rect[1], rect[3] + 1):
                 for x in range(rect[0], rect[2] + 1):
                     work[1] += 1
                     if light.map_dirty[i, 1, y * light.map_tiles_x + x] != 0:
-                        holds = False
-    if holds:
-        for k in range(tiles.beam.shape[0]):
-            beam = tiles.beam[k, tile]
-            work[2] += 1
-            if beam.t_max < 0.0:
-                break
+                        passed = False
+        else:
+            beam = tiles.beam[i - lights, tile]
+            work[2] = 1
             reached, nodes = beam_reaches_leaf(geometry.dynamic_bvh, beam)
-            work[0] += nodes
-            if reached:
-                holds = False
-                break
-    tiles.holds[tile] = wp.where(holds, 1, 0)
-    tiles.work[tile] = work
+            work[0] = nodes
+            passed = not reached
+        if not passed:
+            tiles.holds[tile] = 0
+    tiles.work[i, tile] = work
 
 
 def classify_kept_tiles(inputs: FrameInputs, fragments: FrameFragments, width: int, shown: bool) -> None:
@@ -180,6 +194,8 @@ def classify_kept_tiles(inputs: FrameInputs, fragments: FrameFragments, width: i
     direct light): inputs.tiles.holds; none unless `shown` (a frame of kept reflections alone:
     buffers.every_reflection_kept)."""
     tiles = inputs.tiles
-    wp.launch(_classify_tiles_kernel, tiles.may_hold.shape[0],
-              inputs=[width, int(shown), fragments, inputs.geometry, inputs.light], outputs=[tiles],
-              device=tiles.color.device)
+    device = tiles.color.device
+    wp.launch(_tile_candidates_kernel, tiles.may_hold.shape[0], inputs=[width, int(shown), fragments],
+              outputs=[tiles], device=device)
+    wp.launch(_tile_tests_kernel, tiles.work.shape, inputs=[inputs.geometry, inputs.light], outputs=[tiles],
+              device=device)
