@@ -24,10 +24,10 @@ import warp as wp
 from simbench.errors import InputError
 from simbench.render.bvh.lbvh import LBVH, BVHView, any_hit_two_lists, closest_hit_two_lists
 from simbench.render.bvh.triangles import SceneTriangles, scene_triangles, triangle_material, triangle_vertices
-from simbench.render.frame.types import Hit, Ray, RayWork
+from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, Hit, Ray, RayWork
 from simbench.scene import RenderScene
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 WP_MESH_BUILDERS = {"wp.Mesh": None, "wp.Mesh:lbvh": "lbvh", "wp.Mesh:sah": "sah", "wp.Mesh:cubql": "cubql"}
 IMPLEMENTATIONS = ("simbench", "rebuild", *WP_MESH_BUILDERS)

@@ -37,9 +37,9 @@ from simbench.render.bvh.build import half_area, hierarchy, karras_hierarchy, mo
 from simbench.render.bvh.hploc import build_hploc_hierarchy, hploc_scratch
 from simbench.render.bvh.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.bvh.triangles import indexed_triangle
-from simbench.render.frame.types import Hit, Ray
+from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, Hit, Ray
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 STACK_SIZE = 96
 SHORT_STACK_SIZE = 32

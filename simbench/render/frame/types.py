@@ -10,6 +10,12 @@ from simbench.scene import Camera
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
+# The options of every module whose kernels compute what another kernel must reproduce bit for bit (a
+# kept answer and the frame's own, a frame and the forced fallback's): nothing is differentiated, and a
+# multiply and an add are never fused, since a GPU compiler fuses them differently in different kernels
+# (Warp's CPU build does not fuse them).
+RENDER_KERNEL_OPTIONS = {"enable_backward": False, "fuse_fp": False}
+
 RAY_OFFSET = 1e-4  # secondary rays start this far (times max(1, |p|)) off their surface
 
 # What a frame renders: the hybrid (SSR, then rays where it failed), SSR alone (its failures show the

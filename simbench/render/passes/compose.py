@@ -17,10 +17,10 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.frame.buffers import SEAM_TILE, SEAM_WORK, FrameBuffers, FrameInputs, every_reflection_kept
-from simbench.render.frame.types import NOT_REFLECTIVE, SSR_HIT
+from simbench.render.frame.types import NOT_REFLECTIVE, RENDER_KERNEL_OPTIONS, SSR_HIT
 from simbench.render.passes.raster import GBuffer
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 
 @wp.func

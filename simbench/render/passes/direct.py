@@ -20,7 +20,7 @@ from simbench.render.frame.buffers import (
     tile_holds,
 )
 from simbench.render.frame.pixel_list import list_flagged, pixel_lane
-from simbench.render.frame.types import PinholeView, RayWork
+from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, PinholeView, RayWork
 from simbench.render.passes.kept_tiles import classify_kept_tiles
 from simbench.render.passes.material import MaterialTable, albedo_at, on_albedo_square
 from simbench.render.passes.raster import (
@@ -48,7 +48,7 @@ from simbench.render.passes.shadows import (
     shadow_undecided,
 )
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 
 @wp.func

@@ -18,12 +18,12 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.lbvh import beam_reaches_leaf, beam_with, empty_beam
 from simbench.render.frame.buffers import FrameInputs, KeptLight, KeptReflections, KeptTiles
-from simbench.render.frame.types import PinholeView
+from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, PinholeView
 from simbench.render.passes.raster import TILE, FrameFragments, GBuffer, resolves_pixel
 from simbench.render.passes.raytrace import reflected_ray
 from simbench.render.passes.shadows import TAPS_OFF_MAP
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 MAX_RECT_TILES = 64  # map tiles a tile's rectangle may hold per light, for its frames to check them
 

@@ -43,6 +43,7 @@ from simbench.render.bvh.triangles import (
     triangle_vertices,
 )
 from simbench.render.frame.types import (
+    RENDER_KERNEL_OPTIONS,
     PinholeView,
     pixel_direction,
     pixel_ray_direction,
@@ -53,7 +54,7 @@ from simbench.render.frame.types import (
 from simbench.render.passes.material import MaterialTable, albedo_at, material_table
 from simbench.scene import Materials, TriangleList
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 TILE = 8
 NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped

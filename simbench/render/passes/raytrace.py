@@ -28,6 +28,7 @@ from simbench.render.frame.buffers import (
 from simbench.render.frame.pixel_list import ListedPixels, list_flagged, pixel_lane
 from simbench.render.frame.types import (
     NOT_REFLECTIVE,
+    RENDER_KERNEL_OPTIONS,
     SSR_ONLY,
     STATIC_KEPT,
     Hit,
@@ -46,7 +47,7 @@ from simbench.render.passes.raster import GBuffer, surface_point, tile_of
 from simbench.render.passes.shading import SHADE_HIT, Lighting, hit_surface
 from simbench.render.passes.shadows import NO_MAP_READ, SHADOW_MAP, SHADOW_RAYTRACE, lookup_tile, per_shadow_mode
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 
 @wp.func

@@ -20,12 +20,20 @@ import numpy as np
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_any_hit
-from simbench.render.frame.types import PinholeView, RayWork, make_ray, offset_ray_origin, pinhole_view, screen_point
+from simbench.render.frame.types import (
+    RENDER_KERNEL_OPTIONS,
+    PinholeView,
+    RayWork,
+    make_ray,
+    offset_ray_origin,
+    pinhole_view,
+    screen_point,
+)
 from simbench.render.passes.lights import Lights, light_direction
 from simbench.render.passes.raster import TILE, Rasterizer, float_from_bits
 from simbench.scene import Camera, Light, RenderScene, TriangleList, triangle_list
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 SHADOW_MAP = 0
 SHADOW_RAYTRACE = 1

@@ -72,6 +72,7 @@ from simbench.render.frame.types import (
     NOT_REFLECTIVE,
     OFFSCREEN,
     REFLECTIVE,
+    RENDER_KERNEL_OPTIONS,
     SSR_HIT,
     SSR_SKY,
     STATIC_KEPT,
@@ -90,7 +91,7 @@ from simbench.render.passes.raster import NEAR, GBuffer, surface_point
 from simbench.render.passes.shading import SHADE_HIT, Lighting
 from simbench.render.passes.shadows import SHADOW_MAP, per_shadow_mode
 
-wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
+wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 PYRAMID_LEVELS = 5  # cells of 4, 16, 64, 256 and 1024 pixels: a ray across a 1080p screen tests a handful
 
