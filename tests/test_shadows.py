@@ -87,7 +87,7 @@ def test_with_every_pixel_in_the_mask_hybrid_is_the_ray_traced_direct_pass(devic
     np.testing.assert_array_equal(hybrid.frame.direct.numpy()[drawn], r["raytrace"].frame.direct.numpy()[drawn])
 
 
-def test_render_each_shadow_mode_and_a_picture_of_the_error(tmp_path):
+def test_render_each_shadow_mode_and_a_picture_of_the_error(tmp_path, device):
     """`simbench render --shadow map,hybrid,raytrace`: an image and an error picture per mode, SSIM/RMSE
     per mode in render.json; error.png's pixels are |hybrid - reference| (the largest channel
     difference) under its scale, read back through the colour map."""
@@ -98,7 +98,7 @@ def test_render_each_shadow_mode_and_a_picture_of_the_error(tmp_path):
 
     from simbench.cli import main
 
-    assert main(["render", "bunnies", "--count", "3", "--resolution", "48x27", "--device", "cpu",
+    assert main(["render", "bunnies", "--count", "3", "--resolution", "48x27", "--device", device.alias,
                  "--shadow", "map,hybrid,raytrace", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "render.json").read_text())
     assert report["shadow"] == "map" and set(report["shadow_modes"]) == {"map", "hybrid", "raytrace"}

@@ -361,44 +361,57 @@ def _leaf_box_reached(bvh: BVHView, beam: Beam, leaf: int) -> bool:
     return _beam_reaches(beam, wp.min(wp.min(tri.v0, tri.v1), tri.v2), wp.max(wp.max(tri.v0, tri.v1), tri.v2))
 
 
-_BeamStack = wp.types.vector(length=STACK_SIZE, dtype=wp.int32)
+def _beam_walk_with_stack(stack_size: int):
+    stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
+
+    @wp.func
+    def walk(bvh: BVHView, beam: Beam):
+        stack = stack_type()
+        depth = int(0)
+        node = int(0)
+        nodes = int(0)
+        while node >= 0:
+            nodes += 1
+            box_left = bvh.child_box[2 * node]
+            box_right = bvh.child_box[2 * node + 1]
+            go_left = _beam_reaches(beam, box_left.lower, box_left.upper)
+            go_right = _beam_reaches(beam, box_right.lower, box_right.upper)
+            if (go_left and box_left.child < 0) or (go_right and box_right.child < 0):
+                return True, nodes
+            if go_left and go_right:
+                stack[depth] = box_right.child
+                depth += 1
+                node = box_left.child
+            elif go_left:
+                node = box_left.child
+            elif go_right:
+                node = box_right.child
+            elif depth > 0:
+                depth -= 1
+                node = stack[depth]
+            else:
+                node = -1
+        return False, nodes
+
+    return walk
+
+
+_beam_walk_short = _beam_walk_with_stack(SHORT_STACK_SIZE)
+_beam_walk_full = _beam_walk_with_stack(STACK_SIZE)
 
 
 @wp.func
 def beam_reaches_leaf(bvh: BVHView, beam: Beam):
     """Whether the beam may reach a triangle of the tree (its box, as _beam_reaches bounds it): a walk
     that stops at the first leaf reached; and the tree nodes it visited. False means no ray of the beam
-    meets the tree's triangles."""
+    meets the tree's triangles. The stack is short where the tree is shallow, as for closest_hit."""
     if bvh.num_leaves == 0 or beam.t_max < 0.0:
         return False, 0
     if bvh.num_leaves == 1:
         return _leaf_box_reached(bvh, beam, 0), 0
-    stack = _BeamStack()
-    depth = int(0)
-    node = int(0)
-    nodes = int(0)
-    while node >= 0:
-        nodes += 1
-        box_left = bvh.child_box[2 * node]
-        box_right = bvh.child_box[2 * node + 1]
-        go_left = _beam_reaches(beam, box_left.lower, box_left.upper)
-        go_right = _beam_reaches(beam, box_right.lower, box_right.upper)
-        if (go_left and box_left.child < 0) or (go_right and box_right.child < 0):
-            return True, nodes
-        if go_left and go_right:
-            stack[depth] = box_right.child
-            depth += 1
-            node = box_left.child
-        elif go_left:
-            node = box_left.child
-        elif go_right:
-            node = box_right.child
-        elif depth > 0:
-            depth -= 1
-            node = stack[depth]
-        else:
-            node = -1
-    return False, nodes
+    if bvh.depth[0] <= SHORT_STACK_SIZE:
+        return _beam_walk_short(bvh, beam)
+    return _beam_walk_full(bvh, beam)
 
 
 # --- build and refit kernels ----------------------------------------------------------------------
