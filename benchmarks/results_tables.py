@@ -535,8 +535,8 @@ def policy_table() -> str:
 
 BLOCKS["policy"] = policy_table
 BLOCKS["render_work"] = lambda: render_work("render_work_cpu2_warp1.20.1_1920x1080_2026-12-17_before.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_paths.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_paths_reuse_static.json")
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_tiles.json",
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_tiles_reuse_static.json")
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 
 

@@ -169,11 +169,12 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
 
 def work_totals(work: dict[str, dict]) -> dict[str, int]:
     """The frame's work in the figures its goals are stated in: fragments tested, SSR samples (depth
-    samples and cell tests), tree nodes visited (traced rays, refit), shadow rays and bytes."""
+    samples and cell tests), tree nodes visited (traced rays, refit, the kept tiles' beams), shadow rays and
+    bytes."""
     return {
         "fragments": sum(w.get("fragments_tested", 0) for w in work.values()),
         "ssr_samples": work["ssr"]["samples"] + work["ssr"]["cell_tests"],
-        "nodes": work["raytrace"]["nodes"] + work["refit"]["nodes"],
+        "nodes": work["raytrace"]["nodes"] + work["refit"]["nodes"] + work["direct"].get("tile_nodes", 0),
         "shadow_rays": work["direct"]["shadow_rays"],
         "bytes": sum(w["bytes"] for w in work.values()),
     }
