@@ -4,7 +4,17 @@ import warp as wp
 from reference import brute_force_closest
 
 from simbench import meshes
-from simbench.render.bvh.lbvh import BUILDERS, LBVH, SHORT_STACK_SIZE, STACK_SIZE, BVHView, any_hit, closest_hit
+from simbench.render.bvh.lbvh import (
+    BUILDERS,
+    LBVH,
+    SHORT_STACK_SIZE,
+    STACK_SIZE,
+    Beam,
+    BVHView,
+    any_hit,
+    beam_reaches_leaf,
+    closest_hit,
+)
 from simbench.render.bvh.query import TwoListBVH, intersect, occluded
 from simbench.render.frame.types import RAY_OFFSET, make_ray
 
@@ -428,3 +438,44 @@ def test_traversal_counts_the_nodes_it_visits_and_the_triangles_it_tests(device,
     assert work[:, 0].max() <= n - 1 and work[:, 1].max() <= n and work[:, 2].max() <= n - 1
     assert work[:, 3].max() <= n and np.all(work[hits, 3] >= 1)
     assert work[100:, 0].mean() > 2  # the others do walk the tree
+
+
+@wp.kernel
+def _beam_kernel(bvh: BVHView, beams: wp.array(dtype=Beam), max_nodes: int, out: wp.array(dtype=wp.vec2i)):
+    i = wp.tid()
+    reached, nodes = beam_reaches_leaf(bvh, beams[i], max_nodes)
+    out[i] = wp.vec2i(wp.where(reached, 1, 0), nodes)
+
+
+def test_a_beam_reaches_the_tree_wherever_one_of_its_rays_hits_a_triangle(device, rng):
+    """lbvh.beam_reaches_leaf, the kept tiles' test, against brute force: a beam (origins in one box,
+    directions in another, up to t_max) any of whose sampled rays hits a triangle before t_max reaches a
+    leaf; beams far from every triangle reach none after the root alone; a walk cut short says it reached."""
+    v, f = _soup(rng, 300)
+    bvh = _bvh(v, f, device, "ploc")
+    n, samples = 300, 48
+    centre = rng.uniform(-1.5, 1.5, (n, 3))
+    towards = v[f[rng.integers(0, len(f), n)]].mean(axis=1) - centre
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    half_o, half_d = rng.uniform(0.0, 0.03, (n, 1)), rng.uniform(0.0, 0.05, (n, 1))
+    t_max = np.where(rng.random(n) < 0.3, 1.0e30, rng.uniform(0.2, 3.0, n))
+    centre[:40] = [0.0, 0.0, 20.0]  # straight up from far above
+    towards[:40] = [0.0, 0.0, 1.0]
+    beams = np.zeros(n, dtype=Beam.numpy_dtype())
+    for name, mid, half in (("origin", centre, half_o), ("direction", towards, half_d)):
+        beams[f"{name}_lower"], beams[f"{name}_upper"] = mid - half, mid + half
+    beams["t_max"] = t_max
+    out = wp.zeros(n, dtype=wp.vec2i, device=device)
+    gpu_beams = wp.array(beams, dtype=Beam, device=device)
+    wp.launch(_beam_kernel, n, inputs=[bvh.view, gpu_beams, 1000], outputs=[out], device=device)
+    reached, nodes = out.numpy().T
+    u = rng.random((n, samples, 2, 3))
+    origins = (centre - half_o)[:, None] + 2 * half_o[:, None] * u[:, :, 0]
+    directions = (towards - half_d)[:, None] + 2 * half_d[:, None] * u[:, :, 1]
+    t, _tri, _u, _v, _margin = brute_force_closest(v, f, origins.reshape(-1, 3), directions.reshape(-1, 3))
+    hit = np.any(t.reshape(n, samples) < t_max[:, None], axis=1)
+    assert hit.sum() > 50 and reached[hit].all()
+    assert not reached[:40].any() and (nodes[:40] == 1).all()
+    wp.launch(_beam_kernel, n, inputs=[bvh.view, gpu_beams, 1], outputs=[out], device=device)
+    cut = out.numpy()
+    assert cut[nodes > 1, 0].all() and (cut[:, 1] <= 1).all()

@@ -365,12 +365,14 @@ def _beam_walk_with_stack(stack_size: int):
     stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
 
     @wp.func
-    def walk(bvh: BVHView, beam: Beam):
+    def walk(bvh: BVHView, beam: Beam, max_nodes: int):
         stack = stack_type()
         depth = int(0)
         node = int(0)
         nodes = int(0)
         while node >= 0:
+            if nodes == max_nodes:
+                return True, nodes
             nodes += 1
             box_left = bvh.child_box[2 * node]
             box_right = bvh.child_box[2 * node + 1]
@@ -401,17 +403,18 @@ _beam_walk_full = _beam_walk_with_stack(STACK_SIZE)
 
 
 @wp.func
-def beam_reaches_leaf(bvh: BVHView, beam: Beam):
+def beam_reaches_leaf(bvh: BVHView, beam: Beam, max_nodes: int):
     """Whether the beam may reach a triangle of the tree (its box, as _beam_reaches bounds it): a walk
-    that stops at the first leaf reached; and the tree nodes it visited. False means no ray of the beam
-    meets the tree's triangles. The stack is short where the tree is shallow, as for closest_hit."""
+    that stops at the first leaf reached, or says so after `max_nodes` nodes; and the tree nodes it
+    visited. False means no ray of the beam meets the tree's triangles. The stack is short where the
+    tree is shallow, as for closest_hit."""
     if bvh.num_leaves == 0 or beam.t_max < 0.0:
         return False, 0
     if bvh.num_leaves == 1:
         return _leaf_box_reached(bvh, beam, 0), 0
     if bvh.depth[0] <= SHORT_STACK_SIZE:
-        return _beam_walk_short(bvh, beam)
-    return _beam_walk_full(bvh, beam)
+        return _beam_walk_short(bvh, beam, max_nodes)
+    return _beam_walk_full(bvh, beam, max_nodes)
 
 
 # --- build and refit kernels ----------------------------------------------------------------------

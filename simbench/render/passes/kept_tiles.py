@@ -25,7 +25,10 @@ from simbench.render.passes.shadows import TAPS_OFF_MAP
 
 wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
-MAX_RECT_TILES = 64  # map tiles a tile's rectangle may hold per light, for its frames to check them
+# A tile's tests run one thread each in one wave, so the frame waits for the longest: a rectangle of more
+# map tiles than this never holds, and a beam's walk that visits more tree nodes counts as reaching a leaf
+MAX_RECT_TILES = 16
+MAX_BEAM_NODES = 16
 
 
 @wp.func
@@ -181,7 +184,7 @@ def _tile_tests_kernel(
         else:
             beam = tiles.beam[i - lights, tile]
             work[2] = 1
-            reached, nodes = beam_reaches_leaf(geometry.dynamic_bvh, beam)
+            reached, nodes = beam_reaches_leaf(geometry.dynamic_bvh, beam, MAX_BEAM_NODES)
             work[0] = nodes
             passed = not reached
         if not passed:
