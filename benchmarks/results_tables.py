@@ -393,8 +393,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "render_table2": lambda: render_tables(f"table2_teapots_{H100}"),
     "large": lambda: large_table(f"table_bunnies_large_{H100}"),
     "quality": lambda: quality("render_quality_cpu_warp1.19.0_1280x720_2026-12-12.json"),
-    "render_passes": lambda: render_passes(f"{RENDER_H100}_unfused_short_stack.json"),
-    "render_passes_kept": lambda: render_passes(f"{RENDER_H100}_unfused_short_stack_reuse_static.json"),
+    "render_passes": lambda: render_passes(f"{RENDER_H100}_bounded_tile_tests.json"),
+    "render_passes_kept": lambda: render_passes(f"{RENDER_H100}_bounded_tile_tests_reuse_static.json"),
     "render_goals": lambda: render_goals([
         ("counted and cut", f"{RENDER_H100}.json",
          f"{RENDER_H100}_reuse_static.json"),
@@ -409,7 +409,9 @@ BLOCKS: dict[str, Callable[[], str]] = {
          f"{RENDER_H100}_kept_tiles_reuse_static.json"),
         ("+ no fused multiply-add", f"{RENDER_H100}_unfused.json", f"{RENDER_H100}_unfused_reuse_static.json"),
         ("+ a beam's short stack", f"{RENDER_H100}_unfused_short_stack.json",
-         f"{RENDER_H100}_unfused_short_stack_reuse_static.json")], (0.5, 0.25)),
+         f"{RENDER_H100}_unfused_short_stack_reuse_static.json"),
+        ("+ a kept tile's tests bounded", f"{RENDER_H100}_bounded_tile_tests.json",
+         f"{RENDER_H100}_bounded_tile_tests_reuse_static.json")], (0.5, 0.25)),
     "render_ab": lambda: render_ab(
         [(label, f"render_ab_h100_warp1.20.1_1920x1080_2026-12-22_run1_{name}.json") for label, name in (
             ("before the work was counted", "before_render_work"), ("counted and cut", "main"),
