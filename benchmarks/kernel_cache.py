@@ -1,7 +1,8 @@
 """Warp's kernel cache for a CUDA architecture, built ahead of time without a GPU, so that a fresh GPU
 machine (which would otherwise compile every module on its first frame) starts measuring at once.
 Warp's NVRTC compiles each simbench module that holds kernels (`wp.compile_aot_module`) into
-DIR/<warp version>/, the layout Warp reads when WARP_CACHE_PATH=DIR.
+DIR/<warp version>/, the layout Warp reads when WARP_CACHE_PATH=DIR; and the three modules that
+benchmarks/kernel_tuning.py adds its variants to, as it loads them.
 
     python3 benchmarks/kernel_cache.py build DIR [--arch 90]    # compile what is missing
     python3 benchmarks/kernel_cache.py check DIR                # exit 1 naming each module out of date
@@ -58,17 +59,28 @@ def main() -> int:
     wp.config.quiet = True
     wp.init()
     root = args.dir.resolve() / wp.config.version
-    wanted = {m.get_module_identifier(): m for m in kernel_modules()}
     suffix = f".sm{args.arch}.cubin"
     have = {d.name for d in root.iterdir() if (d / f"{d.name}{suffix}").is_file()} if root.is_dir() else set()
-    missing = sorted(set(wanted) - have)
+    wanted, missing = {}, []
+    # the modules as every run loads them, then as benchmarks/kernel_tuning.py loads them (its register-capped
+    # variants added to three of them): each version is compiled before the next is made
+    for phase in ("as shipped", "with the tuning variants"):
+        if phase != "as shipped":
+            sys.path.insert(0, str(Path(__file__).resolve().parent))
+            import kernel_tuning
+
+            kernel_tuning.tuned_kernels()
+        modules = {m.get_module_identifier(): m for m in kernel_modules()}
+        wanted |= modules
+        for name in sorted(set(modules) - have - set(missing)):
+            missing.append(name)
+            if args.action == "check":
+                print(f"kernel_cache.py: {root}: no {name}{suffix} (the module changed since the cache was built)")
+            else:
+                wp.compile_aot_module(modules[name], arch=args.arch, use_ptx=False)
+                print(f"compiled {name}")
     if args.action == "check":
-        for name in missing:
-            print(f"kernel_cache.py: {root}: no {name}{suffix} (the module changed since the cache was built)")
         return 1 if missing else 0
-    for name in missing:
-        wp.compile_aot_module(wanted[name], arch=args.arch, use_ptx=False)
-        print(f"compiled {name}")
     for stale in sorted(have - set(wanted)):
         shutil.rmtree(root / stale)
     print(f"{len(wanted)} modules for sm_{args.arch} in {root} ({len(missing)} compiled now)")

@@ -103,6 +103,15 @@ def launches(r: HybridRenderer):
     }
 
 
+def tuned_kernels() -> dict[str, list[tuple[str, wp.Kernel, int]]]:
+    """Per kernel its variants (label, kernel, block size), the capped ones added to the kernel's module
+    (so call this once: benchmarks/kernel_cache.py compiles the modules with them too)."""
+    return {"ssr": variants(ssr._ssr_kernel, (64, 48, 40), SHIPPED_BLOCK["ssr"]),  # shadow maps: the scenarios'
+            "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48), SHIPPED_BLOCK["direct"]),
+            "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (160, 128, 96, 80),
+                                 SHIPPED_BLOCK["fallback"])}
+
+
 def main() -> int:
     p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cuda")
@@ -111,10 +120,7 @@ def main() -> int:
     args = p.parse_args()
     device = init_device(args.device)
     resolution = args.resolution
-    kernels = {"ssr": variants(ssr._ssr_kernel, (64, 48, 40), SHIPPED_BLOCK["ssr"]),  # shadow maps: the scenarios'
-               "direct": variants(direct._DIRECT_KERNELS[SHADOW_MAP], (64, 48), SHIPPED_BLOCK["direct"]),
-               "fallback": variants(raytrace._FALLBACK_KERNELS[SHADOW_MAP], (160, 128, 96, 80),
-                                    SHIPPED_BLOCK["fallback"])}
+    kernels = tuned_kernels()
     out = {"benchmark": "kernel_tuning", **provenance(), "device": device.name, "resolution": list(resolution),
            "results": []}
     for name, count in CASES:
