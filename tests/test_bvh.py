@@ -441,16 +441,18 @@ def test_traversal_counts_the_nodes_it_visits_and_the_triangles_it_tests(device,
 
 
 @wp.kernel
-def _beam_kernel(bvh: BVHView, beams: wp.array(dtype=Beam), max_nodes: int, out: wp.array(dtype=wp.vec2i)):
+def _beam_kernel(bvh: BVHView, beams: wp.array(dtype=Beam), max_nodes: int, out: wp.array(dtype=wp.vec3i)):
     i = wp.tid()
-    reached, nodes = beam_reaches_leaf(bvh, beams[i], max_nodes)
-    out[i] = wp.vec2i(wp.where(reached, 1, 0), nodes)
+    reached, nodes, below = beam_reaches_leaf(bvh, beams[i], max_nodes)
+    out[i] = wp.vec3i(wp.where(reached, 1, 0), nodes, below)
 
 
 def test_a_beam_reaches_the_tree_wherever_one_of_its_rays_hits_a_triangle(device, rng):
     """lbvh.beam_reaches_leaf, the kept tiles' test, against brute force: a beam (origins in one box,
     directions in another, up to t_max) any of whose sampled rays hits a triangle before t_max reaches a
-    leaf; beams far from every triangle reach none after the root alone; a walk cut short says it reached."""
+    leaf, and the node it names holds every such triangle (from the tree's own links); beams far from
+    every triangle reach none after the root alone; a walk cut short says it reached, and its node still
+    holds what its rays hit."""
     v, f = _soup(rng, 300)
     bvh = _bvh(v, f, device, "ploc")
     n, samples = 300, 48
@@ -465,17 +467,33 @@ def test_a_beam_reaches_the_tree_wherever_one_of_its_rays_hits_a_triangle(device
     for name, mid, half in (("origin", centre, half_o), ("direction", towards, half_d)):
         beams[f"{name}_lower"], beams[f"{name}_upper"] = mid - half, mid + half
     beams["t_max"] = t_max
-    out = wp.zeros(n, dtype=wp.vec2i, device=device)
+    out = wp.zeros(n, dtype=wp.vec3i, device=device)
     gpu_beams = wp.array(beams, dtype=Beam, device=device)
     wp.launch(_beam_kernel, n, inputs=[bvh.view, gpu_beams, 1000], outputs=[out], device=device)
-    reached, nodes = out.numpy().T
+    reached, nodes, below = out.numpy().T
     u = rng.random((n, samples, 2, 3))
     origins = (centre - half_o)[:, None] + 2 * half_o[:, None] * u[:, :, 0]
     directions = (towards - half_d)[:, None] + 2 * half_d[:, None] * u[:, :, 1]
-    t, _tri, _u, _v, _margin = brute_force_closest(v, f, origins.reshape(-1, 3), directions.reshape(-1, 3))
-    hit = np.any(t.reshape(n, samples) < t_max[:, None], axis=1)
+    t, tri, _u, _v, _margin = brute_force_closest(v, f, origins.reshape(-1, 3), directions.reshape(-1, 3))
+    ray_hits = t.reshape(n, samples) < t_max[:, None]
+    hit = np.any(ray_hits, axis=1)
     assert hit.sum() > 50 and reached[hit].all()
     assert not reached[:40].any() and (nodes[:40] == 1).all()
+    leaf_of = {int(triangle): leaf for leaf, triangle in enumerate(bvh.leaf_triangle.numpy())}
+    leaf_slot, internal_slot = bvh.leaf_slot.numpy(), bvh.internal_slot.numpy()
+
+    def ancestors(triangle: int) -> set[int]:
+        found, slot = set(), leaf_slot[leaf_of[triangle]]
+        while slot >= 0:
+            found.add(int(slot // 2))
+            slot = internal_slot[slot // 2]
+        return found
+
+    def holds_hits(names: np.ndarray) -> bool:
+        hit_triangles = tri.reshape(n, samples)
+        return all(int(names[b]) in ancestors(int(hit_triangles[b, s])) for b, s in zip(*np.nonzero(ray_hits)))
+
+    assert holds_hits(below) and (below[hit] > 0).any()  # and it is below the root for some
     wp.launch(_beam_kernel, n, inputs=[bvh.view, gpu_beams, 1], outputs=[out], device=device)
     cut = out.numpy()
-    assert cut[nodes > 1, 0].all() and (cut[:, 1] <= 1).all()
+    assert cut[nodes > 1, 0].all() and (cut[:, 1] <= 1).all() and holds_hits(cut[:, 2])

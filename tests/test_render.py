@@ -303,14 +303,15 @@ def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_p
     and adds each reflection to the image itself, SSR and compose idle: its image, statuses and rays
     equal, bit for bit, those of the same frame through SSR, the fallback and compose, as the objects
     move over the kept pixels; its rays are those of the pixels outside the tiles that showed their kept
-    image (kept_tiles.py). A scene whose dynamic objects reflect never takes that path."""
+    image (kept_tiles.py), their walks of the dynamic tree shorter, started where their tile's beam
+    says. A scene whose dynamic objects reflect never takes that path."""
     # maps of 512 texels: at this size a tile's lookups read few enough of their tiles to be checked
     sim = Simulation(build_scene(load_scenario("bunnies", Overrides(
         count=4, resolution=(W, H), seed=1, sets=("render.reuse_static=true", "render.shadow_map_resolution=512"))),
         device))
     renderer = sim.renderer
     assert renderer.inputs.reflections_all_kept
-    covered, held = [], []
+    covered, held, walked = [], [], []
     for _ in range(3):
         sim.step()
         listed = sim.stats
@@ -332,14 +333,16 @@ def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_p
         in_held_tile = holds[(ys // 8) * tiles.tiles_x + xs // 8] != 0
         held.append(in_held_tile.mean())
         work = renderer.frame.fallback_work.numpy()[:len(traced)][~in_held_tile]
-        assert (listed.work["raytrace"]["rays"], listed.work["raytrace"]["nodes"],
-                listed.work["raytrace"]["triangles"]) == tuple(work[:, :3].sum(0))
+        assert listed.work["raytrace"]["rays"] == work[:, 0].sum()  # and their walks start below the root:
+        walked.append((listed.work["raytrace"]["nodes"], work[:, 1].sum()))  # fewer nodes
+        assert listed.work["raytrace"]["triangles"] <= work[:, 2].sum()
         ys, xs = np.divmod(np.arange(W * H), W)
         assert listed.work["direct"]["held_pixels"] == (holds[(ys // 8) * tiles.tiles_x + xs // 8] != 0).sum()
         assert not tiles.holds.numpy().any()  # a frame through every pass shows no kept tile
         assert listed.work["ssr"]["bytes"] == listed.work["compose"]["bytes"] == 0 < passes.work["ssr"]["bytes"]
     assert any(covered)  # some kept pixel shows a bunny now, and reflects nothing
     assert min(held) > 0.1 and max(held) < 0.9  # some tiles showed their kept image, others did not
+    assert all(listed <= passes for listed, passes in walked) and any(listed < passes for listed, passes in walked)
     reflecting = build_scene(load_scenario("reflective_bunnies", Overrides(
         count=2, resolution=(W, H), sets=("render.reuse_static=true",))), device)
     assert not HybridRenderer(reflecting.render).inputs.reflections_all_kept

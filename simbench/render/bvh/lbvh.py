@@ -139,7 +139,7 @@ def _closest_hit_with_stack(stack_size: int):
     stack_type = wp.types.vector(length=stack_size, dtype=wp.int32)
 
     @wp.func
-    def traverse(bvh: BVHView, ray: Ray, t_max: float) -> Hit:
+    def traverse(bvh: BVHView, ray: Ray, t_max: float, below: int) -> Hit:
         hit = Hit()
         hit.t = t_max
         hit.triangle = -1
@@ -149,7 +149,7 @@ def _closest_hit_with_stack(stack_size: int):
             return hit
         stack = stack_type()
         depth = int(0)
-        node = int(0)
+        node = below
         while node >= 0:
             hit.nodes += 1
             box_left = bvh.child_box[2 * node]
@@ -193,11 +193,19 @@ _closest_hit_full = _closest_hit_with_stack(STACK_SIZE)
 
 
 @wp.func
+def closest_hit_below(bvh: BVHView, ray: Ray, t_max: float, node: int) -> Hit:
+    """Nearest hit with t in (0, t_max) among the triangles under internal node `node` (0: the root):
+    nearer child first, leaves tested as soon as they are met. Where no triangle outside that subtree can
+    be hit, the same hit as from the root, found in the same order."""
+    if bvh.depth[0] <= SHORT_STACK_SIZE:
+        return _closest_hit_short(bvh, ray, t_max, node)
+    return _closest_hit_full(bvh, ray, t_max, node)
+
+
+@wp.func
 def closest_hit(bvh: BVHView, ray: Ray, t_max: float) -> Hit:
     """Nearest hit with t in (0, t_max): nearer child first, leaves tested as soon as they are met."""
-    if bvh.depth[0] <= SHORT_STACK_SIZE:
-        return _closest_hit_short(bvh, ray, t_max)
-    return _closest_hit_full(bvh, ray, t_max)
+    return closest_hit_below(bvh, ray, t_max, 0)
 
 
 def _any_hit_with_stack(stack_size: int):
@@ -370,17 +378,22 @@ def _beam_walk_with_stack(stack_size: int):
         depth = int(0)
         node = int(0)
         nodes = int(0)
+        below = int(0)  # the deepest node reached before the walk branched: what the beam can hit lies under it
+        branched = bool(False)
         while node >= 0:
             if nodes == max_nodes:
-                return True, nodes
+                return True, nodes, below
             nodes += 1
+            if not branched:
+                below = node
             box_left = bvh.child_box[2 * node]
             box_right = bvh.child_box[2 * node + 1]
             go_left = _beam_reaches(beam, box_left.lower, box_left.upper)
             go_right = _beam_reaches(beam, box_right.lower, box_right.upper)
             if (go_left and box_left.child < 0) or (go_right and box_right.child < 0):
-                return True, nodes
+                return True, nodes, below
             if go_left and go_right:
+                branched = True
                 stack[depth] = box_right.child
                 depth += 1
                 node = box_left.child
@@ -393,7 +406,7 @@ def _beam_walk_with_stack(stack_size: int):
                 node = stack[depth]
             else:
                 node = -1
-        return False, nodes
+        return False, nodes, below
 
     return walk
 
@@ -405,13 +418,14 @@ _beam_walk_full = _beam_walk_with_stack(STACK_SIZE)
 @wp.func
 def beam_reaches_leaf(bvh: BVHView, beam: Beam, max_nodes: int):
     """Whether the beam may reach a triangle of the tree (its box, as _beam_reaches bounds it): a walk
-    that stops at the first leaf reached, or says so after `max_nodes` nodes; and the tree nodes it
-    visited. False means no ray of the beam meets the tree's triangles. The stack is short where the
-    tree is shallow, as for closest_hit."""
+    that stops at the first leaf reached, or says so after `max_nodes` nodes; the tree nodes it visited;
+    and an internal node every triangle the beam's rays can hit lies under (closest_hit_below). False
+    means no ray of the beam meets the tree's triangles. The stack is short where the tree is shallow,
+    as for closest_hit."""
     if bvh.num_leaves == 0 or beam.t_max < 0.0:
-        return False, 0
+        return False, 0, 0
     if bvh.num_leaves == 1:
-        return _leaf_box_reached(bvh, beam, 0), 0
+        return _leaf_box_reached(bvh, beam, 0), 0, 0
     if bvh.depth[0] <= SHORT_STACK_SIZE:
         return _beam_walk_short(bvh, beam, max_nodes)
     return _beam_walk_full(bvh, beam, max_nodes)

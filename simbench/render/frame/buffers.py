@@ -158,12 +158,16 @@ class KeptTiles:
     beam: wp.array2d(dtype=Beam)  # [ray of the path, tile]
     map_rect: wp.array2d(dtype=wp.vec4i)  # [light, tile]: map tiles x0, y0, x1, y1 (x0 > x1: none read)
     may_hold: wp.array(dtype=wp.int32)  # [tile]: 0 where a lookup reads off the map, or the rectangles are too large
-    candidate: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame tests it (kept_tiles._tile_candidates_kernel)
+    candidate: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame may show it (kept_tiles._tile_candidates_kernel)
     holds: wp.array(dtype=wp.int32)  # [tile]: 1 where this frame shows the kept image
     # [test, tile]: this frame's tests, a light's rectangle each and then a ray's beam each: tree nodes
     # visited, map tile flags read, beams and rectangles read
     work: wp.array2d(dtype=wp.vec4i)
+    # [ray of the path, tile]: this frame's internal node of the dynamic tree that every dynamic triangle
+    # the tile's rays can hit lies under (lbvh.beam_reaches_leaf): where their walks start
+    below: wp.array2d(dtype=wp.int32)
     tiles_x: int
+    width: int  # of the frame, in pixels
 
 
 def kept_tiles(width: int, height: int, bounces: int, lights: int, device: wp.Device, keeps: bool) -> KeptTiles:
@@ -179,7 +183,9 @@ def kept_tiles(width: int, height: int, bounces: int, lights: int, device: wp.De
     kept.candidate = wp.zeros(tiles, dtype=wp.int32, device=device)
     kept.holds = wp.zeros(tiles, dtype=wp.int32, device=device)
     kept.work = wp.zeros((max(lights, 1) + max(bounces, 1), tiles), dtype=wp.vec4i, device=device)
+    kept.below = wp.zeros((max(bounces, 1), tiles), dtype=wp.int32, device=device)
     kept.tiles_x = tiles_x
+    kept.width = width
     return kept
 
 
@@ -187,6 +193,15 @@ def kept_tiles(width: int, height: int, bounces: int, lights: int, device: wp.De
 def tile_holds(kept: KeptTiles, tile: int) -> bool:
     """Whether this frame shows tile `tile`'s kept image (classify_kept_tiles)."""
     return kept.color.shape[0] > 1 and kept.holds[tile] != 0
+
+
+@wp.func
+def kept_ray_below(kept: KeptTiles, ray: int, pixel: int) -> int:
+    """The dynamic tree's node under which ray `ray` of a pixel's kept path can hit anything in this frame
+    (KeptTiles.below; the root where the tiles are not kept)."""
+    if kept.color.shape[0] <= 1:
+        return 0
+    return kept.below[ray, ((pixel // kept.width) // TILE) * kept.tiles_x + (pixel % kept.width) // TILE]
 
 
 @dataclass

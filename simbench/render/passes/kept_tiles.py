@@ -164,16 +164,18 @@ def _tile_tests_kernel(
     # Data out:
     tiles: KeptTiles,
 ):
-    """One test of a candidate tile, a thread each (test i < lights: light i's rectangle has no map tile
-    drawn into; then ray k = i - lights of its pixels' paths: its beam reaches no leaf of the dynamic
-    tree); a failed test clears the tile's `holds`. Every test of a candidate runs, whatever the others
-    found, so that its work does not depend on the threads' order."""
+    """One test of a tile, a thread each (test i < lights: light i's rectangle has no map tile drawn into,
+    checked for a candidate; then ray k = i - lights of its pixels' paths: its beam reaches no leaf of
+    the dynamic tree, walked for every tile, since the walk also finds where those rays' walks may start);
+    a failed test clears a candidate's `holds`. Every test runs whatever the others found, so that its
+    work does not depend on the threads' order."""
     i, tile = wp.tid()
     work = wp.vec4i(0)
-    if tiles.candidate[tile] != 0:
-        lights = tiles.map_rect.shape[0]
-        passed = bool(True)
-        if i < lights:
+    lights = tiles.map_rect.shape[0]
+    candidate = tiles.candidate[tile] != 0
+    passed = bool(True)
+    if i < lights:
+        if candidate:
             rect = tiles.map_rect[i, tile]
             work[3] = 1
             for y in range(rect[1], rect[3] + 1):
@@ -181,14 +183,15 @@ def _tile_tests_kernel(
                     work[1] += 1
                     if light.map_dirty[i, 1, y * light.map_tiles_x + x] != 0:
                         passed = False
-        else:
-            beam = tiles.beam[i - lights, tile]
-            work[2] = 1
-            reached, nodes = beam_reaches_leaf(geometry.dynamic_bvh, beam, MAX_BEAM_NODES)
-            work[0] = nodes
-            passed = not reached
-        if not passed:
-            tiles.holds[tile] = 0
+    else:
+        beam = tiles.beam[i - lights, tile]
+        work[2] = 1
+        reached, nodes, below = beam_reaches_leaf(geometry.dynamic_bvh, beam, MAX_BEAM_NODES)
+        work[0] = nodes
+        tiles.below[i - lights, tile] = below
+        passed = not reached
+    if candidate and not passed:
+        tiles.holds[tile] = 0
     tiles.work[i, tile] = work
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from simbench.render.bvh.accel import Geometry, scene_closest_hit
-from simbench.render.bvh.lbvh import closest_hit
+from simbench.render.bvh.lbvh import closest_hit, closest_hit_below
 from simbench.render.frame.buffers import (
     FrameBuffers,
     FrameInputs,
@@ -23,6 +23,7 @@ from simbench.render.frame.buffers import (
     every_reflection_kept,
     is_kept,
     kept_hit_light_holds,
+    kept_ray_below,
     tile_holds,
 )
 from simbench.render.frame.pixel_list import ListedPixels, list_flagged, pixel_lane
@@ -60,11 +61,12 @@ def reflected_ray(view: PinholeView, gbuffer: GBuffer, pixel: int):
 
 
 @wp.func
-def kept_first_hit(geometry: Geometry, kept: Hit, ray: Ray) -> Hit:
+def kept_first_hit(geometry: Geometry, kept: Hit, ray: Ray, below: int) -> Hit:
     """A ray's first hit over both lists from its first hit among the static triangles (`kept`), found
-    before: the dynamic list traced up to it, as closest_hit_two_lists does after its static walk. The
-    work is the dynamic walk's. A dynamic hit's triangle is past the static ones (num_static on)."""
-    dyn = closest_hit(geometry.dynamic_bvh, ray, kept.t)
+    before: the dynamic list traced up to it, as closest_hit_two_lists does after its static walk, from
+    the dynamic tree's node `below` (every dynamic triangle the ray can hit lies under it). The work is
+    the dynamic walk's. A dynamic hit's triangle is past the static ones (num_static on)."""
+    dyn = closest_hit_below(geometry.dynamic_bvh, ray, kept.t, below)
     if dyn.triangle >= 0:
         dyn.triangle = dyn.triangle + geometry.triangles.num_static
         return dyn
@@ -192,13 +194,15 @@ def _path_tracer_for(shadow_mode: int):
         max_rays: int,
         kept: KeptReflections,
         light: KeptLight,
+        tiles: KeptTiles,
         pixel: int,
     ):
         """What is seen along a ray, following mirror reflections for up to `max_rays` rays in all: each
         hit adds its direct shading, and a reflective one (r > 0) adds r x what its reflection ray sees.
         `pixel` >= 0: the ray is that pixel's reflection, whose static path is kept: while the path meets
-        no dynamic triangle each ray traces the dynamic list alone, up to its kept static hit, whose
-        direct light and turn are read where `light` holds it (buffers.kept_hit_light_holds). Also
+        no dynamic triangle each ray traces the dynamic list alone, up to its kept static hit, from
+        where `tiles` says its tile's rays can hit (buffers.kept_ray_below), and its hit's direct light
+        and turn are read where `light` holds it (buffers.kept_hit_light_holds). Also
         returns the work (types.RayWork) of the rays traced and of the shadow rays they needed, and the
         hits whose light was kept (counted here, not by atomics)."""
         color = wp.vec3(0.0)
@@ -212,7 +216,7 @@ def _path_tracer_for(shadow_mode: int):
         for k in range(max_rays):
             hit = Hit()
             if on_kept_path:
-                hit = kept_first_hit(geometry, kept.hit[k, pixel], make_ray(o, d))
+                hit = kept_first_hit(geometry, kept.hit[k, pixel], make_ray(o, d), kept_ray_below(tiles, k, pixel))
                 on_kept_path = hit.triangle < geometry.triangles.num_static
             else:
                 hit = scene_closest_hit(geometry, make_ray(o, d), 1.0e30)
@@ -252,12 +256,13 @@ def _reflection_tracer_for(shadow_mode: int):
 
     @wp.func
     def trace_reflection(view: PinholeView, gbuffer: GBuffer, geometry: Geometry, lighting: Lighting,
-                         kept: KeptReflections, light: KeptLight, pixel: int, path_kept: int, bounces: int):
+                         kept: KeptReflections, light: KeptLight, tiles: KeptTiles, pixel: int, path_kept: int,
+                         bounces: int):
         """A G-buffer pixel's reflection, as both list kernels trace it (`path_kept`: the pixel whose kept
         static path it follows, or -1), and the work of its rays and their shadow rays (types.PathWork)."""
         origin, r = reflected_ray(view, gbuffer, pixel)
         color, work, shadow_work, kept_shades = trace_path(geometry, lighting, origin, r, bounces, kept, light,
-                                                          path_kept)
+                                                          tiles, path_kept)
         return color, PathWork(work[0], work[1], work[2], shadow_work[0], shadow_work[1], shadow_work[2],
                                kept_shades)
 
@@ -300,7 +305,9 @@ def _fallback_kernel_for(shadow_mode: int) -> wp.Kernel:
             return
         pixel = listed.pixels[i]
         path_kept = wp.where(is_kept(kept, gbuffer, pixel), pixel, -1)
-        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, pixel, path_kept, bounces)
+        no_tiles = KeptTiles()  # its walks start at the root: the tiles are only tested for the kept list's frames
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, no_tiles, pixel, path_kept,
+                                       bounces)
         reflection[pixel] = color
         path_work[i] = work
 
@@ -348,7 +355,7 @@ def _kept_reflections_kernel_for(shadow_mode: int) -> wp.Kernel:
             out.path_work[i] = PathWork()
             return
         out.status[pixel] = STATIC_KEPT
-        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, pixel, pixel, bounces)
+        color, work = trace_reflection(view, gbuffer, geometry, lighting, kept, light, tiles, pixel, pixel, bounces)
         out.image[pixel] = out.image[pixel] + gbuffer.reflectivity[pixel] * color
         out.path_work[i] = work
 
@@ -376,7 +383,7 @@ def _reference_kernel(
     d = wp.normalize(pixel_direction(view, pixel))
     nothing_kept = KeptReflections()  # pixel -1: every ray traced through both lists
     color, _work, _shadow_work, _kept = _trace_path_traced_shadows(geometry, lighting, view.eye, d, bounces + 1,
-                                                                   nothing_kept, KeptLight(), -1)
+                                                                   nothing_kept, KeptLight(), KeptTiles(), -1)
     image[pixel] = color
 
 
