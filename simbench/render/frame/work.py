@@ -151,9 +151,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         for name in ("ssr", "compose"):
             work[name] = dict.fromkeys(work[name], 0) | {"bytes": 0}
         # per list entry: its pixel, its kept surface and G-buffer triangle (buffers.is_kept), its status and
-        # its rays' work out; per pixel traced: its ray (SURFACE), reflectivity, the image in and out; per ray
-        # its kept hit (a bound: a path that met a dynamic triangle reads no more of them)
-        # (an entry of a tile that held: its pixel, its tile's flag, its status out)
+        # its rays' work out (one of a tile that held: its pixel, its tile's flag, its status out); per pixel
+        # traced: its ray (SURFACE), reflectivity, the image in and out; per ray its kept hit (a bound: a
+        # path that met a dynamic triangle reads no more of them)
         held, traced = c.held[1], c.entries - c.held[1]
         work["raytrace"]["pixels"] = c.failed - held
         work["raytrace"]["bytes"] = (traced * (4 + 8 + 4 + PATH_WORK) + held * 12

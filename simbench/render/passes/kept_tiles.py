@@ -8,7 +8,8 @@ it: a Beam per ray of its pixels' paths (origins and directions boxed, up to the
 per light the rectangle of map tiles its lookups read. Each frame, before the direct light, a tile holds
 where the dynamic list drew none of its pixels (in this frame or the last), no beam reaches a box of the
 dynamic tree's leaves and no map tile of a rectangle is drawn into; exact, since each beam bounds its
-rays and each rectangle its lookups.
+rays and each rectangle its lookups. Where a tile does not hold, its beams' walks still say under which
+node of the dynamic tree its rays can hit anything, and those rays' own walks start there.
 """
 
 from __future__ import annotations
