@@ -46,45 +46,64 @@ def kernel_modules() -> list:
     return modules
 
 
+def _compile_missing(modules: dict, have: set[str], arch: int, check: bool, label: str) -> list[str]:
+    """The modules (by identifier) not in `have`: compiled, or with `check` named, one line each."""
+    import warp as wp
+
+    missing = sorted(set(modules) - have)
+    for name in missing:
+        if check:
+            print(f"kernel_cache.py: {label}: no {name} (the module changed since the cache was built)")
+        else:
+            wp.compile_aot_module(modules[name], arch=arch, use_ptx=False)
+            print(f"compiled {name}")
+    return missing
+
+
+def build_or_check(args: argparse.Namespace) -> int:
+    import warp as wp
+
+    from simbench.errors import InputError
+
+    try:  # Warp makes its cache folder when it starts
+        args.dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError("kernel_cache.py DIR", str(args.dir), f"a folder that can be made ({exc.strerror})") from None
+    wp.config.quiet = True
+    wp.init()
+    root = args.dir.resolve() / wp.config.version
+    suffix = f".sm{args.arch}.cubin"
+    have = {d.name for d in root.iterdir() if (d / f"{d.name}{suffix}").is_file()} if root.is_dir() else set()
+    check = args.action == "check"
+    # the modules as every run loads them, then as benchmarks/kernel_tuning.py loads them (its register-capped
+    # variants added to three of them): each version compiled before the next is made
+    shipped = {m.get_module_identifier(): m for m in kernel_modules()}
+    missing = _compile_missing(shipped, have, args.arch, check, str(root))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import kernel_tuning
+
+    kernel_tuning.tuned_kernels()
+    tuned = {m.get_module_identifier(): m for m in kernel_modules()}
+    missing += _compile_missing(tuned, have | set(shipped), args.arch, check, str(root))
+    if check:
+        return 1 if missing else 0
+    for stale in sorted(have - set(shipped) - set(tuned)):
+        shutil.rmtree(root / stale)
+    print(f"{len(set(shipped) | set(tuned))} modules for sm_{args.arch} in {root} ({len(missing)} compiled now)")
+    return 0
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("action", choices=["build", "check"])
     p.add_argument("dir", type=Path, help="the cache folder (WARP_CACHE_PATH on the GPU machine)")
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability (90: H100, H200)")
     args = p.parse_args()
-    # Warp reads WARP_CACHE_PATH when it initialises, so it is set before warp is imported.
+    # Warp reads WARP_CACHE_PATH when it initialises, so it is set before warp (or simbench) is imported.
     os.environ["WARP_CACHE_PATH"] = str(args.dir.resolve())
-    import warp as wp
+    from simbench.cli import run_reporting
 
-    wp.config.quiet = True
-    wp.init()
-    root = args.dir.resolve() / wp.config.version
-    suffix = f".sm{args.arch}.cubin"
-    have = {d.name for d in root.iterdir() if (d / f"{d.name}{suffix}").is_file()} if root.is_dir() else set()
-    wanted, missing = {}, []
-    # the modules as every run loads them, then as benchmarks/kernel_tuning.py loads them (its register-capped
-    # variants added to three of them): each version is compiled before the next is made
-    for phase in ("as shipped", "with the tuning variants"):
-        if phase != "as shipped":
-            sys.path.insert(0, str(Path(__file__).resolve().parent))
-            import kernel_tuning
-
-            kernel_tuning.tuned_kernels()
-        modules = {m.get_module_identifier(): m for m in kernel_modules()}
-        wanted |= modules
-        for name in sorted(set(modules) - have - set(missing)):
-            missing.append(name)
-            if args.action == "check":
-                print(f"kernel_cache.py: {root}: no {name}{suffix} (the module changed since the cache was built)")
-            else:
-                wp.compile_aot_module(modules[name], arch=args.arch, use_ptx=False)
-                print(f"compiled {name}")
-    if args.action == "check":
-        return 1 if missing else 0
-    for stale in sorted(have - set(wanted)):
-        shutil.rmtree(root / stale)
-    print(f"{len(wanted)} modules for sm_{args.arch} in {root} ({len(missing)} compiled now)")
-    return 0
+    return run_reporting(lambda: build_or_check(args), "kernel_cache.py")
 
 
 if __name__ == "__main__":

@@ -68,7 +68,10 @@ BYTES_PER_PIXEL = 185
 KEPT_BYTES_PER_PIXEL = 24
 KEPT_HIT_BYTES = 24 + 28  # types.Hit, buffers.KeptTurn
 KEPT_LIGHT_BYTES = 12  # with shadow maps alone: a pixel's kept light and each kept hit's, and 4 per light each
-KEPT_IMAGE_BYTES = 12  # and a pixel's kept image; per tile (kept_tiles.py) a beam per ray and a rectangle per light
+KEPT_IMAGE_BYTES = 12  # and a pixel's kept image
+# per kept tile (buffers.KeptTiles), per ray of a path: its beam, its node and a test's work; per light: its
+# rectangle and a test's work; its flags
+KEPT_TILE_RAY_BYTES, KEPT_TILE_LIGHT_BYTES, KEPT_TILE_BYTES = 52 + 4 + 16, 16 + 16, 12
 HOST_BYTES_PER_PIXEL = 48  # the images a run reads back and writes (RGB float32, PNG bytes)
 
 
@@ -78,7 +81,9 @@ def frame_memory(config: RenderConfig, lights: int) -> int:
     kept = KEPT_BYTES_PER_PIXEL + KEPT_HIT_BYTES * max(config.max_bounces, 1) if config.reuse_static else 0
     if config.reuse_static and config.shadow == "map":
         kept += (KEPT_LIGHT_BYTES + 4 * lights) * (1 + max(config.max_bounces, 1)) + KEPT_IMAGE_BYTES
-        kept += -(-(52 * max(config.max_bounces, 1) + 16 * max(lights, 1) + 24) // 64)  # a tile's, per pixel
+        tile = (KEPT_TILE_RAY_BYTES * max(config.max_bounces, 1) + KEPT_TILE_LIGHT_BYTES * max(lights, 1)
+                + KEPT_TILE_BYTES)
+        kept += -(-tile // 64)  # a tile's, per pixel
     per_pixel = BYTES_PER_PIXEL + kept + HOST_BYTES_PER_PIXEL
     maps = lights * config.shadow_map_resolution**2 * (8 if config.reuse_static else 4)
     return w * h * per_pixel + maps

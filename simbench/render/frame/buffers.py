@@ -12,7 +12,7 @@ from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.lbvh import Beam
 from simbench.render.frame.pixel_list import PixelList
 from simbench.render.frame.types import HYBRID, Hit, PathWork, PinholeView, RayWork
-from simbench.render.passes.raster import TILE, GBuffer
+from simbench.render.passes.raster import TILE, GBuffer, tile_of
 from simbench.render.passes.shading import Lighting
 from simbench.render.passes.shadows import TAPS_OFF_MAP, map_taps_tiles_drawn
 
@@ -201,7 +201,7 @@ def kept_ray_below(kept: KeptTiles, ray: int, pixel: int) -> int:
     (KeptTiles.below; the root where the tiles are not kept)."""
     if kept.color.shape[0] <= 1:
         return 0
-    return kept.below[ray, ((pixel // kept.width) // TILE) * kept.tiles_x + (pixel % kept.width) // TILE]
+    return kept.below[ray, tile_of(pixel, kept.width, kept.tiles_x)]
 
 
 @dataclass

@@ -35,6 +35,7 @@ from simbench.render.passes.raster import (
     resolves_pixel,
     stored_surface,
     surface_point,
+    tile_of,
     write_background,
 )
 from simbench.render.passes.shading import DIRECT_SHADING, Lighting
@@ -112,7 +113,7 @@ def _direct_kernel_for(shadow_mode: int) -> wp.Kernel:
         y0 = (t // view.width) * TILE
         over_kept = fragments.was_dirty.shape[0] > 0
         kept = not resolves_pixel(fragments, y0 * view.width + x, view.width)  # the column lies in one tile
-        if kept and tile_holds(kept_tiles, (y0 // TILE) * kept_tiles.tiles_x + x // TILE):
+        if kept and tile_holds(kept_tiles, tile_of(y0 * view.width + x, view.width, kept_tiles.tiles_x)):
             for y in range(y0, wp.min(y0 + TILE, view.height)):
                 direct[y * view.width + x] = kept_tiles.color[y * view.width + x]
             return

@@ -204,5 +204,6 @@ def classify_kept_tiles(inputs: FrameInputs, fragments: FrameFragments, width: i
     device = tiles.color.device
     wp.launch(_tile_candidates_kernel, tiles.may_hold.shape[0], inputs=[width, int(shown), fragments],
               outputs=[tiles], device=device)
-    wp.launch(_tile_tests_kernel, tiles.work.shape, inputs=[inputs.geometry, inputs.light], outputs=[tiles],
-              device=device)
+    if shown:  # else no tile holds, and no kept ray starts from a tile's node (the fallback's start at the root)
+        wp.launch(_tile_tests_kernel, tiles.work.shape, inputs=[inputs.geometry, inputs.light], outputs=[tiles],
+                  device=device)
