@@ -30,7 +30,7 @@ def plant_slowdown(fraction: float) -> None:
     read_back = Simulation.finish_render
 
     def slower(sim: Simulation, renderer=None):
-        if sim._wall_ms is None:  # the frame's first read-back ends its wall time
+        if sim._wall_ms is None:  # the first in a frame ends its wall time
             now = time.perf_counter()
             deadline = now + fraction * (now - sim._frame_start)
             while time.perf_counter() < deadline:

@@ -63,8 +63,9 @@ class Simulation:
     `finish_render` for each, `end_frame`; `step` is that for one renderer. With `physics.overlap` the
     physics of the next frame runs in `physics_ahead`, while the device renders this frame (MuJoCo C
     on the host; MJWarp and the FEM on a second stream of a CUDA device, ordered against the vertex
-    writes by events), and the frame is timed by the wall clock from its start to its first renderer's
-    counters. Without, the physics runs in `begin_frame` and the frame is the sum of its stages
+    writes by events), and the frame is timed by the wall clock from its start until its first renderer's
+    image and the physics stepped ahead are done (the counters' read-back after it serves the figures,
+    not the frame). Without, the physics runs in `begin_frame` and the frame is the sum of its stages
     (physics + vertices + render). Each stage is timed where it runs."""
 
     def __init__(self, scene: Scene, implementation: str = "simbench", render_graph: bool = False):
@@ -79,6 +80,8 @@ class Simulation:
         self.timer = PassTimer(scene.device)
         on_host = self.backend.on_host
         self.physics_timer = PassTimer(wp.get_device("cpu") if on_host else scene.device)
+        # on a CUDA device, recorded after each render: the host waits for it, not for the counters
+        self._rendered = wp.Event(scene.device) if scene.device.is_cuda else None
         self._stream = None  # overlap on a CUDA device: the device physics' own stream and its two events
         if self.overlap and not on_host and scene.device.is_cuda:
             self._stream = wp.Stream(scene.device)
@@ -152,6 +155,8 @@ class Simulation:
             renderer.render_graph()
         else:
             renderer.render(HYBRID)
+        if self._rendered:
+            wp.record_event(self._rendered)
 
     def physics_ahead(self) -> None:
         """With overlap, the next frame's physics while the device renders this frame; what it finds is
@@ -169,12 +174,15 @@ class Simulation:
         self._stepped_ahead = True
 
     def finish_render(self, renderer: HybridRenderer | None = None) -> FrameStats:
-        """The counters and pass times of `renderer`'s render (a read-back that waits for the device, the
-        physics stepped ahead included); the first in a frame ends the frame's wall time."""
-        stats = (renderer or self.renderer).stats()
+        """The counters and pass times of `renderer`'s render (a read-back). The first in a frame ends
+        the frame's wall time before it, once the image and the physics stepped ahead are done."""
         if self._wall_ms is None:
+            if self._rendered:
+                wp.synchronize_event(self._rendered)
+            if self._stream:
+                wp.synchronize_event(self._physics_done)
             self._wall_ms = (time.perf_counter() - self._frame_start) * 1e3
-        return stats
+        return (renderer or self.renderer).stats()
 
     def render(self, renderer: HybridRenderer | None = None) -> FrameStats:
         """Render the current state with `renderer` and read its counters and pass times."""

@@ -189,7 +189,7 @@ def markdown(table: dict) -> str:
         "each timed where it runs; *frame* = physics + vertices + render (the stages run one after another), "
         "except where *physics* says *overlapped*: the physics steps the next frame (MuJoCo C on the host, "
         "MJWarp and the FEM on a second stream) while the device renders this one, and *frame* is the wall time "
-        "from the frame's start to its counters read back, "
+        "from the frame's start until its image and the physics stepped ahead are done, "
         "over the frames this implementation drew first. "
         "The speed-ups divide the paper's time by our render, then by our whole frame. *Cached render* (our "
         "rows) is the same frame drawn over the static list's kept layers and answers (render.reuse_static: "

@@ -5,7 +5,8 @@
   by PLOC clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes
   (`render.bvh.builder`).
 - `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids),
-  by H-PLOC (hploc.py): PLOC's tree quality in one launch.
+  by Karras' build (build.py): H-PLOC's trees cost less to trace, but its top levels merge on one
+  thread each, which costs a GPU more than the whole frame it saves (docs/lbvh.md).
 - `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer, with
   Warp's default builder; `wp.Mesh:lbvh`, `wp.Mesh:sah`, `wp.Mesh:cubql` name the builder
   (`bvh_constructor`). Warp builds lbvh and cuBQL trees on CUDA devices only.
@@ -305,7 +306,7 @@ class TwoTreesRefit:
 
 
 class OneTreeRebuilt:
-    """`rebuild`: our LBVH over one list of the whole scene, rebuilt every frame by H-PLOC (what the
+    """`rebuild`: our LBVH over one list of the whole scene, rebuilt every frame by Karras (what the
     paper avoids); its ids are already global, so it takes the static slot and the dynamic one is empty."""
 
     implementation = "rebuild"
@@ -327,7 +328,7 @@ class OneTreeRebuilt:
         wp.launch(_union_indices_kernel, d.indices.shape[0], inputs=[d.indices, s.num_vertices, s.indices.shape[0]],
                   outputs=[union_indices], device=dev)
         self._copy_dynamic()
-        self.union_bvh = LBVH(self.union_points, union_indices, builder="hploc")
+        self.union_bvh = LBVH(self.union_points, union_indices, builder="karras")
         self._empty = _empty_tree(dev)
         g.backend, g.static_bvh, g.dynamic_bvh = _LBVH, self.union_bvh.view, self._empty.view
 

@@ -57,9 +57,11 @@ _KEPT_LIGHT, _KEPT_HIT_LIGHT = _AT["kept_light"], _AT["kept_hit_light"]
 _HELD, _TILE_WORK = _AT["held"], _AT["tile_work"]
 # Which list the frame's reflection rays were traced for (FrameCounters.read's `traced`)
 NO_LIST, FAILURES, KEPT_LIST = 0, 1, 2
-# The reduction's threads: enough to fill a GPU; on the CPU, where threads run one after another, few,
-# since each pays for its own totals.
-_THREADS = {True: 4096, False: 16}
+# The reduction's threads. On a GPU each thread's pixels are a chain of dependent reads, so it takes
+# many threads (about one per SSR warp at 1080p) to hide their latency: with a warp per SM it took
+# longer than the frame (stats_ms in benchmarks/results/render_h200_*_2026-12-24.json). On the CPU,
+# where threads run one after another, few, since each pays for its own totals.
+_THREADS = {True: 65536, False: 16}
 _Counts = wp.types.vector(length=_NUM_COUNTS, dtype=wp.int64)
 
 
