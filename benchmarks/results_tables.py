@@ -53,30 +53,30 @@ def _source(*names: str) -> str:
 
 def whole_frame(*tables: str) -> str:
     """One row per table row of our implementation: render, physics, vertices, frame and speed-ups."""
+    loaded = [_load(f"{name}/table.json") for name in tables]
+    ours = [r for table in loaded for r in table["rows"] if r["implementation"] == "simbench"]
+    kept = any("cached_mean_ms" in r for r in ours)  # the frame over kept static layers and answers beside it
     lines = _header(
         "objects",
         "physics",
         "render (ms)",
+        *(["render over kept static (ms)"] if kept else []),
         "physics (ms)",
         "vertices (ms)",
         "frame (ms)",
         "frame vs paper CUDA / OptiX",
         "render vs paper CUDA / OptiX",
     )
-    metas = []
-    for name in tables:
-        table = _load(f"{name}/table.json")
-        metas.append(table["meta"])
-        for r in table["rows"]:
-            if r["implementation"] != "simbench":
-                continue
-            lines.append(
-                f"| {r['objects']} | {r['physics']}{', overlapped' if r.get('overlap') else ''} | "
-                f"{r['mean_ms']:.2f} | {r['physics_ms']:.2f} | "
-                f"{r['vertices_ms']:.3f} | {r['frame_ms']:.2f} | {_x(r['frame_speedup_vs_cuda'])} / "
-                f"{_x(r['frame_speedup_vs_optix'])} | {_x(r['speedup_vs_cuda'])} / "
-                f"{_x(r['speedup_vs_optix'])} |"
-            )
+    metas = [table["meta"] for table in loaded]
+    for r in ours:
+        cached = [f"{r['cached_mean_ms']:.2f}" if "cached_mean_ms" in r else "–"] if kept else []
+        lines.append(
+            f"| {r['objects']} | {r['physics']}{', overlapped' if r.get('overlap') else ''} | "
+            f"{r['mean_ms']:.2f} | " + "".join(f"{c} | " for c in cached) + f"{r['physics_ms']:.2f} | "
+            f"{r['vertices_ms']:.3f} | {r['frame_ms']:.2f} | {_x(r['frame_speedup_vs_cuda'])} / "
+            f"{_x(r['frame_speedup_vs_optix'])} | {_x(r['speedup_vs_cuda'])} / "
+            f"{_x(r['speedup_vs_optix'])} |"
+        )
     m = metas[0]
     lines += _footer(
         m,
@@ -429,10 +429,16 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-16.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,
-    "frame_table1": lambda: whole_frame(
-        f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-16", f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-16"
-    ),
-    "frame_table2": lambda: whole_frame(f"table2_teapots_{H200}_1920x1080_2026-12-16"),
+    "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_sequential_{H200}_1920x1080_2026-12-24",
+                                        f"table1_bunnies_mujoco_warp_sequential_{H200}_1920x1080_2026-12-24"),
+    "frame_table2": lambda: whole_frame(f"table2_teapots_sequential_{H200}_1920x1080_2026-12-24"),
+    "frame_overlapped": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-24",
+                                            f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-24",
+                                            f"table2_teapots_{H200}_1920x1080_2026-12-24"),
+    "render_goals_h200": lambda: render_goals([
+        ("kept tiles' tests bounded, kept rays walking from their tile's node",
+         "render_h200_warp1.20.1_1920x1080_2026-12-24.json",
+         "render_h200_warp1.20.1_1920x1080_2026-12-24_reuse_static.json")], (0.5, 0.25)),
     "fem_solvers": lambda: fem_solvers(f"physics_backends_{H200}_2026-12-16_run1.json"),
     "fem_versions_cpu": lambda: fem_versions([
         ("an SVD a pass", "physics_fem_cpu2_warp1.20.1_2026-12-16_svd_nocull.json"),
