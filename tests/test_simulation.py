@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -82,6 +83,33 @@ def test_overlapped_physics_draws_the_same_frames(device, tmp_path):
     for i in range(5):
         name = f"frames/frame_{i:04d}.png"
         assert np.array_equal(iio.imread(tmp_path / "a" / name), iio.imread(tmp_path / "b" / name))
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_a_frames_time_ends_before_its_counters_are_read(device, overlap, monkeypatch):
+    """The frame's wall time (overlapped) ends once its image and the physics stepped ahead are done: the
+    counters' read-back, which the figures need and the frame does not, starts after it; in turn the frame
+    is its stages' sum, which leaves the read-back out too."""
+    sets = (f"physics.overlap={str(overlap).lower()}",)
+    scenario = load_scenario("bunnies", Overrides(count=2, resolution=(16, 9), sets=sets))
+    sim = Simulation(build_scene(scenario, device))
+    read_at = []
+    read_counters = sim.renderer.stats
+
+    def stats():
+        read_at.append(time.perf_counter())
+        return read_counters()
+
+    monkeypatch.setattr(sim.renderer, "stats", stats)
+    for _ in range(2):
+        ms = sim.step()
+        stages = ms["physics"] + ms["vertices"] + ms["render"]
+        if overlap:
+            assert sim._frame_start + ms["frame"] / 1e3 <= read_at[-1]
+            assert ms["frame"] >= stages  # on the CPU nothing runs at once
+        else:
+            assert ms["frame"] == pytest.approx(stages)
+    sim.close()
 
 
 def test_cli_run_exploding_state_gives_one_line_and_keeps_metrics(device, tmp_path):
