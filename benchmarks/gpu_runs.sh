@@ -2,7 +2,7 @@
 # The GPU measurements behind benchmarks/results, one stage per call (each fits a 10-minute slot):
 #   bash benchmarks/gpu_runs.sh STAGE OUT_DIR
 #   (several stages in one call, each under a time limit: benchmarks/gpu_session.sh)
-#   STAGE: physics | fem | physics2000 | render | render_goals | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
+#   STAGE: physics | fem | physics2000 | render | render_goals | frame_phases | shadows | table1 | table2 | large | large_mujoco | large_mujoco_warp | bench |
 #          bvh | pile | tuning | ab
 # The tables of bunnies run once per rigid backend (MuJoCo C, MJWarp), into OUT_DIR/table_*_BACKEND.
 # A table stage resumes from OUT_DIR/table_* if an earlier, interrupted call left rows there.
@@ -35,6 +35,8 @@ case "$stage" in
       --out "$out/render.json"
     python3 benchmarks/render.py --device cuda --frames 100 --kernels --cases "" --set render.reuse_static=true \
       --timing-cases $cases --out "$out/render_reuse_static.json" ;;
+  frame_phases)  # where a frame's wall time goes on the host, overlapped and in turn (MuJoCo C, the FEM)
+    python3 benchmarks/frame_phases.py --device cuda --out "$out/frame_phases.json" ;;
   shadows)  # the frame with shadow maps and with hybrid shadows, and (maps) with flat shading
     cases=bunnies:5,bunnies:30,teapots:5,teapots:30,mirrors:4
     python3 benchmarks/render.py --device cuda --frames 50 --cases "" --timing-cases $cases --shadows map,hybrid \

@@ -125,3 +125,26 @@ def test_kernel_tuning_launches_every_variant_on_a_real_frames_buffers(tmp_path)
     kernels = {(r["scenario"], r["count"], r["kernel"]) for r in results}
     assert len(kernels) == 3 * 3 and all(r["ms"] > 0 for r in results)
     assert {r["kernel"] for r in results} == {"ssr", "direct", "fallback"}
+
+
+def test_frame_phases_splits_each_frame_at_the_end_of_its_wall_time(tmp_path):
+    """benchmarks/frame_phases.py times a frame's calls on the host, overlapped and in turn: on the CPU,
+    where every launch runs as it is made, the phases up to the end of the wall time add up to it, and
+    the counters' read-back comes after it."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "frame_phases.py"
+    out = tmp_path / "phases.json"
+    result = subprocess.run([sys.executable, str(script), "--device", "cpu", "--cases", "bunnies:2",
+                             "--resolution", "16x9", "--frames", "3", "--warmup", "1", "--out", str(out)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+    cases = json.loads(out.read_text())["cases"]
+    assert [(c["scenario"], c["count"], c["overlap"]) for c in cases] == [("bunnies", 2, True), ("bunnies", 2, False)]
+    for case in cases:
+        host, figures = case["host_ms"], case["figures_ms"]
+        assert all(v >= 0.0 for v in host.values()) and host["read_back"] > 0.0
+        if case["overlap"]:  # medians of each phase: their sum is near the median frame, not equal to it
+            assert figures["frame"] == pytest.approx(sum(host[k] for k in ("begin", "enqueue", "ahead", "wait")),
+                                                     rel=0.5)
+        assert host["enqueue"] >= figures["render"]  # the CPU renders as the launches are made
