@@ -233,9 +233,13 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
 
 
 def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
-    """The fragment kernel. Its threads stride over the (triangle, tile) items or, `in_blocks`, each takes
-    a block of consecutive items (types.threads_take_blocks): then an item's triangle is the last item's
-    or a later one, found by stepping on rather than by a search."""
+    """The fragment kernel. Its threads stride over the rows of the (triangle, tile) items, a row of a
+    tile each: a GPU's threads each waiting on a whole tile's pixels in turn would keep too few in
+    flight. Or, `in_blocks`, each takes a block of consecutive items, whole tiles
+    (types.threads_take_blocks): then an item's triangle is the last item's or a later one, found by
+    stepping on rather than by a search."""
+    rows = TILE if in_blocks else 1  # a unit of work: a tile's rows from one of them
+    units_per_item = TILE // rows
 
     @wp.kernel
     def _fragment_kernel(
@@ -254,11 +258,12 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         depth_bits: wp.array(dtype=wp.uint32),
         work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tiles, pixels tested, fragments written
     ):
-        """Each thread takes its share of the (triangle, tile) items and tests the tile's pixels that lie
-        in the triangle's pixel box, row by row; a fragment goes into `fragments` as a (depth, global
-        triangle) key or, `depth_only`, into `depth_bits` as its depth."""
+        """Each thread takes its share of the (triangle, tile) items' rows and tests the pixels of those
+        rows that lie in the triangle's pixel box; a fragment goes into `fragments` as a (depth, global
+        triangle) key or, `depth_only`, into `depth_bits` as its depth. An item counts as a tile where
+        its first row is tested."""
         tile_offset = setup.tile_offset
-        total = tile_offset[count - 1] + setup.tile_count[count - 1]
+        total = (tile_offset[count - 1] + setup.tile_count[count - 1]) * wp.static(units_per_item)
         share = thread_share(wp.tid(), total, work.shape[1], wp.static(int(in_blocks)))  # a thread a column of work
         tiles = int(0)
         tested = int(0)
@@ -272,8 +277,11 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         e2 = wp.vec3()
         n = wp.vec3()
         plane = float(0.0)
-        for item in range(share[0], share[1], share[2]):
-            tiles += 1
+        for unit in range(share[0], share[1], share[2]):
+            item = unit // wp.static(units_per_item)
+            first_row = (unit % wp.static(units_per_item)) * wp.static(rows)
+            if first_row == 0:
+                tiles += 1
             if wp.static(in_blocks) and tri >= 0:
                 while tri + 1 < count and tile_offset[tri + 1] <= item:
                     tri += 1
@@ -294,7 +302,8 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
             tx = box[0] + k % w
             ty = pixels[1] // TILE + k // w
             columns = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
-            for py in range(wp.max(ty * TILE, pixels[1]), wp.min(ty * TILE + TILE, pixels[3] + 1)):
+            row = ty * TILE + first_row
+            for py in range(wp.max(row, pixels[1]), wp.min(row + wp.static(rows), pixels[3] + 1)):
                 y = float(py) + 0.5
                 span = _row_span(e0, y, columns[0], columns[1])
                 span = _row_span(e1, y, span[0], span[1])
