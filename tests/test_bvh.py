@@ -320,6 +320,31 @@ def test_clustered_trees_cost_less_than_karras_trees_on_the_scenes(device):
             assert hploc < 1.05 * ploc, (name, ploc, hploc)
 
 
+@pytest.mark.parametrize("lanes", [8, 32])
+def test_h_plocs_blocks_of_lanes_build_the_tree_one_thread_builds(device, monkeypatch, lanes):
+    """On a GPU a block of threads shares each node's merging (hploc.py); on the CPU its lanes run as
+    fibers that switch at its barriers (wp.config.enable_cpu_blocks), and the tree is the one a lone
+    thread per block builds, node for node."""
+    import functools
+
+    from simbench.render.bvh import hploc
+    from simbench.render.bvh import lbvh as bvh_module
+    from simbench.scenario import Overrides, load_scenario
+    from simbench.scene import build_scene
+
+    if device.is_cuda:
+        pytest.skip("the lanes' barrier runs fibers on the CPU; a GPU runs its blocks of LANES anyway")
+    dynamic = build_scene(load_scenario("bunnies", Overrides(count=5)), device).render.dynamic
+    alone = LBVH(dynamic.points, dynamic.indices, builder="hploc")
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    monkeypatch.setattr(bvh_module, "build_hploc_hierarchy",
+                        functools.partial(hploc.build_hploc_hierarchy, lanes=lanes))
+    shared = LBVH(dynamic.points, dynamic.indices, builder="hploc")
+    for name in ("child_box", "internal_slot", "leaf_slot"):
+        a, b = getattr(alone, name).numpy(), getattr(shared, name).numpy()
+        assert np.array_equal(a["child"] if name == "child_box" else a, b["child"] if name == "child_box" else b), name
+
+
 @pytest.mark.parametrize("builder", ["ploc", "hploc"])
 def test_a_clustered_tree_too_deep_for_the_stack_falls_back_to_karras(device, rng, monkeypatch, builder):
     from simbench.render.bvh import lbvh as bvh_module
