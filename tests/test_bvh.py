@@ -325,10 +325,7 @@ def test_h_plocs_blocks_of_lanes_build_the_tree_one_thread_builds(device, monkey
     """On a GPU a block of threads shares each node's merging (hploc.py); on the CPU its lanes run as
     fibers that switch at its barriers (wp.config.enable_cpu_blocks), and the tree is the one a lone
     thread per block builds, node for node."""
-    import functools
-
     from simbench.render.bvh import hploc
-    from simbench.render.bvh import lbvh as bvh_module
     from simbench.scenario import Overrides, load_scenario
     from simbench.scene import build_scene
 
@@ -337,8 +334,7 @@ def test_h_plocs_blocks_of_lanes_build_the_tree_one_thread_builds(device, monkey
     dynamic = build_scene(load_scenario("bunnies", Overrides(count=5)), device).render.dynamic
     alone = LBVH(dynamic.points, dynamic.indices, builder="hploc")
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
-    monkeypatch.setattr(bvh_module, "build_hploc_hierarchy",
-                        functools.partial(hploc.build_hploc_hierarchy, lanes=lanes))
+    monkeypatch.setattr(hploc, "LANES", lanes)
     shared = LBVH(dynamic.points, dynamic.indices, builder="hploc")
     for name in ("child_box", "internal_slot", "leaf_slot"):
         a, b = getattr(alone, name).numpy(), getattr(shared, name).numpy()

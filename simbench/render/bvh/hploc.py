@@ -270,13 +270,13 @@ def _hploc_kernel(
 
 
 def build_hploc_hierarchy(points: wp.array, indices: wp.array, keys: wp.array, leaf_triangle: wp.array,
-                          scratch: HPLOCScratch, tree: Hierarchy, lanes: int | None = None) -> None:
+                          scratch: HPLOCScratch, tree: Hierarchy) -> None:
     """The n - 1 internal nodes over the n Morton-ordered leaves (`keys[:n]` sorted, `leaf_triangle`
-    their triangles), in one launch. n >= 2. `lanes`: a block's threads (default LANES on a GPU, 1 on
-    the CPU, where more run as fibers under wp.config.enable_cpu_blocks)."""
+    their triangles), in one launch. n >= 2. A block has LANES threads on a GPU, and on the CPU one, or
+    LANES fibers under wp.config.enable_cpu_blocks."""
     n = leaf_triangle.shape[0]
     device = points.device
-    lanes = lanes or (LANES if device.is_cuda else 1)
+    lanes = LANES if device.is_cuda or wp.config.enable_cpu_blocks else 1
     scratch.next_node.fill_(1)
     wp.launch(_hploc_kernel, (scratch.group_state.shape[0], lanes), inputs=[points, indices, keys, leaf_triangle, n,
                                                                           lanes],
