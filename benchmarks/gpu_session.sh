@@ -2,7 +2,7 @@
 # Several gpu_runs.sh stages in one device call, each under its own time limit, so that one call's
 # slot (10 minutes) is used fully and a stage that overruns still leaves the others' results:
 #   bash benchmarks/gpu_session.sh OUT_DIR STAGE:SECONDS [STAGE:SECONDS ...]
-# STAGE `tests` runs the BVH, FEM, frame-loop and renderer tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where
+# STAGE `tests` runs the rasterizer, BVH, FEM, frame-loop and renderer tests on the GPU (SIMBENCH_TEST_DEVICE=cuda), where
 # threads and streams really run at once (GPU_TESTS_K=EXPR: only those pytest -k selects). The stages' output goes to OUT_DIR/stages.log; their JSON results land in OUT_DIR
 # and the table folders are packed into OUT_DIR/tables.tgz, since a device call brings back few files.
 # A kernel cache carried as .dev/kc (benchmarks/kernel_cache.py build .dev/kc) is used from a writable
@@ -20,7 +20,7 @@ for item in "$@"; do
   start=$(date +%s)
   if [ "$stage" = tests ]; then
     SIMBENCH_TEST_DEVICE=cuda timeout "$seconds" python3 -m pytest -v --maxfail=3 -p no:cacheprovider \
-      -k "${GPU_TESTS_K:-}" tests/test_bvh.py tests/test_fem.py tests/test_simulation.py \
+      -k "${GPU_TESTS_K:-}" tests/test_raster.py tests/test_bvh.py tests/test_fem.py tests/test_simulation.py \
       tests/test_rigid_warp.py tests/test_render.py tests/test_shadows.py tests/test_stages.py >"$out/stage.log" 2>&1
   else
     timeout "$seconds" bash benchmarks/gpu_runs.sh "$stage" "$out/work" >"$out/stage.log" 2>&1
