@@ -23,13 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from measure import cases_arg
 
-from simbench.cli import OneLineParser, resolution_arg, run_reporting
+from simbench.cli import OneLineParser, int_at_least, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
 from simbench.scenario import Overrides, load_scenario
 from simbench.scene import build_scene
-from simbench.simulation import Simulation, check_limits
+from simbench.simulation import Simulation, check_limits, sequential_frame_ms
 
 CASES = "bunnies:5,bunnies:30,teapots:5,teapots:30"
 PHASES = ("begin", "enqueue", "ahead", "wait", "read_back", "end")
@@ -51,7 +51,7 @@ def frame_phases(sim: Simulation) -> tuple[dict[str, float], dict[str, float]]:
     t4 = sim._frame_start + sim._wall_ms / 1e3  # the wall time's end: the image and the physics ahead done
     host = {name: (b - a) * 1e3 for name, a, b in zip(PHASES, (t0, t1, t2, t3, t4, t5), (t1, t2, t3, t4, t5, t6))}
     figures = {"physics": ms["physics"], "vertices": ms["vertices"], "render": stats.ms["frame"]}
-    figures["frame"] = ms["frame"] if sim.overlap else sum(figures.values())
+    figures["frame"] = ms["frame"] if sim.overlap else sequential_frame_ms(**figures)
     return host, figures
 
 
@@ -80,8 +80,8 @@ def main() -> int:
     p.add_argument("--device", default=None, help="Warp device (default: CUDA if present, else the CPU)")
     p.add_argument("--cases", type=cases_arg, default=CASES, help="SCENARIO:COUNT, comma-separated")
     p.add_argument("--resolution", type=resolution_arg, default="1920x1080")
-    p.add_argument("--frames", type=int, default=100, help="frames measured per case and mode")
-    p.add_argument("--warmup", type=int, default=5, help="frames before measuring")
+    p.add_argument("--frames", type=int_at_least(1), default=100, help="frames measured per case and mode")
+    p.add_argument("--warmup", type=int_at_least(0), default=5, help="frames before measuring")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scenario key for every case")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()

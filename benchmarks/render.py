@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from measure import cases_arg, graph_samples, summary, wall_samples
 
 from simbench import metrics
-from simbench.cli import OneLineParser, resolution_arg, run_reporting
+from simbench.cli import OneLineParser, int_at_least, resolution_arg, run_reporting
 from simbench.device import init_device
 from simbench.files import write_json
 from simbench.provenance import provenance
@@ -127,7 +127,7 @@ def main() -> int:
     p.add_argument("--device", default=None)
     p.add_argument("--quality-resolution", type=resolution_arg, default="1280x720")
     p.add_argument("--timing-resolution", type=resolution_arg, default="1920x1080")
-    p.add_argument("--frames", type=int, default=50)
+    p.add_argument("--frames", type=int_at_least(1), default=50)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--images", type=Path, default=None, help="folder for a few example PNGs")
     p.add_argument("--cases", type=cases_arg, default=",".join(f"{n}:{c}" for n, c in CASES),

@@ -52,6 +52,7 @@ from simbench.physics.types import Problem
 from simbench.scenario import Scenario
 from simbench.scene import PhysicsScene, quat_to_matrix
 from simbench.shapes import template_mesh
+from simbench.sync import block_barrier
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -129,14 +130,6 @@ def _finish_substep_kernel(
         _predict_node(i, model, params, 1 - box_set, state, scratch)
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-__syncthreads();
-#endif
-""")
-def _block_barrier(): ...  # the block's earlier writes are visible to all its threads (one thread on the CPU)
-
-
 @wp.kernel
 def _object_substep_kernel(
     # Model:
@@ -164,19 +157,19 @@ def _object_substep_kernel(
         for b in range(2):
             scratch.bounds_lower[b, obj] = wp.vec3(wp.inf)
             scratch.bounds_upper[b, obj] = wp.vec3(-wp.inf)
-    _block_barrier()
+    block_barrier()
     for i in range(first_node + lane, first_node + model.nodes_per_object, lanes):
         if finish_previous != 0:
             _finish_node(i, params.dt, state, scratch)
         _predict_node(i, model, params, box_set, state, scratch)
-    _block_barrier()
+    block_barrier()
     for k in range(passes):
         for t in range(first_tet + lane, first_tet + model.tets_per_object, lanes):
             jacobi_tet(t, model, jacobi, params.dt, int(k == 0), state, scratch)
-        _block_barrier()
+        block_barrier()
         for i in range(first_node + lane, first_node + model.nodes_per_object, lanes):
             gather_node(i, jacobi, scratch, state)
-        _block_barrier()
+        block_barrier()
 
 
 @wp.kernel

@@ -38,14 +38,6 @@ return x == 0ull ? 64 : __builtin_clzll(x);
 def _clz64(x: wp.uint64) -> int: ...
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-__threadfence();
-#endif
-""")
-def threadfence(): ...  # this thread's earlier writes are visible device-wide before its later ones
-
-
 @wp.func
 def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
     """Half a box's surface area (xy + yz + zx), the SAH's measure; 0 for an empty box."""

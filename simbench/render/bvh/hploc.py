@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import warp as wp
 
-from simbench.render.bvh.build import Hierarchy, half_area, link_children, prefix_length, threadfence
+from simbench.render.bvh.build import Hierarchy, half_area, link_children, prefix_length
 from simbench.render.bvh.triangles import indexed_triangle
+from simbench.sync import block_barrier, threadfence
 
 wp.set_module_options({"enable_backward": False})  # nothing here is differentiated
 
@@ -56,16 +57,6 @@ return a.data[i];
 #endif
 """)
 def _load_l2_vec3(a: wp.array(dtype=wp.vec3), i: int) -> wp.vec3: ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-__syncthreads();
-#else
-wp_cpu_tile_sync();
-#endif
-""")
-def _block_barrier(): ...  # the block's earlier writes are visible to all its threads (on the CPU: its fibers')
 
 
 # A group's state (HPLOCScratch.group_state), which its lane 0 writes and every lane reads after a barrier
@@ -227,14 +218,14 @@ def _hploc_kernel(
         while climbing:
             if lane == 0:
                 _arrive(group, keys, n, scratch)
-            _block_barrier()
+            block_barrier()
             go = state[group, _GO]
             first = state[group, _FIRST]
             last = state[group, _LAST]
             split = state[group, _SPLIT]
             left_count = state[group, _LEFT]
             m = state[group, _COUNT]
-            _block_barrier()  # every lane has read the state before lane 0 writes it again
+            block_barrier()  # every lane has read the state before lane 0 writes it again
             if go == 0:
                 climbing = False  # first child here: the sibling's block carries on
             else:
@@ -243,16 +234,16 @@ def _hploc_kernel(
                     ids[group, k] = _load_l2_int(scratch.cluster, src)
                     lower[group, k] = _load_l2_vec3(scratch.cluster_lower, src)
                     upper[group, k] = _load_l2_vec3(scratch.cluster_upper, src)
-                _block_barrier()
+                block_barrier()
                 root = first == 0 and last == n - 1
                 target = wp.where(root, 1, KEEP)
                 while m > target:
                     for a in range(lane, m, lanes):
                         scratch.group_nearest[group, a] = _nearest(group, a, m, scratch)
-                    _block_barrier()
+                    block_barrier()
                     if lane == 0:
                         state[group, _COUNT] = _merge_mutual_pairs(group, m, target, root, scratch, tree)
-                    _block_barrier()
+                    block_barrier()
                     m = state[group, _COUNT]
                 if root:
                     if lane == 0:
@@ -266,7 +257,7 @@ def _hploc_kernel(
                     if lane == 0:
                         scratch.cluster_count[first] = m
                     threadfence()
-                    _block_barrier()  # every lane's writes are out before lane 0 arrives at the parent
+                    block_barrier()  # every lane's writes are out before lane 0 arrives at the parent
 
 
 def build_hploc_hierarchy(points: wp.array, indices: wp.array, keys: wp.array, leaf_triangle: wp.array,

@@ -33,11 +33,12 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from simbench.render.bvh.build import half_area, hierarchy, karras_hierarchy, morton_order, threadfence
+from simbench.render.bvh.build import half_area, hierarchy, karras_hierarchy, morton_order
 from simbench.render.bvh.hploc import build_hploc_hierarchy, hploc_scratch
 from simbench.render.bvh.ploc import PLOCBuffers, build_ploc_hierarchy
 from simbench.render.bvh.triangles import indexed_triangle
 from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, Hit, Ray
+from simbench.sync import threadfence
 
 wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
