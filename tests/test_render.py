@@ -304,20 +304,26 @@ def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_p
     equal, bit for bit, those of the same frame through SSR, the fallback and compose, as the objects
     move over the kept pixels; its rays are those of the pixels outside the tiles that showed their kept
     image (kept_tiles.py), their walks of the dynamic tree shorter, started where their tile's beam
-    says. A scene whose dynamic objects reflect never takes that path."""
+    says, and none where it reaches no leaf. A scene whose dynamic objects reflect never takes that path."""
     # maps of 512 texels: at this size a tile's lookups read few enough of their tiles to be checked
     sim = Simulation(build_scene(load_scenario("bunnies", Overrides(
         count=4, resolution=(W, H), seed=1, sets=("render.reuse_static=true", "render.shadow_map_resolution=512"))),
         device))
     renderer = sim.renderer
     assert renderer.inputs.reflections_all_kept
-    covered, held, walked = [], [], []
+    covered, held, walked, skipped = [], [], [], []
     for _ in range(3):
         sim.step()
         listed = sim.stats
         image, status = renderer.image.numpy().copy(), renderer.status.numpy().copy()
         tiles = renderer.inputs.tiles
         holds = tiles.holds.numpy().copy()
+        # a kept ray whose tile's beam reaches no leaf of the dynamic tree walks none of its nodes
+        kept_list = renderer.frame.kept_pixels
+        entries = kept_list.count.numpy()[0]
+        ys, xs = np.divmod(kept_list.pixels.numpy()[:entries], W)
+        rays, nodes = renderer.frame.fallback_work.numpy()[:entries, :2].T
+        skipped.append(((holds[(ys // 8) * tiles.tiles_x + xs // 8] == 0) & (rays > 0) & (nodes == 0)).sum())
         renderer.inputs.reflections_all_kept = False  # the same frame through every pass
         renderer.render(HYBRID)
         passes = renderer.stats()
@@ -343,6 +349,7 @@ def test_a_frame_of_kept_reflections_alone_traces_its_list_and_composes_as_the_p
     assert any(covered)  # some kept pixel shows a bunny now, and reflects nothing
     assert min(held) > 0.1 and max(held) < 0.9  # some tiles showed their kept image, others did not
     assert all(listed <= passes for listed, passes in walked) and any(listed < passes for listed, passes in walked)
+    assert max(skipped) > 0
     reflecting = build_scene(load_scenario("reflective_bunnies", Overrides(
         count=2, resolution=(W, H), sets=("render.reuse_static=true",))), device)
     assert not HybridRenderer(reflecting.render).inputs.reflections_all_kept

@@ -164,7 +164,8 @@ class KeptTiles:
     # visited, map tile flags read, beams and rectangles read
     work: wp.array2d(dtype=wp.vec4i)
     # [ray of the path, tile]: this frame's internal node of the dynamic tree that every dynamic triangle
-    # the tile's rays can hit lies under (lbvh.beam_reaches_leaf): where their walks start
+    # the tile's rays can hit lies under (lbvh.beam_reaches_leaf), where their walks start; NO_DYNAMIC_HIT
+    # where they can hit none
     below: wp.array2d(dtype=wp.int32)
     tiles_x: int
     width: int  # of the frame, in pixels
@@ -195,10 +196,13 @@ def tile_holds(kept: KeptTiles, tile: int) -> bool:
     return kept.color.shape[0] > 1 and kept.holds[tile] != 0
 
 
+NO_DYNAMIC_HIT = -1  # KeptTiles.below where a tile's beam reaches no dynamic triangle: its rays trace nothing
+
+
 @wp.func
 def kept_ray_below(kept: KeptTiles, ray: int, pixel: int) -> int:
     """The dynamic tree's node under which ray `ray` of a pixel's kept path can hit anything in this frame
-    (KeptTiles.below; the root where the tiles are not kept)."""
+    (KeptTiles.below: NO_DYNAMIC_HIT where none; the root where the tiles are not kept)."""
     if kept.color.shape[0] <= 1:
         return 0
     return kept.below[ray, tile_of(pixel, kept.width, kept.tiles_x)]

@@ -9,7 +9,8 @@ per light the rectangle of map tiles its lookups read. Each frame, before the di
 where the dynamic list drew none of its pixels (in this frame or the last), no beam reaches a box of the
 dynamic tree's leaves and no map tile of a rectangle is drawn into; exact, since each beam bounds its
 rays and each rectangle its lookups. Where a tile does not hold, its beams' walks still say under which
-node of the dynamic tree its rays can hit anything, and those rays' own walks start there.
+node of the dynamic tree its rays can hit anything, and those rays' own walks start there, or that they
+can hit nothing, and those rays walk no node (NO_DYNAMIC_HIT).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import warp as wp
 
 from simbench.render.bvh.accel import Geometry
 from simbench.render.bvh.lbvh import beam_reaches_leaf, beam_with, empty_beam
-from simbench.render.frame.buffers import FrameInputs, KeptLight, KeptReflections, KeptTiles
+from simbench.render.frame.buffers import NO_DYNAMIC_HIT, FrameInputs, KeptLight, KeptReflections, KeptTiles
 from simbench.render.frame.types import RENDER_KERNEL_OPTIONS, PinholeView
 from simbench.render.passes.raster import TILE, FrameFragments, GBuffer, resolves_pixel
 from simbench.render.passes.raytrace import reflected_ray
@@ -189,7 +190,7 @@ def _tile_tests_kernel(
         work[2] = 1
         reached, nodes, below = beam_reaches_leaf(geometry.dynamic_bvh, beam, MAX_BEAM_NODES)
         work[0] = nodes
-        tiles.below[i - lights, tile] = below
+        tiles.below[i - lights, tile] = wp.where(reached, below, NO_DYNAMIC_HIT)
         passed = not reached
     if candidate and not passed:
         tiles.holds[tile] = 0

@@ -13,6 +13,7 @@ import warp as wp
 from simbench.render.bvh.accel import Geometry, scene_closest_hit
 from simbench.render.bvh.lbvh import closest_hit, closest_hit_below
 from simbench.render.frame.buffers import (
+    NO_DYNAMIC_HIT,
     FrameBuffers,
     FrameInputs,
     KeptFrameBuffers,
@@ -64,13 +65,18 @@ def reflected_ray(view: PinholeView, gbuffer: GBuffer, pixel: int):
 def kept_first_hit(geometry: Geometry, kept: Hit, ray: Ray, below: int) -> Hit:
     """A ray's first hit over both lists from its first hit among the static triangles (`kept`), found
     before: the dynamic list traced up to it, as closest_hit_two_lists does after its static walk, from
-    the dynamic tree's node `below` (every dynamic triangle the ray can hit lies under it). The work is
-    the dynamic walk's. A dynamic hit's triangle is past the static ones (num_static on)."""
+    the dynamic tree's node `below` (every dynamic triangle the ray can hit lies under it; NO_DYNAMIC_HIT:
+    none, so the kept hit stands, unwalked). The work is the dynamic walk's. A dynamic hit's triangle is
+    past the static ones (num_static on)."""
+    hit = kept
+    hit.nodes = 0
+    hit.triangles = 0
+    if below == NO_DYNAMIC_HIT:
+        return hit
     dyn = closest_hit_below(geometry.dynamic_bvh, ray, kept.t, below)
     if dyn.triangle >= 0:
         dyn.triangle = dyn.triangle + geometry.triangles.num_static
         return dyn
-    hit = kept
     hit.nodes = dyn.nodes
     hit.triangles = dyn.triangles
     return hit
