@@ -74,9 +74,10 @@ case "$stage" in
     python3 -m simbench table bunnies --counts 2000 --device cuda --resolution $res --frames 300 --reference-every 300 \
       --implementations simbench --set physics.rigid.backend=mujoco_warp --set render.bvh.rebuild_when_cost_grows=1.5 \
       --resume --out "$out/table_pile_rebuild_1.5" ;;
-  ab)  # this tree, each tree of .dev/ab (benchmarks/ab_trees.py), this tree again: the render goals' cases,
-    # per pass, as a graph and per kernel, one after another on this machine
-    cases=bunnies:5,bunnies:30,teapots:5,teapots:30
+  ab)  # this tree, each tree of .dev/ab (benchmarks/ab_trees.py), this tree again: the render goals' cases
+    # (or AB_CASES), per pass, as a graph and per kernel, one after another on this machine; AB_SET=KEY=VALUE:
+    # a scenario key for every run (render.reuse_static=true)
+    cases=${AB_CASES:-bunnies:5,bunnies:30,teapots:5,teapots:30}
     out=$(cd "$out" && pwd)
     k=0
     for tree in . .dev/ab/*/ .; do
@@ -88,7 +89,7 @@ case "$stage" in
          mkdir -p "$WARP_CACHE_PATH" && cp -r kc/. "$WARP_CACHE_PATH"/
        fi
        python3 benchmarks/render.py --device cuda --frames 60 --kernels --cases "" --timing-cases $cases \
-         --out "$out/render_ab_${k}_$name.json")
+         ${AB_SET:+--set "$AB_SET"} --out "$out/render_ab_${k}_$name${AB_SET:+_set}.json")
     done ;;
   tuning)  # register caps and block sizes of the heaviest kernels
     python3 benchmarks/kernel_tuning.py --device cuda --out "$out/kernel_tuning.json" ;;

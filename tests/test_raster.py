@@ -179,7 +179,7 @@ def test_triangles_crossing_the_eye_plane_get_only_the_tiles_of_their_front_part
     camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
     r = Rasterizer((W, H), static, empty, scene.render.materials)
     g = r.rasterize(pinhole_view(camera, W, H))
-    boxes, items = r._scratch.tile_box.numpy(), r._scratch.tile_count.numpy()
+    boxes, items = r._scratch.tile_box.numpy(), r._scratch.unit_count.numpy()
     tiles = np.where(items > 0, (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 0)
     assert tiles[0] == 0
     assert 0 < tiles[1] < 0.75 * r.tiles_x * r.tiles_y
@@ -234,8 +234,9 @@ def test_the_draws_counts_bound_brute_force_coverage(device):
 
 
 def test_threads_in_blocks_draw_what_strided_threads_draw(device, monkeypatch):
-    """The CPU's rasterizer threads take blocks of consecutive items, a GPU's stride over them: the same
-    fragments and the same counts either way (the strided kernel run here on this device)."""
+    """The CPU's rasterizer threads take blocks of consecutive units of work, a GPU's stride over them:
+    the same fragments and the same counts either way (the strided kernel run here on this device), with
+    both small triangles (a unit a tile) and large ones (a unit a tile row) drawn."""
     w, h = 64, 36
     scene = build_scene(load_scenario("bunnies", Overrides(count=3, resolution=(w, h))), device)
     view = pinhole_view(scene.render.camera, w, h)
@@ -245,6 +246,8 @@ def test_threads_in_blocks_draw_what_strided_threads_draw(device, monkeypatch):
         r = Rasterizer((w, h), scene.render.static, scene.render.dynamic, scene.render.materials)
         r.draw(view)
         drawn[in_blocks] = r.fragments().keys.numpy(), r.work.numpy()[0].sum(0)
+        units = r._scratch.unit_count.numpy()
+        assert (units >= raster.SPLIT_TILES * raster.TILE).any() and ((units > 0) & (units < raster.SPLIT_TILES)).any()
     np.testing.assert_array_equal(drawn[True][0], drawn[False][0])
     np.testing.assert_array_equal(drawn[True][1], drawn[False][1])
     assert (drawn[True][0] != raster.EMPTY_FRAGMENT).sum() > 0.5 * w * h

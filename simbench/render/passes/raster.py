@@ -57,6 +57,10 @@ from simbench.scene import Materials, TriangleList
 wp.set_module_options(RENDER_KERNEL_OPTIONS)
 
 TILE = 8
+# A triangle of this many tiles or more is drawn a row of a tile per unit of work, a smaller one a tile
+# per unit: on a GPU the floor's few triangles still fill the threads, and a small triangle's tile is
+# found and set up once, not once a row
+SPLIT_TILES = 16
 NEAR = 1e-3  # metres: fragments nearer than this along the view axis are dropped
 # The threads that stride over work items: about one full wave of an H100; on the CPU, where threads run
 # one after another, few, since each thread's start and its row of `work` cost as much as a few items.
@@ -124,16 +128,17 @@ def _grow_by_near_crossing(view: PinholeView, box: wp.vec4, a: wp.vec3, za: floa
 
 @wp.struct
 class TriangleSetup:
-    """Per triangle of a draw (its index in the draw's range): its edge functions and the tiles of its
-    screen box, their count and, after a scan, where its (triangle, tile) pairs start. A tile row
-    tests only the pixels of the triangle's own box, a pixel wider on each side than where its corners
-    project (rounding), so a small triangle tests a few pixels, not its tiles' 64."""
+    """Per triangle of a draw (its index in the draw's range): its edge functions, the tiles of its
+    screen box, and its units of work: a unit each tile, or a unit each row of each tile for a triangle
+    of SPLIT_TILES tiles or more (_units_per_tile); their count and, after a scan, where its units
+    start. A tile row tests only the pixels of the triangle's own box, a pixel wider on each side than
+    where its corners project (rounding), so a small triangle tests a few pixels, not its tiles' 64."""
 
     edges: wp.array2d(dtype=wp.vec3)
     pixel_box: wp.array(dtype=wp.vec4i)  # the pixels (first x, first y, last x, last y) its centres can cover
     tile_box: wp.array(dtype=wp.vec4i)
-    tile_count: wp.array(dtype=wp.int32)
-    tile_offset: wp.array(dtype=wp.int32)
+    unit_count: wp.array(dtype=wp.int32)
+    unit_offset: wp.array(dtype=wp.int32)
 
 
 @wp.kernel
@@ -153,7 +158,7 @@ def _setup_kernel(
     """Per triangle: oriented edge functions and the tiles its screen box overlaps."""
     tri = wp.tid()
     edges = setup.edges
-    tile_count = setup.tile_count
+    unit_count = setup.unit_count
     v0, v1, v2 = triangle_vertices(tris, first + tri)
     a0 = v0 - view.eye
     a1 = v1 - view.eye
@@ -162,7 +167,7 @@ def _setup_kernel(
     z0 = wp.dot(a0, view.forward)
     z1 = wp.dot(a1, view.forward)
     z2 = wp.dot(a2, view.forward)
-    tile_count[tri] = 0
+    unit_count[tri] = 0
     if det == 0.0 or (z0 < NEAR and z1 < NEAR and z2 < NEAR):
         return  # edge-on, or wholly behind the near plane: nothing to draw
     sign = wp.where(det > 0.0, 1.0, -1.0)
@@ -196,7 +201,8 @@ def _setup_kernel(
             for tx in range(tx0, tx1):
                 dirty[ty * tiles_x + tx] = 1
     # a work item per tile the pixel box reaches: the box's rows may start a row above the tile box
-    tile_count[tri] = (tx1 - tx0) * (pixels[3] // TILE - pixels[1] // TILE + 1)
+    tiles = (tx1 - tx0) * (pixels[3] // TILE - pixels[1] // TILE + 1)
+    unit_count[tri] = tiles * wp.where(tiles >= SPLIT_TILES, TILE, 1)
 
 
 @wp.func_native("""
@@ -219,13 +225,20 @@ def float_from_bits(x: wp.uint32) -> wp.float32:
 
 
 @wp.func
-def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> int:
-    """The triangle whose range of pairs holds `pair` (last offset <= pair), by binary search."""
+def _units_per_tile(unit_count: int) -> int:
+    """A triangle's units of work per tile (_setup_kernel): a unit a row where it has SPLIT_TILES tiles or
+    more, else a unit a tile."""
+    return wp.where(unit_count >= SPLIT_TILES * TILE, TILE, 1)
+
+
+@wp.func
+def _owner_of_unit(unit_offset: wp.array(dtype=wp.int32), n: int, unit: int) -> int:
+    """The triangle whose range of units holds `unit` (last offset <= unit), by binary search."""
     lo = int(0)
     hi = n - 1
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if tile_offset[mid] <= pair:
+        if unit_offset[mid] <= unit:
             lo = mid
         else:
             hi = mid - 1
@@ -233,13 +246,12 @@ def _owner_of_pair(tile_offset: wp.array(dtype=wp.int32), n: int, pair: int) -> 
 
 
 def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
-    """The fragment kernel. Its threads stride over the rows of the (triangle, tile) items, a row of a
-    tile each: a GPU's threads each waiting on a whole tile's pixels in turn would keep too few in
-    flight. Or, `in_blocks`, each takes a block of consecutive items, whole tiles
-    (types.threads_take_blocks): then an item's triangle is the last item's or a later one, found by
-    stepping on rather than by a search."""
-    rows = TILE if in_blocks else 1  # a unit of work: a tile's rows from one of them
-    units_per_item = TILE // rows
+    """The fragment kernel. Its threads stride over the draw's units of work (TriangleSetup): a tile of
+    a small triangle, a row of a tile of a large one, since a GPU's threads each waiting on a whole tile
+    of the floor's pixels in turn would keep too few in flight, and a small triangle's row is too little
+    work for the search that finds its triangle. Or, `in_blocks`, each takes a block of consecutive
+    units (types.threads_take_blocks): then a unit's triangle is the last unit's or a later one, found
+    by stepping on rather than by a search."""
 
     @wp.kernel
     def _fragment_kernel(
@@ -258,12 +270,12 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         depth_bits: wp.array(dtype=wp.uint32),
         work: wp.array2d(dtype=wp.vec3i),  # [slot, thread]: tiles, pixels tested, fragments written
     ):
-        """Each thread takes its share of the (triangle, tile) items' rows and tests the pixels of those
-        rows that lie in the triangle's pixel box; a fragment goes into `fragments` as a (depth, global
-        triangle) key or, `depth_only`, into `depth_bits` as its depth. An item counts as a tile where
-        its first row is tested."""
-        tile_offset = setup.tile_offset
-        total = (tile_offset[count - 1] + setup.tile_count[count - 1]) * wp.static(units_per_item)
+        """Each thread takes its share of the units and tests the pixels of their rows that lie in the
+        triangle's pixel box; a fragment goes into `fragments` as a (depth, global triangle) key or,
+        `depth_only`, into `depth_bits` as its depth. A (triangle, tile) item counts as a tile where its
+        first row is tested."""
+        unit_offset = setup.unit_offset
+        total = unit_offset[count - 1] + setup.unit_count[count - 1]
         share = thread_share(wp.tid(), total, work.shape[1], wp.static(int(in_blocks)))  # a thread a column of work
         tiles = int(0)
         tested = int(0)
@@ -272,38 +284,40 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         held = int(-1)  # the triangle whose setup is held below
         box = wp.vec4i()
         pixels = wp.vec4i()
+        per_tile = int(1)
         e0 = wp.vec3()
         e1 = wp.vec3()
         e2 = wp.vec3()
         n = wp.vec3()
         plane = float(0.0)
         for unit in range(share[0], share[1], share[2]):
-            item = unit // wp.static(units_per_item)
-            first_row = (unit % wp.static(units_per_item)) * wp.static(rows)
-            if first_row == 0:
-                tiles += 1
             if wp.static(in_blocks) and tri >= 0:
-                while tri + 1 < count and tile_offset[tri + 1] <= item:
+                while tri + 1 < count and unit_offset[tri + 1] <= unit:
                     tri += 1
             else:
-                tri = _owner_of_pair(tile_offset, count, item)
-            if tri != held:  # in blocks, consecutive items mostly share their triangle
+                tri = _owner_of_unit(unit_offset, count, unit)
+            if tri != held:  # in blocks, consecutive units mostly share their triangle
                 held = tri
                 box = setup.tile_box[tri]
                 pixels = setup.pixel_box[tri]
+                per_tile = _units_per_tile(setup.unit_count[tri])
                 e0 = setup.edges[tri, 0]
                 e1 = setup.edges[tri, 1]
                 e2 = setup.edges[tri, 2]
                 v0, v1, v2 = triangle_vertices(tris, first + tri)
                 n = wp.cross(v1 - v0, v2 - v0)
                 plane = wp.dot(n, v0 - view.eye)
-            k = item - tile_offset[tri]
+            k = (unit - unit_offset[tri]) // per_tile  # the item: the triangle's k-th tile
+            rows = TILE // per_tile
+            first_row = ((unit - unit_offset[tri]) % per_tile) * rows
+            if first_row == 0:
+                tiles += 1
             w = box[2] - box[0]
             tx = box[0] + k % w
             ty = pixels[1] // TILE + k // w
             columns = wp.vec2i(wp.max(tx * TILE, pixels[0]), wp.min(tx * TILE + TILE, pixels[2] + 1))
             row = ty * TILE + first_row
-            for py in range(wp.max(row, pixels[1]), wp.min(row + wp.static(rows), pixels[3] + 1)):
+            for py in range(wp.max(row, pixels[1]), wp.min(row + rows, pixels[3] + 1)):
                 y = float(py) + 0.5
                 span = _row_span(e0, y, columns[0], columns[1])
                 span = _row_span(e1, y, span[0], span[1])
@@ -595,8 +609,8 @@ class _Draw:
         self.setup.edges = scratch.edges[:max(count, 1)]
         self.setup.pixel_box = scratch.pixel_box[:max(count, 1)]
         self.setup.tile_box = scratch.tile_box[:max(count, 1)]
-        self.setup.tile_count = scratch.tile_count[:max(count, 1)]
-        self.setup.tile_offset = scratch.tile_offset[:max(count, 1)]
+        self.setup.unit_count = scratch.unit_count[:max(count, 1)]
+        self.setup.unit_offset = scratch.unit_offset[:max(count, 1)]
 
 
 class Rasterizer:
@@ -633,8 +647,8 @@ class Rasterizer:
         scratch.edges = wp.zeros((n, 3), dtype=wp.vec3, device=dev)
         scratch.pixel_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
         scratch.tile_box = wp.zeros(n, dtype=wp.vec4i, device=dev)
-        scratch.tile_count = wp.zeros(n, dtype=wp.int32, device=dev)
-        scratch.tile_offset = wp.zeros(n, dtype=wp.int32, device=dev)
+        scratch.unit_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        scratch.unit_offset = wp.zeros(n, dtype=wp.int32, device=dev)
         self._scratch = scratch
         self._draws: dict[tuple[int, int, int], _Draw] = {}
         self.targets = targets
@@ -682,7 +696,7 @@ class Rasterizer:
         tris = self._triangles
         wp.launch(_setup_kernel, draw.count, inputs=[view, tris, draw.first, self.tiles_x, self.tiles_y],
                   outputs=[draw.setup, self._no_tiles if dirty is None else dirty], device=self.device)
-        wp.utils.array_scan(draw.setup.tile_count, draw.setup.tile_offset, inclusive=False)
+        wp.utils.array_scan(draw.setup.unit_count, draw.setup.unit_offset, inclusive=False)
         depth_only = depth_bits is not None
         wp.launch(_FRAGMENT_KERNELS[threads_take_blocks(self.device)], self.work.shape[1],
                   inputs=[view, tris, draw.setup, draw.first, draw.count, int(depth_only), draw.slot],
