@@ -79,6 +79,7 @@ case "$stage" in
     # a scenario key for every run (render.reuse_static=true)
     cases=${AB_CASES:-bunnies:5,bunnies:30,teapots:5,teapots:30}
     out=$(cd "$out" && pwd)
+    root=$(pwd)
     k=0
     for tree in . .dev/ab/*/ .; do
       [ -f "$tree/COMMIT" ] || [ "$tree" = . ] || continue
@@ -87,6 +88,8 @@ case "$stage" in
       (cd "$tree" && if [ "$tree" != . ]; then
          export SIMBENCH_COMMIT=$(cat COMMIT) WARP_CACHE_PATH=/tmp/kc_$name
          mkdir -p "$WARP_CACHE_PATH" && cp -r kc/. "$WARP_CACHE_PATH"/
+         # a module this tree shares with the working tree is named by the same hash: its build is the same
+         [ -d "$root/.dev/kc" ] && cp -rn "$root/.dev/kc/." "$WARP_CACHE_PATH"/
        fi
        python3 benchmarks/render.py --device cuda --frames 60 --kernels --cases "" --timing-cases $cases \
          ${AB_SET:+--set "$AB_SET"} --out "$out/render_ab_${k}_$name${AB_SET:+_set}.json")
