@@ -34,9 +34,10 @@ def test_run_writes_frames_and_metrics_and_is_reproducible(device, tmp_path):
     assert {"scenario", "count", "device", "resolution", "triangles", "frames", "summary"} <= set(saved)
     rec = saved["frames"][0]
     assert {"physics", "vertices", "refit", "raster", "ssr", "raytrace", "compose", "render", "frame"} <= set(rec["ms"])
-    for r in saved["frames"]:  # overlapped, the frame's wall time; on the CPU nothing runs at once
-        stages = [r["ms"][k] for k in ("physics", "vertices", "render")]
-        assert sum(stages) <= r["ms"]["frame"] <= 1.5 * sum(stages) + 5.0  # + the read-back, a few host steps
+    for r in saved["frames"]:  # overlapped, the frame's wall time: on the CPU nothing runs at once, on a GPU
+        stages = [r["ms"][k] for k in ("physics", "vertices", "render")]  # the host's physics runs beside the render
+        least = max(stages) if device.is_cuda else sum(stages)
+        assert least <= r["ms"]["frame"] <= 1.5 * sum(stages) + 5.0  # + a few host steps
     assert saved["physics"] == "mujoco" and {"physics_ms", "vertices_ms", "render_ms"} <= set(saved["summary"])
     assert "ssim" in rec and "ssim" not in saved["frames"][1]
     assert set(saved["summary"]["frame_ms"]) == {"mean", "std", "min", "max"}

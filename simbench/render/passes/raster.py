@@ -141,6 +141,20 @@ class TriangleSetup:
     unit_offset: wp.array(dtype=wp.int32)
 
 
+@wp.func
+def _tiles_of(tile_box: wp.vec4i, pixel_box: wp.vec4i) -> int:
+    """A triangle's (triangle, tile) items: the tiles its pixel box reaches, whose rows may start a row
+    above its tile box."""
+    return (tile_box[2] - tile_box[0]) * (pixel_box[3] // TILE - pixel_box[1] // TILE + 1)
+
+
+@wp.func
+def _units_per_tile(tiles: int) -> int:
+    """A triangle's units of work per tile: a unit a row where it has SPLIT_TILES tiles or more, else a
+    unit a tile."""
+    return wp.where(tiles >= SPLIT_TILES, TILE, 1)
+
+
 @wp.kernel
 def _setup_kernel(
     # Model:
@@ -195,14 +209,14 @@ def _setup_kernel(
     pixels = wp.vec4i(wp.max(int(x0) - 1, 0), wp.max(int(y0) - 1, 0), wp.min(int(x1) + 1, view.width - 1),
                       wp.min(int(y1) + 1, view.height - 1))
     setup.pixel_box[tri] = pixels
-    setup.tile_box[tri] = wp.vec4i(tx0, ty0, tx1, ty1)
+    tile_box = wp.vec4i(tx0, ty0, tx1, ty1)
+    setup.tile_box[tri] = tile_box
     if dirty.shape[0] > 0:
         for ty in range(ty0, ty1):
             for tx in range(tx0, tx1):
                 dirty[ty * tiles_x + tx] = 1
-    # a work item per tile the pixel box reaches: the box's rows may start a row above the tile box
-    tiles = (tx1 - tx0) * (pixels[3] // TILE - pixels[1] // TILE + 1)
-    unit_count[tri] = tiles * wp.where(tiles >= SPLIT_TILES, TILE, 1)
+    tiles = _tiles_of(tile_box, pixels)
+    unit_count[tri] = tiles * _units_per_tile(tiles)
 
 
 @wp.func_native("""
@@ -222,13 +236,6 @@ def float_from_bits(x: wp.uint32) -> wp.float32:
     """The float32 whose bits are x (depth maps keep depths as bits: for positive floats the unsigned
     order is the float order, so an atomic minimum of the bits is the nearest depth)."""
     ...
-
-
-@wp.func
-def _units_per_tile(unit_count: int) -> int:
-    """A triangle's units of work per tile (_setup_kernel): a unit a row where it has SPLIT_TILES tiles or
-    more, else a unit a tile."""
-    return wp.where(unit_count >= SPLIT_TILES * TILE, TILE, 1)
 
 
 @wp.func
@@ -300,7 +307,7 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
                 held = tri
                 box = setup.tile_box[tri]
                 pixels = setup.pixel_box[tri]
-                per_tile = _units_per_tile(setup.unit_count[tri])
+                per_tile = _units_per_tile(_tiles_of(box, pixels))
                 e0 = setup.edges[tri, 0]
                 e1 = setup.edges[tri, 1]
                 e2 = setup.edges[tri, 2]
