@@ -25,6 +25,8 @@ SCENARIO_KEYS = ROOT / "docs" / "scenarios.md"
 RESULTS = ROOT / "benchmarks" / "results"
 DOCUMENTS = [ROOT / "README.md", ROOT / "benchmarks" / "README.md", ROOT / "docs" / "physics.md"]
 H200 = "h200_warp1.20.1_mujoco4.1.0"
+H100_NOW = "h100_warp1.20.1_mujoco4.1.0_1920x1080_2026-12-24"  # the paper's tables on the renderer of today
+AB_H100 = "render_ab_h100_warp1.20.1_1920x1080_2026-12-24"
 H100 = "h100_warp1.19.0_1920x1080_2026-12-12"
 
 
@@ -429,12 +431,26 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-24.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),
     "index": index,
-    "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_sequential_{H200}_1920x1080_2026-12-24",
-                                        f"table1_bunnies_mujoco_warp_sequential_{H200}_1920x1080_2026-12-24"),
-    "frame_table2": lambda: whole_frame(f"table2_teapots_sequential_{H200}_1920x1080_2026-12-24"),
-    "frame_overlapped": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-24",
-                                            f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-24",
-                                            f"table2_teapots_{H200}_1920x1080_2026-12-24"),
+    "frame_table1": lambda: whole_frame(f"table1_bunnies_mujoco_{H100_NOW}", f"table1_bunnies_mujoco_warp_{H100_NOW}"),
+    "frame_table2": lambda: whole_frame(f"table2_teapots_{H100_NOW}"),
+    "frame_in_turn": lambda: whole_frame(f"table1_bunnies_mujoco_sequential_{H100_NOW}",
+                                         f"table1_bunnies_mujoco_warp_sequential_{H100_NOW}",
+                                         f"table2_teapots_sequential_{H100_NOW}"),
+    "frame_overlapped_h200": lambda: whole_frame(f"table1_bunnies_mujoco_{H200}_1920x1080_2026-12-24",
+                                                 f"table1_bunnies_mujoco_warp_{H200}_1920x1080_2026-12-24",
+                                                 f"table2_teapots_{H200}_1920x1080_2026-12-24"),
+    "render_goals_h100": lambda: render_goals([
+        ("kept rays whose beam reaches nothing walk nothing; a raster unit a tile row",
+         "render_h100_warp1.20.1_1920x1080_2026-12-24.json",
+         "render_h100_warp1.20.1_1920x1080_2026-12-24_reuse_static.json")], (0.5, 0.25)),
+    "render_ab_units": lambda: render_ab([(label, f"{AB_H100}_run1_{name}.json") for label, name in (
+        ("a unit a tile (small triangles) or a tile row (large)", "split"),
+        ("a unit a tile row for every triangle", "rows"),
+        ("a unit a tile or a tile row, again", "split_again"))]),
+    "render_ab_units_kept": lambda: render_ab([(label, f"{AB_H100}_run2_{name}_reuse_static.json") for label, name in (
+        ("a unit a tile (small triangles) or a tile row (large)", "split"),
+        ("a unit a tile row for every triangle", "rows"),
+        ("a unit a tile or a tile row, again", "split_again"))]),
     "render_goals_h200": lambda: render_goals([
         ("kept tiles' tests bounded, kept rays walking from their tile's node",
          "render_h200_warp1.20.1_1920x1080_2026-12-24.json",
@@ -543,8 +559,8 @@ def policy_table() -> str:
 
 BLOCKS["policy"] = policy_table
 BLOCKS["render_work"] = lambda: render_work("render_work_cpu2_warp1.20.1_1920x1080_2026-12-17_before.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_tiles.json",
-                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-22_kept_tiles_reuse_static.json")
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-24.json",
+                                            "render_work_cpu2_warp1.20.1_1920x1080_2026-12-24_reuse_static.json")
 BLOCK = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results -->)", re.S)
 
 
