@@ -251,3 +251,40 @@ def test_threads_in_blocks_draw_what_strided_threads_draw(device, monkeypatch):
     np.testing.assert_array_equal(drawn[True][0], drawn[False][0])
     np.testing.assert_array_equal(drawn[True][1], drawn[False][1])
     assert (drawn[True][0] != raster.EMPTY_FRAGMENT).sum() > 0.5 * w * h
+
+
+def test_a_draw_of_few_units_spreads_their_rows_and_draws_the_same(device, monkeypatch):
+    """A draw whose units are so few that a row of each would not fill the strided kernel's threads
+    shares each tile's rows among threads of their own: the same fragments and counts as whole tiles
+    in blocks, and as brute-force ray casting sees."""
+    from simbench.scene import triangle_list
+
+    v = np.array([[-0.3, 4.0, -0.2], [0.3, 4.0, -0.2], [0.0, 4.0, 0.3],  # two small triangles facing the camera
+                  [0.5, 5.0, 0.1], [0.9, 5.0, 0.1], [0.7, 5.0, 0.5]])
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    static = triangle_list(v, f, np.zeros(2), np.zeros(2), device)
+    empty = triangle_list(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0), np.zeros(0), device)
+    materials = build_scene(load_scenario("bunnies", Overrides(count=0)), device).render.materials
+    camera = Camera(np.zeros(3), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 60.0)
+    w, h = 64, 36
+    view = pinhole_view(camera, w, h)
+    drawn, kernels = {}, dict(raster._FRAGMENT_KERNELS)
+    for in_blocks in (True, False):
+        monkeypatch.setitem(raster._FRAGMENT_KERNELS, threads_take_blocks(device), kernels[in_blocks])
+        r = Rasterizer((w, h), static, empty, materials)
+        r.draw(view)
+        drawn[in_blocks] = r.fragments().keys.numpy(), r.work.numpy()[0].sum(0)
+        units = r._scratch.unit_count.numpy()[:2]
+        threads_testing = (r.work.numpy()[0][:, 1] > 0).sum()
+    assert 1 < units.sum() and units.sum() * TILE <= r.work.shape[1]  # few: the strided threads spread them,
+    assert threads_testing > units.sum()  # more threads testing pixels than there are units
+    np.testing.assert_array_equal(drawn[True][0], drawn[False][0])
+    np.testing.assert_array_equal(drawn[True][1], drawn[False][1])
+    o, d = _pixel_rays(camera, w, h)
+    _t, tri, _, _, margin = brute_force_closest(v, f, o.astype(np.float32).astype(np.float64),
+                                               d.astype(np.float32).astype(np.float64))
+    keys = drawn[False][0]
+    drawn_tri = np.where(keys != raster.EMPTY_FRAGMENT, (keys & 0xFFFFFFFF).astype(np.int64), -1)
+    clear = margin > 1e-4
+    assert (tri[clear] >= 0).sum() > 10
+    np.testing.assert_array_equal(drawn_tri[clear], tri[clear])

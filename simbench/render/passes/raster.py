@@ -256,7 +256,9 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
     """The fragment kernel. Its threads stride over the draw's units of work (TriangleSetup): a tile of
     a small triangle, a row of a tile of a large one, since a GPU's threads each waiting on a whole tile
     of the floor's pixels in turn would keep too few in flight, and a small triangle's row is too little
-    work for the search that finds its triangle. Or, `in_blocks`, each takes a block of consecutive
+    work for the search that finds its triangle. A draw of so few units that a row of each would not
+    fill the threads (the dynamic list of a few objects over kept layers) spreads a tile unit's rows
+    over threads of their own, a row each. Or, `in_blocks`, each thread takes a block of consecutive
     units (types.threads_take_blocks): then a unit's triangle is the last unit's or a later one, found
     by stepping on rather than by a search."""
 
@@ -283,7 +285,11 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         first row is tested."""
         unit_offset = setup.unit_offset
         total = unit_offset[count - 1] + setup.unit_count[count - 1]
-        share = thread_share(wp.tid(), total, work.shape[1], wp.static(int(in_blocks)))  # a thread a column of work
+        threads = work.shape[1]  # a thread a column of work
+        spread = int(1)  # threads a unit's rows are shared among
+        if wp.static(not in_blocks) and total * TILE <= threads:
+            spread = TILE
+        share = thread_share(wp.tid(), total * spread, threads, wp.static(int(in_blocks)))
         tiles = int(0)
         tested = int(0)
         written = int(0)
@@ -297,7 +303,8 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
         e2 = wp.vec3()
         n = wp.vec3()
         plane = float(0.0)
-        for unit in range(share[0], share[1], share[2]):
+        for shared in range(share[0], share[1], share[2]):
+            unit = shared // spread
             if wp.static(in_blocks) and tri >= 0:
                 while tri + 1 < count and unit_offset[tri + 1] <= unit:
                     tri += 1
@@ -314,9 +321,13 @@ def _fragment_kernel_for(in_blocks: bool) -> wp.Kernel:
                 v0, v1, v2 = triangle_vertices(tris, first + tri)
                 n = wp.cross(v1 - v0, v2 - v0)
                 plane = wp.dot(n, v0 - view.eye)
+            sharers = wp.where(per_tile == 1, spread, 1)  # a row unit is not split further
+            part = shared % spread
+            if part >= sharers:
+                continue
             k = (unit - unit_offset[tri]) // per_tile  # the item: the triangle's k-th tile
-            rows = TILE // per_tile
-            first_row = ((unit - unit_offset[tri]) % per_tile) * rows
+            rows = TILE // (per_tile * sharers)
+            first_row = ((unit - unit_offset[tri]) % per_tile) * (TILE // per_tile) + part * rows
             if first_row == 0:
                 tiles += 1
             w = box[2] - box[0]
