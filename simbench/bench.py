@@ -53,7 +53,9 @@ class Case:
 
 SUITES = {
     "ci": [Case("bunnies-5", "bunnies", 5, (128, 72), 8), Case("teapots-2", "teapots", 2, (128, 72), 6),
-           Case("mirrors", "mirrors", 4, (128, 72), 8)],  # the fastest of several frames: a 2-core VM is noisy
+           Case("mirrors", "mirrors", 4, (128, 72), 8),  # the fastest of several frames: a 2-core VM is noisy
+           # over kept static layers and answers: the kept tiles, their beams and the kept rays' walks
+           Case("bunnies-5-kept", "bunnies", 5, (128, 72), 8, ("render.reuse_static=true",))],
     # every stage on the device (MJWarp, the FEM, the render), so the calibration ratio holds on another host
     "gpu": [Case("bunnies-30-1080p", "bunnies", 30, (1920, 1080), 30, ("physics.rigid.backend=mujoco_warp",)),
             Case("teapots-30-1080p", "teapots", 30, (1920, 1080), 30),
