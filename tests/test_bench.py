@@ -34,7 +34,7 @@ def test_an_edited_baseline_names_every_case_that_differs(current):
     ratio(edited["cases"]["bunnies-5"], 3.0)  # the run is 3x faster than the baseline
     ratio(edited["cases"]["teapots-2"], 1 / 3)  # the run is 3x slower
     _, status = bench.compare(current, edited)
-    assert status == {"bunnies-5": "faster", "teapots-2": "slower", "mirrors": "new"}
+    assert status == {"bunnies-5": "faster", "teapots-2": "slower", "mirrors": "new", "bunnies-5-kept": "unchanged"}
     assert bench.verdict(status).startswith("REGRESSION: ") and "slower: teapots-2" in bench.verdict(status)
     assert "faster: bunnies-5" in bench.verdict(status)
 
