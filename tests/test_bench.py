@@ -43,7 +43,8 @@ def test_an_edited_baseline_names_every_case_that_differs(current):
     fewer = copy.deepcopy(current)
     del fewer["cases"]["teapots-2"]
     lines, status = bench.compare(fewer, figures)  # a figure changed, a case not run
-    assert status == {"bunnies-5": "unchanged", "mirrors": "changed", "teapots-2": "missing"}
+    assert status == {"bunnies-5": "unchanged", "mirrors": "changed", "teapots-2": "missing",
+                      "bunnies-5-kept": "unchanged"}
     assert any("raytraced_pixels" in line and "CHANGED" in line for line in lines)
     assert bench.verdict(status) == "REGRESSION: changed: mirrors; missing: teapots-2"
 

@@ -276,7 +276,7 @@ def test_a_draw_of_few_units_spreads_their_rows_and_draws_the_same(device, monke
         drawn[in_blocks] = r.fragments().keys.numpy(), r.work.numpy()[0].sum(0)
         units = r._scratch.unit_count.numpy()[:2]
         threads_testing = (r.work.numpy()[0][:, 1] > 0).sum()
-    assert 1 < units.sum() and units.sum() * TILE <= r.work.shape[1]  # few: the strided threads spread them,
+    assert units.sum() > 1 and units.sum() * TILE <= r.work.shape[1]  # few: the strided threads spread them,
     assert threads_testing > units.sum()  # more threads testing pixels than there are units
     np.testing.assert_array_equal(drawn[True][0], drawn[False][0])
     np.testing.assert_array_equal(drawn[True][1], drawn[False][1])
