@@ -99,8 +99,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
     # in its tile's column (counters._reads_triangle)
     direct += c.triangle_reads * TRIANGLE_SHADING
     if static_layers:  # over kept layers: the tiles the dynamic list reached get the static layer back (each
-        # tile row reads its tile's flag: raster._restore_keys_kernel) and are resolved (every pixel reads its
-        # tile's flags); elsewhere the kept G-buffer is read
+        # tile row reads its tile's flag: raster._restore_keys_kernel) and are resolved (each tile column, a
+        # thread of the direct pass, reads its tile's two flags, and where every reflection is kept whether
+        # the tile holds); elsewhere the kept G-buffer is read
         touched, texels = c.dirty_tiles[0] * TILE_PIXELS, c.dirty_tiles[1] * TILE_PIXELS
         work["raster"].update(dirty_tiles=c.dirty_tiles[0])
         work["shadow_map"].update(dirty_tiles=c.dirty_tiles[1])
@@ -110,7 +111,9 @@ def pass_work(counts: FrameCounts, shape: FrameShape, refreshed: bool, static_la
         # (up to four: a bound), instead of its surface, its material and its map taps (buffers.kept_light_holds)
         lit = c.kept_light
         untouched = max(c.shaded_pixels - touched - lit, 0)
-        direct += (s.pixels * 8 + touched * (8 + GBUFFER_WRITE) + untouched * (GBUFFER_READ + MATERIAL)
+        columns = s.pixels // TILE
+        direct += (columns * (8 + (4 if reflections_kept else 0)) + touched * (8 + GBUFFER_WRITE)
+                   + untouched * (GBUFFER_READ + MATERIAL)
                    + lit * (12 + s.lights * (4 + 4 * 4)) - lit * s.lights * s.taps_per_light * MAP_TAP)
         work["direct"].update(kept_light=lit)
         if reflections_kept:  # the tiles classified (kept_tiles.py): each its flags in and its candidacy and
