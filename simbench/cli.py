@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from simbench.errors import InputError, SimulationError
-from simbench.files import STOPPING_SIGNALS, stop_on_signal
+from simbench.files import STOPPING_SIGNALS, forget_signals, stop_on_signal
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -398,6 +398,7 @@ def run_reporting(run: Callable[[], int], prog: str = "simbench") -> int:
               file=sys.stderr)
         return 3
     except KeyboardInterrupt as exc:
+        forget_signals()
         signum = getattr(exc, "signum", signal.SIGINT)
         print(f"{prog}: interrupted ({signal.Signals(signum).name}; what was computed is kept)", file=sys.stderr)
         return 128 + signum

@@ -60,14 +60,31 @@ class Stopped(KeyboardInterrupt):
 STOPPING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _holding = 0  # uninterrupted() blocks open
 _held: list[int] = []  # signals that came while one was open
+# the stopping signal that came, kept: where the handler's exception lands in code that Python runs but
+# ignores the exceptions of (an object's finalizer), the next stop_if_signalled raises it again
+_signalled: list[int] = []
 
 
 def stop_on_signal(signum: int, frame: object) -> None:
     """The handler of STOPPING_SIGNALS: raise Stopped, or inside uninterrupted() when it ends."""
+    _signalled.append(signum)
     if _holding:
         _held.append(signum)
         return
     raise Stopped(signum)
+
+
+def stop_if_signalled() -> None:
+    """Raise Stopped for a stopping signal that came and did not stop the run (a long loop calls this
+    once an iteration)."""
+    if _signalled and not _holding:
+        raise Stopped(_signalled[0])
+
+
+def forget_signals() -> None:
+    """Once a stop is reported: a later run in this process starts unsignalled."""
+    _signalled.clear()
+    _held.clear()
 
 
 @contextmanager

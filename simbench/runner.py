@@ -15,7 +15,7 @@ from pathlib import Path
 
 from simbench import metrics
 from simbench.errors import InputError, SimulationError
-from simbench.files import make_folders, write_json
+from simbench.files import make_folders, stop_if_signalled, write_json
 from simbench.provenance import provenance
 from simbench.render import images
 from simbench.simulation import Simulation
@@ -78,6 +78,7 @@ def run(
     rebuilds = 0
     try:
         for frame in range(frames):
+            stop_if_signalled()
             if before_frame:
                 before_frame(sim)
             ms = sim.step()

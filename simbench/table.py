@@ -22,7 +22,7 @@ import warp as wp
 
 from simbench import metrics, paper
 from simbench.errors import InputError
-from simbench.files import uninterrupted, write_atomic
+from simbench.files import stop_if_signalled, uninterrupted, write_atomic
 from simbench.provenance import provenance
 from simbench.render.bvh.accel import IMPLEMENTATIONS, check_implementation
 from simbench.render.renderer import HybridRenderer
@@ -71,6 +71,7 @@ def measure_count(scenario: Scenario, device: wp.Device, spec: TableSpec, implem
     rebuilds_before = [0] * len(renderers)
     physics, vertices = [], []
     for f in range(spec.warmup + spec.frames):
+        stop_if_signalled()
         sim.begin_frame()
         measured = f >= spec.warmup
         # the implementations take turns to draw first; the cached frame comes after them

@@ -129,6 +129,36 @@ def test_a_run_stopped_by_a_signal_keeps_its_frames_and_says_interrupted(tmp_pat
     assert len(list((out / "frames").glob("frame_*.png"))) >= len(report["frames"])
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the finalizer's, as it should
+def test_a_stop_whose_exception_a_finalizer_swallowed_still_stops_the_run_at_the_next_frame(device, tmp_path):
+    """A stopping signal can land while Python runs an object's finalizer, whose exceptions it reports
+    and ignores: the run still stops, before its next frame, with the frames it drew kept."""
+    from simbench import files
+    from simbench.runner import run
+    from simbench.scenario import Overrides, load_scenario
+    from simbench.scene import build_scene
+    from simbench.simulation import Simulation
+
+    class SignalledWhileFinalized:
+        def __del__(self):
+            files.stop_on_signal(signal.SIGTERM, None)
+
+    def before_frame(sim):
+        frames_begun.append(1)
+        if len(frames_begun) == 2:
+            SignalledWhileFinalized()  # dropped at once: its finalizer's Stopped is ignored
+
+    frames_begun = []
+    scene = build_scene(load_scenario("bunnies", Overrides(count=1, resolution=(32, 18))), device)
+    try:
+        with pytest.raises(files.Stopped):
+            run(Simulation(scene), 10, tmp_path / "run", before_frame=before_frame)
+    finally:
+        files.forget_signals()
+    report = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert report["status"] == "interrupted" and len(report["frames"]) == 2 and len(frames_begun) == 2
+
+
 def test_a_table_stopped_by_sigterm_keeps_its_rows_and_says_interrupted(tmp_path):
     out = tmp_path / "table"
     table = subprocess.Popen([sys.executable, "-m", "simbench", "table", "bunnies", "--counts", "1,2,3,4,5,6,7,8",
