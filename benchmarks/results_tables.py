@@ -427,6 +427,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
             ("warp tiles 8 x 4, tuned, again", "main_again"))] for run in (3, 4))),
     "bvh": lambda: bvh_table("bvh_h100_warp1.19.0_1920x1080_2026-12-12_ploc.json"),
     "bench_noise": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-17.jsonl"),
+    "bench_noise_now": lambda: bench_noise("bench_ci_noise_cpu2_warp1.20.1_2026-12-24.jsonl"),
     "first_run": lambda: first_run("first_run_cpu2_warp1.20.1_2026-12-24b.json"),
     "quality_shadows": lambda: quality_by_shadow("render_quality_shadows_cpu_warp1.20.1_1280x720_2026-12-24.json"),
     "sweep_scaling": lambda: sweep_scaling("sweep_scaling_cpu2_warp1.20.1_2026-12-16.json"),

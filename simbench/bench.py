@@ -98,7 +98,7 @@ NOISE_FACTOR = 1.5
 # ...and never narrower than this: most separate runs of unchanged code agree to a few percent on the
 # 2-core CI machine, a few are far off (benchmarks/results/bench_ci_unchanged_runs*).
 MIN_BAND = 0.08
-CONFIRM = 2  # further measurements of a case outside the band, before it is called changed
+CONFIRM = 4  # further measurements of a case outside the band, before it is called changed
 
 
 def _figures(sim: Simulation) -> dict:
