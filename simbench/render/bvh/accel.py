@@ -5,8 +5,8 @@
   by PLOC clustering (ploc.py), whose trees cost about half as much (SAH) as Karras' on these scenes
   (`render.bvh.builder`).
 - `rebuild`: our LBVH over one list of the whole scene, rebuilt every frame (what the paper avoids),
-  by Karras' build (build.py): H-PLOC's trees cost less to trace, but its build cost a GPU more than
-  the whole frame it saves while its nodes merged on one thread each (docs/lbvh.md).
+  by Karras' build (build.py): H-PLOC's trees cost less to trace, but its build costs a GPU more
+  than the tracing it saves (docs/lbvh.md).
 - `wp.Mesh`: NVIDIA Warp's own BVH for each list (the dynamic one refit every frame): the peer, with
   Warp's default builder; `wp.Mesh:lbvh`, `wp.Mesh:sah`, `wp.Mesh:cubql` name the builder
   (`bvh_constructor`). Warp builds lbvh and cuBQL trees on CUDA devices only.
